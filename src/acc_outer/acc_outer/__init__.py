@@ -1,0 +1,1 @@
+"""Constant-time-headway ACC outer loop (lesson section 3)."""

@@ -1,0 +1,120 @@
+"""Constant-time-headway (CTH) spacing policy: gap and speeds into an acceleration reference.
+
+Pure numpy, no ROS: every function takes scalars or arrays of any matching shape, so the same code
+serves the node (one vehicle) and batch studies (an array of scenarios).
+
+References
+----------
+Lesson section 3 (equations of 3, 3.1 and 3.2); Ioannou & Chien (1993).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from acc_common.config import check_ranges, param, require
+
+#: Modes reported in :class:`OuterOutput.mode`.
+MODE_GAP = 0.0
+MODE_SPEED = 1.0
+
+
+@dataclass(frozen=True)
+class OuterConfig:
+    """Gains and limits of the CTH policy; defaults are the lesson's (section 9 listing)."""
+
+    vehicle_length_m: float = param(4.8, 'Effective lead-vehicle length L in s = x_L - x - L [m]',
+                                    0.0, 30.0)
+    standstill_gap_m: float = param(8.0, 'Standstill gap s0 of the policy s_d = s0 + h v [m]',
+                                    0.5, 50.0)
+    time_headway_s: float = param(1.4, 'Constant time headway h [s]', 0.1, 5.0)
+    speed_setpoint_mps: float = param(30.0, 'Driver set speed v_set [m/s]', 0.0, 70.0)
+    kp_gap: float = param(0.28, 'Gap-mode spacing-error gain k_p [1/s^2]', 1e-4, 10.0)
+    kd_relative_speed: float = param(0.75, 'Gap-mode relative-speed gain k_d [1/s]', 1e-4, 10.0)
+    kp_speed: float = param(0.60, 'Speed-mode gain k_v^s [1/s]', 1e-4, 10.0)
+    accel_min_mps2: float = param(-3.5, 'Lower saturation a_min of a_ref [m/s^2]', -15.0, 0.0)
+    accel_max_mps2: float = param(2.0, 'Upper saturation a_max of a_ref [m/s^2]', 0.0, 10.0)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        require(self.accel_min_mps2 < self.accel_max_mps2,
+                f'accel_min_mps2={self.accel_min_mps2} must be below '
+                f'accel_max_mps2={self.accel_max_mps2}')
+
+
+class OuterOutput(NamedTuple):
+    """Result of :func:`accel_reference` (arrays of the broadcast input shape)."""
+
+    a_ref: np.ndarray        #: saturated acceleration reference [m/s^2]
+    desired_gap: np.ndarray  #: s_d = s0 + h v [m]
+    gap_error: np.ndarray    #: e_s = s - s_d [m]
+    relative_speed: np.ndarray  #: dv = v_L - v [m/s]
+    a_gap: np.ndarray        #: gap-mode acceleration k_p e_s + k_d dv [m/s^2]
+    a_speed: np.ndarray      #: speed-mode acceleration k_v^s (v_set - v) [m/s^2]
+    mode: np.ndarray         #: MODE_GAP or MODE_SPEED, whichever the min selected
+    saturated: np.ndarray    #: -1 at a_min, +1 at a_max, 0 inside
+
+
+def gap(x_lead: np.ndarray, x_ego: np.ndarray, vehicle_length_m: float) -> np.ndarray:
+    """Bumper-to-bumper gap ``s = x_L - x - L`` [m]."""
+    return x_lead - x_ego - vehicle_length_m
+
+
+def accel_reference(cfg: OuterConfig, s: np.ndarray, v: np.ndarray,
+                    v_lead: np.ndarray) -> OuterOutput:
+    """CTH policy ``a_ref = sat[a_min, a_max](min(a_g, a_v))``.
+
+    Parameters
+    ----------
+    cfg
+        Policy gains and limits.
+    s
+        Gap [m].
+    v, v_lead
+        Ego and lead speed [m/s].
+
+    Notes
+    -----
+    Lesson section 3: ``s_d = s0 + h v``, ``e_s = s - s_d``, ``a_g = k_p e_s + k_d (v_L - v)``,
+    ``a_v = k_v^s (v_set - v)``.  The evaluation order is the lesson listing's, so results agree
+    with it bit for bit.
+    """
+    desired_gap = cfg.standstill_gap_m + cfg.time_headway_s * v
+    gap_error = s - desired_gap
+    relative_speed = v_lead - v
+    a_gap = cfg.kp_gap * gap_error + cfg.kd_relative_speed * relative_speed
+    a_speed = cfg.kp_speed * (cfg.speed_setpoint_mps - v)
+    a_min_sel = np.minimum(a_gap, a_speed)
+    a_ref = np.clip(a_min_sel, cfg.accel_min_mps2, cfg.accel_max_mps2)
+    mode = np.where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
+    saturated = np.where(a_min_sel < cfg.accel_min_mps2, -1.0,
+                         np.where(a_min_sel > cfg.accel_max_mps2, 1.0, 0.0))
+    return OuterOutput(a_ref, desired_gap, gap_error, relative_speed, a_gap, a_speed, mode,
+                       saturated)
+
+
+def gap_mode_matrix(cfg: OuterConfig) -> np.ndarray:
+    """State matrix of ``z = [e_s, dv]`` under ideal tracking and constant lead speed (3.1)."""
+    h, kp, kd = cfg.time_headway_s, cfg.kp_gap, cfg.kd_relative_speed
+    return np.array([[-h * kp, 1.0 - h * kd], [-kp, -kd]])
+
+
+def characteristic_polynomial(cfg: OuterConfig) -> np.ndarray:
+    """Coefficients of ``p(lambda) = lambda^2 + (h k_p + k_d) lambda + k_p`` (3.1)."""
+    return np.array([1.0, cfg.time_headway_s * cfg.kp_gap + cfg.kd_relative_speed, cfg.kp_gap])
+
+
+def string_stability_margin(cfg: OuterConfig) -> float:
+    """``h^2 k_p + 2 h k_d``; at least 2 is the sufficient string-stability condition (3.2)."""
+    h = cfg.time_headway_s
+    return h * h * cfg.kp_gap + 2.0 * h * cfg.kd_relative_speed
+
+
+def string_gain(cfg: OuterConfig, omega: np.ndarray) -> np.ndarray:
+    """``|G(j omega)|`` of the lead-to-ego speed transfer function (3.2)."""
+    s = 1j * np.asarray(omega, dtype=float)
+    kp, kd, h = cfg.kp_gap, cfg.kd_relative_speed, cfg.time_headway_s
+    return np.abs((kd * s + kp) / (s * s + (kd + h * kp) * s + kp))

@@ -1,0 +1,205 @@
+"""Direct adaptive torque law with box projection (lesson sections 4 and 7), pure numpy.
+
+The plant is ``dv/dt = b T - a0 - a1 v - a2 v^2 - g sin(alpha)`` with unknown ``b > 0``.  With the
+regressor ``phi = [a_c - k_e e, 1, v, v^2, g sin(alpha)]`` the ideal torque is
+``T* = theta*^T phi``, ``theta* = [1/b, a0/b, a1/b, a2/b, 1/b]``.  The implemented recursion
+(section 7) is::
+
+    v_c[k+1]   = sat[0, v_set](v_c[k] + Ts a_ref[k])          command speed
+    a_c[k]     = (v_c[k+1] - v_c[k]) / Ts                      its realised derivative
+    e[k]       = v[k] - v_c[k+1]                               tracking error
+    T[k]       = sat[T_min, T_max](theta_hat[k]^T phi[k])      torque (+ drive, - brake)
+    theta[k+1] = Proj_box(theta_hat[k] - Ts Gamma phi[k] e[k]) gradient step, box projection
+
+Every function broadcasts: scalars for one vehicle, arrays of shape ``(n,)`` (and ``(n, 5)`` for
+vectors) for a batch of scenarios.  The evaluation order is the lesson listing's, so a scalar run
+agrees with it bit for bit.
+
+References
+----------
+Lesson sections 4, 4.1 and 7; Ioannou & Kokotovic (1984).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from acc_common.config import check_ordered, check_ranges, param, require
+
+N_THETA = 5
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """Gains, limits and initial estimate of the adaptive law; defaults are the lesson's."""
+
+    sample_time_s: float = param(0.01, 'Controller sample period T_s [s]', 1e-4, 1.0)
+    command_speed_max_mps: float = param(30.0, 'Upper limit of the command speed v_c (v_set) '
+                                         '[m/s]', 0.0, 70.0)
+    kv_inner: float = param(1.5, 'Tracking-error gain k_e of the regressor [1/s]', 1e-3, 50.0)
+    gravity_mps2: float = param(9.81, 'Gravitational acceleration g [m/s^2]', 9.0, 10.5)
+    torque_min_nm: float = param(-2500.0, 'Lower torque limit (full braking) [N m]',
+                                 -1e6, 0.0)
+    torque_max_nm: float = param(2500.0, 'Upper torque limit (full propulsion) [N m]', 0.0, 1e6)
+    gamma: tuple = param((50.0, 5.0, 0.20, 0.002, 50.0),
+                         'Adaptation gains diag(Gamma), one per theta component', 0.0, 1e6,
+                         size=N_THETA)
+    theta_init: tuple = param((900.0, 80.0, 4.0, 0.30, 900.0),
+                              'Initial estimate theta_hat(0) ~ [1/b, a0/b, a1/b, a2/b, 1/b]',
+                              -1e7, 1e7, size=N_THETA)
+    theta_lower: tuple = param((300.0, 0.0, 0.0, 0.0, 300.0),
+                               'Lower corner of the projection box Omega', -1e7, 1e7,
+                               size=N_THETA)
+    theta_upper: tuple = param((2500.0, 500.0, 50.0, 5.0, 2500.0),
+                               'Upper corner of the projection box Omega', -1e7, 1e7,
+                               size=N_THETA)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        require(self.torque_min_nm < self.torque_max_nm,
+                f'torque_min_nm={self.torque_min_nm} must be below '
+                f'torque_max_nm={self.torque_max_nm}')
+        check_ordered('theta_lower', self.theta_lower, 'theta_upper', self.theta_upper)
+        check_ordered('theta_lower', self.theta_lower, 'theta_init', self.theta_init)
+        check_ordered('theta_init', self.theta_init, 'theta_upper', self.theta_upper)
+        require(self.theta_lower[0] > 0.0,
+                f'theta_lower[0]={self.theta_lower[0]} must be positive: 1/b > 0 is known')
+
+
+class InnerOutput(NamedTuple):
+    """One step of :meth:`AdaptiveInnerLoop.update`."""
+
+    v_c: np.ndarray          #: command speed v_c[k+1] [m/s]
+    a_c: np.ndarray          #: realised command acceleration [m/s^2]
+    e: np.ndarray            #: tracking error v - v_c [m/s]
+    phi: np.ndarray          #: regressor, shape (..., 5)
+    theta: np.ndarray        #: estimate used for this torque, shape (..., 5)
+    torque_raw: np.ndarray   #: theta^T phi before saturation [N m]
+    torque: np.ndarray       #: saturated command [N m]
+    saturated: np.ndarray    #: -1 at T_min, +1 at T_max, 0 inside
+    theta_next: np.ndarray   #: estimate after the projected update, shape (..., 5)
+    at_bound: np.ndarray     #: bool (..., 5): component held by the projection
+
+
+def command_speed_step(v_c: np.ndarray, a_ref: np.ndarray, ts: float,
+                       v_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Saturated integration of ``a_ref`` (section 7); returns ``(v_c_next, a_c)``."""
+    v_next = np.clip(v_c + ts * a_ref, 0.0, v_max)
+    return v_next, (v_next - v_c) / ts
+
+
+def regressor(a_c: np.ndarray, e: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
+              kv: float, g: float) -> np.ndarray:
+    """``phi = [a_c - k_e e, 1, v, v^2, g sin(alpha)]``, stacked on the last axis."""
+    a_c, e, v, grade_rad = np.broadcast_arrays(*(np.asarray(x, dtype=float)
+                                                 for x in (a_c, e, v, grade_rad)))
+    return np.stack([a_c - kv * e, np.ones_like(v), v, v * v, g * np.sin(grade_rad)], axis=-1)
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Inner product over the last axis (the listing's ``@`` for single vectors)."""
+    if np.ndim(a) == 1 and np.ndim(b) == 1:
+        return a @ b
+    return np.einsum('...i,...i->...', a, b)
+
+
+def saturate_torque(torque_raw: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
+    """Clip to ``[lo, hi]``; returns ``(torque, flag)`` with flag -1/0/+1."""
+    flag = np.where(torque_raw < lo, -1.0, np.where(torque_raw > hi, 1.0, 0.0))
+    return np.clip(torque_raw, lo, hi), flag
+
+
+def adaptation_rate(phi: np.ndarray, e: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+    """Continuous-time law ``d theta_hat / dt = -Gamma phi e`` (section 4)."""
+    return -(np.asarray(gamma) * phi * np.asarray(e)[..., None])
+
+
+def projected_gradient_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray,
+                            gamma: np.ndarray, ts: float, lower: np.ndarray,
+                            upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Euler step of :func:`adaptation_rate` projected on the box (section 7).
+
+    Returns ``(theta_next, at_bound)`` where ``at_bound`` marks components the box held.
+    """
+    unconstrained = theta - ts * np.asarray(gamma) * phi * np.asarray(e)[..., None]
+    theta_next = np.clip(unconstrained, lower, upper)
+    return theta_next, theta_next != unconstrained
+
+
+def error_dynamics(e: np.ndarray, theta_tilde: np.ndarray, phi: np.ndarray, b: np.ndarray,
+                   kv: float) -> np.ndarray:
+    """``de/dt = -k_e e + b theta_tilde^T phi`` (section 4.1)."""
+    return -kv * e + b * dot(theta_tilde, phi)
+
+
+def lyapunov(e: np.ndarray, theta_tilde: np.ndarray, b: np.ndarray,
+             gamma: np.ndarray) -> np.ndarray:
+    """``V = e^2 / 2 + (b / 2) theta_tilde^T Gamma^-1 theta_tilde`` (section 4.1)."""
+    return 0.5 * e * e + 0.5 * b * dot(theta_tilde, theta_tilde / np.asarray(gamma))
+
+
+def lyapunov_derivative(e: np.ndarray, theta_tilde: np.ndarray, phi: np.ndarray, b: np.ndarray,
+                        kv: float, gamma: np.ndarray) -> np.ndarray:
+    """``dV/dt`` along the closed loop with the implemented :func:`adaptation_rate`."""
+    theta_dot = adaptation_rate(phi, e, gamma)
+    return e * error_dynamics(e, theta_tilde, phi, b, kv) + b * dot(
+        theta_tilde, theta_dot / np.asarray(gamma))
+
+
+def ideal_theta(b: float, a0: float, a1: float, a2: float) -> np.ndarray:
+    """``theta* = [1/b, a0/b, a1/b, a2/b, 1/b]`` for a known plant (section 4)."""
+    return np.array([1.0 / b, a0 / b, a1 / b, a2 / b, 1.0 / b])
+
+
+class AdaptiveInnerLoop:
+    """State (command speed and theta_hat) and one-sample update of the adaptive law.
+
+    ``batch_shape`` is ``()`` for one vehicle or ``(n,)`` for n scenarios in parallel.
+    """
+
+    def __init__(self, cfg: AdaptiveConfig, v0: np.ndarray | float = 0.0,
+                 batch_shape: tuple = ()) -> None:
+        self.cfg = cfg
+        self._gamma = np.array(cfg.gamma)
+        self._lower = np.array(cfg.theta_lower)
+        self._upper = np.array(cfg.theta_upper)
+        self.batch_shape = batch_shape
+        self.reset(v0)
+
+    def reset(self, v0: np.ndarray | float) -> None:
+        """Restart from ``theta_init`` with the command speed at the current speed ``v0``."""
+        self.v_c = np.broadcast_to(np.asarray(v0, dtype=float), self.batch_shape).copy()
+        if self.batch_shape == ():
+            self.v_c = float(self.v_c)
+        self.theta_hat = np.broadcast_to(np.array(self.cfg.theta_init),
+                                         self.batch_shape + (N_THETA,)).copy()
+
+    def set_config(self, cfg: AdaptiveConfig) -> None:
+        """Take new gains and limits at run time, keeping the state (projected on the box)."""
+        self.cfg = cfg
+        self._gamma = np.array(cfg.gamma)
+        self._lower = np.array(cfg.theta_lower)
+        self._upper = np.array(cfg.theta_upper)
+        self.theta_hat = np.clip(self.theta_hat, self._lower, self._upper)
+
+    def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray) -> InnerOutput:
+        """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat."""
+        cfg = self.cfg
+        v_c, a_c = command_speed_step(self.v_c, a_ref, cfg.sample_time_s,
+                                      cfg.command_speed_max_mps)
+        e = v - v_c
+        phi = regressor(a_c, e, v, grade_rad, cfg.kv_inner, cfg.gravity_mps2)
+        theta = self.theta_hat
+        torque_raw = dot(theta, phi)
+        torque, saturated = saturate_torque(torque_raw, cfg.torque_min_nm, cfg.torque_max_nm)
+        theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma,
+                                                       cfg.sample_time_s, self._lower,
+                                                       self._upper)
+        self.v_c = v_c
+        self.theta_hat = theta_next
+        return InnerOutput(v_c, a_c, e, phi, theta, torque_raw, torque, saturated, theta_next,
+                           at_bound)

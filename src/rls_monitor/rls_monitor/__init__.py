@@ -1,0 +1,1 @@
+"""Normalized RLS powertrain diagnostics (lesson section 5)."""

@@ -1,0 +1,179 @@
+"""Normalized exponentially weighted recursive least squares (lesson section 5), pure numpy.
+
+Regression ``y = dv/dt + g sin(alpha) = varphi^T vartheta`` with ``varphi = [T, -1, -v, -v^2]``
+and ``vartheta = [b, a0, a1, a2]``.  The scaled form of the lesson is estimated,
+``varphi_bar = [T/T_s, -1, -v/v_s, -(v/v_s)^2]`` and ``vartheta_bar = [T_s b, a0, v_s a1,
+v_s^2 a2]`` with ``T_s = 1000 N m`` and ``v_s = 30 m/s`` by default, which keeps the covariance
+well conditioned.  Every function broadcasts over leading (batch) axes.
+
+References
+----------
+Lesson sections 2.1, 5 and 5.1; Vahidi, Stefanopoulou & Peng (2005).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from acc_common.config import check_ranges, param, require
+
+N_BETA = 4
+
+
+@dataclass(frozen=True)
+class RlsConfig:
+    """Forgetting, scaling, prior and physical constants; defaults are the lesson's."""
+
+    forgetting_factor: float = param(0.997, 'Exponential forgetting factor lambda in (0, 1]',
+                                     0.5, 1.0)
+    torque_scale_nm: float = param(1000.0, 'Regressor scaling T_s of the torque column [N m]',
+                                   1e-3, 1e6)
+    speed_scale_mps: float = param(30.0, 'Regressor scaling v_s of the speed columns [m/s]',
+                                   1e-3, 1e3)
+    beta_init: tuple = param((0.80, 0.10, 0.10, 0.10),
+                             'Initial scaled estimate [T_s b, a0, v_s a1, v_s^2 a2]', -1e6, 1e6,
+                             size=N_BETA)
+    covariance_init: float = param(100.0, 'Initial covariance P(0) = p0 I', 1e-6, 1e9)
+    gravity_mps2: float = param(9.81, 'Gravitational acceleration g [m/s^2]', 9.0, 10.5)
+    driveline_efficiency: float = param(0.0, 'eta_g for the mass estimate; 0 = unknown, no mass',
+                                        0.0, 1.0)
+    gear_ratio: float = param(0.0, 'Overall ratio i_g for the mass estimate; 0 = unknown',
+                              0.0, 100.0)
+    wheel_radius_m: float = param(0.0, 'Tyre radius R_w for the mass estimate; 0 = unknown [m]',
+                                  0.0, 3.0)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        known = [self.driveline_efficiency > 0, self.gear_ratio > 0, self.wheel_radius_m > 0]
+        require(all(known) or not any(known),
+                'driveline_efficiency, gear_ratio and wheel_radius_m must be given together '
+                f'(got {self.driveline_efficiency}, {self.gear_ratio}, {self.wheel_radius_m})')
+
+    @property
+    def mass_known(self) -> bool:
+        """True when eta_g, i_g and R_w are all given (section 2.1)."""
+        return self.driveline_efficiency > 0
+
+
+class RlsStep(NamedTuple):
+    """One update of :func:`rls_update`."""
+
+    beta: np.ndarray       #: scaled estimate after the update, shape (..., 4)
+    covariance: np.ndarray  #: P after the update, shape (..., 4, 4)
+    residual: np.ndarray   #: a-priori one-step prediction error y - phi^T beta_prev [m/s^2]
+    gain: np.ndarray       #: K, shape (..., 4)
+
+
+def scaled_regressor(torque: np.ndarray, v: np.ndarray, torque_scale: float,
+                     speed_scale: float) -> np.ndarray:
+    """``[T/T_s, -1, -v/v_s, -(v/v_s)^2]`` stacked on the last axis (problem 5)."""
+    torque, v = np.broadcast_arrays(np.asarray(torque, float), np.asarray(v, float))
+    vn = v / speed_scale
+    return np.stack([torque / torque_scale, -np.ones_like(v), -vn, -vn ** 2], axis=-1)
+
+
+def measured_output(accel: np.ndarray, grade_rad: np.ndarray, g: float) -> np.ndarray:
+    """``y = dv/dt + g sin(alpha)`` [m/s^2] (section 5)."""
+    return accel + g * np.sin(grade_rad)
+
+
+def _matvec(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+    if m.ndim == 2 and x.ndim == 1:
+        return m @ x
+    return np.einsum('...ij,...j->...i', m, x)
+
+
+def _vecmat(x: np.ndarray, m: np.ndarray) -> np.ndarray:
+    if m.ndim == 2 and x.ndim == 1:
+        return x @ m
+    return np.einsum('...i,...ij->...j', x, m)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if a.ndim == 1 and b.ndim == 1:
+        return a @ b
+    return np.einsum('...i,...i->...', a, b)
+
+
+def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: np.ndarray,
+               lam: float) -> RlsStep:
+    """One exponentially weighted RLS step (section 5).
+
+    ``K = P phi / (lambda + phi^T P phi)``, ``beta += K (y - phi^T beta)``,
+    ``P = (P - K phi^T P) / lambda``; evaluated in the lesson listing's order.
+    """
+    y = np.asarray(y, dtype=float)
+    denominator = lam + _dot(_vecmat(phi, covariance), phi)
+    gain = _matvec(covariance, phi) / np.asarray(denominator)[..., None]
+    residual = y - _dot(phi, beta)
+    beta_next = beta + gain * residual[..., None]
+    outer = gain[..., :, None] * phi[..., None, :]
+    covariance_next = (covariance - outer @ covariance) / lam
+    return RlsStep(beta_next, covariance_next, residual, gain)
+
+
+def unscale(beta: np.ndarray, torque_scale: float, speed_scale: float) -> np.ndarray:
+    """``[b, a0, a1, a2]`` from the scaled estimate (problem 5)."""
+    beta = np.asarray(beta, dtype=float)
+    return np.stack([beta[..., 0] / torque_scale, beta[..., 1], beta[..., 2] / speed_scale,
+                     beta[..., 3] / (speed_scale * speed_scale)], axis=-1)
+
+
+def mass_from_gain(b: np.ndarray, efficiency: float, gear_ratio: float,
+                   wheel_radius_m: float) -> np.ndarray:
+    """``m = eta_g i_g / (R_w b)`` [kg] (section 2.1, problem 4)."""
+    return efficiency * gear_ratio / (wheel_radius_m * np.asarray(b, dtype=float))
+
+
+def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(trace P, condition number of P)``; the condition number is inf if P is singular."""
+    trace = np.trace(covariance, axis1=-2, axis2=-1)
+    eig = np.linalg.eigvalsh(0.5 * (covariance + np.swapaxes(covariance, -1, -2)))
+    smallest, largest = eig[..., 0], eig[..., -1]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        cond = np.where(smallest > 0, largest / smallest, np.inf)
+    return trace, cond
+
+
+class RlsEstimator:
+    """State (scaled estimate and covariance) of one normalized RLS estimator."""
+
+    def __init__(self, cfg: RlsConfig, batch_shape: tuple = ()) -> None:
+        self.cfg = cfg
+        self.batch_shape = batch_shape
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior ``beta_init`` and ``P = p0 I``."""
+        self.beta = np.broadcast_to(np.array(self.cfg.beta_init),
+                                    self.batch_shape + (N_BETA,)).copy()
+        self.covariance = np.broadcast_to(self.cfg.covariance_init * np.eye(N_BETA),
+                                          self.batch_shape + (N_BETA, N_BETA)).copy()
+        self.residual = np.zeros(self.batch_shape)
+
+    def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
+               grade_rad: np.ndarray) -> RlsStep:
+        """Fold in one sample: torque applied, speed, measured acceleration and grade."""
+        cfg = self.cfg
+        phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
+        y = measured_output(accel, grade_rad, cfg.gravity_mps2)
+        step = rls_update(self.beta, self.covariance, phi, y, cfg.forgetting_factor)
+        self.beta, self.covariance, self.residual = step.beta, step.covariance, step.residual
+        return step
+
+    @property
+    def physical(self) -> np.ndarray:
+        """Current ``[b, a0, a1, a2]``."""
+        return unscale(self.beta, self.cfg.torque_scale_nm, self.cfg.speed_scale_mps)
+
+    @property
+    def mass_kg(self) -> np.ndarray:
+        """Mass estimate (section 2.1), NaN when eta_g, i_g, R_w are not configured."""
+        cfg = self.cfg
+        b = self.physical[..., 0]
+        if not cfg.mass_known:
+            return np.full(np.shape(b), np.nan)
+        return mass_from_gain(b, cfg.driveline_efficiency, cfg.gear_ratio, cfg.wheel_radius_m)

@@ -1,0 +1,1 @@
+"""Lead and ego longitudinal vehicle simulation (lesson section 2)."""

@@ -1,0 +1,54 @@
+"""Longitudinal dynamics of the lead and the ego vehicle (lesson section 2), pure numpy.
+
+``dv/dt = b T - a0 - a1 v - a2 v^2 - g sin(alpha) + d(t)``, integrated with semi-implicit Euler
+(speed first, then position with the new speed) and ``v >= 0``, exactly as the lesson listing
+does.  All functions broadcast, so arrays simulate many scenarios at once.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+def ego_acceleration(b: np.ndarray, torque: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
+                     a0: float, a1: float, a2: float, g: float,
+                     disturbance: np.ndarray = 0.0) -> np.ndarray:
+    """Model acceleration ``b T - a0 - a1 v - a2 v^2 - g sin(alpha) + d`` [m/s^2]."""
+    return b * torque - a0 - a1 * v - a2 * v * v - g * np.sin(grade_rad) + disturbance
+
+
+class EgoStep(NamedTuple):
+    x: np.ndarray      #: position after the step [m]
+    v: np.ndarray      #: speed after the step [m/s]
+    accel: np.ndarray  #: acceleration actually realised over the step [m/s^2]
+
+
+def ego_step(x: np.ndarray, v: np.ndarray, accel: np.ndarray, dt: float) -> EgoStep:
+    """Semi-implicit Euler step with the vehicle held at rest rather than rolling backwards.
+
+    The realised acceleration equals the model acceleration unless the stop clamp acted, in
+    which case it is the speed change actually made, ``(v_next - v) / dt``.
+    """
+    v_free = v + dt * accel
+    v_next = np.maximum(0.0, v_free)
+    realised = np.where(v_free < 0.0, (v_next - v) / dt, accel)
+    return EgoStep(x + dt * v_next, v_next, realised)
+
+
+def lead_step(x: np.ndarray, v: np.ndarray, accel: np.ndarray, dt: float,
+              v_min: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kinematic lead vehicle: ``v = max(v_min, v + dt a)``, then ``x += dt v``."""
+    v_next = np.maximum(v_min, v + dt * accel)
+    return x + dt * v_next, v_next
+
+
+def pitch_from_grade(grade_rad: np.ndarray) -> np.ndarray:
+    """REP 103 pitch of a vehicle on grade alpha (uphill positive): ``pitch = -alpha``."""
+    return -np.asarray(grade_rad)
+
+
+def grade_from_pitch(pitch_rad: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pitch_from_grade`."""
+    return -np.asarray(pitch_rad)

@@ -1,0 +1,90 @@
+"""The simulated world of one scenario: lead and ego state advanced sample by sample (no ROS).
+
+Sample ``k`` is at ``t_k = k dt``.  Step order (the lesson listing's): the lead is advanced with
+``a_L(t_k)`` at the start of sample ``k`` (so the lead state observed at ``t_k`` has been
+integrated ``k + 1`` times from the scenario's ``x0``, ``v0``); the controller's torque for
+``t_k`` is then applied to the ego over ``[t_k, t_k+1]`` with the gain, grade and road load of
+``t_k``.  :meth:`WorldSim.observe` gives what the sensors see at ``t_k``, including the
+acceleration realised over the previous interval.
+
+The state is held in arrays of ``batch_shape``, so one object can simulate many scenarios that
+share ``dt`` (pass arrays as initial states); the nodes use ``batch_shape=()``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from vehicle_sim.dynamics import ego_acceleration, ego_step, lead_step
+from vehicle_sim.scenario import Scenario
+
+
+class Observation(NamedTuple):
+    """What the world looks like at sample ``k`` (true values; sensors add nothing yet)."""
+
+    k: int
+    stamp_ns: int
+    t: float
+    x_lead: np.ndarray
+    v_lead: np.ndarray
+    x_ego: np.ndarray
+    v_ego: np.ndarray
+    accel_ego: np.ndarray  #: acceleration realised over [t_k-1, t_k] (0 at k = 0)
+    grade_rad: np.ndarray  #: road grade at t_k (uphill positive)
+    gain: np.ndarray       #: true propulsion gain b(t_k) [m/s^2 per N m]
+    lead_accel: np.ndarray  #: lead acceleration used for the lead's latest step [m/s^2]
+
+
+class WorldSim:
+    """Lead and ego of one scenario, advanced one sample per :meth:`advance`."""
+
+    def __init__(self, scenario: Scenario, batch_shape: tuple = ()) -> None:
+        self.scenario = scenario
+        self.batch_shape = batch_shape
+        self.reset()
+
+    def reset(self) -> None:
+        sc = self.scenario
+        full = lambda value: np.full(self.batch_shape, value, dtype=float)  # noqa: E731
+        self.k = 0
+        self.x_lead, self.v_lead = full(sc.lead_x0_m), full(sc.lead_v0_mps)
+        self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
+        self.accel_ego = full(0.0)
+        self._advance_lead()
+
+    @property
+    def t(self) -> float:
+        """Sim time of the current sample, ``k dt`` (the listing's ``index * dt``)."""
+        return self.k * self.scenario.dt_s
+
+    @property
+    def finished(self) -> bool:
+        """True once every control sample has been applied (the final state is observable)."""
+        return self.k >= self.scenario.sample_count
+
+    def _advance_lead(self) -> None:
+        sc = self.scenario
+        self.lead_accel = sc.lead_accel(self.t)
+        self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
+                                             sc.lead_v_min_mps)
+
+    def observe(self) -> Observation:
+        sc = self.scenario
+        t = self.t
+        return Observation(self.k, self.k * sc.dt_ns, t, self.x_lead, self.v_lead, self.x_ego,
+                           self.v_ego, self.accel_ego, sc.grade(t), sc.gain(t), self.lead_accel)
+
+    def advance(self, torque: np.ndarray) -> None:
+        """Apply ``torque`` [N m] over ``[t_k, t_k+1]`` and move to sample ``k + 1``."""
+        if self.finished:
+            raise RuntimeError(f'scenario {self.scenario.name!r} is over '
+                               f'({self.scenario.sample_count} samples applied)')
+        sc = self.scenario
+        t = self.t
+        accel = ego_acceleration(sc.gain(t), torque, self.v_ego, sc.grade(t), sc.a0_mps2,
+                                 sc.a1_per_s, sc.a2_per_m, sc.gravity_mps2, sc.disturbance(t))
+        self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
+        self.k += 1
+        self._advance_lead()

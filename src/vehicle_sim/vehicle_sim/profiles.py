@@ -1,0 +1,138 @@
+"""Time profiles of a scenario (lead acceleration, grade, gain schedule), pure numpy.
+
+A profile is a callable ``f(t) -> array`` that broadcasts over ``t``.  Profiles are built from
+plain dictionaries (the YAML of a scenario file) by :func:`profile_from_spec`:
+
+``{type: constant, value: V}``
+    ``V`` for all t.
+``{type: piecewise, default: D, segments: [[t0, t1, V], ...]}``
+    ``V`` on each half-open window ``t0 <= t < t1``, ``D`` elsewhere (first match wins).
+``{type: steps, initial: V0, steps: [[t, V], ...]}``
+    ``V0`` before the first step, then the value of the last step whose time ``<= t``.
+``{type: sine, amplitude: A, omega_radps: W, phase_rad: P, offset: C}``
+    ``A sin(W t + P) + C``.
+``{type: sum, terms: [spec, ...]}``
+    The sum of the terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from acc_common.config import ConfigError
+
+Profile = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Constant:
+    value: float
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(t), self.value)
+
+
+@dataclass(frozen=True)
+class Piecewise:
+    default: float
+    segments: tuple  # ((t0, t1, value), ...)
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        conditions = [(t0 <= t) & (t < t1) for t0, t1, _ in self.segments]
+        return np.select(conditions, [v for _, _, v in self.segments], self.default)
+
+
+@dataclass(frozen=True)
+class Steps:
+    initial: float
+    steps: tuple  # ((t, value), ...), sorted by t
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        times = np.array([s[0] for s in self.steps])
+        values = np.array([self.initial] + [s[1] for s in self.steps])
+        return values[np.searchsorted(times, t, side='right')]
+
+
+@dataclass(frozen=True)
+class Sine:
+    amplitude: float
+    omega_radps: float
+    phase_rad: float = 0.0
+    offset: float = 0.0
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        return self.amplitude * np.sin(self.omega_radps * np.asarray(t, float)
+                                       + self.phase_rad) + self.offset
+
+
+@dataclass(frozen=True)
+class Sum:
+    terms: tuple
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        total = self.terms[0](t)
+        for term in self.terms[1:]:
+            total = total + term(t)
+        return total
+
+
+def _number(spec: Mapping, key: str, where: str, default: Any = None) -> float:
+    if key not in spec:
+        if default is None:
+            raise ConfigError(f'{where}: missing "{key}"')
+        return default
+    value = spec[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise ConfigError(f'{where}: "{key}" must be a finite number, got {value!r}')
+    return float(value)
+
+
+def _rows(spec: Mapping, key: str, width: int, where: str) -> tuple:
+    rows = spec.get(key, [])
+    if not isinstance(rows, Sequence) or isinstance(rows, str):
+        raise ConfigError(f'{where}: "{key}" must be a list')
+    out = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, Sequence) or len(row) != width:
+            raise ConfigError(f'{where}: {key}[{i}] must have {width} numbers, got {row!r}')
+        out.append(tuple(_number(dict(enumerate(row)), j, f'{where}: {key}[{i}]')
+                         for j in range(width)))
+    return tuple(out)
+
+
+def profile_from_spec(spec: Any, where: str = 'profile') -> Profile:
+    """Build a profile from its dictionary form; a bare number is a constant."""
+    if isinstance(spec, (int, float)) and not isinstance(spec, bool):
+        return Constant(float(spec))
+    if not isinstance(spec, Mapping) or 'type' not in spec:
+        raise ConfigError(f'{where}: expected a number or a mapping with "type", got {spec!r}')
+    kind = spec['type']
+    if kind == 'constant':
+        return Constant(_number(spec, 'value', where))
+    if kind == 'piecewise':
+        segments = _rows(spec, 'segments', 3, where)
+        for i, (t0, t1, _) in enumerate(segments):
+            if t1 <= t0:
+                raise ConfigError(f'{where}: segments[{i}] ends at {t1} before it starts at {t0}')
+        return Piecewise(_number(spec, 'default', where, 0.0), segments)
+    if kind == 'steps':
+        steps = _rows(spec, 'steps', 2, where)
+        if any(b[0] < a[0] for a, b in zip(steps, steps[1:])):
+            raise ConfigError(f'{where}: step times must be ascending')
+        return Steps(_number(spec, 'initial', where), steps)
+    if kind == 'sine':
+        return Sine(_number(spec, 'amplitude', where), _number(spec, 'omega_radps', where),
+                    _number(spec, 'phase_rad', where, 0.0), _number(spec, 'offset', where, 0.0))
+    if kind == 'sum':
+        terms = spec.get('terms') or []
+        if not terms:
+            raise ConfigError(f'{where}: "sum" needs at least one term')
+        return Sum(tuple(profile_from_spec(s, f'{where}.terms[{i}]')
+                         for i, s in enumerate(terms)))
+    raise ConfigError(f'{where}: unknown profile type {kind!r} '
+                      '(constant, piecewise, steps, sine, sum)')

@@ -1,0 +1,163 @@
+"""Scenario files: the world a drive happens in (lead motion, road, powertrain, initial state).
+
+A scenario is a YAML file; the shipped ones live in ``vehicle_sim/scenarios/`` and are found by
+name (``reference`` is the lesson's drive, every number equal to the section 9 listing).  Any
+other path ending in ``.yaml``/``.yml`` is read as a file.  Unknown keys are refused, so a typo
+cannot silently fall back to a default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from acc_common.config import ConfigError
+from vehicle_sim.profiles import Constant, Profile, profile_from_spec
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.  Times in s, lengths in m, speeds in m/s."""
+
+    name: str
+    description: str
+    dt_s: float
+    duration_s: float
+    gravity_mps2: float
+    lead_x0_m: float
+    lead_v0_mps: float
+    lead_v_min_mps: float
+    lead_accel: Profile
+    ego_x0_m: float
+    ego_v0_mps: float
+    grade: Profile
+    a0_mps2: float
+    a1_per_s: float
+    a2_per_m: float
+    gain: Profile
+    disturbance: Profile
+    source: str = ''
+
+    @property
+    def sample_count(self) -> int:
+        """Control samples ``t_k = k dt``, ``k = 0 .. n-1`` (the listing's ``int(T/dt) + 1``)."""
+        return int(self.duration_s / self.dt_s) + 1
+
+    @property
+    def dt_ns(self) -> int:
+        """Sample period in integer nanoseconds (stamps are ``k * dt_ns``)."""
+        return round(self.dt_s * 1e9)
+
+
+_TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
+        'powertrain', 'disturbance_mps2'}
+_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2'}
+_EGO = {'x0_m', 'v0_mps'}
+_ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
+_POWERTRAIN = {'gain'}
+
+
+def _section(data: Mapping, key: str, allowed: set, where: str) -> Mapping:
+    section = data.get(key, {})
+    if not isinstance(section, Mapping):
+        raise ConfigError(f'{where}: "{key}" must be a mapping')
+    unknown = set(section) - allowed
+    if unknown:
+        raise ConfigError(f'{where}: unknown keys in "{key}": {sorted(unknown)} '
+                          f'(allowed: {sorted(allowed)})')
+    return section
+
+
+def _num(section: Mapping, key: str, where: str, lo: float, hi: float,
+         default: float | None = None) -> float:
+    if key not in section:
+        if default is None:
+            raise ConfigError(f'{where}: missing "{key}"')
+        return default
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f'{where}: "{key}" must be a finite number, got {value!r}')
+    if not lo <= value <= hi:
+        raise ConfigError(f'{where}: "{key}"={value} is outside [{lo}, {hi}]')
+    return float(value)
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scenario:
+    """Validate a scenario mapping (the parsed YAML) and build a :class:`Scenario`."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f'{source}: a scenario must be a mapping, got {type(data).__name__}')
+    unknown = set(data) - _TOP
+    if unknown:
+        raise ConfigError(f'{source}: unknown keys {sorted(unknown)} (allowed: {sorted(_TOP)})')
+    lead = _section(data, 'lead', _LEAD, source)
+    ego = _section(data, 'ego', _EGO, source)
+    road = _section(data, 'road', _ROAD, source)
+    powertrain = _section(data, 'powertrain', _POWERTRAIN, source)
+    dt = _num(data, 'dt_s', source, 1e-4, 1.0)
+    duration = _num(data, 'duration_s', source, dt, 1e6)
+    if 'gain' not in powertrain:
+        raise ConfigError(f'{source}: missing "powertrain.gain"')
+    scenario = Scenario(
+        name=str(data.get('name', Path(source).stem)),
+        description=str(data.get('description', '')),
+        dt_s=dt,
+        duration_s=duration,
+        gravity_mps2=_num(data, 'gravity_mps2', source, 9.0, 10.5, 9.81),
+        lead_x0_m=_num(lead, 'x0_m', f'{source}: lead', -1e6, 1e6),
+        lead_v0_mps=_num(lead, 'v0_mps', f'{source}: lead', 0.0, 100.0),
+        lead_v_min_mps=_num(lead, 'v_min_mps', f'{source}: lead', 0.0, 100.0, 0.0),
+        lead_accel=profile_from_spec(lead.get('accel_mps2', 0.0), f'{source}: lead.accel_mps2'),
+        ego_x0_m=_num(ego, 'x0_m', f'{source}: ego', -1e6, 1e6, 0.0),
+        ego_v0_mps=_num(ego, 'v0_mps', f'{source}: ego', 0.0, 100.0),
+        grade=profile_from_spec(road.get('grade_rad', 0.0), f'{source}: road.grade_rad'),
+        a0_mps2=_num(road, 'a0_mps2', f'{source}: road', 0.0, 5.0),
+        a1_per_s=_num(road, 'a1_per_s', f'{source}: road', 0.0, 5.0),
+        a2_per_m=_num(road, 'a2_per_m', f'{source}: road', 0.0, 1.0),
+        gain=profile_from_spec(powertrain['gain'], f'{source}: powertrain.gain'),
+        disturbance=profile_from_spec(data.get('disturbance_mps2', Constant(0.0).value),
+                                      f'{source}: disturbance_mps2'),
+        source=source,
+    )
+    if scenario.lead_x0_m <= scenario.ego_x0_m:
+        raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}) must start ahead of '
+                          f'the ego (x0_m={scenario.ego_x0_m})')
+    if abs(scenario.dt_ns - scenario.dt_s * 1e9) > 1e-3:
+        raise ConfigError(f'{source}: dt_s={dt} is not a whole number of nanoseconds')
+    return scenario
+
+
+def available_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    folder = resources.files('vehicle_sim') / 'scenarios'
+    return sorted(p.name.rsplit('.', 1)[0] for p in folder.iterdir()
+                  if p.name.endswith('.yaml'))
+
+
+def scenario_path(name_or_file: str) -> str:
+    """Resolve a shipped scenario name or a file path; raises ConfigError if neither."""
+    path = Path(name_or_file)
+    if path.suffix in ('.yaml', '.yml') or path.exists():
+        if not path.is_file():
+            raise ConfigError(f'scenario file {name_or_file!r} does not exist')
+        return str(path)
+    shipped = resources.files('vehicle_sim') / 'scenarios' / f'{name_or_file}.yaml'
+    if not shipped.is_file():
+        raise ConfigError(f'unknown scenario {name_or_file!r}: not a file, and not one of '
+                          f'{available_scenarios()}')
+    return str(shipped)
+
+
+def load_scenario(name_or_file: str) -> Scenario:
+    """Load a shipped scenario by name, or a scenario file by path."""
+    path = scenario_path(name_or_file)
+    try:
+        with open(path, encoding='utf-8') as handle:
+            data = yaml.safe_load(handle)
+    except yaml.YAMLError as err:
+        raise ConfigError(f'scenario {path}: not valid YAML: {err}') from err
+    return scenario_from_dict(data, path)
