@@ -1,0 +1,73 @@
+"""Unit tests of the CTH policy core (lesson section 3, problems 1 and 2)."""
+
+import numpy as np
+import pytest
+
+from acc_common.config import ConfigError, replace
+from acc_outer.policy import (MODE_GAP, MODE_SPEED, OuterConfig, accel_reference,
+                              characteristic_polynomial, gap, gap_mode_matrix,
+                              string_gain, string_stability_margin)
+
+LESSON = OuterConfig()
+
+
+def test_problem_1_gap_mode_polynomial_and_roots():
+    coeffs = characteristic_polynomial(LESSON)
+    assert coeffs == pytest.approx([1.0, 1.142, 0.28])
+    discriminant = coeffs[1] ** 2 - 4 * coeffs[2]
+    assert discriminant == pytest.approx(0.184164)
+    roots = np.sort(np.roots(coeffs).real)
+    assert roots == pytest.approx([-0.785, -0.357], abs=1e-3)  # the lesson's three figures
+    # The state matrix has the same eigenvalues: the polynomial is its characteristic one.
+    assert np.sort(np.linalg.eigvals(gap_mode_matrix(LESSON)).real) == pytest.approx(roots)
+
+
+def test_problem_2_string_stability_figure():
+    assert string_stability_margin(LESSON) == pytest.approx(2.6488)
+    omega = np.logspace(-3, 2, 400)
+    assert np.all(string_gain(LESSON, omega) <= 1.0 + 1e-12)
+
+
+def test_string_instability_is_detected_below_the_margin():
+    weak = replace(LESSON, kd_relative_speed=0.2, time_headway_s=0.8)
+    assert string_stability_margin(weak) < 2.0
+    assert string_gain(weak, np.logspace(-3, 1, 400)).max() > 1.0
+
+
+@pytest.mark.parametrize('title, s, v, v_lead, expected_mode, expected', [
+    ('open road below set speed: speed mode', 200.0, 25.0, 30.0, MODE_SPEED, 2.0),
+    ('close behind a slower lead: gap mode, braking saturates', 10.0, 25.0, 15.0, MODE_GAP, -3.5),
+    ('at the desired gap, equal speeds: zero demand', 36.0, 20.0, 20.0, MODE_GAP, 0.0),
+])
+def test_mode_selection_and_saturation(title, s, v, v_lead, expected_mode, expected):
+    out = accel_reference(LESSON, s, v, v_lead)
+    assert out.mode == expected_mode, title
+    assert float(out.a_ref) == pytest.approx(expected, abs=1e-12), title
+
+
+def test_gap_and_batch_broadcasting():
+    assert gap(45.24, 0.0, 4.8) == pytest.approx(40.44)
+    rng = np.random.default_rng(0)
+    s, v, vl = rng.uniform(5, 80, 50), rng.uniform(0, 35, 50), rng.uniform(0, 35, 50)
+    batch = accel_reference(LESSON, s, v, vl).a_ref
+    single = [float(accel_reference(LESSON, s[i], v[i], vl[i]).a_ref) for i in range(50)]
+    assert batch.tolist() == single
+
+
+@pytest.mark.parametrize('changes, match', [
+    ({'time_headway_s': 0.0}, 'time_headway_s=0.0 is below'),
+    ({'accel_min_mps2': 1.0}, 'accel_min_mps2=1.0 is above'),
+    ({'accel_min_mps2': -1.0, 'accel_max_mps2': 0.0}, None),
+    ({'kp_gap': float('nan')}, 'not finite'),
+])
+def test_config_refuses_bad_values(changes, match):
+    if match is None:
+        replace(LESSON, **changes)
+        return
+    with pytest.raises(ConfigError, match=match):
+        replace(LESSON, **changes)
+
+
+def test_config_refuses_inverted_limits():
+    with pytest.raises(ConfigError, match='must be below'):
+        replace(LESSON, accel_min_mps2=0.0, accel_max_mps2=0.0)

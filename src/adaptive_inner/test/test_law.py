@@ -1,0 +1,113 @@
+"""Unit tests of the adaptive torque law (lesson sections 4 and 7, problem 3)."""
+
+import numpy as np
+import pytest
+
+from acc_common.config import ConfigError, replace
+from adaptive_inner.law import (AdaptiveConfig, AdaptiveInnerLoop, adaptation_rate,
+                                command_speed_step, error_dynamics, ideal_theta, lyapunov,
+                                lyapunov_derivative, projected_gradient_step, regressor)
+
+LESSON = AdaptiveConfig()
+
+
+def test_problem_3_lyapunov_derivative_is_minus_ke_e_squared_on_random_states():
+    rng = np.random.default_rng(0)
+    n = 10_000
+    e = rng.normal(0.0, 2.0, n)
+    theta_tilde = rng.normal(0.0, 100.0, (n, 5))
+    phi = regressor(rng.normal(0, 2, n), e, rng.uniform(0, 40, n), rng.uniform(-0.1, 0.1, n),
+                    LESSON.kv_inner, LESSON.gravity_mps2)
+    b = rng.uniform(2e-4, 2e-3, n)
+    gamma = np.array(LESSON.gamma)
+    v_dot = lyapunov_derivative(e, theta_tilde, phi, b, LESSON.kv_inner, gamma)
+    # The cross term cancels: dV/dt = -k_e e^2 <= 0, whatever the parameter error.
+    scale = np.abs(b * e * np.einsum('ij,ij->i', theta_tilde, phi)) + e * e
+    assert np.all(np.abs(v_dot + LESSON.kv_inner * e * e) <= 1e-9 * scale)
+    assert np.all(v_dot <= 1e-9 * scale)
+    assert np.all(lyapunov(e, theta_tilde, b, gamma) >= 0.0)
+
+
+def test_lyapunov_derivative_matches_a_finite_difference_of_v():
+    rng = np.random.default_rng(1)
+    e, theta_tilde = 0.7, rng.normal(0, 50, 5)
+    phi = regressor(0.3, e, 22.0, 0.02, LESSON.kv_inner, LESSON.gravity_mps2)
+    b, gamma, h = 9e-4, np.array(LESSON.gamma), 1e-6
+
+    def v_along(step):  # V after moving along the closed-loop vector field by `step`
+        e_h = e + step * error_dynamics(e, theta_tilde, phi, b, LESSON.kv_inner)
+        return lyapunov(e_h, theta_tilde + step * adaptation_rate(phi, e, gamma), b, gamma)
+
+    numeric = (v_along(h) - v_along(-h)) / (2 * h)
+    assert numeric == pytest.approx(-LESSON.kv_inner * e * e, rel=1e-6)
+
+
+def test_discrete_step_is_the_euler_step_of_the_law_inside_the_box():
+    theta = np.array(LESSON.theta_init)
+    phi = regressor(0.5, 0.1, 20.0, 0.01, LESSON.kv_inner, LESSON.gravity_mps2)
+    nxt, at_bound = projected_gradient_step(theta, phi, 0.1, np.array(LESSON.gamma), 0.01,
+                                            np.array(LESSON.theta_lower),
+                                            np.array(LESSON.theta_upper))
+    assert nxt == pytest.approx(theta + 0.01 * adaptation_rate(phi, 0.1, np.array(LESSON.gamma)))
+    assert not at_bound.any()
+
+
+def test_projection_holds_theta_in_the_box():
+    theta = np.array(LESSON.theta_upper)
+    phi = np.array([1.0, 1.0, 1.0, 1.0, 1.0])
+    nxt, at_bound = projected_gradient_step(theta, phi, -100.0, np.array(LESSON.gamma), 0.01,
+                                            np.array(LESSON.theta_lower),
+                                            np.array(LESSON.theta_upper))
+    assert nxt.tolist() == list(LESSON.theta_upper)
+    assert at_bound.all()
+
+
+def test_command_speed_saturates_between_zero_and_set_speed():
+    v, a = command_speed_step(29.99, 2.0, 0.01, 30.0)
+    assert v == 30.0 and a == pytest.approx(1.0)
+    v, a = command_speed_step(0.01, -3.5, 0.01, 30.0)
+    assert v == 0.0 and a == pytest.approx(-1.0)
+
+
+def test_torque_saturation_is_flagged():
+    loop = AdaptiveInnerLoop(LESSON, v0=20.0)
+    out = loop.update(2.0, 10.0, 0.0)  # far below the command: large propulsion request
+    assert out.torque_raw > LESSON.torque_max_nm
+    assert out.torque == LESSON.torque_max_nm and out.saturated == 1.0
+
+
+def test_ideal_theta_gives_exact_tracking_on_the_nominal_plant():
+    b, a0, a1, a2 = 9e-4, 0.08, 0.005, 4e-4
+    theta = ideal_theta(b, a0, a1, a2)
+    v, a_c, grade = 20.0, 0.4, 0.02
+    phi = regressor(a_c, 0.0, v, grade, LESSON.kv_inner, LESSON.gravity_mps2)
+    accel = b * (theta @ phi) - a0 - a1 * v - a2 * v * v - LESSON.gravity_mps2 * np.sin(grade)
+    assert accel == pytest.approx(a_c)
+
+
+def test_batch_equals_single_vehicle_runs():
+    rng = np.random.default_rng(2)
+    n = 8
+    a_ref, v, grade = rng.normal(0, 1, (30, n)), rng.uniform(10, 30, (30, n)), rng.uniform(
+        -0.05, 0.05, (30, n))
+    batch = AdaptiveInnerLoop(LESSON, v0=np.full(n, 20.0), batch_shape=(n,))
+    singles = [AdaptiveInnerLoop(LESSON, v0=20.0) for _ in range(n)]
+    for k in range(30):
+        out = batch.update(a_ref[k], v[k], grade[k])
+        for i, loop in enumerate(singles):
+            one = loop.update(a_ref[k, i], v[k, i], grade[k, i])
+            assert out.torque[i] == pytest.approx(float(one.torque), rel=1e-14, abs=1e-9)
+    assert batch.theta_hat == pytest.approx(np.array([s.theta_hat for s in singles]))
+
+
+@pytest.mark.parametrize('changes, match', [
+    ({'theta_lower': (3000.0, 0.0, 0.0, 0.0, 300.0)}, r'theta_lower\[0\]=3000.0 is above'),
+    ({'torque_min_nm': 10.0}, 'torque_min_nm=10.0 is above'),
+    ({'gamma': (1.0, 1.0)}, 'gamma needs 5 elements'),
+    ({'gamma': (50.0, -5.0, 0.2, 0.002, 50.0)}, r'gamma\[1\]=-5.0 is below'),
+    ({'theta_lower': (0.0, 0.0, 0.0, 0.0, 0.0), 'theta_init': (0.0, 0, 0, 0, 0)},
+     'must be positive'),
+])
+def test_config_refuses_bad_values(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        replace(LESSON, **changes)
