@@ -1,0 +1,77 @@
+"""Message conversion helpers: stamps, pitch quaternions and labelled arrays.
+
+Labelled arrays are ``std_msgs/Float64MultiArray`` messages with a single dimension whose
+``label`` is the comma-separated list of field names; the first field is always ``stamp_s``,
+the sample's sim time in seconds (Float64MultiArray has no header).  ``stamp_ns`` recovers the
+integer-nanosecond stamp exactly for any drive shorter than 104 days.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+from builtin_interfaces.msg import Time
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+
+def stamp_ns(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def to_time(ns: int) -> Time:
+    """``builtin_interfaces/Time`` of an integer-nanosecond stamp."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def set_time(stamp: Time, ns: int) -> None:
+    """Write an integer-nanosecond stamp into an existing Time (no allocation)."""
+    stamp.sec = ns // 1_000_000_000
+    stamp.nanosec = ns % 1_000_000_000
+
+
+def pitch_quaternion(pitch_rad: float) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of a rotation by ``pitch_rad`` about +y (REP 103)."""
+    half = 0.5 * pitch_rad
+    return 0.0, math.sin(half), 0.0, math.cos(half)
+
+
+def quaternion_pitch(x: float, y: float, z: float, w: float) -> float:
+    """Pitch [rad] of a quaternion that rotates about y only (as the sim publishes)."""
+    return 2.0 * math.atan2(y, w)
+
+
+def labelled_array(fields: Sequence[str]) -> Float64MultiArray:
+    """An empty labelled array for ``fields`` (``stamp_s`` is prepended)."""
+    names = ('stamp_s', *fields)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=','.join(names), size=len(names),
+                                          stride=len(names))]
+    return msg
+
+
+def fill(msg: Float64MultiArray, ns: int, values: Iterable[float]) -> Float64MultiArray:
+    """Set the stamp and values of a labelled array in place; returns it."""
+    msg.data = [ns * 1e-9, *map(float, values)]
+    return msg
+
+
+def labels(msg: Float64MultiArray) -> list[str]:
+    """Field names of a labelled array."""
+    return msg.layout.dim[0].label.split(',') if msg.layout.dim else []
+
+
+def array_stamp_ns(msg: Float64MultiArray) -> int:
+    """Integer-nanosecond stamp of a labelled array."""
+    return round(msg.data[0] * 1e9)
+
+
+def as_dict(msg: Float64MultiArray) -> dict[str, float]:
+    """``{field: value}`` of a labelled array."""
+    return dict(zip(labels(msg), msg.data))
+
+
+def all_finite(*values: float) -> bool:
+    """True if every value is a finite float."""
+    return all(math.isfinite(v) for v in values)

@@ -1,0 +1,142 @@
+"""What every node of the graph does the same way: guarded inputs, counted faults, diagnostics.
+
+:class:`GuardedInputs` wraps a :class:`~acc_common.joiner.StampJoiner` with subscriptions, a
+wall-clock expiry timer and fault bookkeeping: each kind of bad input (non-finite field, stale
+stamp, duplicate, missing input) is counted, logged at most once per second, and handed to the
+node so it can answer with its safe output.  :class:`DiagnosticsTimer` publishes those counters
+and the node's own health as ``diagnostic_msgs/DiagnosticArray`` every ``period_s`` of sim time
+(driven by sample stamps, so it is deterministic in lockstep).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any, Callable, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from acc_common import topics
+from acc_common.conversions import to_time
+from acc_common.joiner import StampJoiner
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+#: Fault kinds counted by every node.
+FAULTS = ('nonfinite', 'stale', 'duplicate', 'missing')
+
+
+class GuardedInputs:
+    """Subscriptions joined by exact stamp, with faults counted and logged (throttled).
+
+    Parameters
+    ----------
+    node
+        Owner of the subscriptions and of the expiry timer.
+    inputs
+        ``(topic, msg_type, stamp_of)`` triples; ``stamp_of(msg)`` gives integer nanoseconds.
+    on_sample
+        ``on_sample(stamp_ns, parts)`` with ``parts`` keyed by topic, for complete samples.
+    on_missing
+        ``on_missing(stamp_ns, parts)`` for a sample given up incomplete (the node answers it
+        with its safe output).
+    timeout_s
+        Wall-clock time a partial sample may wait before it is given up; 0 disables expiry.
+    """
+
+    def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],
+                 on_sample: Callable[[int, dict], None],
+                 on_missing: Callable[[int, dict], None], qos: Any,
+                 timeout_s: float) -> None:
+        self._node = node
+        self._log = node.get_logger()
+        self.faults: Counter = Counter({kind: 0 for kind in FAULTS})
+        self._on_missing = on_missing
+        self.joiner = StampJoiner([t for t, _, _ in inputs], on_sample, self._missing)
+        self.timeout_s = timeout_s
+        self.subscriptions = [
+            node.create_subscription(msg_type, topic, self._callback(topic, stamp_of), qos)
+            for topic, msg_type, stamp_of in inputs]
+        self._timer = None
+        if timeout_s > 0:
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._timer = node.create_timer(min(0.1, timeout_s / 2), self._expire, clock=steady)
+
+    def _callback(self, topic: str, stamp_of: Callable[[Any], int]) -> Callable[[Any], None]:
+        add = self.joiner.add
+
+        def receive(msg: Any) -> None:
+            verdict = add(topic, stamp_of(msg), msg)
+            if verdict != 'ok':
+                self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp_of(msg)} ns, '
+                           f'last sample {self.joiner.last_stamp_ns} ns): dropped')
+        return receive
+
+    def fault(self, kind: str, message: str) -> None:
+        """Count a fault of ``kind`` and log it, at most once per second per call site."""
+        self.faults[kind] += 1
+        self._log.warning(f'{message} [{kind} #{self.faults[kind]}]',
+                          throttle_duration_sec=1.0)
+
+    def _missing(self, stamp_ns: int, parts: dict) -> None:
+        absent = [t for t in self.joiner.topics if t not in parts]
+        self.fault('missing', f'sample at {stamp_ns * 1e-9:.3f} s given up: no message on '
+                   f'{", ".join(absent)}; answering with the safe output')
+        self._on_missing(stamp_ns, parts)
+
+    def _expire(self) -> None:
+        self.joiner.expire(self.timeout_s)
+
+
+class DiagnosticsTimer:
+    """Publish a DiagnosticStatus for the node every ``period_s`` of sample time."""
+
+    def __init__(self, node: Node, period_s: float,
+                 report: Callable[[], tuple[int, str, dict[str, Any]]]) -> None:
+        self._node = node
+        self._period_ns = round(period_s * 1e9)
+        self._report = report
+        self._next_ns: int | None = None
+        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                          topics.DIAGNOSTICS_QOS)
+        self._name = f'{node.get_name()}'
+        self._last_level: int | None = None
+
+    def tick(self, stamp_ns: int) -> None:
+        """Call once per sample; publishes when a period has elapsed since the last report."""
+        if self._period_ns <= 0:
+            return
+        if self._next_ns is not None and stamp_ns < self._next_ns:
+            return
+        self._next_ns = stamp_ns + self._period_ns
+        self.publish(stamp_ns)
+
+    def publish(self, stamp_ns: int) -> None:
+        """Publish the node's status now."""
+        level, message, values = self._report()
+        status = DiagnosticStatus(level=level, name=self._name, message=message,
+                                  hardware_id='acc_stack',
+                                  values=[KeyValue(key=k, value=f'{v}') for k, v in
+                                          values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = to_time(stamp_ns)
+        self._pub.publish(msg)
+        if level != self._last_level and self._last_level is not None:
+            log = self._node.get_logger()
+            (log.warning if level >= WARN else log.info)(
+                f'status {self._level_name(self._last_level)} -> {self._level_name(level)}: '
+                f'{message}')
+        self._last_level = level
+
+    @staticmethod
+    def _level_name(level: int) -> str:
+        return {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR'}.get(level, str(level))
+
+
+def fault_level(faults: Counter) -> tuple[int, str]:
+    """OK when no fault was counted, WARN otherwise, with a one-line summary."""
+    bad = {k: v for k, v in faults.items() if v}
+    if not bad:
+        return OK, 'nominal'
+    return WARN, 'input faults: ' + ', '.join(f'{k}={v}' for k, v in sorted(bad.items()))

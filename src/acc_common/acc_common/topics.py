@@ -1,0 +1,31 @@
+"""Topic names of the graph (absolute; remap with ``--ros-args -r old:=new``) and QoS profiles."""
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+CLOCK = '/clock'
+LEAD_POSE = '/lead/pose'
+LEAD_TWIST = '/lead/twist'
+EGO_POSE = '/ego/pose'
+EGO_TWIST = '/ego/twist'
+EGO_ACCEL = '/ego/accel'
+TRUTH = '/vehicle_sim/truth'
+ACCEL_REF = '/acc/accel_ref'
+OUTER_STATE = '/acc_outer/state'
+TORQUE_CMD = '/powertrain/torque_cmd'
+INNER_STATE = '/adaptive_inner/state'
+RLS_ESTIMATE = '/rls/estimate'
+DIAGNOSTICS = '/diagnostics'
+
+#: Per-sample data: reliable, and deep enough that a consumer lagging the lockstep by the sim's
+#: sync window (see vehicle_sim's ``sync_window_samples``) never loses a sample.
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+#: /clock as rosgraph expects it (reliable publisher serves best-effort subscribers too).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE)
+
+#: /diagnostics, the ROS convention (timed, a monitor may join late).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                             reliability=ReliabilityPolicy.RELIABLE)

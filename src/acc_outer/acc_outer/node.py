@@ -1,0 +1,109 @@
+"""ROS node of the CTH outer loop: lead and ego state in, acceleration reference out."""
+
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from rclpy.node import Node
+
+from acc_common import topics
+from acc_common.conversions import all_finite, fill, labelled_array, set_time, stamp_ns
+from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
+from acc_common.params import ConfigParameters, declare_plain
+from acc_common.runtime import run_node
+from acc_outer.policy import OuterConfig, accel_reference, gap
+
+#: Fields of /acc_outer/state after stamp_s.
+STATE_FIELDS = ('gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
+                'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid')
+
+
+def _header_ns(msg) -> int:
+    return stamp_ns(msg.header.stamp)
+
+
+class AccOuterNode(Node):
+    """Constant-time-headway policy on each sample of lead and ego state."""
+
+    INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST)
+    OUTPUTS = (topics.ACCEL_REF, topics.OUTER_STATE)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('acc_outer', **kwargs)
+        self.params = ConfigParameters(self, OuterConfig)
+        timeout = declare_plain(self, 'input_timeout_s', 2.0,
+                                'Wall time a partial sample may wait for its other inputs '
+                                'before it is answered with the safe output; 0 = wait forever '
+                                '[s]', 0.0, 3600.0)
+        diag_period = declare_plain(self, 'diagnostics_period_s', 1.0,
+                                    'Sim-time period of /diagnostics reports; 0 = off [s]',
+                                    0.0, 3600.0)
+        self._last_a_ref = 0.0
+        self._accel_pub = self.create_publisher(AccelStamped, topics.ACCEL_REF,
+                                                topics.SAMPLE_QOS)
+        self._state_pub = self.create_publisher(type(labelled_array(())), topics.OUTER_STATE,
+                                                topics.SAMPLE_QOS)
+        self._accel_msg = AccelStamped()
+        self._accel_msg.header.frame_id = 'ego'
+        self._state_msg = labelled_array(STATE_FIELDS)
+        self.inputs = GuardedInputs(
+            self, [(topics.LEAD_POSE, PoseStamped, _header_ns),
+                   (topics.LEAD_TWIST, TwistStamped, _header_ns),
+                   (topics.EGO_POSE, PoseStamped, _header_ns),
+                   (topics.EGO_TWIST, TwistStamped, _header_ns)],
+            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+        self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
+        cfg = self.params.config
+        self.get_logger().info(
+            f'CTH outer loop ready: h={cfg.time_headway_s} s, s0={cfg.standstill_gap_m} m, '
+            f'kp={cfg.kp_gap}, kd={cfg.kd_relative_speed}, kv={cfg.kp_speed}, '
+            f'v_set={cfg.speed_setpoint_mps} m/s, a in [{cfg.accel_min_mps2}, '
+            f'{cfg.accel_max_mps2}] m/s^2')
+
+    def _on_sample(self, ns: int, parts: dict) -> None:
+        x_lead = parts[topics.LEAD_POSE].pose.position.x
+        v_lead = parts[topics.LEAD_TWIST].twist.linear.x
+        x_ego = parts[topics.EGO_POSE].pose.position.x
+        v_ego = parts[topics.EGO_TWIST].twist.linear.x
+        if not all_finite(x_lead, v_lead, x_ego, v_ego):
+            self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (x_L={x_lead},'
+                              f' v_L={v_lead}, x={x_ego}, v={v_ego}); holding a_ref <= 0')
+            self._publish_safe(ns)
+            return
+        cfg = self.params.config
+        s = gap(x_lead, x_ego, cfg.vehicle_length_m)
+        out = accel_reference(cfg, s, v_ego, v_lead)
+        a_ref = float(out.a_ref)
+        self._last_a_ref = a_ref
+        self._publish(ns, a_ref, (s, out.desired_gap, out.gap_error, out.relative_speed,
+                                  out.a_gap, out.a_speed, a_ref, out.mode, out.saturated, 1.0))
+
+    def _on_missing(self, ns: int, parts: dict) -> None:
+        self._publish_safe(ns)
+
+    def _publish_safe(self, ns: int) -> None:
+        """Safe answer to a bad sample: never ask for more acceleration than before, nor > 0."""
+        a_ref = min(self._last_a_ref, 0.0)
+        self._last_a_ref = a_ref
+        nan = math.nan
+        self._publish(ns, a_ref, (nan, nan, nan, nan, nan, nan, a_ref, nan, 0.0, 0.0))
+
+    def _publish(self, ns: int, a_ref: float, state: tuple) -> None:
+        set_time(self._accel_msg.header.stamp, ns)
+        self._accel_msg.accel.linear.x = a_ref
+        self._accel_pub.publish(self._accel_msg)
+        self._state_pub.publish(fill(self._state_msg, ns, state))
+        self.diagnostics.tick(ns)
+
+    def _report(self):
+        level, message = fault_level(self.inputs.faults)
+        return level, message, {**self.inputs.faults, 'last_a_ref_mps2': self._last_a_ref}
+
+
+def main(args=None) -> int:
+    return run_node(AccOuterNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,129 @@
+"""ROS node of the adaptive inner loop: acceleration reference in, torque command out.
+
+The command is ``geometry_msgs/WrenchStamped`` in the ego frame: ``wrench.torque.y`` is the
+generalized driveline torque T [N m] about the wheel axis (+y, REP 103), positive to propel,
+negative to brake; the other fields are zero.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.node import Node
+
+from acc_common import topics
+from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
+                                    set_time, stamp_ns)
+from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
+from acc_common.params import ConfigParameters, declare_plain
+from acc_common.runtime import run_node
+from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
+
+#: Fields of /adaptive_inner/state after stamp_s; theta_* is the estimate used for this torque.
+STATE_FIELDS = ('v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0',
+                'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid')
+
+
+def _header_ns(msg) -> int:
+    return stamp_ns(msg.header.stamp)
+
+
+class AdaptiveInnerNode(Node):
+    """Direct adaptive torque law on each sample of (a_ref, speed, pitch)."""
+
+    INPUTS = (topics.ACCEL_REF, topics.EGO_TWIST, topics.EGO_POSE)
+    OUTPUTS = (topics.TORQUE_CMD, topics.INNER_STATE)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('adaptive_inner', **kwargs)
+        self.params = ConfigParameters(self, AdaptiveConfig, self._on_config)
+        timeout = declare_plain(self, 'input_timeout_s', 2.0,
+                                'Wall time a partial sample may wait for its other inputs '
+                                'before it is answered with the safe command; 0 = wait forever '
+                                '[s]', 0.0, 3600.0)
+        diag_period = declare_plain(self, 'diagnostics_period_s', 1.0,
+                                    'Sim-time period of /diagnostics reports; 0 = off [s]',
+                                    0.0, 3600.0)
+        self.loop: AdaptiveInnerLoop | None = None  # created on the first valid sample
+        self._last_torque = 0.0
+        self._saturated_samples = 0
+        self._samples = 0
+        self._cmd_pub = self.create_publisher(WrenchStamped, topics.TORQUE_CMD,
+                                              topics.SAMPLE_QOS)
+        self._state_msg = labelled_array(STATE_FIELDS)
+        self._state_pub = self.create_publisher(type(self._state_msg), topics.INNER_STATE,
+                                                topics.SAMPLE_QOS)
+        self._cmd_msg = WrenchStamped()
+        self._cmd_msg.header.frame_id = 'ego'
+        self.inputs = GuardedInputs(
+            self, [(topics.ACCEL_REF, AccelStamped, _header_ns),
+                   (topics.EGO_TWIST, TwistStamped, _header_ns),
+                   (topics.EGO_POSE, PoseStamped, _header_ns)],
+            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+        self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
+        cfg = self.params.config
+        self.get_logger().info(
+            f'adaptive inner loop ready: Ts={cfg.sample_time_s} s, k_e={cfg.kv_inner}, '
+            f'Gamma={list(cfg.gamma)}, theta0={list(cfg.theta_init)}, T in '
+            f'[{cfg.torque_min_nm}, {cfg.torque_max_nm}] N m')
+
+    def _on_config(self, cfg: AdaptiveConfig) -> None:
+        if self.loop is not None:
+            self.loop.set_config(cfg)
+
+    def _on_sample(self, ns: int, parts: dict) -> None:
+        a_ref = parts[topics.ACCEL_REF].accel.linear.x
+        v = parts[topics.EGO_TWIST].twist.linear.x
+        q = parts[topics.EGO_POSE].pose.orientation
+        pitch = quaternion_pitch(q.x, q.y, q.z, q.w)
+        if not all_finite(a_ref, v, pitch):
+            self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
+                              f' v={v}, pitch={pitch}); no propulsion, adaptation frozen')
+            self._publish_safe(ns)
+            return
+        if self.loop is None:
+            self.loop = AdaptiveInnerLoop(self.params.config, v0=v)
+        out = self.loop.update(a_ref, v, -pitch)
+        torque = float(out.torque)
+        self._last_torque = torque
+        self._samples += 1
+        self._saturated_samples += out.saturated != 0.0
+        self._publish(ns, torque, (out.v_c, out.a_c, out.e, out.torque_raw, torque,
+                                   *out.theta, out.saturated, float(np.count_nonzero(
+                                       out.at_bound)), 1.0))
+
+    def _on_missing(self, ns: int, parts: dict) -> None:
+        self._publish_safe(ns)
+
+    def _publish_safe(self, ns: int) -> None:
+        """Safe command: keep braking if braking, never propel; theta_hat and v_c are held."""
+        torque = min(self._last_torque, 0.0)
+        self._last_torque = torque
+        theta = self.loop.theta_hat if self.loop is not None else self.params.config.theta_init
+        v_c = self.loop.v_c if self.loop is not None else math.nan
+        nan = math.nan
+        self._publish(ns, torque, (v_c, nan, nan, nan, torque, *theta, 0.0, 0.0, 0.0))
+
+    def _publish(self, ns: int, torque: float, state: tuple) -> None:
+        set_time(self._cmd_msg.header.stamp, ns)
+        self._cmd_msg.wrench.torque.y = torque
+        self._cmd_pub.publish(self._cmd_msg)
+        self._state_pub.publish(fill(self._state_msg, ns, state))
+        self.diagnostics.tick(ns)
+
+    def _report(self):
+        level, message = fault_level(self.inputs.faults)
+        share = self._saturated_samples / self._samples if self._samples else 0.0
+        theta = list(self.loop.theta_hat) if self.loop is not None else []
+        return level, message, {**self.inputs.faults, 'torque_nm': self._last_torque,
+                                'saturated_share': f'{share:.4f}', 'theta_hat': theta}
+
+
+def main(args=None) -> int:
+    return run_node(AdaptiveInnerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,138 @@
+"""ROS node of the normalized RLS monitor: torque and ego motion in, powertrain estimates out.
+
+Sample ``t_k`` completes when the ego state of ``t_k`` (speed, pose, the acceleration realised
+over ``[t_k-1, t_k]``) and the torque command of ``t_k`` have arrived.  The estimator then folds
+in the interval that just ended: the torque applied over it (the command of ``t_k-1``), the
+acceleration realised over it, the grade at its start and the speed at its end, as the lesson's
+listing does.  The estimate is published stamped ``t_k``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.node import Node
+
+from acc_common import topics
+from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
+                                    stamp_ns)
+from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
+from acc_common.params import ConfigParameters, declare_plain
+from acc_common.runtime import run_node
+from rls_monitor.rls import RlsConfig, RlsEstimator, covariance_health
+
+#: Fields of /rls/estimate after stamp_s.
+ESTIMATE_FIELDS = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg',
+                   'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated')
+
+
+def _header_ns(msg) -> int:
+    return stamp_ns(msg.header.stamp)
+
+
+class RlsMonitorNode(Node):
+    """Normalized exponentially weighted RLS of b, a0, a1, a2 (and mass), with health."""
+
+    INPUTS = (topics.EGO_TWIST, topics.EGO_ACCEL, topics.EGO_POSE, topics.TORQUE_CMD)
+    OUTPUTS = (topics.RLS_ESTIMATE,)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('rls_monitor', **kwargs)
+        self.params = ConfigParameters(self, RlsConfig, self._on_config)
+        timeout = declare_plain(self, 'input_timeout_s', 2.0,
+                                'Wall time a partial sample may wait for its other inputs '
+                                'before it is skipped; 0 = wait forever [s]', 0.0, 3600.0)
+        diag_period = declare_plain(self, 'diagnostics_period_s', 0.1,
+                                    'Sim-time period of /diagnostics reports; 0 = off [s]',
+                                    0.0, 3600.0)
+        self._cond_warn = declare_plain(self, 'condition_warn', 1.0e8,
+                                        'Covariance condition number above which the estimate '
+                                        'is reported WARN (poor excitation)', 1.0, 1e300)
+        self.estimator = RlsEstimator(self.params.config)
+        self._previous: tuple[float, float] | None = None  # (torque, grade) of t_k-1
+        self._trace, self._cond = covariance_health(self.estimator.covariance)
+        self._updates = 0
+        self._last_updated = False
+        self._msg = labelled_array(ESTIMATE_FIELDS)
+        self._pub = self.create_publisher(type(self._msg), topics.RLS_ESTIMATE,
+                                          topics.SAMPLE_QOS)
+        self.inputs = GuardedInputs(
+            self, [(topics.EGO_TWIST, TwistStamped, _header_ns),
+                   (topics.EGO_ACCEL, AccelStamped, _header_ns),
+                   (topics.EGO_POSE, PoseStamped, _header_ns),
+                   (topics.TORQUE_CMD, WrenchStamped, _header_ns)],
+            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+        self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
+        cfg = self.params.config
+        mass = (f'eta_g={cfg.driveline_efficiency}, i_g={cfg.gear_ratio}, '
+                f'R_w={cfg.wheel_radius_m} m' if cfg.mass_known else 'no mass (eta_g, i_g, R_w '
+                'not given)')
+        self.get_logger().info(
+            f'normalized RLS ready: lambda={cfg.forgetting_factor}, scaling T/'
+            f'{cfg.torque_scale_nm}, v/{cfg.speed_scale_mps}, P0={cfg.covariance_init} I, {mass}')
+
+    def _on_config(self, cfg) -> None:
+        self.estimator.cfg = cfg
+
+    def _on_sample(self, ns: int, parts: dict) -> None:
+        v = parts[topics.EGO_TWIST].twist.linear.x
+        accel = parts[topics.EGO_ACCEL].accel.linear.x
+        q = parts[topics.EGO_POSE].pose.orientation
+        grade = -quaternion_pitch(q.x, q.y, q.z, q.w)
+        torque = parts[topics.TORQUE_CMD].wrench.torque.y
+        if not all_finite(v, accel, grade, torque):
+            self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (v={v}, '
+                              f'accel={accel}, grade={grade}, T={torque}); update skipped')
+            self._previous = None
+            self._publish(ns, updated=False)
+            return
+        updated = self._previous is not None
+        if updated:
+            torque_prev, grade_prev = self._previous
+            self.estimator.update(torque_prev, v, accel, grade_prev)
+            self._trace, self._cond = covariance_health(self.estimator.covariance)
+            self._updates += 1
+        self._previous = (torque, grade)
+        self._publish(ns, updated)
+
+    def _on_missing(self, ns: int, parts: dict) -> None:
+        self._previous = None  # the interval that follows has no known torque: skip it
+        self._publish(ns, updated=False)
+
+    def _publish(self, ns: int, updated: bool) -> None:
+        b, a0, a1, a2 = (float(x) for x in self.estimator.physical)
+        mass = float(self.estimator.mass_kg)
+        residual = float(self.estimator.residual) if updated else math.nan
+        self._last_updated = updated
+        self._pub.publish(fill(self._msg, ns, (b, a0, a1, a2, mass, residual,
+                                               float(self._trace), float(self._cond),
+                                               1.0 if updated else 0.0)))
+        self.diagnostics.tick(ns)
+
+    def _report(self):
+        b, a0, a1, a2 = (float(x) for x in self.estimator.physical)
+        cond = float(self._cond)
+        faults = {k: v for k, v in self.inputs.faults.items() if v}
+        if b <= 0.0:
+            level, message = ERROR, f'b_hat={b:.4g} is not positive: estimate unusable'
+        elif cond > self._cond_warn:
+            level, message = WARN, f'covariance condition {cond:.3g}: poor excitation'
+        elif faults:
+            level, message = WARN, 'input faults: ' + ', '.join(f'{k}={v}' for k, v in
+                                                               sorted(faults.items()))
+        else:
+            level, message = OK, 'estimating'
+        return level, message, {'b_hat': b, 'a0_hat': a0, 'a1_hat': a1, 'a2_hat': a2,
+                                'mass_hat_kg': float(self.estimator.mass_kg),
+                                'covariance_trace': float(self._trace),
+                                'covariance_condition': cond, 'updates': self._updates,
+                                **self.inputs.faults}
+
+
+def main(args=None) -> int:
+    return run_node(RlsMonitorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

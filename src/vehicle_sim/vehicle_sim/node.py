@@ -1,0 +1,333 @@
+"""ROS node of the simulated world: owns /clock, publishes lead and ego state, applies torque.
+
+Lockstep (default): publish the state of ``t_k``, wait for the torque command stamped ``t_k``,
+integrate to ``t_k+1``, publish, and so on; deterministic and as fast as the graph allows.  A
+command that does not come within ``command_timeout_s`` ends the drive with an error.  Before
+``t_0`` the node waits until the graph is connected (``start_subscribers``/``start_publishers``)
+and, during the drive, keeps consumers that are outside the loop (``sync_topics``) within
+``sync_window_samples`` of the loop, and waits for them at the end, so nothing is dropped.
+
+Real time: steps on a wall-clock timer at ``dt / real_time_factor`` and applies the latest
+command (zero-order hold), counting late commands.
+
+Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/twist,
+/ego/pose (orientation carries the road pitch, REP 103: uphill is negative pitch), /ego/twist,
+/ego/accel (acceleration realised over ``[t_k-1, t_k]``) and /vehicle_sim/truth.
+"""
+
+from __future__ import annotations
+
+import time
+
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray
+
+from acc_common import topics
+from acc_common.config import ConfigError
+from acc_common.conversions import (array_stamp_ns, fill, labelled_array, pitch_quaternion,
+                                    set_time, stamp_ns)
+from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
+from acc_common.params import declare_plain
+from acc_common.runtime import run_node
+from vehicle_sim.dynamics import pitch_from_grade
+from vehicle_sim.plant import WorldSim
+from vehicle_sim.scenario import load_scenario
+
+#: Fields of /vehicle_sim/truth after stamp_s.
+TRUTH_FIELDS = ('gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s',
+                'a2_per_m', 'torque_applied_nm')
+
+MODES = ('lockstep', 'realtime')
+
+
+def parse_counts(text: str, what: str) -> dict[str, int]:
+    """``"/a=2,/b=1"`` -> ``{'/a': 2, '/b': 1}``; raises ConfigError naming the bad item."""
+    counts = {}
+    for item in filter(None, (part.strip() for part in text.split(','))):
+        topic, sep, count = item.partition('=')
+        if not sep or not topic.startswith('/') or not count.strip().isdigit():
+            raise ConfigError(f'{what}: expected "/topic=N", got {item!r}')
+        counts[topic.strip()] = int(count)
+    return counts
+
+
+class VehicleSimNode(Node):
+    """Lead and ego vehicles of one scenario, stepped in lockstep with the controller."""
+
+    INPUTS = (topics.TORQUE_CMD,)
+    OUTPUTS = (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE,
+               topics.EGO_TWIST, topics.EGO_ACCEL, topics.TRUTH)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('vehicle_sim', **kwargs)
+        p = lambda *a: declare_plain(self, *a)  # noqa: E731
+        scenario_name = p('scenario', 'reference', 'Shipped scenario name or path of a scenario '
+                          'YAML file')
+        self.mode = p('mode', 'lockstep', f'Time mode: one of {MODES}')
+        duration = p('duration_s', 0.0, 'Drive length; 0 = the scenario\'s [s]', 0.0, 1e6)
+        self.command_timeout_s = p('command_timeout_s', 5.0, 'Lockstep: wall time to wait for '
+                                   'the command of a sample before the drive fails [s]',
+                                   0.01, 3600.0)
+        self.real_time_factor = p('real_time_factor', 1.0, 'Real-time mode: sim seconds per '
+                                  'wall second', 0.01, 100.0)
+        self._start_subs = parse_counts(p('start_subscribers', '', 'Before t_0, wait until '
+                                          'each topic has at least N subscribers: '
+                                          '"/topic=N,..."'), 'start_subscribers')
+        self._start_pubs = parse_counts(p('start_publishers', f'{topics.TORQUE_CMD}=1',
+                                          'Before t_0, wait until each topic has at least N '
+                                          'publishers: "/topic=N,..."'), 'start_publishers')
+        self.start_settle_s = p('start_settle_s', 0.3, 'Wall time the start condition must hold '
+                                'before t_0 is published [s]', 0.0, 60.0)
+        self.start_timeout_s = p('start_timeout_s', 60.0, 'Wall time to wait for the start '
+                                 'condition before giving up [s]', 0.1, 3600.0)
+        sync = p('sync_topics', '', 'Labelled-array topics outside the loop (e.g. '
+                 '/rls/estimate) that must stay within sync_window_samples and be complete at '
+                 'the end: comma-separated')
+        self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
+                             'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
+        if self.mode not in MODES:
+            raise ConfigError(f'vehicle_sim: mode={self.mode!r} is not one of {MODES}')
+        self.scenario = load_scenario(scenario_name)
+        if duration > 0:
+            self.scenario = type(self.scenario)(**{**self.scenario.__dict__,
+                                                   'duration_s': duration})
+        self.world = WorldSim(self.scenario)
+        self.done = Future()
+        self.exit_code = 0
+        self.error: str | None = None
+        self.wall_time_s: float | None = None
+        self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
+                      'stale_commands': 0, 'nonfinite_commands': 0}
+        self._torque = 0.0            # command being applied (zero-order hold)
+        self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
+        self._command_ready = False   # lockstep: command for _awaiting_ns has arrived
+        self._wait_since = 0.0
+        self._sync_topics = [t.strip() for t in sync.split(',') if t.strip()]
+        self._sync_latest = {t: -1 for t in self._sync_topics}
+        self._started = False
+        self._start_ok_since: float | None = None
+        self._start_begin = time.monotonic()
+        self._final_ns: int | None = None
+        self._make_publishers()
+        self._cmd_sub = self.create_subscription(WrenchStamped, topics.TORQUE_CMD,
+                                                 self._on_command, topics.SAMPLE_QOS)
+        self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
+                                                    topics.SAMPLE_QOS)
+                           for t in self._sync_topics]
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
+        self._step_timer = None
+        self.diagnostics = DiagnosticsTimer(self, 1.0, self._report)
+        sc = self.scenario
+        self.get_logger().info(
+            f'scenario {sc.name!r} ({sc.source}): {sc.sample_count} samples of {sc.dt_s} s, '
+            f'{sc.duration_s} s, mode {self.mode}; waiting for subscribers '
+            f'{self._start_subs or "-"} and publishers {self._start_pubs or "-"}')
+
+    # -- publishing ---------------------------------------------------------------------------
+    def _make_publishers(self) -> None:
+        q = topics.SAMPLE_QOS
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
+        self._lead_pose_pub = self.create_publisher(PoseStamped, topics.LEAD_POSE, q)
+        self._lead_twist_pub = self.create_publisher(TwistStamped, topics.LEAD_TWIST, q)
+        self._ego_pose_pub = self.create_publisher(PoseStamped, topics.EGO_POSE, q)
+        self._ego_twist_pub = self.create_publisher(TwistStamped, topics.EGO_TWIST, q)
+        self._ego_accel_pub = self.create_publisher(AccelStamped, topics.EGO_ACCEL, q)
+        self._truth_msg = labelled_array(TRUTH_FIELDS)
+        self._truth_pub = self.create_publisher(type(self._truth_msg), topics.TRUTH, q)
+        self._clock_msg = ClockMsg()
+        self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
+        self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),
+                                                            AccelStamped())
+        for msg in (self._lead_pose, self._lead_twist):
+            msg.header.frame_id = 'road'
+        for msg in (self._ego_pose, self._ego_twist, self._ego_accel):
+            msg.header.frame_id = 'road'
+        self._lead_pose.pose.orientation.w = 1.0
+
+    def _publish_state(self) -> int:
+        obs = self.world.observe()
+        ns = obs.stamp_ns
+        sc = self.scenario
+        set_time(self._clock_msg.clock, ns)
+        self._clock_pub.publish(self._clock_msg)
+        for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
+                    self._ego_accel):
+            set_time(msg.header.stamp, ns)
+        self._lead_pose.pose.position.x = float(obs.x_lead)
+        self._lead_twist.twist.linear.x = float(obs.v_lead)
+        self._ego_pose.pose.position.x = float(obs.x_ego)
+        o = self._ego_pose.pose.orientation
+        o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(obs.grade_rad)))
+        self._ego_twist.twist.linear.x = float(obs.v_ego)
+        self._ego_accel.accel.linear.x = float(obs.accel_ego)
+        self._lead_pose_pub.publish(self._lead_pose)
+        self._lead_twist_pub.publish(self._lead_twist)
+        self._ego_pose_pub.publish(self._ego_pose)
+        self._ego_twist_pub.publish(self._ego_twist)
+        self._ego_accel_pub.publish(self._ego_accel)
+        self._truth_pub.publish(fill(self._truth_msg, ns, (
+            float(obs.gain), float(obs.grade_rad), float(obs.lead_accel), sc.a0_mps2,
+            sc.a1_per_s, sc.a2_per_m, self._torque)))
+        self.stats['samples_published'] += 1
+        self.diagnostics.tick(ns)
+        return ns
+
+    # -- start --------------------------------------------------------------------------------
+    def _graph_ready(self) -> bool:
+        return (all(self.count_subscribers(t) >= n for t, n in self._start_subs.items())
+                and all(self.count_publishers(t) >= n for t, n in self._start_pubs.items()))
+
+    def _try_start(self, now: float) -> None:
+        if not self._graph_ready():
+            self._start_ok_since = None
+            if now - self._start_begin > self.start_timeout_s:
+                missing = [f'{t} has {self.count_subscribers(t)}/{n} subscribers'
+                           for t, n in self._start_subs.items() if self.count_subscribers(t) < n]
+                missing += [f'{t} has {self.count_publishers(t)}/{n} publishers'
+                            for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
+                self._fail(f'graph not connected after {self.start_timeout_s} s: '
+                           + '; '.join(missing))
+            return
+        if self._start_ok_since is None:
+            self._start_ok_since = now
+        if now - self._start_ok_since < self.start_settle_s:
+            return
+        self._started = True
+        self.get_logger().info(f'graph connected; driving {self.scenario.name!r}')
+        self._t_start = time.monotonic()
+        if self.mode == 'lockstep':
+            self._await(self._publish_state())
+        else:
+            self._publish_state()
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._step_timer = self.create_timer(self.scenario.dt_s / self.real_time_factor,
+                                                 self._realtime_step, clock=steady)
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def _await(self, ns: int) -> None:
+        self._awaiting_ns = ns
+        self._command_ready = False
+        self._wait_since = time.monotonic()
+
+    def _on_command(self, msg: WrenchStamped) -> None:
+        ns = stamp_ns(msg.header.stamp)
+        torque = msg.wrench.torque.y
+        if self.mode == 'realtime':
+            self._take_command(torque, ns)
+            self._rt_command_ns = ns
+            return
+        if ns != self._awaiting_ns or self._command_ready:
+            self.stats['stale_commands'] += 1
+            self.get_logger().warning(f'command stamped {ns * 1e-9:.3f} s ignored: waiting for '
+                                      f'{(self._awaiting_ns or 0) * 1e-9:.3f} s',
+                                      throttle_duration_sec=1.0)
+            return
+        self._take_command(torque, ns)
+        self._command_ready = True
+        self._maybe_step()
+
+    def _take_command(self, torque: float, ns: int) -> None:
+        if torque != torque or torque in (float('inf'), float('-inf')):
+            self.stats['nonfinite_commands'] += 1
+            self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: applying '
+                                    'no propulsion', throttle_duration_sec=1.0)
+            torque = min(self._torque, 0.0)
+        self._torque = torque
+
+    def _sync_cb(self, topic: str):
+        def receive(msg: Float64MultiArray) -> None:
+            self._sync_latest[topic] = array_stamp_ns(msg)
+            if self._command_ready:
+                self._maybe_step()
+        return receive
+
+    def _sync_ok(self, ns: int, window: int) -> bool:
+        floor = ns - window * self.scenario.dt_ns
+        return all(latest >= floor for latest in self._sync_latest.values())
+
+    def _maybe_step(self) -> None:
+        ns = self._awaiting_ns
+        if self.world.finished:
+            if self._sync_ok(ns, 0):
+                self._finish()
+            return
+        if not self._sync_ok(ns, self.sync_window):
+            return
+        self.world.advance(self._torque)
+        self.stats['commands_applied'] += 1
+        self._await(self._publish_state())
+
+    # -- real time ----------------------------------------------------------------------------
+    def _realtime_step(self) -> None:
+        if self.world.finished:
+            self._finish()
+            return
+        if getattr(self, '_rt_command_ns', None) != self.world.observe().stamp_ns:
+            self.stats['late_commands'] += 1
+        self.world.advance(self._torque)
+        self.stats['commands_applied'] += 1
+        self._publish_state()
+
+    # -- supervision --------------------------------------------------------------------------
+    def _watchdog(self) -> None:
+        if self.done.done():
+            return
+        now = time.monotonic()
+        if not self._started:
+            self._try_start(now)
+            return
+        if self.mode != 'lockstep' or now - self._wait_since < self.command_timeout_s:
+            return
+        ns = self._awaiting_ns or 0
+        if not self._command_ready:
+            self._fail(f'no torque command for t={ns * 1e-9:.3f} s within '
+                       f'{self.command_timeout_s} s (is adaptive_inner running?)')
+        else:
+            late = {t: s * 1e-9 for t, s in self._sync_latest.items()}
+            self._fail(f'sync topics lag at t={ns * 1e-9:.3f} s for {self.command_timeout_s} s: '
+                       f'latest stamps {late}')
+
+    def _fail(self, reason: str) -> None:
+        self.error = reason
+        self.exit_code = 1
+        self.get_logger().error(f'drive failed: {reason}')
+        self._end()
+
+    def _finish(self) -> None:
+        wall = time.monotonic() - self._t_start
+        sim = self.world.t
+        self.get_logger().info(
+            f'drive {self.scenario.name!r} complete: {self.stats["samples_published"]} samples, '
+            f'{sim:.2f} s sim in {wall:.3f} s wall ({sim / wall:.1f}x real time); '
+            f'{self.stats}')
+        self.wall_time_s = wall
+        self._end()
+
+    def _end(self) -> None:
+        if self._step_timer is not None:
+            self._step_timer.cancel()
+        ns = self.world.observe().stamp_ns
+        self.diagnostics.publish(ns)
+        if not self.done.done():
+            self.done.set_result(self.exit_code)
+
+    def _report(self):
+        if self.error:
+            return ERROR, self.error, dict(self.stats)
+        faults = self.stats['late_commands'] + self.stats['stale_commands'] + self.stats[
+            'nonfinite_commands']
+        return (WARN if faults else OK), ('command faults' if faults else 'nominal'), {
+            **self.stats, 't_s': f'{self.world.t:.3f}'}
+
+
+def main(args=None) -> int:
+    return run_node(VehicleSimNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
