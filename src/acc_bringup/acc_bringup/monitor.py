@@ -43,6 +43,8 @@ WATCHED = {
 class RunMonitor(Node):
     """Collects the drive's series; see module docstring."""
 
+    WATCHED_TOPICS = tuple(WATCHED)
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
         self.counts: Counter = Counter()

@@ -133,8 +133,20 @@ class Run:
         from acc_bringup.graph import NODES
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
+        from rclpy.exceptions import ParameterException
         self.monitor = RunMonitor()
-        nodes = [spec.cls() for spec in NODES]
+        nodes = []
+        try:
+            for spec in NODES:
+                nodes.append(spec.cls())
+        except (ConfigError, ParameterException) as err:
+            self.errors.append(f'refused configuration: {err}')
+            self.node_exit = {spec.name: (2 if i == len(nodes) else None)
+                              for i, spec in enumerate(NODES)}
+            self.wall_time_s = None
+            for node in nodes:
+                node.destroy_node()
+            return self._conclude()
         sim = nodes[0]
         executor = make_executor(self.args.executor)
         for node in (self.monitor, *nodes):

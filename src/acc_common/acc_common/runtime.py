@@ -7,6 +7,7 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.task import Future
 
@@ -57,8 +58,8 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
     try:
         try:
             node = factory()
-        except ConfigError as err:
-            print(f'[FATAL] {err}', file=sys.stderr)
+        except (ConfigError, ParameterException) as err:
+            print(f'[FATAL] refused configuration: {err}', file=sys.stderr)
             return 2
         executor = make_executor()
         executor.add_node(node)

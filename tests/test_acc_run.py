@@ -1,0 +1,95 @@
+"""``acc-run`` as a user runs it: separate processes (default) and --in-process."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from reference_figures import (COLUMNS, FINAL_B_HAT, MAX_TRACKING_ERROR_MPS, MIN_GAP_M, ROWS,
+                               SAMPLE_COUNT)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ACC_RUN = [sys.executable, '-m', 'acc_bringup.run']
+
+
+def run(args, timeout=300):
+    return subprocess.run(ACC_RUN + args, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize('mode', [[], ['--in-process']], ids=['processes', 'in-process'])
+def test_reference_drive_matches_the_lesson(tmp_path, mode):
+    proc = run(['--scenario', 'reference', '--out', str(tmp_path), *mode])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert metrics['ok'] and metrics['errors'] == []
+    assert metrics['min_gap_m'] == pytest.approx(MIN_GAP_M, abs=5e-4)
+    assert metrics['max_tracking_error_mps'] == pytest.approx(MAX_TRACKING_ERROR_MPS, abs=5e-4)
+    assert metrics['final_b_hat'] == pytest.approx(FINAL_B_HAT, rel=1e-3)
+    assert metrics['wall_time_s'] > 0
+    assert set(metrics['messages_received'].values()) == {SAMPLE_COUNT + 1}
+    assert set(metrics['node_exit_codes'].values()) == {0}
+    with open(tmp_path / 'trajectory.csv', newline='') as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == SAMPLE_COUNT
+    for index, values in ROWS:
+        for column, expected in zip(COLUMNS, values):
+            got = float(rows[index][column])
+            tol = 1e-3 if column == 'estimated_propulsion_gain' else 1e-9
+            assert abs(got - expected) <= tol * max(abs(expected), 1.0), (column, index)
+    assert 'minimum gap             33.191 m' in proc.stdout
+
+
+def test_a_node_that_refuses_its_parameters_fails_the_run(tmp_path):
+    params = tmp_path / 'bad.yaml'
+    params.write_text('adaptive_inner:\n  ros__parameters:\n'
+                      '    theta_lower: [3000.0, 0.0, 0.0, 0.0, 300.0]\n')
+    proc = run(['--params', str(params), '--out', str(tmp_path / 'out'),
+                '--startup-timeout', '20'], timeout=120)
+    assert proc.returncode == 1
+    assert 'adaptive_inner' in proc.stdout and 'exit' in proc.stdout
+    log = (tmp_path / 'out' / 'logs' / 'adaptive_inner.log').read_text()
+    assert 'theta_lower[0]=3000.0 is above theta_upper[0]=2500.0' in log
+
+
+def test_out_of_range_parameter_is_refused_at_start_up(tmp_path):
+    params = tmp_path / 'bad.yaml'
+    params.write_text('acc_outer:\n  ros__parameters:\n    time_headway_s: 9.0\n')
+    proc = run(['--params', str(params), '--in-process'], timeout=120)
+    assert proc.returncode == 1
+    assert 'refused configuration' in proc.stdout
+    assert 'time_headway_s out of range Min: 0.1, Max: 5.0, value: 9.0' in proc.stdout
+
+
+def test_unknown_scenario_is_a_usage_error():
+    proc = run(['--scenario', 'nowhere'], timeout=60)
+    assert proc.returncode == 2
+    assert "unknown scenario 'nowhere'" in proc.stderr and 'reference' in proc.stderr
+
+
+def test_sigint_stops_every_node_cleanly(tmp_path):
+    proc = subprocess.Popen(ACC_RUN + ['--out', str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / 'logs' / 'vehicle_sim.log'
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if log.exists() and 'graph connected' in log.read_text():
+            break
+        time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail('the drive did not start')
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert 'interrupted by SIGINT' in metrics['errors']
+    # Every node got SIGINT from acc-run and exited by itself (no SIGKILL: code 0).
+    assert set(metrics['node_exit_codes'].values()) == {0}, metrics['node_exit_codes']
+    assert 0 < metrics['samples'] < SAMPLE_COUNT

@@ -1,0 +1,245 @@
+"""Bad input does not crash a node: it is counted, logged (throttled) and answered safely."""
+
+import math
+
+import pytest
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from acc_common import topics
+from acc_common.conversions import as_dict, stamp_ns, to_time
+from acc_outer.node import AccOuterNode
+from adaptive_inner.node import AdaptiveInnerNode
+from rls_monitor.node import RlsMonitorNode
+from rostools import ros_context, spin_until
+from vehicle_sim.node import VehicleSimNode
+
+pytestmark = pytest.mark.ros
+
+DT_NS = 10_000_000
+
+
+class Harness:
+    """A test node that feeds one node under test and records what it answers."""
+
+    def __init__(self, ctx, executor, node, answers):
+        self.node = node
+        self.io = __import__('rclpy').create_node('harness', context=ctx)
+        self.pubs = {}
+        self.received = {topic: [] for topic in answers}
+        for topic, msg_type in answers.items():
+            self.io.create_subscription(msg_type, topic, self.received[topic].append,
+                                        topics.SAMPLE_QOS)
+        self.executor = executor
+        executor.add_node(node)
+        executor.add_node(self.io)
+
+    def publisher(self, topic, msg_type):
+        if topic not in self.pubs:
+            self.pubs[topic] = self.io.create_publisher(msg_type, topic, topics.SAMPLE_QOS)
+        return self.pubs[topic]
+
+    def connect(self):
+        assert spin_until(self.executor, lambda: all(
+            p.get_subscription_count() >= 1 for p in self.pubs.values()) and all(
+            self.io.count_publishers(t) >= 1 for t in self.received), 10.0)
+
+    def wait_answers(self, topic, n, timeout=5.0):
+        return spin_until(self.executor, lambda: len(self.received[topic]) >= n, timeout)
+
+
+def twist(ns, v):
+    msg = TwistStamped()
+    msg.header.stamp = to_time(ns)
+    msg.twist.linear.x = v
+    return msg
+
+
+def pose(ns, x=0.0):
+    msg = PoseStamped()
+    msg.header.stamp = to_time(ns)
+    msg.pose.position.x = x
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def accel(ns, a):
+    msg = AccelStamped()
+    msg.header.stamp = to_time(ns)
+    msg.accel.linear.x = a
+    return msg
+
+
+def wrench(ns, torque):
+    msg = WrenchStamped()
+    msg.header.stamp = to_time(ns)
+    msg.wrench.torque.y = torque
+    return msg
+
+
+def feed_inner(h, ns, a_ref, v):
+    h.publisher(topics.ACCEL_REF, AccelStamped).publish(accel(ns, a_ref))
+    h.publisher(topics.EGO_TWIST, TwistStamped).publish(twist(ns, v))
+    h.publisher(topics.EGO_POSE, PoseStamped).publish(pose(ns))
+
+
+@pytest.fixture
+def inner():
+    with ros_context() as (ctx, executor):
+        node = AdaptiveInnerNode(context=ctx, parameter_overrides=[
+            Parameter('input_timeout_s', value=0.3)])
+        h = Harness(ctx, executor, node, {topics.TORQUE_CMD: WrenchStamped,
+                                          topics.INNER_STATE: Float64MultiArray})
+        for topic, msg_type in ((topics.ACCEL_REF, AccelStamped),
+                                (topics.EGO_TWIST, TwistStamped),
+                                (topics.EGO_POSE, PoseStamped)):
+            h.publisher(topic, msg_type)
+        h.connect()
+        yield h
+        node.destroy_node()
+        h.io.destroy_node()
+
+
+def test_nan_speed_gives_no_propulsion_and_is_counted_and_logged_once(inner, capfd):
+    feed_inner(inner, 0, 1.5, 20.0)  # a good sample first: propulsion
+    assert inner.wait_answers(topics.TORQUE_CMD, 1)
+    assert inner.received[topics.TORQUE_CMD][0].wrench.torque.y > 0
+    theta_before = inner.node.loop.theta_hat.copy()
+    for k in range(1, 21):
+        feed_inner(inner, k * DT_NS, 1.5, math.nan)
+    assert inner.wait_answers(topics.TORQUE_CMD, 21)
+    answers = inner.received[topics.TORQUE_CMD][1:]
+    assert [stamp_ns(m.header.stamp) for m in answers] == [k * DT_NS for k in range(1, 21)]
+    assert all(m.wrench.torque.y == 0.0 for m in answers)  # never propel on bad data
+    assert (inner.node.loop.theta_hat == theta_before).all()  # adaptation frozen
+    assert inner.node.inputs.faults['nonfinite'] == 20
+    state = as_dict(inner.received[topics.INNER_STATE][-1])
+    assert state['valid'] == 0.0
+    logged = capfd.readouterr().err.count('non-finite input')
+    assert 1 <= logged <= 2, f'logged {logged} times for 20 bad samples (throttled to 1/s)'
+
+
+def test_braking_is_held_when_the_input_turns_bad(inner):
+    feed_inner(inner, 0, -3.5, 20.0)  # strong braking demand
+    assert inner.wait_answers(topics.TORQUE_CMD, 1)
+    braking = inner.received[topics.TORQUE_CMD][0].wrench.torque.y
+    assert braking < 0
+    feed_inner(inner, DT_NS, math.inf, 20.0)
+    assert inner.wait_answers(topics.TORQUE_CMD, 2)
+    assert inner.received[topics.TORQUE_CMD][1].wrench.torque.y == braking
+
+
+def test_older_stamp_is_dropped_and_counted(inner):
+    feed_inner(inner, 5 * DT_NS, 0.5, 20.0)
+    assert inner.wait_answers(topics.TORQUE_CMD, 1)
+    feed_inner(inner, 3 * DT_NS, 0.5, 20.0)  # from the past
+    feed_inner(inner, 6 * DT_NS, 0.5, 20.0)
+    assert inner.wait_answers(topics.TORQUE_CMD, 2)
+    stamps = [stamp_ns(m.header.stamp) for m in inner.received[topics.TORQUE_CMD]]
+    assert stamps == [5 * DT_NS, 6 * DT_NS]
+    assert inner.node.inputs.faults['stale'] == 3  # all three inputs of the old sample
+
+
+def test_missing_input_is_answered_with_the_safe_command_after_the_timeout(inner):
+    feed_inner(inner, 0, 1.0, 20.0)
+    assert inner.wait_answers(topics.TORQUE_CMD, 1)
+    inner.publisher(topics.EGO_TWIST, TwistStamped).publish(twist(DT_NS, 20.0))
+    inner.publisher(topics.EGO_POSE, PoseStamped).publish(pose(DT_NS))  # no a_ref
+    assert inner.wait_answers(topics.TORQUE_CMD, 2, timeout=3.0)
+    late = inner.received[topics.TORQUE_CMD][1]
+    assert stamp_ns(late.header.stamp) == DT_NS and late.wrench.torque.y == 0.0
+    assert inner.node.inputs.faults['missing'] == 1
+
+
+def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
+    with ros_context() as (ctx, executor):
+        node = AccOuterNode(context=ctx)
+        h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
+        feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
+                 topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped}
+        for topic, msg_type in feeds.items():
+            h.publisher(topic, msg_type)
+        h.connect()
+
+        def feed(ns, x_lead):
+            h.pubs[topics.LEAD_POSE].publish(pose(ns, x_lead))
+            h.pubs[topics.LEAD_TWIST].publish(twist(ns, 30.0))
+            h.pubs[topics.EGO_POSE].publish(pose(ns, 0.0))
+            h.pubs[topics.EGO_TWIST].publish(twist(ns, 20.0))
+        feed(0, 200.0)          # open road: accelerate
+        feed(DT_NS, math.nan)   # radar lost
+        assert h.wait_answers(topics.ACCEL_REF, 2)
+        a = [m.accel.linear.x for m in h.received[topics.ACCEL_REF]]
+        assert a[0] > 0 and a[1] == 0.0
+        assert node.inputs.faults['nonfinite'] == 1
+        node.destroy_node()
+
+
+def test_rls_skips_non_finite_samples_and_keeps_its_estimate():
+    with ros_context() as (ctx, executor):
+        node = RlsMonitorNode(context=ctx)
+        h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
+        feeds = {topics.EGO_TWIST: TwistStamped, topics.EGO_ACCEL: AccelStamped,
+                 topics.EGO_POSE: PoseStamped, topics.TORQUE_CMD: WrenchStamped}
+        for topic, msg_type in feeds.items():
+            h.publisher(topic, msg_type)
+        h.connect()
+
+        def feed(ns, a):
+            h.pubs[topics.EGO_TWIST].publish(twist(ns, 20.0))
+            h.pubs[topics.EGO_ACCEL].publish(accel(ns, a))
+            h.pubs[topics.EGO_POSE].publish(pose(ns))
+            h.pubs[topics.TORQUE_CMD].publish(wrench(ns, 1000.0))
+        for k, a in enumerate((0.0, 0.5, math.nan, 0.4)):
+            feed(k * DT_NS, a)
+        assert h.wait_answers(topics.RLS_ESTIMATE, 4)
+        est = [as_dict(m) for m in h.received[topics.RLS_ESTIMATE]]
+        assert [e['updated'] for e in est] == [0.0, 1.0, 0.0, 0.0]
+        assert est[2]['b_hat'] == est[1]['b_hat'] and math.isfinite(est[2]['b_hat'])
+        assert node.inputs.faults['nonfinite'] == 1
+        node.destroy_node()
+
+
+def test_runtime_parameter_change_is_validated(inner):
+    node = inner.node
+    result = node.set_parameters([Parameter('theta_lower', value=[3000.0, 0.0, 0.0, 0.0,
+                                                                   300.0])])[0]
+    assert not result.successful
+    assert 'theta_lower[0]=3000.0 is above theta_upper[0]=2500.0' in result.reason
+    result = node.set_parameters([Parameter('kv_inner', value=-1.0)])[0]
+    assert not result.successful and 'kv_inner' in result.reason
+    assert node.params.config.kv_inner == 1.5
+    assert node.set_parameters([Parameter('kv_inner', value=2.0)])[0].successful
+    assert node.params.config.kv_inner == 2.0
+    assert node.get_parameter('kv_inner').value == 2.0
+
+
+@pytest.fixture
+def sim():
+    with ros_context() as (ctx, executor):
+        node = VehicleSimNode(context=ctx, parameter_overrides=[
+            Parameter('start_publishers', value=f'{topics.TORQUE_CMD}=1'),
+            Parameter('start_settle_s', value=0.1), Parameter('command_timeout_s', value=0.5)])
+        h = Harness(ctx, executor, node, {topics.EGO_TWIST: TwistStamped,
+                                          topics.TRUTH: Float64MultiArray})
+        h.publisher(topics.TORQUE_CMD, WrenchStamped)
+        h.connect()
+        yield h
+        node.destroy_node()
+        h.io.destroy_node()
+
+
+def test_sim_applies_no_propulsion_for_a_nan_command(sim):
+    assert sim.wait_answers(topics.EGO_TWIST, 1)
+    sim.pubs[topics.TORQUE_CMD].publish(wrench(0, math.nan))
+    assert sim.wait_answers(topics.TRUTH, 2)
+    assert sim.node.stats['nonfinite_commands'] == 1
+    assert as_dict(sim.received[topics.TRUTH][1])['torque_applied_nm'] == 0.0
+
+
+def test_sim_fails_the_drive_when_no_command_comes(sim):
+    assert sim.wait_answers(topics.EGO_TWIST, 1)
+    assert spin_until(sim.executor, sim.node.done.done, 5.0)
+    assert sim.node.exit_code == 1
+    assert sim.node.error.startswith('no torque command for t=0.000 s within 0.5 s')

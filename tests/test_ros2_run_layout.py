@@ -1,0 +1,114 @@
+"""``ros2 run`` readiness: after ``colcon build`` every node resolves and runs the ROS way.
+
+There is no ``ros2`` command on PyPI, so this test does what ``ros2 run PKG EXE`` does: find the
+package prefix in the ament index (``AMENT_PREFIX_PATH`` from ``install/setup.bash``), take
+``<prefix>/lib/<pkg>/<exe>``, and execute it.  The four executables started that way form the
+graph and drive; the test listens to the estimates they publish.
+"""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import rclpy
+from std_msgs.msg import Float64MultiArray
+
+from acc_common import topics
+from rostools import ros_context, spin_until
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+EXECUTABLES = {'vehicle_sim': 'vehicle_sim', 'acc_outer': 'acc_outer',
+               'adaptive_inner': 'adaptive_inner', 'rls_monitor': 'rls_monitor',
+               'acc_bringup': 'acc-run'}
+COLCON = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
+
+RESOLVE = r'''
+import json, os, sys
+from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
+wanted = json.loads(sys.argv[1])
+found = {pkg: os.path.join(get_package_prefix(pkg), 'lib', pkg, exe)
+         for pkg, exe in wanted.items()}
+print(json.dumps({'executables': found, 'packages': sorted(get_packages_with_prefixes())}))
+'''
+
+
+@pytest.fixture(scope='module')
+def workspace(tmp_path_factory):
+    if COLCON is None:
+        pytest.fail('colcon is not installed (it is pinned in requirements.lock)')
+    base = tmp_path_factory.mktemp('ws')
+    proc = subprocess.run([COLCON, '--log-base', str(base / 'log'), 'build', '--base-paths',
+                           str(ROOT / 'ros2_ws' / 'src'), '--build-base', str(base / 'build'),
+                           '--install-base', str(base / 'install')],
+                          capture_output=True, text=True, timeout=600, cwd=base)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return base / 'install'
+
+
+def sourced_env(install: Path) -> dict:
+    """The environment after ``source install/setup.bash`` on top of the virtual env."""
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
+    out = subprocess.run(['bash', '-c', f'source "{install}/setup.bash" && env -0'], env=env,
+                         capture_output=True, check=True).stdout
+    return dict(item.split('=', 1) for item in out.decode().split('\0') if '=' in item)
+
+
+def resolve(env: dict) -> dict:
+    import json
+    proc = subprocess.run([sys.executable, '-c', RESOLVE, json.dumps(EXECUTABLES)], env=env,
+                          capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout)
+
+
+def test_packages_are_in_the_ament_index_with_their_executables(workspace):
+    env = sourced_env(workspace)
+    index = resolve(env)
+    for pkg in EXECUTABLES:
+        assert pkg in index['packages']
+        exe = Path(index['executables'][pkg])
+        assert exe.is_file() and os.access(exe, os.X_OK), exe
+        assert exe.parent == workspace / pkg / 'lib' / pkg
+    # Interface packages of the wheels are visible too (what ros2 tools need).
+    assert {'std_msgs', 'geometry_msgs', 'rosgraph_msgs'} <= set(index['packages'])
+    assert (workspace / 'vehicle_sim' / 'share' / 'vehicle_sim' / 'scenarios' /
+            'reference.yaml').is_file()
+
+
+def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, tmp_path):
+    env = sourced_env(workspace)
+    executables = resolve(env)['executables']
+    procs = {}
+    with ros_context() as (ctx, executor):
+        node = rclpy.create_node('ros2_run_probe', context=ctx)
+        executor.add_node(node)
+        estimates = []
+        node.create_subscription(Float64MultiArray, topics.RLS_ESTIMATE, estimates.append,
+                                 topics.SAMPLE_QOS)
+        try:
+            for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
+                log = open(tmp_path / f'{pkg}.log', 'w')
+                procs[pkg] = subprocess.Popen(
+                    [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0'], env=env,
+                    stdout=log, stderr=subprocess.STDOUT)
+            assert spin_until(executor, lambda: len(estimates) >= 100, 60.0), {
+                pkg: (tmp_path / f'{pkg}.log').read_text() for pkg in procs}
+            assert spin_until(executor, lambda: procs['vehicle_sim'].poll() is not None, 60.0)
+            assert procs['vehicle_sim'].returncode == 0
+        finally:
+            for proc in procs.values():
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
+            codes = {pkg: proc.wait(timeout=20) for pkg, proc in procs.items()}
+            node.destroy_node()
+    assert codes == dict.fromkeys(procs, 0)
+    sim_log = (tmp_path / 'vehicle_sim.log').read_text()
+    assert "drive 'reference' complete: 302 samples" in sim_log
+    # The code that ran is the colcon-installed copy (its scenario file), not the source tree.
+    assert f"({workspace}/vehicle_sim/lib/python3.11/site-packages/vehicle_sim/scenarios/" \
+        "reference.yaml)" in sim_log
