@@ -28,7 +28,10 @@ lock_hash=$(sha256sum requirements.lock | cut -d' ' -f1)
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.lock-hash" 2>/dev/null)" != "$lock_hash" ]; then
   echo "setup: creating $VENV with $($python --version) and the pinned wheels"
   "$python" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements.lock
+  # The machine's pip configuration may name extra local indexes that do not exist; their
+  # warnings are noise, real errors still stop the setup.
+  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements.lock \
+    2> >(grep -v '^WARNING: Location' >&2)
   echo "$lock_hash" > "$VENV/.lock-hash"
 fi
 
@@ -39,10 +42,12 @@ for pkg in "${PACKAGES[@]}"; do
 done
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing the stack's packages into $VENV"
-  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
-    --no-build-isolation "${missing[@]}" 2>&1 | grep -v -e '^ *$' -e 'BuildBackendWarning' \
-    -e 'Editable installation' -e '\*\*\*' -e 'Please be careful' -e 'name as your package' \
-    -e '^ *!!' -e 'with strategy' || true
+  if ! "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
+      --no-build-isolation "${missing[@]}" > "$VENV/editable-install.log" 2>&1; then
+    grep -v '^WARNING: Location' "$VENV/editable-install.log" >&2
+    echo "setup: installing the packages failed (log: $VENV/editable-install.log)" >&2
+    exit 1
+  fi
 fi
 
 # colcon workspace: what `ros2 run <pkg> <exe>` resolves on a ROS 2 installation.
