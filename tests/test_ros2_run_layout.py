@@ -17,6 +17,7 @@ import pytest
 import rclpy
 from std_msgs.msg import Float64MultiArray
 
+from acc_bringup.graph import start_condition
 from acc_common import topics
 from rostools import ros_context, spin_until
 
@@ -90,16 +91,22 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
         estimates = []
         node.create_subscription(Float64MultiArray, topics.RLS_ESTIMATE, estimates.append,
                                  topics.SAMPLE_QOS)
+        # The simulator waits for the whole graph, this probe included, as acc-run has it.
+        wiring = start_condition(extra_subscriptions=[topics.RLS_ESTIMATE])
+        sim_args = [arg for key, value in wiring.items() for arg in ('-p', f'{key}:={value}')]
         try:
             for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
                 log = open(tmp_path / f'{pkg}.log', 'w')
+                extra = sim_args if pkg == 'vehicle_sim' else []
                 procs[pkg] = subprocess.Popen(
-                    [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0'], env=env,
-                    stdout=log, stderr=subprocess.STDOUT)
-            assert spin_until(executor, lambda: len(estimates) >= 100, 60.0), {
-                pkg: (tmp_path / f'{pkg}.log').read_text() for pkg in procs}
-            assert spin_until(executor, lambda: procs['vehicle_sim'].poll() is not None, 60.0)
-            assert procs['vehicle_sim'].returncode == 0
+                    [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0', *extra],
+                    env=env, stdout=log, stderr=subprocess.STDOUT)
+            logs = lambda: {pkg: (tmp_path / f'{pkg}.log').read_text()  # noqa: E731
+                            for pkg in procs}
+            assert spin_until(executor, lambda: procs['vehicle_sim'].poll() is not None,
+                              120.0), logs()
+            assert spin_until(executor, lambda: len(estimates) >= 302, 10.0), logs()
+            assert procs['vehicle_sim'].returncode == 0, logs()
         finally:
             for proc in procs.values():
                 if proc.poll() is None:
@@ -107,6 +114,7 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
             codes = {pkg: proc.wait(timeout=20) for pkg, proc in procs.items()}
             node.destroy_node()
     assert codes == dict.fromkeys(procs, 0)
+    assert len(estimates) == 302  # 301 control samples and the final state, none lost
     sim_log = (tmp_path / 'vehicle_sim.log').read_text()
     assert "drive 'reference' complete: 302 samples" in sim_log
     # The code that ran is the colcon-installed copy (its scenario file), not the source tree.
