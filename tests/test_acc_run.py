@@ -32,7 +32,7 @@ def test_reference_drive_matches_the_lesson(tmp_path, mode):
     assert metrics['max_tracking_error_mps'] == pytest.approx(MAX_TRACKING_ERROR_MPS, abs=5e-4)
     assert metrics['final_b_hat'] == pytest.approx(FINAL_B_HAT, rel=1e-3)
     assert metrics['wall_time_s'] > 0
-    assert set(metrics['messages_received'].values()) == {SAMPLE_COUNT + 1}
+    assert set(metrics['messages_per_topic'].values()) == {SAMPLE_COUNT + 1}
     assert set(metrics['node_exit_codes'].values()) == {0}
     with open(tmp_path / 'trajectory.csv', newline='') as handle:
         rows = list(csv.DictReader(handle))

@@ -23,7 +23,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'acc-run = acc_bringup.run:main'
+            'acc-run = acc_bringup.run:main',
+            'recorder = acc_bringup.recorder:main'
         ],
     },
 )

@@ -1,8 +1,9 @@
-"""Run monitor: collects the per-sample series of a drive and computes its summary metrics.
+"""The drive's series: from a recording (the default) or live from the topics (--no-record).
 
-It subscribes to the state topics of the graph, keeps every sample by stamp, and at the end
-assembles the series the offline closed loop produces (same names), so the two can be compared
-sample for sample, and the lesson's table (:func:`acc_bringup.closed_loop.lesson_table`).
+Both paths produce the same dictionary, the one the offline closed loop produces (same names,
+values at stamps ``t_k``), so graph, recording and oracle compare sample for sample, and the
+lesson's table (:func:`acc_bringup.closed_loop.lesson_table`) and the summary metrics are one
+computation for all of them.
 """
 
 from __future__ import annotations
@@ -13,86 +14,136 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import AccelStamped, TwistStamped
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
 from acc_common.conversions import labels, stamp_ns
+from acc_common.node_tools import ProgressReporter
 
-#: topic -> (message type, {series name: field or callable})
-WATCHED = {
-    topics.LEAD_TWIST: (TwistStamped, {'v_lead': lambda m: m.twist.linear.x}),
-    topics.EGO_TWIST: (TwistStamped, {'v_ego': lambda m: m.twist.linear.x}),
-    topics.TRUTH: (Float64MultiArray, {'gain_true': 'gain_true', 'grade': 'grade_rad'}),
-    topics.OUTER_STATE: (Float64MultiArray, {'gap': 'gap_m', 'desired_gap': 'desired_gap_m',
-                                             'a_ref': 'a_ref_mps2'}),
-    topics.INNER_STATE: (Float64MultiArray, {
+#: topic -> {series name: column} (columns as :mod:`acc_bringup.recording` names them).
+SERIES_SPEC: dict[str, dict[str, str]] = {
+    topics.LEAD_TWIST: {'v_lead': 'linear_x'},
+    topics.EGO_TWIST: {'v_ego': 'linear_x'},
+    topics.EGO_ACCEL: {'accel_ego': 'linear_x'},
+    topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad'},
+    topics.OUTER_STATE: {'gap': 'gap_m', 'desired_gap': 'desired_gap_m', 'a_ref': 'a_ref_mps2',
+                         'relative_speed': 'relative_speed_mps'},
+    topics.INNER_STATE: {
         'v_c': 'v_c_mps', 'a_c': 'a_c_mps2', 'e': 'e_mps', 'torque': 'torque_nm',
         'torque_raw': 'torque_raw_nm', 'theta_0': 'theta_0', 'theta_1': 'theta_1',
         'theta_2': 'theta_2', 'theta_3': 'theta_3', 'theta_4': 'theta_4',
-        'inner_saturated': 'saturated', 'inner_valid': 'valid'}),
-    topics.RLS_ESTIMATE: (Float64MultiArray, {
+        'inner_saturated': 'saturated', 'inner_projected': 'projected',
+        'inner_valid': 'valid'},
+    topics.RLS_ESTIMATE: {
         'b_hat': 'b_hat', 'a0_hat': 'a0_hat_mps2', 'a1_hat': 'a1_hat_per_s',
         'a2_hat': 'a2_hat_per_m', 'residual': 'residual_mps2',
-        'covariance_condition': 'covariance_condition'}),
+        'covariance_condition': 'covariance_condition', 'rls_updated': 'updated'},
 }
+_TYPES = {topics.LEAD_TWIST: TwistStamped, topics.EGO_TWIST: TwistStamped,
+          topics.EGO_ACCEL: AccelStamped}
+#: Progress of the live monitor, for the simulator's sync (see ProgressReporter).
+MONITOR_PROGRESS = '/run_monitor/progress'
+
+
+def assemble(rows: dict[str, dict[int, tuple]]) -> dict[str, np.ndarray]:
+    """Series aligned on the union of stamps (NaN where a topic has no message)."""
+    stamps = sorted(set().union(*(r.keys() for r in rows.values())))
+    out: dict[str, np.ndarray] = {'stamp_ns': np.array(stamps, dtype=np.int64),
+                                  't': np.array(stamps, dtype=float) * 1e-9}
+    for topic, fields in SERIES_SPEC.items():
+        table_rows = rows.get(topic, {})
+        nan_row = (np.nan,) * len(fields)
+        table = np.array([table_rows.get(s, nan_row) for s in stamps], dtype=float)
+        table = table.reshape(len(stamps), len(fields))
+        for j, name in enumerate(fields):
+            out[name] = table[:, j]
+    out['theta'] = np.stack([out[f'theta_{i}'] for i in range(5)], axis=-1)
+    return out
+
+
+def series_from_recording(channels: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The series from channels read by :func:`acc_bringup.recording.read_recording`."""
+    rows: dict[str, dict[int, tuple]] = {}
+    for topic, fields in SERIES_SPEC.items():
+        channel = channels.get(topic)
+        if channel is None or not channel.columns:
+            continue
+        stamps = channel.publish_ns.tolist()
+        values = np.stack([channel.columns[c] for c in fields.values()], axis=-1).tolist()
+        rows[topic] = dict(zip(stamps, map(tuple, values)))
+    return assemble(rows)
 
 
 class RunMonitor(Node):
-    """Collects the drive's series; see module docstring."""
+    """acc-run's own node: live series (when not recording) and the recorder's progress.
 
-    WATCHED_TOPICS = tuple(WATCHED)
+    With ``watch_series`` it subscribes to the state topics and keeps every sample by stamp;
+    it always follows ``/recorder/progress`` so acc-run knows what the recorder has taken in.
+    """
 
-    def __init__(self, **kwargs: Any) -> None:
+    WATCHED_TOPICS = tuple(SERIES_SPEC)
+
+    def __init__(self, watch_series: bool = True, **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
         self.counts: Counter = Counter()
-        self._rows: dict[str, dict[int, tuple]] = {t: {} for t in WATCHED}
-        self._subs = [self.create_subscription(msg_type, topic, self._callback(topic, fields),
-                                               topics.SAMPLE_QOS)
-                      for topic, (msg_type, fields) in WATCHED.items()]
+        self.watch_series = watch_series
+        self._rows: dict[str, dict[int, tuple]] = {t: {} for t in SERIES_SPEC}
+        self._subs = []
+        if watch_series:
+            self.progress = ProgressReporter(self, MONITOR_PROGRESS, tuple(SERIES_SPEC),
+                                             tuple(SERIES_SPEC))
+            for topic, fields in SERIES_SPEC.items():
+                msg_type = _TYPES.get(topic, Float64MultiArray)
+                self._subs.append(self.create_subscription(
+                    msg_type, topic, self._callback(topic, fields), topics.SAMPLE_QOS))
+        self.recorder_counts: dict[str, float] = {}
+        self._progress_sub = self.create_subscription(
+            Float64MultiArray, '/recorder/progress', self._on_progress, topics.SAMPLE_QOS)
 
     @property
     def topics(self) -> tuple[str, ...]:
-        return tuple(WATCHED)
+        return tuple(SERIES_SPEC)
 
     def _callback(self, topic: str, fields: dict):
         rows = self._rows[topic]
-        names = list(fields)
-        getters = [f for f in fields.values() if callable(f)]
+        columns = list(fields.values())
         indices: list[int] = []
+
+        seen = self.progress.seen
 
         def receive(msg: Any) -> None:
             self.counts[topic] += 1
-            if getters:
-                rows[stamp_ns(msg.header.stamp)] = tuple(g(msg) for g in getters)
-                return
-            if not indices:
-                order = labels(msg)
-                indices.extend(order.index(fields[n]) for n in names)
-            data = msg.data
-            rows[round(data[0] * 1e9)] = tuple(data[i] for i in indices)
+            if topic in _TYPES:  # Twist/AccelStamped: the one column is linear.x
+                stamp = stamp_ns(msg.header.stamp)
+                vector = msg.twist if topic != topics.EGO_ACCEL else msg.accel
+                rows[stamp] = (vector.linear.x,)
+            else:
+                if not indices:
+                    order = labels(msg)
+                    indices.extend(order.index(c) for c in columns)
+                data = msg.data
+                stamp = round(data[0] * 1e9)
+                rows[stamp] = tuple(data[i] for i in indices)
+            seen(topic, stamp)
         return receive
 
+    def _on_progress(self, msg: Float64MultiArray) -> None:
+        self.recorder_counts = {k: v for k, v in zip(labels(msg), msg.data) if k != 'stamp_s'}
+
+    def recorder_has(self, published: dict[str, int]) -> bool:
+        """True when the recorder reported every published message of the topics it records."""
+        counts = self.recorder_counts
+        return bool(counts) and all(counts.get(t, n) >= n for t, n in published.items())
+
     def has_all(self, n_samples: int) -> bool:
-        """True when every watched topic delivered ``n_samples`` messages."""
-        return all(self.counts[t] >= n_samples for t in WATCHED)
+        """True when every watched topic delivered ``n_samples`` messages (or not watching)."""
+        return not self.watch_series or all(self.counts[t] >= n_samples for t in SERIES_SPEC)
 
     def series(self) -> dict[str, np.ndarray]:
-        """Series aligned on the stamps every topic delivered (NaN where one is missing)."""
-        stamps = sorted(set().union(*(rows.keys() for rows in self._rows.values())))
-        out: dict[str, np.ndarray] = {'stamp_ns': np.array(stamps, dtype=np.int64),
-                                      't': np.array(stamps, dtype=float) * 1e-9}
-        for topic, (_, fields) in WATCHED.items():
-            rows = self._rows[topic]
-            nan_row = (np.nan,) * len(fields)
-            table = np.array([rows.get(s, nan_row) for s in stamps], dtype=float)
-            table = table.reshape(len(stamps), len(fields))
-            for j, name in enumerate(fields):
-                out[name] = table[:, j]
-        out['theta'] = np.stack([out[f'theta_{i}'] for i in range(5)], axis=-1)
-        return out
+        return assemble(self._rows)
 
 
 def summary_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:

@@ -5,9 +5,11 @@ By default every node runs in its own process, as a launch file would start them
 this process.  Ctrl-C or SIGTERM is forwarded to every node, which shuts down cleanly; the exit
 code is non-zero if the drive failed or any node died.
 
-Output directory (``--out DIR``): ``metrics.json`` (summary), ``trajectory.csv`` (the lesson's
-columns, row for row), ``params.yaml`` (the wiring given to the nodes) and ``logs/`` (one log per
-node process).  Recordings go beside them.
+Output directory (``--out DIR``, default ``runs/<scenario>-<date>-<time>``): the recording of
+the run as a rosbag2 bag directory (``metadata.yaml`` and ``DIR_0.mcap``, unless
+``--no-record``), ``metrics.json`` (summary, published and recorded messages per topic),
+``trajectory.csv`` (the lesson's columns, row for row), ``params.yaml`` (the wiring given to the
+nodes), ``logs/`` (one log per node process) and ``reports/`` (each node's publication counts).
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -42,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--duration', type=float, default=0.0, metavar='S',
                         help='drive length in sim seconds; 0 = the scenario\'s')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
-                        help='write metrics.json, trajectory.csv and logs here')
+                        help='output and recording directory; default runs/<scenario>-<time>')
+    parser.add_argument('--no-record', action='store_true',
+                        help='do not record the run to MCAP')
     parser.add_argument('--in-process', action='store_true',
                         help='all nodes on one executor in this process')
     parser.add_argument('--executor', choices=EXECUTORS, default='events',
@@ -73,6 +77,19 @@ class Run:
             if not Path(path).is_file():
                 raise ConfigError(f'--params {path}: no such file')
         self.n_messages = self.scenario.sample_count + 1
+        self.record = not args.no_record
+        if args.out is None:
+            stamp = time.strftime('%Y%m%d-%H%M%S')
+            args.out = Path('runs') / f'{self.scenario.name}-{stamp}'
+        self.out = Path(args.out)
+        if self.record:
+            from acc_bringup.bag import check_writable
+            check_writable(self.out)  # before anything starts: fail now, naming the path
+        from acc_bringup.graph import NODES, RECORDER
+        self.specs = NODES + ((RECORDER,) if self.record else ())
+        self.published: dict[str, int] = {}
+        self.recorded: dict[str, int] | None = None
+        self.recorder_error: str | None = None
         self.errors: list[str] = []
         self.node_exit: dict[str, int | None] = {}
         self.interrupted = False
@@ -85,11 +102,21 @@ class Run:
         sim = {'scenario': self.scenario.source, 'mode': args.mode,
                'duration_s': float(args.duration), 'command_timeout_s': args.command_timeout,
                'start_timeout_s': args.startup_timeout,
-               **start_condition(extra_subscriptions=monitor_topics)}
+               **start_condition(extra_subscriptions=monitor_topics, record=self.record)}
+        if monitor_topics:  # the live monitor is out of the loop too: keep it in step
+            from acc_bringup.monitor import MONITOR_PROGRESS
+            sim['sync_topics'] += f',{MONITOR_PROGRESS}'
         sim_time = not args.no_sim_time
-        params = {'vehicle_sim': {'ros__parameters': {**sim, 'use_sim_time': False}}}
-        for name in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'run_monitor'):
-            params[name] = {'ros__parameters': {'use_sim_time': sim_time}}
+        reports = (self.out / 'reports').resolve()
+        params: dict[str, Any] = {}
+        for spec in self.specs:
+            own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
+            params[spec.name] = {'ros__parameters': own}
+        params['vehicle_sim']['ros__parameters'].update(sim, use_sim_time=False)
+        if self.record:
+            params['recorder']['ros__parameters'].update(output=str(self.out.resolve()),
+                                                         use_sim_time=True)
+        params['run_monitor'] = {'ros__parameters': {'use_sim_time': sim_time}}
         return params
 
     def ros_args(self, wiring_file: Path) -> list[str]:
@@ -103,14 +130,14 @@ class Run:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
-        from acc_bringup.monitor import WATCHED
+        from acc_bringup.monitor import SERIES_SPEC
         ensure_loopback()
         os.environ['ACC_EXECUTOR'] = self.args.executor
-        out = self.args.out
-        workdir = Path(out) if out else Path(tempfile.mkdtemp(prefix='acc-run-'))
+        workdir = self.out
         workdir.mkdir(parents=True, exist_ok=True)
         wiring = workdir / 'params.yaml'
-        wiring.write_text(yaml.safe_dump(self.wiring_params(tuple(WATCHED)), sort_keys=False))
+        watched = () if self.record else tuple(SERIES_SPEC)
+        wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))
         ros_args = self.ros_args(wiring)
         rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT,
@@ -130,19 +157,18 @@ class Run:
         self.errors.append(f'interrupted by {signal.Signals(signum).name}')
 
     def _in_process(self) -> int:
-        from acc_bringup.graph import NODES
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
         from rclpy.exceptions import ParameterException
-        self.monitor = RunMonitor()
+        self.monitor = RunMonitor(watch_series=not self.record)
         nodes = []
         try:
-            for spec in NODES:
+            for spec in self.specs:
                 nodes.append(spec.cls())
         except (ConfigError, ParameterException) as err:
             self.errors.append(f'refused configuration: {err}')
             self.node_exit = {spec.name: (2 if i == len(nodes) else None)
-                              for i, spec in enumerate(NODES)}
+                              for i, spec in enumerate(self.specs)}
             self.wall_time_s = None
             for node in nodes:
                 node.destroy_node()
@@ -159,33 +185,67 @@ class Run:
             while (not self.interrupted and not self.monitor.has_all(self.n_messages)
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
+            if self.record and not self.interrupted:
+                published = Counter()
+                for node in nodes:
+                    published.update(node.published)
+                recorder = nodes[-1]
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and any(
+                        recorder.received.get(t, 0) < n for t, n in published.items()
+                        if t in recorder.received):
+                    executor.spin_once(timeout_sec=0.05)
         finally:
             self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
             if sim.error:
                 self.errors.append(f'vehicle_sim: {sim.error}')
-            for spec in NODES:
+            for spec in self.specs:
                 self.node_exit[spec.name] = 0
             self.node_exit['vehicle_sim'] = sim.exit_code
             self.sim_stats = dict(sim.stats)
             executor.shutdown()
-            for node in nodes:
-                node.destroy_node()
+            for spec, node in zip(self.specs, nodes):
+                node.destroy_node()  # the recorder finalizes its file here
+                for topic, count in node.published.items():
+                    self.published[topic] = self.published.get(topic, 0) + count
+                if spec.name == 'recorder':
+                    self.recorded = {t: r.count for t, r in node.writer.topics.items()}
+                    self.recorder_error = node.error
         return self._conclude()
 
     def _multi_process(self, ros_args: list[str], workdir: Path) -> int:
-        from acc_bringup.graph import NODES
+        """A process per node; monitor and recorder run in this process.
+
+        The recorder shares this process's DDS participant: with discovery on localhost, Fast DDS
+        pings the first four participant ids only (``s_maximumInitialPeersRange``), so two
+        participants beyond the fifth may never discover each other (seen here: a sixth process
+        recorded nothing of /rls/estimate).  Four nodes plus this process make five.
+        """
+        from rclpy.task import Future
+
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
-        self.monitor = RunMonitor()
+        self.monitor = RunMonitor(watch_series=not self.record)
         executor = make_executor(self.args.executor)
         executor.add_node(self.monitor)
+        recorder = None
+        if self.record:
+            recorder = self.specs[-1].cls()
+            executor.add_node(recorder)
+        never = Future()
+
+        def spin(seconds: float) -> None:
+            executor.spin_until_future_complete(never, timeout_sec=seconds)
+
         logs = workdir / 'logs'
         logs.mkdir(exist_ok=True)
         procs: dict[str, subprocess.Popen] = {}
         handles = []
         start = time.monotonic()
         try:
-            for spec in NODES:
+            for spec in self.specs:
+                if spec.name == 'recorder':
+                    continue
                 handle = open(logs / f'{spec.name}.log', 'w', encoding='utf-8')
                 handles.append(handle)
                 procs[spec.name] = subprocess.Popen(
@@ -194,23 +254,36 @@ class Run:
                     start_new_session=True)  # signals reach them only through us
             sim = procs['vehicle_sim']
             while not self.interrupted:
-                executor.spin_once(timeout_sec=0.05)
+                spin(0.05)
                 if sim.poll() is not None:
                     break
                 dead = [n for n, p in procs.items() if p.poll() is not None]
                 if dead:
                     self.errors += [f'{n} died (exit code {procs[n].returncode})' for n in dead]
                     break
+                if recorder is not None and recorder.error:
+                    break
             deadline = time.monotonic() + 10.0
             while (sim.returncode == 0 and not self.interrupted
                    and not self.monitor.has_all(self.n_messages) and time.monotonic() < deadline):
-                executor.spin_once(timeout_sec=0.05)
+                spin(0.05)
             self.wall_time_s = self._sim_wall_time(logs / 'vehicle_sim.log') or (
                 time.monotonic() - start)
+            # Stop the graph first, then let the recorder take in all that was published.
+            self._stop(procs)
+            if recorder is not None and not self.interrupted:
+                published = self._published_counts(workdir / 'reports', exclude='recorder')
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and any(
+                        recorder.received.get(t, 0) < n for t, n in published.items()
+                        if t in recorder.received):
+                    spin(0.05)
         finally:
             self._stop(procs)
             for handle in handles:
                 handle.close()
+            if recorder is not None:
+                recorder.destroy_node()  # finalizes the recording, writes its report
             executor.shutdown()
         for name, proc in procs.items():
             self.node_exit[name] = proc.returncode
@@ -218,8 +291,33 @@ class Run:
                 tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
                 self.errors.append(f'{name} exited with code {proc.returncode}; last lines:\n    '
                                    + '\n    '.join(tail))
+        if recorder is not None:
+            self.node_exit['recorder'] = 0
+        self._read_reports(workdir / 'reports')
         self.sim_stats = {}
         return self._conclude()
+
+    def _published_counts(self, folder: Path, exclude: str) -> Counter:
+        counts: Counter = Counter()
+        for spec in self.specs:
+            path = folder / f'{spec.name}.json'
+            if spec.name != exclude and path.is_file():
+                counts.update(json.loads(path.read_text())['published'])
+        return counts
+
+    def _read_reports(self, folder: Path) -> None:
+        """Publication counts each node wrote at shutdown (and the recorder's counts)."""
+        for spec in self.specs:
+            path = folder / f'{spec.name}.json'
+            if not path.is_file():
+                self.errors.append(f'{spec.name} wrote no report ({path})')
+                continue
+            report = json.loads(path.read_text())
+            for topic, count in report['published'].items():
+                self.published[topic] = self.published.get(topic, 0) + count
+            if spec.name == 'recorder':
+                self.recorded = report['recorded']
+                self.recorder_error = report.get('error')
 
     @staticmethod
     def _sim_wall_time(log: Path) -> float | None:
@@ -249,14 +347,27 @@ class Run:
                     pass
 
     # -- summary ------------------------------------------------------------------------------
+    def _series(self) -> tuple[dict, dict[str, int]]:
+        """The drive's series and message counts per topic: from the recording if any."""
+        from acc_bringup.monitor import series_from_recording
+        from acc_bringup.recording import RecordingReadError, read_recording
+        if not self.record:
+            return self.monitor.series(), {t: self.monitor.counts[t] for t in self.monitor.topics}
+        try:
+            channels = read_recording(self.out, topics=set(self.monitor.topics))
+        except RecordingReadError as err:
+            self.errors.append(f'recording unreadable: {err}')
+            return self.monitor.series(), {}
+        return series_from_recording(channels), {t: len(c) for t, c in channels.items()}
+
     def _conclude(self) -> int:
         from acc_bringup.monitor import summary_metrics, write_trajectory
-        series = self.monitor.series()
-        counts = {t: self.monitor.counts[t] for t in self.monitor.topics}
+        series, counts = self._series()
         short = {t: self.n_messages - c for t, c in counts.items() if c < self.n_messages}
-        if short and not self.errors:
-            self.errors.append(f'messages missing at the monitor: {short}')
+        if short and not self.errors and not self.interrupted:
+            self.errors.append(f'messages missing: {short}')
         sim_time = self.scenario.sample_count * self.scenario.dt_s
+        recording = self._recording_summary()
         metrics: dict[str, Any] = {
             'scenario': self.scenario.name,
             'mode': 'in-process' if self.args.in_process else 'multi-process',
@@ -266,7 +377,8 @@ class Run:
             'sim_time_s': sim_time,
             'wall_time_s': self.wall_time_s,
             'real_time_factor': sim_time / self.wall_time_s if self.wall_time_s else None,
-            'messages_received': counts,
+            'messages_per_topic': counts,
+            'recording': recording,
             'node_exit_codes': self.node_exit,
             'errors': self.errors,
             'ok': not self.errors,
@@ -274,15 +386,34 @@ class Run:
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
         self.metrics, self.series_data = metrics, series
-        if self.args.out:
-            out = Path(self.args.out)
-            (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
-            if len(series['t']) >= 2:
-                write_trajectory(series, out / 'trajectory.csv')
+        out = self.out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+        if len(series['t']) >= 2:
+            write_trajectory(series, out / 'trajectory.csv')
         self._print_summary(metrics)
         if self.interrupted:
             return EXIT_INTERRUPTED
         return EXIT_OK if not self.errors else EXIT_FAILED
+
+    def _recording_summary(self) -> dict[str, Any] | None:
+        """Published against recorded, per recorded topic; lost messages are errors."""
+        if not self.record:
+            return None
+        if self.recorder_error:
+            self.errors.append(f'recorder: {self.recorder_error}')
+        recorded = self.recorded or {}
+        topics_ = {t: {'published': self.published.get(t, 0), 'recorded': recorded.get(t, 0)}
+                   for t in sorted(set(recorded) | {t for t in self.published
+                                                    if t != '/recorder/progress'})}
+        lost = {t: c['published'] - c['recorded'] for t, c in topics_.items()
+                if c['published'] != c['recorded']}
+        if lost and not self.interrupted:
+            self.errors.append(f'recording lost messages: {lost}')
+        return {'path': str(self.out / f'{self.out.name}_0.mcap'), 'topics': topics_,
+                'published': sum(c['published'] for c in topics_.values()),
+                'recorded': sum(c['recorded'] for c in topics_.values()),
+                'lost': sum(lost.values())}
 
     def _print_summary(self, m: dict[str, Any]) -> None:
         lines = [f'acc-run: scenario {m["scenario"]!r}, {m["mode"]}, {m["time_mode"]}, '
@@ -295,8 +426,11 @@ class Run:
             lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
                          f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
         lines.append(f'  samples                 {m["samples"]} (expected {self.n_messages})')
-        if self.args.out:
-            lines.append(f'  output                  {self.args.out}')
+        rec = m.get('recording')
+        if rec:
+            lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '
+                         f'messages published ({rec["lost"]} lost) in {rec["path"]}')
+        lines.append(f'  output                  {self.out}')
         for err in m['errors']:
             lines.append(f'  ERROR: {err}')
         lines.append('  result                  ' + ('ok' if m['ok'] else 'FAILED'))
@@ -307,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         run = Run(args)
-    except ConfigError as err:
+    except ConfigError as err:  # includes RecordingError: an output path that cannot be written
         print(f'acc-run: {err}', file=sys.stderr)
         return EXIT_USAGE
     return run.execute()

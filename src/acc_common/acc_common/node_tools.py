@@ -98,7 +98,8 @@ class DiagnosticsTimer:
         self._period_ns = round(period_s * 1e9)
         self._report = report
         self._next_ns: int | None = None
-        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+        make = getattr(node, 'counted_publisher', node.create_publisher)
+        self._pub = make(DiagnosticArray, topics.DIAGNOSTICS,
                                           topics.DIAGNOSTICS_QOS)
         self._name = f'{node.get_name()}'
         self._last_level: int | None = None
@@ -140,3 +141,47 @@ def fault_level(faults: Counter) -> tuple[int, str]:
     if not bad:
         return OK, 'nominal'
     return WARN, 'input faults: ' + ', '.join(f'{k}={v}' for k, v in sorted(bad.items()))
+
+
+class ProgressReporter:
+    """Tell the lockstep simulator how far an out-of-loop consumer has got.
+
+    Publishes a labelled array on ``topic``: its stamp is the oldest latest stamp over the
+    ``per_sample`` topics the consumer takes in (so the simulator can bound the lag and wait at
+    the end, see vehicle_sim's ``sync_topics``); its fields are the messages received per topic.
+    Published every ``every_samples`` samples of the slowest topic and on a 20 Hz wall timer.
+    """
+
+    def __init__(self, node: Node, topic: str, counted: Sequence[str],
+                 per_sample: Sequence[str], every_samples_ns: int = 500_000_000) -> None:
+        from acc_common.conversions import fill, labelled_array
+        self._fill = fill
+        self.received: dict[str, int] = dict.fromkeys(counted, 0)
+        self._latest: dict[str, int] = {t: -1 for t in per_sample}
+        self._names = list(counted)
+        self._msg = labelled_array(tuple(self._names))
+        make = getattr(node, 'counted_publisher', node.create_publisher)
+        self._pub = make(type(self._msg), topic, topics.SAMPLE_QOS)
+        self._last: tuple = (-1, -1)
+        self._every_ns = every_samples_ns
+        self._timer = node.create_timer(0.05, self.publish,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def seen(self, topic: str, stamp_ns: int | None) -> None:
+        """Count one message of ``topic`` (with its sample stamp, if it is a per-sample topic)."""
+        self.received[topic] += 1
+        if stamp_ns is not None and topic in self._latest:
+            self._latest[topic] = stamp_ns
+            if stamp_ns % self._every_ns == 0:
+                self.publish()
+
+    @property
+    def stamp_ns(self) -> int:
+        return min(self._latest.values()) if self._latest else -1
+
+    def publish(self) -> None:
+        state = (self.stamp_ns, sum(self.received.values()))
+        if state != self._last:
+            self._last = state
+            self._pub.publish(self._fill(self._msg, state[0],
+                                         (self.received[t] for t in self._names)))

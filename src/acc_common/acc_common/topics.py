@@ -22,8 +22,9 @@ SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
-#: /clock as rosgraph expects it (reliable publisher serves best-effort subscribers too).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+#: /clock: reliable (serves best-effort subscribers too) and as deep as the sample topics, so
+#: a recorder lagging by the sync window loses no clock message either.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE)
 
 #: /diagnostics, the ROS convention (timed, a monitor may join late).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
-from rclpy.node import Node
+from acc_common.counting import CountedNode
 
 from acc_common import topics
 from acc_common.conversions import all_finite, fill, labelled_array, set_time, stamp_ns
@@ -23,7 +23,7 @@ def _header_ns(msg) -> int:
     return stamp_ns(msg.header.stamp)
 
 
-class AccOuterNode(Node):
+class AccOuterNode(CountedNode):
     """Constant-time-headway policy on each sample of lead and ego state."""
 
     INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST)
@@ -40,9 +40,9 @@ class AccOuterNode(Node):
                                     'Sim-time period of /diagnostics reports; 0 = off [s]',
                                     0.0, 3600.0)
         self._last_a_ref = 0.0
-        self._accel_pub = self.create_publisher(AccelStamped, topics.ACCEL_REF,
+        self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
                                                 topics.SAMPLE_QOS)
-        self._state_pub = self.create_publisher(type(labelled_array(())), topics.OUTER_STATE,
+        self._state_pub = self.counted_publisher(type(labelled_array(())), topics.OUTER_STATE,
                                                 topics.SAMPLE_QOS)
         self._accel_msg = AccelStamped()
         self._accel_msg.header.frame_id = 'ego'

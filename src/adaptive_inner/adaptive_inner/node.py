@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
-from rclpy.node import Node
+from acc_common.counting import CountedNode
 
 from acc_common import topics
 from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
@@ -30,7 +30,7 @@ def _header_ns(msg) -> int:
     return stamp_ns(msg.header.stamp)
 
 
-class AdaptiveInnerNode(Node):
+class AdaptiveInnerNode(CountedNode):
     """Direct adaptive torque law on each sample of (a_ref, speed, pitch)."""
 
     INPUTS = (topics.ACCEL_REF, topics.EGO_TWIST, topics.EGO_POSE)
@@ -50,10 +50,10 @@ class AdaptiveInnerNode(Node):
         self._last_torque = 0.0
         self._saturated_samples = 0
         self._samples = 0
-        self._cmd_pub = self.create_publisher(WrenchStamped, topics.TORQUE_CMD,
+        self._cmd_pub = self.counted_publisher(WrenchStamped, topics.TORQUE_CMD,
                                               topics.SAMPLE_QOS)
         self._state_msg = labelled_array(STATE_FIELDS)
-        self._state_pub = self.create_publisher(type(self._state_msg), topics.INNER_STATE,
+        self._state_pub = self.counted_publisher(type(self._state_msg), topics.INNER_STATE,
                                                 topics.SAMPLE_QOS)
         self._cmd_msg = WrenchStamped()
         self._cmd_msg.header.frame_id = 'ego'

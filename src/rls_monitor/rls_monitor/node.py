@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
-from rclpy.node import Node
+from acc_common.counting import CountedNode
 
 from acc_common import topics
 from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
@@ -31,7 +31,7 @@ def _header_ns(msg) -> int:
     return stamp_ns(msg.header.stamp)
 
 
-class RlsMonitorNode(Node):
+class RlsMonitorNode(CountedNode):
     """Normalized exponentially weighted RLS of b, a0, a1, a2 (and mass), with health."""
 
     INPUTS = (topics.EGO_TWIST, topics.EGO_ACCEL, topics.EGO_POSE, topics.TORQUE_CMD)
@@ -55,7 +55,7 @@ class RlsMonitorNode(Node):
         self._updates = 0
         self._last_updated = False
         self._msg = labelled_array(ESTIMATE_FIELDS)
-        self._pub = self.create_publisher(type(self._msg), topics.RLS_ESTIMATE,
+        self._pub = self.counted_publisher(type(self._msg), topics.RLS_ESTIMATE,
                                           topics.SAMPLE_QOS)
         self.inputs = GuardedInputs(
             self, [(topics.EGO_TWIST, TwistStamped, _header_ns),

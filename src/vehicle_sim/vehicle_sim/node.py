@@ -21,7 +21,7 @@ import time
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from acc_common.counting import CountedNode
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -55,7 +55,7 @@ def parse_counts(text: str, what: str) -> dict[str, int]:
     return counts
 
 
-class VehicleSimNode(Node):
+class VehicleSimNode(CountedNode):
     """Lead and ego vehicles of one scenario, stepped in lockstep with the controller."""
 
     INPUTS = (topics.TORQUE_CMD,)
@@ -131,14 +131,14 @@ class VehicleSimNode(Node):
     # -- publishing ---------------------------------------------------------------------------
     def _make_publishers(self) -> None:
         q = topics.SAMPLE_QOS
-        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
-        self._lead_pose_pub = self.create_publisher(PoseStamped, topics.LEAD_POSE, q)
-        self._lead_twist_pub = self.create_publisher(TwistStamped, topics.LEAD_TWIST, q)
-        self._ego_pose_pub = self.create_publisher(PoseStamped, topics.EGO_POSE, q)
-        self._ego_twist_pub = self.create_publisher(TwistStamped, topics.EGO_TWIST, q)
-        self._ego_accel_pub = self.create_publisher(AccelStamped, topics.EGO_ACCEL, q)
+        self._clock_pub = self.counted_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
+        self._lead_pose_pub = self.counted_publisher(PoseStamped, topics.LEAD_POSE, q)
+        self._lead_twist_pub = self.counted_publisher(TwistStamped, topics.LEAD_TWIST, q)
+        self._ego_pose_pub = self.counted_publisher(PoseStamped, topics.EGO_POSE, q)
+        self._ego_twist_pub = self.counted_publisher(TwistStamped, topics.EGO_TWIST, q)
+        self._ego_accel_pub = self.counted_publisher(AccelStamped, topics.EGO_ACCEL, q)
         self._truth_msg = labelled_array(TRUTH_FIELDS)
-        self._truth_pub = self.create_publisher(type(self._truth_msg), topics.TRUTH, q)
+        self._truth_pub = self.counted_publisher(type(self._truth_msg), topics.TRUTH, q)
         self._clock_msg = ClockMsg()
         self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
         self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),

@@ -1,0 +1,152 @@
+"""Recorder node: every topic of the graph, as serialized CDR, into a rosbag2 MCAP bag directory.
+
+``ros2 run acc_bringup recorder --ros-args -p output:=runs/x/bag`` records until Ctrl-C or
+SIGTERM, then finalizes the file (summary, indexes, statistics, metadata.yaml).  ``acc-run``
+starts it by default.  The recorder publishes ``/recorder/progress``, a labelled array whose
+stamp is the oldest latest-sample stamp over the per-sample topics it records and whose fields
+are the messages received per topic: the lockstep simulator keeps the recorder in step with it,
+and acc-run waits until every published message is in before it stops the recorder.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from typing import Any
+
+from acc_bringup.bag import BagWriter, RecordingError, qos_dict, stamp_reader
+from acc_common import topics
+from acc_common.counting import CountedNode
+from acc_common.node_tools import ProgressReporter
+from acc_common.params import declare_plain
+from acc_common.runtime import run_node
+
+PROGRESS = '/recorder/progress'
+
+#: Topics of the graph and their types (recorded by default).
+GRAPH_TOPICS: dict[str, str] = {
+    topics.CLOCK: 'rosgraph_msgs/msg/Clock',
+    topics.LEAD_POSE: 'geometry_msgs/msg/PoseStamped',
+    topics.LEAD_TWIST: 'geometry_msgs/msg/TwistStamped',
+    topics.EGO_POSE: 'geometry_msgs/msg/PoseStamped',
+    topics.EGO_TWIST: 'geometry_msgs/msg/TwistStamped',
+    topics.EGO_ACCEL: 'geometry_msgs/msg/AccelStamped',
+    topics.TRUTH: 'std_msgs/msg/Float64MultiArray',
+    topics.ACCEL_REF: 'geometry_msgs/msg/AccelStamped',
+    topics.OUTER_STATE: 'std_msgs/msg/Float64MultiArray',
+    topics.TORQUE_CMD: 'geometry_msgs/msg/WrenchStamped',
+    topics.INNER_STATE: 'std_msgs/msg/Float64MultiArray',
+    topics.RLS_ESTIMATE: 'std_msgs/msg/Float64MultiArray',
+    topics.DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+#: Topics with one message per sample (progress is the slowest of these).
+PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t != topics.DIAGNOSTICS)
+
+
+def message_class(type_name: str) -> Any:
+    """``pkg/msg/Type`` -> the Python message class."""
+    package, _, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.msg'), name)
+
+
+class RecorderNode(CountedNode):
+    """Subscribe raw to the graph's topics (or ``topics``) and write them to a bag directory."""
+
+    INPUTS = tuple(GRAPH_TOPICS)
+    OUTPUTS = (PROGRESS,)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        output = declare_plain(self, 'output', '', 'Bag directory to create (must not hold a '
+                               'recording yet)')
+        wanted = declare_plain(self, 'topics', '', 'Comma-separated topics to record; empty = '
+                               'every topic of the ACC graph')
+        chunk = declare_plain(self, 'chunk_size_bytes', 1024 * 1024, 'MCAP chunk size: a '
+                              'SIGKILL loses at most the chunk being filled [bytes]', 4096,
+                              256 * 1024 * 1024)
+        compression = declare_plain(self, 'compression', 'zstd', 'Chunk compression: zstd, lz4 '
+                                    'or none')
+        if not output:
+            raise RecordingError('recorder: parameter "output" (bag directory) is required')
+        names = [t.strip() for t in wanted.split(',') if t.strip()] or list(GRAPH_TOPICS)
+        unknown = [t for t in names if t not in GRAPH_TOPICS]
+        if unknown:
+            raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
+                                 f'graph: {list(GRAPH_TOPICS)}')
+        self.writer = BagWriter(output, chunk_size=chunk, compression=compression)
+        self.error: str | None = None
+        self.progress = ProgressReporter(self, PROGRESS, names,
+                                         [t for t in names if t in PER_SAMPLE])
+        self.received = self.progress.received
+        self._records: dict[str, Any] = {}
+        self._subs = [self.create_subscription(message_class(GRAPH_TOPICS[t]), t,
+                                               self._callback(t), topics.SAMPLE_QOS, raw=True)
+                      for t in names]
+        self.get_logger().info(f'recording {len(names)} topics to {self.writer.path}')
+
+    def _record_for(self, topic: str):
+        record = self._records.get(topic)
+        if record is None:
+            type_name = GRAPH_TOPICS[topic]
+            infos = self.get_publishers_info_by_topic(topic)
+            qos = [qos_dict(i.qos_profile) for i in infos]
+            type_hash = str(infos[0].topic_type_hash) if infos else ''
+            record = self._records[topic] = self.writer.add_topic(topic, type_name, qos,
+                                                                  type_hash)
+            record.stamp_of = stamp_reader(type_name)
+        return record
+
+    def _callback(self, topic: str):
+        seen = self.progress.seen
+        clock = self.get_clock()
+
+        def receive(data: bytes) -> None:
+            log_ns = clock.now().nanoseconds
+            if self.error:
+                seen(topic, None)
+                return
+            try:
+                record = self._record_for(topic)
+                stamp = record.stamp_of(data) if record.stamp_of else log_ns
+                self.writer.write(record, log_ns, stamp, data)
+            except RecordingError as err:
+                self._fail(str(err))
+                seen(topic, None)
+                return
+            seen(topic, stamp)
+        return receive
+
+    def _fail(self, reason: str) -> None:
+        self.error = reason
+        self.get_logger().error(f'recording stopped: {reason}')
+
+    def close(self) -> dict:
+        """Finalize the bag; returns its metadata (idempotent)."""
+        if self.writer.closed:
+            return self.writer.metadata()
+        start = time.monotonic()
+        info = self.writer.close()
+        self.get_logger().info(
+            f'recording finalized: {info["message_count"]} messages in {self.writer.path} '
+            f'({time.monotonic() - start:.3f} s to close)')
+        return info
+
+    def report_extra(self) -> dict:
+        recorded = {name: t.count for name, t in self.writer.topics.items()}
+        return {'received': self.received, 'recorded': recorded, 'error': self.error,
+                'path': str(self.writer.path)}
+
+    def destroy_node(self) -> None:
+        try:
+            self.close()
+        except RecordingError as err:
+            self._fail(str(err))
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

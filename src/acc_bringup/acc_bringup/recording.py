@@ -1,0 +1,218 @@
+"""Read a recording back into numpy columns, fast, without ROS (mcap + numpy only).
+
+The graph's messages have a fixed layout per topic (same frame ids, same labels), so every
+message of a channel has the same length and its fields sit at the same offsets.  The reader
+uses the MCAP summary (chunk indexes) and the message indexes to gather each channel's message
+bodies straight out of the decompressed chunks into an ``(n, length)`` byte matrix, then views
+the float64 fields at their offsets: no per-message Python.  A channel whose messages differ in
+length (e.g. /diagnostics) is skipped by the fast path (see :func:`read_recording`).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+
+try:
+    import zstandard
+except ImportError:  # pragma: no cover - pinned in requirements.lock
+    zstandard = None
+try:
+    import lz4.frame as lz4_frame
+except ImportError:  # pragma: no cover
+    lz4_frame = None
+
+_MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log, publish
+
+
+class RecordingReadError(RuntimeError):
+    """The file is not a readable, finalized MCAP recording (the message says why)."""
+
+
+@dataclass
+class Channel:
+    """One topic of a recording: times and the named float64 columns of its messages."""
+
+    topic: str
+    type_name: str
+    log_ns: np.ndarray
+    publish_ns: np.ndarray
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.log_ns)
+
+
+def mcap_path(path: str | Path) -> Path:
+    """The .mcap file of a bag directory (its metadata.yaml names it) or the file itself."""
+    path = Path(path)
+    if path.is_dir():
+        meta = path / 'metadata.yaml'
+        if meta.is_file():
+            import yaml
+            info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+            return path / info['relative_file_paths'][0]
+        files = sorted(path.glob('*.mcap'))
+        if not files:
+            raise RecordingReadError(f'{path} holds no .mcap file')
+        return files[0]
+    if not path.is_file():
+        raise RecordingReadError(f'no recording at {path}')
+    return path
+
+
+def _align(offset: int, size: int) -> int:
+    """CDR alignment, relative to the payload after the 4-byte encapsulation header."""
+    return 4 + ((offset - 4 + size - 1) & ~(size - 1))
+
+
+def _after_header(body: bytes) -> int:
+    (length,) = struct.unpack_from('<I', body, 12)
+    return 16 + length  # encapsulation 4, stamp 8, frame_id length 4 + bytes (with NUL)
+
+
+def _labelled_layout(body: bytes) -> tuple[list[str], int]:
+    offset = 4
+    (n_dims,) = struct.unpack_from('<I', body, offset)
+    offset += 4
+    names: list[str] = []
+    for i in range(n_dims):
+        (length,) = struct.unpack_from('<I', body, offset)
+        label = body[offset + 4:offset + 4 + length - 1].decode()
+        if i == 0:
+            names = label.split(',')
+        offset = _align(offset + 4 + length, 4) + 8
+    offset += 4
+    (count,) = struct.unpack_from('<I', body, offset)
+    offset = _align(offset + 4, 8)
+    if count != len(names):
+        names = [f'data_{i}' for i in range(count)]
+    return names, offset
+
+
+def field_offsets(type_name: str, body: bytes) -> dict[str, int] | None:
+    """Byte offsets of the float64 fields worth reading, from one message body."""
+    if type_name == 'std_msgs/msg/Float64MultiArray':
+        names, start = _labelled_layout(body)
+        return {name: start + 8 * i for i, name in enumerate(names)}
+    if type_name in ('geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/TwistStamped',
+                     'geometry_msgs/msg/AccelStamped', 'geometry_msgs/msg/WrenchStamped'):
+        a = _align(_after_header(body), 8)
+        if type_name == 'geometry_msgs/msg/PoseStamped':
+            names = ('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw')
+        elif type_name == 'geometry_msgs/msg/WrenchStamped':
+            names = ('force_x', 'force_y', 'force_z', 'torque_x', 'torque_y', 'torque_z')
+        else:
+            names = ('linear_x', 'linear_y', 'linear_z', 'angular_x', 'angular_y', 'angular_z')
+        return {name: a + 8 * i for i, name in enumerate(names)}
+    if type_name == 'rosgraph_msgs/msg/Clock':
+        return {}
+    return None
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression in ('', 'none'):
+        return data
+    if compression == 'zstd':
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == 'lz4':
+        return lz4_frame.decompress(data)
+    raise RecordingReadError(f'unsupported chunk compression {compression!r}')
+
+
+def _read_chunk_records(handle, index) -> bytes:
+    handle.seek(index.chunk_start_offset)
+    raw = handle.read(index.chunk_length)
+    # Chunk record: opcode u8, length u64, start u64, end u64, uncompressed size u64, crc u32,
+    # compression string (u32 length + bytes), records (u64 length + bytes).
+    offset = 1 + 8 + 8 + 8 + 8 + 4
+    (clen,) = struct.unpack_from('<I', raw, offset)
+    offset += 4 + clen
+    (rlen,) = struct.unpack_from('<Q', raw, offset)
+    offset += 8
+    return _decompress(index.compression, raw[offset:offset + rlen], index.uncompressed_size)
+
+
+def _message_offsets(handle, index) -> dict[int, np.ndarray]:
+    out = {}
+    for channel_id, position in index.message_index_offsets.items():
+        handle.seek(position)
+        head = handle.read(1 + 8 + 2 + 4)
+        (_, _, _, nbytes) = struct.unpack('<BQHI', head)
+        pairs = np.frombuffer(handle.read(nbytes), dtype='<u8').reshape(-1, 2)
+        out[channel_id] = pairs[:, 1].astype(np.int64)
+    return out
+
+
+def read_recording(path: str | Path, topics: set[str] | None = None) -> dict[str, Channel]:
+    """All (or ``topics``) fixed-layout channels of a recording as numpy columns.
+
+    Channels whose message lengths vary are returned with times only (no columns).
+    """
+    file = mcap_path(path)
+    with open(file, 'rb') as handle:
+        try:
+            summary = make_reader(handle).get_summary()
+        except Exception as err:  # noqa: BLE001 - the mcap library raises several kinds
+            raise RecordingReadError(f'{file}: cannot read the MCAP summary ({err}); a file '
+                                     'from a killed recorder needs acc-bag-recover') from err
+        if summary is None or not summary.chunk_indexes:
+            raise RecordingReadError(f'{file} has no summary or no chunk index: not finalized '
+                                     '(recover it with acc-bag-recover)')
+        channels = {cid: ch for cid, ch in summary.channels.items()
+                    if topics is None or ch.topic in topics}
+        bodies: dict[int, list[np.ndarray]] = {cid: [] for cid in channels}
+        heads: dict[int, list[np.ndarray]] = {cid: [] for cid in channels}
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if not any(cid in channels for cid in index.message_index_offsets):
+                continue
+            records = np.frombuffer(_read_chunk_records(handle, index), dtype=np.uint8)
+            for cid, offsets in _message_offsets(handle, index).items():
+                if cid not in channels or len(offsets) == 0:
+                    continue
+                lengths = _gather(records, offsets + 1, 8).view('<u8')[:, 0]
+                heads[cid].append(_gather(records, offsets + 11, 20))  # seq, log, publish
+                if np.all(lengths == lengths[0]):
+                    bodies[cid].append(_gather(records, offsets + _MESSAGE_HEADER,
+                                               int(lengths[0]) - 22))
+                else:
+                    bodies[cid].append(None)
+    out: dict[str, Channel] = {}
+    for cid, ch in channels.items():
+        if not heads[cid]:
+            continue
+        head = np.concatenate(heads[cid])
+        log_ns = head[:, 4:12].copy().view('<u8')[:, 0].astype(np.int64)
+        pub_ns = head[:, 12:20].copy().view('<u8')[:, 0].astype(np.int64)
+        order = np.argsort(log_ns, kind='stable')
+        type_name = summary.schemas[ch.schema_id].name
+        channel = Channel(ch.topic, type_name, log_ns[order], pub_ns[order])
+        parts = bodies[cid]
+        if all(p is not None for p in parts) and len({p.shape[1] for p in parts}) == 1:
+            matrix = np.concatenate(parts)[order]
+            offsets = field_offsets(type_name, matrix[0].tobytes())
+            for name, off in (offsets or {}).items():
+                channel.columns[name] = matrix[:, off:off + 8].copy().view('<f8')[:, 0]
+        out[ch.topic] = channel
+    return out
+
+
+def _gather(buffer: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
+    """Rows ``buffer[s:s + width]`` for every start, as an ``(n, width)`` uint8 matrix."""
+    index = starts[:, None] + np.arange(width)[None, :]
+    return buffer[index]
+
+
+def rosbag2_metadata(path: str | Path) -> dict[str, Any] | None:
+    """The ``rosbag2`` metadata record of a recording (its serialized bag information)."""
+    import yaml
+    with open(mcap_path(path), 'rb') as handle:
+        for record in make_reader(handle).iter_metadata():
+            if record.name == 'rosbag2':
+                return yaml.safe_load(record.metadata['serialized_metadata'])
+    return None
