@@ -24,7 +24,9 @@ setup(
     entry_points={
         'console_scripts': [
             'acc-run = acc_bringup.run:main',
-            'recorder = acc_bringup.recorder:main'
+            'recorder = acc_bringup.recorder:main',
+            'acc-bag-recover = acc_bringup.recover:main',
+            'acc-analyze = acc_bringup.analyze:main'
         ],
     },
 )

@@ -213,17 +213,20 @@ class BagWriter:
     """
 
     def __init__(self, bag_dir: Path, chunk_size: int = 1024 * 1024,
-                 compression: str = 'zstd', check: bool = True) -> None:
+                 compression: str = 'zstd', check: bool = True,
+                 opener: Callable[[Path], BinaryIO] = lambda p: open(p, 'wb')) -> None:
         self.bag_dir = Path(bag_dir)
         if check:
             check_writable(self.bag_dir)
+        else:
+            self.bag_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.bag_dir / f'{self.bag_dir.name}_0.mcap'
         kinds = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                  'none': CompressionType.NONE}
         if compression not in kinds:
             raise RecordingError(f'unknown compression {compression!r}; one of {list(kinds)}')
         try:
-            self._stream: BinaryIO = open(self.path, 'wb')
+            self._stream: BinaryIO = opener(self.path)
         except OSError as err:
             raise RecordingError(f'cannot create {self.path}: {err.strerror}') from err
         self._writer = Writer(self._stream, chunk_size=chunk_size,
