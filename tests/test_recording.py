@@ -223,3 +223,40 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
     assert sum(stamps.values()) == recovered
     # Complete chunks only: per-sample topics are whole up to the last chunk boundary.
     assert max(stamps.values()) - min(stamps[t] for t in PER_SAMPLE if t in stamps) < 200
+
+
+ANALYZE = [sys.executable, '-m', 'acc_bringup.analyze']
+
+
+def test_analysis_of_the_recording_matches_the_run_summary(reference_run, tmp_path):
+    out, metrics = reference_run
+    proc = subprocess.run(ANALYZE + [str(out), '--out', str(tmp_path / 'a'), '--min-gap', '5'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    analysis = json.loads((tmp_path / 'a' / 'metrics.json').read_text())
+    for key in ('min_gap_m', 'max_tracking_error_mps', 'final_b_hat'):
+        assert analysis[key] == metrics[key], key
+    assert analysis['gain_steps_s'] == [pytest.approx(45.0)]
+    assert 0 < analysis['b_settling_time_s'] < 35.0
+    assert analysis['rms_residual_after_step_mps2'] > analysis['rms_residual_before_step_mps2']
+    assert analysis['min_ttc_s'] > 0 and analysis['peak_jerk_mps3'] > 0
+    report = (tmp_path / 'a' / 'report.md').read_text()
+    for plot in ('speeds', 'gap', 'torque', 'b_hat', 'theta', 'rls_health'):
+        assert (tmp_path / 'a' / f'{plot}.png').stat().st_size > 10_000
+        assert f'({plot}.png)' in report
+
+
+def test_analysis_exits_non_zero_when_a_threshold_is_violated(reference_run, tmp_path):
+    out, _ = reference_run
+    proc = subprocess.run(ANALYZE + [str(out), '--out', str(tmp_path), '--no-plots',
+                                     '--min-gap', '40'], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 3
+    assert 'min_gap_m=33.19 violates --min-gap 40' in proc.stdout
+
+
+def test_analysis_refuses_an_unfinalized_file(tmp_path):
+    broken = tmp_path / 'broken.mcap'
+    broken.write_bytes(b'\x89MCAP0\r\n' + b'\0' * 100)
+    proc = subprocess.run(ANALYZE + [str(broken)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'acc-bag-recover' in proc.stderr

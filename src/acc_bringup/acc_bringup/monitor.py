@@ -65,16 +65,26 @@ def assemble(rows: dict[str, dict[int, tuple]]) -> dict[str, np.ndarray]:
 
 
 def series_from_recording(channels: dict[str, Any]) -> dict[str, np.ndarray]:
-    """The series from channels read by :func:`acc_bringup.recording.read_recording`."""
-    rows: dict[str, dict[int, tuple]] = {}
+    """The series from channels read by :func:`acc_bringup.recording.read_recording`.
+
+    Vectorized: topics are aligned on the union of their stamps with ``searchsorted``, so an
+    hour at 100 Hz assembles in milliseconds.
+    """
+    present = {t: channels[t] for t in SERIES_SPEC if t in channels and channels[t].columns}
+    if not present:
+        return assemble({})
+    stamps = np.unique(np.concatenate([c.publish_ns for c in present.values()]))
+    out: dict[str, np.ndarray] = {'stamp_ns': stamps, 't': stamps.astype(float) * 1e-9}
     for topic, fields in SERIES_SPEC.items():
-        channel = channels.get(topic)
-        if channel is None or not channel.columns:
-            continue
-        stamps = channel.publish_ns.tolist()
-        values = np.stack([channel.columns[c] for c in fields.values()], axis=-1).tolist()
-        rows[topic] = dict(zip(stamps, map(tuple, values)))
-    return assemble(rows)
+        channel = present.get(topic)
+        index = np.searchsorted(stamps, channel.publish_ns) if channel is not None else None
+        for name, column in fields.items():
+            values = np.full(len(stamps), np.nan)
+            if channel is not None:
+                values[index] = channel.columns[column]
+            out[name] = values
+    out['theta'] = np.stack([out[f'theta_{i}'] for i in range(5)], axis=-1)
+    return out
 
 
 class RunMonitor(Node):

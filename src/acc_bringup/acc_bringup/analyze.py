@@ -1,0 +1,334 @@
+"""``acc-analyze``: validation metrics, plots and a report, from a recording alone.
+
+Usage::
+
+    acc-analyze RECORDING [--out DIR] [--min-gap M] [--min-ttc S] [--max-tracking-error V]
+                          [--max-jerk J] [--max-b-settling S]
+    acc-analyze --compare A B [--out DIR]
+
+``RECORDING`` is a bag directory or its ``.mcap`` file.  The metrics are those of the lesson's
+section 14 (validation); ``--out`` (default ``RECORDING/analysis``) receives ``metrics.json``,
+PNG plots and ``report.md``.  With a threshold given, the exit code is 3 when it is violated,
+so CI can gate on a drive.  Nothing here needs ROS: the recording is read with mcap and numpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from acc_bringup.monitor import series_from_recording, summary_metrics
+from acc_bringup.recording import RecordingReadError, read_recording
+
+EXIT_OK, EXIT_USAGE, EXIT_THRESHOLD = 0, 2, 3
+SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (section 14)
+
+
+def load_series(path: str | Path) -> dict[str, np.ndarray]:
+    """The drive's per-sample series from a recording."""
+    from acc_bringup.monitor import SERIES_SPEC
+    return series_from_recording(read_recording(path, topics=set(SERIES_SPEC)))
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if len(x) else math.nan
+
+
+def _peak(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.max(np.abs(x))) if len(x) else math.nan
+
+
+def gain_steps(t: np.ndarray, gain: np.ndarray) -> list[float]:
+    """Times at which the true propulsion gain changes (from /vehicle_sim/truth)."""
+    finite = np.isfinite(gain)
+    idx = np.nonzero(finite[1:] & finite[:-1] & (np.diff(gain) != 0.0))[0] + 1
+    return [float(t[i]) for i in idx]
+
+
+def settling_time(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray, after: float,
+                  band: float = SETTLING_BAND) -> float:
+    """Time from ``after`` until ``estimate`` stays within ``band`` of ``truth``; NaN if never."""
+    mask = t >= after
+    if not mask.any():
+        return math.nan
+    inside = np.abs(estimate[mask] - truth[mask]) <= band * np.abs(truth[mask])
+    if not inside[-1]:
+        return math.nan
+    outside = np.nonzero(~inside)[0]
+    first_good = 0 if len(outside) == 0 else outside[-1] + 1
+    return float(t[mask][first_good] - after)
+
+
+def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Section 14's validation metrics of a drive (control samples, i.e. all but the final)."""
+    s = {k: v[:-1] for k, v in series.items()}  # the final state has no applied command
+    t = s['t']
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
+    closing = s['v_ego'] - s['v_lead']
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ttc = np.where(closing > 1e-6, s['gap'] / closing, np.inf)
+    spacing_error = s['gap'] - s['desired_gap']
+    accel = s['accel_ego'][1:]  # realised over [t_k-1, t_k]; none at t_0
+    jerk = np.diff(accel) / dt if len(accel) > 1 else np.array([])
+    steps = gain_steps(t, s['gain_true'])
+    step = steps[0] if steps else None
+    residual = s['residual']
+    before = residual[t < step] if step is not None else residual
+    after_ = residual[t >= step] if step is not None else np.array([])
+    cond = s['covariance_condition']
+    metrics: dict[str, Any] = {
+        **summary_metrics(series),
+        'samples': int(len(series['t'])),
+        'duration_s': float(series['t'][-1] - series['t'][0]) if len(series['t']) else 0.0,
+        'sample_time_s': dt,
+        'min_ttc_s': float(np.min(ttc)) if len(ttc) else math.nan,
+        'peak_spacing_error_m': _peak(spacing_error),
+        'rms_spacing_error_m': _rms(spacing_error),
+        'peak_accel_mps2': _peak(accel),
+        'peak_jerk_mps3': _peak(jerk),
+        'rms_tracking_error_mps': _rms(s['e']),
+        'propulsion_saturation_share': float(np.mean(s['inner_saturated'] > 0)),
+        'braking_saturation_share': float(np.mean(s['inner_saturated'] < 0)),
+        'theta_at_bound_share': float(np.mean(s['inner_projected'] > 0)),
+        'max_covariance_condition': float(np.nanmax(cond)) if len(cond) else math.nan,
+        'final_covariance_condition': float(cond[-1]) if len(cond) else math.nan,
+        'gain_steps_s': steps,
+        'rms_residual_before_step_mps2': _rms(before),
+        'rms_residual_after_step_mps2': _rms(after_),
+        'b_settling_time_s': (settling_time(t, s['b_hat'], s['gain_true'], step)
+                              if step is not None else math.nan),
+        'b_true_after_step': float(s['gain_true'][-1]) if len(t) else math.nan,
+    }
+    return metrics
+
+
+# -- plots and report -------------------------------------------------------------------------
+def _decimate(t: np.ndarray, *ys: np.ndarray, max_points: int = 20000):
+    step = max(1, len(t) // max_points)
+    return (t[::step], *(y[::step] for y in ys))
+
+
+PLOTS = ('speeds', 'gap', 'torque', 'b_hat', 'theta', 'rls_health')
+
+
+def make_plots(runs: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
+    """PNG plots of one or more runs (overlaid, labelled by run name)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    files = []
+    styles = ['-', '--', ':', '-.']
+
+    def save(fig, name):
+        path = out / f'{name}.png'
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+
+    def label(run, what):
+        return what if len(runs) == 1 else f'{what} ({run})'
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for (run, s), ls in zip(runs.items(), styles):
+        t, v, vl, vc = _decimate(s['t'], s['v_ego'], s['v_lead'], s['v_c'])
+        ax.plot(t, v, ls, label=label(run, 'ego'))
+        ax.plot(t, vc, ls, label=label(run, 'command v_c'))
+        if run == next(iter(runs)):
+            ax.plot(t, vl, 'k', lw=0.8, alpha=0.6, label='lead')
+    ax.set(xlabel='time [s]', ylabel='speed [m/s]', title='Speeds')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'speeds')
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for (run, s), ls in zip(runs.items(), styles):
+        t, g, gd = _decimate(s['t'], s['gap'], s['desired_gap'])
+        ax.plot(t, g, ls, label=label(run, 'gap s'))
+        ax.plot(t, gd, ls, alpha=0.6, label=label(run, 'desired s0 + h v'))
+    ax.set(xlabel='time [s]', ylabel='gap [m]', title='Gap against desired gap')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'gap')
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for (run, s), ls in zip(runs.items(), styles):
+        t, tq, raw = _decimate(s['t'], s['torque'], s['torque_raw'])
+        ax.plot(t, raw, ls, lw=0.8, alpha=0.5, label=label(run, 'requested theta.phi'))
+        ax.plot(t, tq, ls, label=label(run, 'applied T'))
+    ax.set(xlabel='time [s]', ylabel='torque [N m]', title='Torque command (+ drive, - brake)')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'torque')
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for (run, s), ls in zip(runs.items(), styles):
+        t, b, bt = _decimate(s['t'], s['b_hat'], s['gain_true'])
+        ax.plot(t, 1e3 * b, ls, label=label(run, '1000 b_hat (RLS)'))
+        if run == next(iter(runs)):
+            ax.plot(t, 1e3 * bt, 'k', lw=1.0, label='1000 b true')
+    ax.set(xlabel='time [s]', ylabel='1000 b [m/s^2 per N m]',
+           title='Propulsion gain: RLS estimate against truth')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'b_hat')
+
+    fig, axes = plt.subplots(5, 1, figsize=(9, 8), sharex=True)
+    for (run, s), ls in zip(runs.items(), styles):
+        for i, ax in enumerate(axes):
+            t, th = _decimate(s['t'], s['theta'][:, i])
+            ax.plot(t, th, ls, label=run if i == 0 and len(runs) > 1 else None)
+            ax.set_ylabel(f'theta_{i}')
+            ax.grid(True, alpha=0.3)
+    axes[0].set_title('Adaptive parameters theta_hat')
+    axes[-1].set_xlabel('time [s]')
+    if len(runs) > 1:
+        axes[0].legend(fontsize=8)
+    save(fig, 'theta')
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for (run, s), ls in zip(runs.items(), styles):
+        t, r, c = _decimate(s['t'], s['residual'], s['covariance_condition'])
+        ax1.plot(t, r, ls, lw=0.8, label=label(run, 'one-step residual'))
+        ax2.semilogy(t, c, ls, label=label(run, 'cond(P)'))
+    ax1.set(ylabel='residual [m/s^2]', title='RLS one-step prediction residual')
+    ax2.set(xlabel='time [s]', ylabel='condition number', title='RLS covariance conditioning')
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    save(fig, 'rls_health')
+    return files
+
+
+METRIC_ROWS = (
+    ('min_gap_m', 'minimum gap', 'm', '.3f'),
+    ('min_ttc_s', 'minimum time to collision', 's', '.2f'),
+    ('peak_spacing_error_m', 'peak spacing error', 'm', '.3f'),
+    ('rms_spacing_error_m', 'RMS spacing error', 'm', '.3f'),
+    ('peak_accel_mps2', 'peak acceleration', 'm/s^2', '.3f'),
+    ('peak_jerk_mps3', 'peak jerk', 'm/s^3', '.2f'),
+    ('max_tracking_error_mps', 'max command-speed tracking error', 'm/s', '.3f'),
+    ('rms_tracking_error_mps', 'RMS command-speed tracking error', 'm/s', '.4f'),
+    ('propulsion_saturation_share', 'time in propulsion saturation', '', '.2%'),
+    ('braking_saturation_share', 'time in braking saturation', '', '.2%'),
+    ('theta_at_bound_share', 'time theta_hat touches a bound', '', '.2%'),
+    ('max_covariance_condition', 'max RLS covariance condition number', '', '.3g'),
+    ('rms_residual_before_step_mps2', 'RMS RLS residual before the gain step', 'm/s^2', '.3g'),
+    ('rms_residual_after_step_mps2', 'RMS RLS residual after the gain step', 'm/s^2', '.3g'),
+    ('b_settling_time_s', 'b_hat settling (2 % of new gain) after the step', 's', '.2f'),
+    ('final_b_hat', 'final b_hat', '', '.6e'),
+)
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if isinstance(value, float) and not math.isfinite(value):
+        return 'never' if math.isnan(value) else 'inf'
+    return format(value, spec)
+
+
+def write_report(out: Path, metrics: dict[str, dict[str, Any]], plots: list[Path],
+                 sources: dict[str, str]) -> Path:
+    names = list(metrics)
+    lines = ['# ACC drive analysis', '']
+    for name in names:
+        lines.append(f'- **{name}**: `{sources[name]}`, {metrics[name]["samples"]} samples, '
+                     f'{metrics[name]["duration_s"]:.2f} s')
+    lines += ['', '| metric | ' + ' | '.join(names) + ' | unit |',
+              '|---|' + '---|' * len(names) + '---|']
+    for key, title, unit, spec in METRIC_ROWS:
+        values = ' | '.join(_fmt(metrics[n].get(key, math.nan), spec) for n in names)
+        lines.append(f'| {title} | {values} | {unit} |')
+    lines.append('')
+    for path in plots:
+        lines += [f'![{path.stem}]({path.name})', '']
+    report = out / 'report.md'
+    report.write_text('\n'.join(lines), encoding='utf-8')
+    return report
+
+
+THRESHOLDS = (  # option, metric, kind
+    ('min_gap', 'min_gap_m', 'min'),
+    ('min_ttc', 'min_ttc_s', 'min'),
+    ('max_tracking_error', 'max_tracking_error_mps', 'max'),
+    ('max_jerk', 'peak_jerk_mps3', 'max'),
+    ('max_b_settling', 'b_settling_time_s', 'max'),
+)
+
+
+def check_thresholds(metrics: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """Violations of the thresholds given on the command line."""
+    failures = []
+    for option, key, kind in THRESHOLDS:
+        limit = getattr(args, option)
+        if limit is None:
+            continue
+        value = metrics[key]
+        bad = (not math.isfinite(value) and kind == 'max') or (
+            value < limit if kind == 'min' else value > limit)
+        if bad:
+            failures.append(f'{key}={value:.4g} violates --{option.replace("_", "-")} {limit}')
+    return failures
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='acc-analyze', description=__doc__.splitlines()[0])
+    parser.add_argument('recording', nargs='?', help='bag directory or .mcap file')
+    parser.add_argument('--compare', nargs=2, metavar=('A', 'B'),
+                        help='put two recordings side by side')
+    parser.add_argument('--out', type=Path, help='output directory (default RECORDING/analysis)')
+    parser.add_argument('--no-plots', action='store_true', help='metrics only')
+    for option, key, kind in THRESHOLDS:
+        parser.add_argument(f'--{option.replace("_", "-")}', type=float, default=None,
+                            help=f'fail (exit 3) if {key} is {"below" if kind == "min" else "above"}')
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    sources = list(args.compare) if args.compare else ([args.recording] if args.recording
+                                                       else [])
+    if not sources or (args.compare and args.recording):
+        print('acc-analyze: give one RECORDING or --compare A B', file=sys.stderr)
+        return EXIT_USAGE
+    start = time.perf_counter()
+    runs, metrics = {}, {}
+    for i, source in enumerate(sources):
+        name = Path(source).name or f'run{i}'
+        if name in runs:
+            name = f'{name}#{i}'
+        try:
+            runs[name] = load_series(source)
+        except RecordingReadError as err:
+            print(f'acc-analyze: {err}', file=sys.stderr)
+            return EXIT_USAGE
+        metrics[name] = validation_metrics(runs[name])
+    out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else
+                       Path(sources[0]).parent) / ('comparison' if args.compare else 'analysis')
+    out.mkdir(parents=True, exist_ok=True)
+    payload = metrics[next(iter(metrics))] if len(metrics) == 1 else metrics
+    (out / 'metrics.json').write_text(json.dumps(payload, indent=2) + '\n')
+    plots = [] if args.no_plots else make_plots(runs, out)
+    report = write_report(out, metrics, plots, dict(zip(runs, sources)))
+    took = time.perf_counter() - start
+    for name, m in metrics.items():
+        print(f'{name}: min gap {m["min_gap_m"]:.3f} m, min TTC {_fmt(m["min_ttc_s"], ".2f")} s, '
+              f'max tracking error {m["max_tracking_error_mps"]:.3f} m/s, final b_hat '
+              f'{m["final_b_hat"]:.6e}, b_hat settles in {_fmt(m["b_settling_time_s"], ".2f")} s')
+    print(f'report: {report} ({len(plots)} plots, {took:.2f} s)')
+    failures = [f for m in metrics.values() for f in check_thresholds(m, args)]
+    for failure in failures:
+        print(f'THRESHOLD VIOLATED: {failure}')
+    return EXIT_THRESHOLD if failures else EXIT_OK
+
+
+if __name__ == '__main__':
+    sys.exit(main())
