@@ -93,7 +93,8 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
                                  topics.SAMPLE_QOS)
         # The simulator waits for the whole graph, this probe included, as acc-run has it.
         wiring = start_condition(extra_subscriptions=[topics.RLS_ESTIMATE])
-        sim_args = [arg for key, value in wiring.items() for arg in ('-p', f'{key}:={value}')]
+        sim_args = [arg for key, value in wiring.items() if value
+                    for arg in ('-p', f'{key}:={value}')]
         try:
             for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
                 log = open(tmp_path / f'{pkg}.log', 'w')

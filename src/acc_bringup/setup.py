@@ -26,7 +26,9 @@ setup(
             'acc-run = acc_bringup.run:main',
             'recorder = acc_bringup.recorder:main',
             'acc-bag-recover = acc_bringup.recover:main',
-            'acc-analyze = acc_bringup.analyze:main'
+            'acc-analyze = acc_bringup.analyze:main',
+            'acc-whatif = acc_bringup.whatif:main',
+            'acc-replay = acc_bringup.replay:main'
         ],
     },
 )

@@ -162,7 +162,8 @@ STAMP_READERS: dict[str, Callable[[bytes], int]] = {
 }
 HEADER_TYPES = {'geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/TwistStamped',
                 'geometry_msgs/msg/AccelStamped', 'geometry_msgs/msg/WrenchStamped',
-                'diagnostic_msgs/msg/DiagnosticArray', 'sensor_msgs/msg/JointState'}
+                'diagnostic_msgs/msg/DiagnosticArray', 'sensor_msgs/msg/JointState',
+                'rcl_interfaces/msg/ParameterEvent'}
 
 
 def stamp_reader(type_name: str) -> Callable[[bytes], int] | None:
@@ -271,6 +272,10 @@ class BagWriter:
             topic.first_ns = log_time_ns
         if topic.last_ns is None or log_time_ns > topic.last_ns:
             topic.last_ns = log_time_ns
+
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        """Write an MCAP metadata record (e.g. the parameters the drive ran with)."""
+        self._guard(lambda: self._writer.add_metadata(name, values))
 
     def metadata(self) -> dict[str, Any]:
         """``rosbag2_bagfile_information`` of what was written so far."""

@@ -52,11 +52,13 @@ def start_condition(extra_subscriptions: Iterable[str] = (),
         publishers.update(t for t in spec.cls.OUTPUTS if t != topics.CLOCK)
     subscribers.update(extra_subscriptions)
     sync = list(SYNC_TOPICS)
+    ready = []
     if record:
         recorder = RECORDER.cls
         subscribers.update(recorder.INPUTS)
         sync.extend(recorder.OUTPUTS)
+        ready.extend(recorder.OUTPUTS)
     subscribers.update(sync)
     fmt = lambda c: ','.join(f'{t}={n}' for t, n in sorted(c.items()))  # noqa: E731
     return {'start_subscribers': fmt(subscribers), 'start_publishers': fmt(publishers),
-            'sync_topics': ','.join(sync)}
+            'sync_topics': ','.join(sync), 'start_ready_topics': ','.join(ready)}

@@ -22,6 +22,7 @@ from acc_common.params import declare_plain
 from acc_common.runtime import run_node
 
 PROGRESS = '/recorder/progress'
+PARAMETER_EVENTS = '/parameter_events'
 
 #: Topics of the graph and their types (recorded by default).
 GRAPH_TOPICS: dict[str, str] = {
@@ -38,9 +39,15 @@ GRAPH_TOPICS: dict[str, str] = {
     topics.INNER_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.RLS_ESTIMATE: 'std_msgs/msg/Float64MultiArray',
     topics.DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+    # Every node announces its declared parameters here (and later changes): the recording
+    # knows the parameters the drive ran with, which is what a what-if starts from.
+    PARAMETER_EVENTS: 'rcl_interfaces/msg/ParameterEvent',
 }
+#: Nodes whose parameters the recording stores.
+GRAPH_NODES = ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor')
+
 #: Topics with one message per sample (progress is the slowest of these).
-PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t != topics.DIAGNOSTICS)
+PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t not in (topics.DIAGNOSTICS, PARAMETER_EVENTS))
 
 
 def message_class(type_name: str) -> Any:
@@ -66,6 +73,9 @@ class RecorderNode(CountedNode):
                               256 * 1024 * 1024)
         compression = declare_plain(self, 'compression', 'zstd', 'Chunk compression: zstd, lz4 '
                                     'or none')
+        nodes = declare_plain(self, 'parameter_nodes', ','.join(GRAPH_NODES), 'Nodes whose '
+                              'parameters are fetched once the drive runs and stored in the '
+                              'recording (metadata "acc_stack/parameters"); comma-separated')
         if not output:
             raise RecordingError('recorder: parameter "output" (bag directory) is required')
         names = [t.strip() for t in wanted.split(',') if t.strip()] or list(GRAPH_TOPICS)
@@ -76,13 +86,41 @@ class RecorderNode(CountedNode):
         self.writer = BagWriter(output, chunk_size=chunk, compression=compression)
         self.error: str | None = None
         self.progress = ProgressReporter(self, PROGRESS, names,
-                                         [t for t in names if t in PER_SAMPLE])
+                                         [t for t in names if t in PER_SAMPLE],
+                                         subscriptions=[None])  # set below, once they exist
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
         self._subs = [self.create_subscription(message_class(GRAPH_TOPICS[t]), t,
                                                self._callback(t), topics.SAMPLE_QOS, raw=True)
                       for t in names]
+        self.progress.subscriptions = [s for s, t in zip(self._subs, names) if t in PER_SAMPLE]
+        self._param_nodes = [n.strip() for n in nodes.split(',') if n.strip()]
+        self.parameters: dict[str, dict] = {}
+        self._param_clients: list = []
         self.get_logger().info(f'recording {len(names)} topics to {self.writer.path}')
+
+    def _fetch_parameters(self) -> None:
+        """Ask every graph node for its parameters (asynchronously; answers come as futures)."""
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+        for name in self._param_nodes:
+            client = AsyncParameterClient(self, name)
+            self._param_clients.append(client)
+
+            def got_list(future, client=client, name=name):
+                result = future.result()
+                if result is None:
+                    return
+                names = list(result.result.names)
+
+                def got_values(values_future):
+                    response = values_future.result()
+                    if response is not None:
+                        self.parameters[name] = {
+                            n: parameter_value_to_python(v) for n, v in zip(names,
+                                                                             response.values)}
+                client.get_parameters(names).add_done_callback(got_values)
+            client.list_parameters().add_done_callback(got_list)
 
     def _record_for(self, topic: str):
         record = self._records.get(topic)
@@ -102,6 +140,8 @@ class RecorderNode(CountedNode):
 
         def receive(data: bytes) -> None:
             log_ns = clock.now().nanoseconds
+            if topic == topics.CLOCK and not self._param_clients and self._param_nodes:
+                self._fetch_parameters()  # the graph is up: every node answers now
             if self.error:
                 seen(topic, None)
                 return
@@ -125,6 +165,14 @@ class RecorderNode(CountedNode):
         if self.writer.closed:
             return self.writer.metadata()
         start = time.monotonic()
+        import yaml
+        if self.parameters:
+            self.writer.add_metadata('acc_stack/parameters', {
+                node: yaml.safe_dump(values, sort_keys=True)
+                for node, values in self.parameters.items()})
+        missing = [n for n in self._param_nodes if n not in self.parameters]
+        if missing and self._param_clients:
+            self.get_logger().warning(f'no parameters recorded for {missing}')
         info = self.writer.close()
         self.get_logger().info(
             f'recording finalized: {info["message_count"]} messages in {self.writer.path} '

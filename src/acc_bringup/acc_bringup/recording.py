@@ -216,3 +216,13 @@ def rosbag2_metadata(path: str | Path) -> dict[str, Any] | None:
             if record.name == 'rosbag2':
                 return yaml.safe_load(record.metadata['serialized_metadata'])
     return None
+
+
+def recorded_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Parameters of each node as the recorder fetched them during the drive."""
+    import yaml
+    with open(mcap_path(path), 'rb') as handle:
+        for record in make_reader(handle).iter_metadata():
+            if record.name == 'acc_stack/parameters':
+                return {node: yaml.safe_load(text) for node, text in record.metadata.items()}
+    return {}

@@ -106,6 +106,8 @@ class Run:
         if monitor_topics:  # the live monitor is out of the loop too: keep it in step
             from acc_bringup.monitor import MONITOR_PROGRESS
             sim['sync_topics'] += f',{MONITOR_PROGRESS}'
+            sim['start_ready_topics'] = ','.join(
+                filter(None, [sim['start_ready_topics'], MONITOR_PROGRESS]))
         sim_time = not args.no_sim_time
         reports = (self.out / 'reports').resolve()
         params: dict[str, Any] = {}
@@ -180,7 +182,11 @@ class Run:
         start = time.monotonic()
         try:
             while not sim.done.done() and not self.interrupted:
-                executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
+                try:
+                    executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
+                except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
+                    self.errors.append(f'a node raised {type(err).__name__}: {err}')
+                    break
             deadline = time.monotonic() + 10.0
             while (not self.interrupted and not self.monitor.has_all(self.n_messages)
                    and time.monotonic() < deadline):
@@ -403,16 +409,18 @@ class Run:
         if self.recorder_error:
             self.errors.append(f'recorder: {self.recorder_error}')
         recorded = self.recorded or {}
-        topics_ = {t: {'published': self.published.get(t, 0), 'recorded': recorded.get(t, 0)}
+        # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
+        topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
                    for t in sorted(set(recorded) | {t for t in self.published
                                                     if t != '/recorder/progress'})}
         lost = {t: c['published'] - c['recorded'] for t, c in topics_.items()
-                if c['published'] != c['recorded']}
+                if c['published'] is not None and c['published'] != c['recorded']}
         if lost and not self.interrupted:
             self.errors.append(f'recording lost messages: {lost}')
         return {'path': str(self.out / f'{self.out.name}_0.mcap'), 'topics': topics_,
-                'published': sum(c['published'] for c in topics_.values()),
-                'recorded': sum(c['recorded'] for c in topics_.values()),
+                'published': sum(c['published'] or 0 for c in topics_.values()),
+                'recorded': sum(c['recorded'] for c in topics_.values()
+                                if c['published'] is not None),
                 'lost': sum(lost.values())}
 
     def _print_summary(self, m: dict[str, Any]) -> None:

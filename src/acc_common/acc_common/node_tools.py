@@ -153,7 +153,8 @@ class ProgressReporter:
     """
 
     def __init__(self, node: Node, topic: str, counted: Sequence[str],
-                 per_sample: Sequence[str], every_samples_ns: int = 500_000_000) -> None:
+                 per_sample: Sequence[str], every_samples_ns: int = 500_000_000,
+                 subscriptions: Sequence[Any] = ()) -> None:
         from acc_common.conversions import fill, labelled_array
         self._fill = fill
         self.received: dict[str, int] = dict.fromkeys(counted, 0)
@@ -164,8 +165,16 @@ class ProgressReporter:
         self._pub = make(type(self._msg), topic, topics.SAMPLE_QOS)
         self._last: tuple = (-1, -1)
         self._every_ns = every_samples_ns
+        self.subscriptions = list(subscriptions)
+        self._ready = not self.subscriptions
         self._timer = node.create_timer(0.05, self.publish,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _matched(self) -> bool:
+        """Every subscription has met at least one publisher (a matched DDS reader)."""
+        if not self._ready:
+            self._ready = all(sub.get_publisher_count() >= 1 for sub in self.subscriptions)
+        return self._ready
 
     def seen(self, topic: str, stamp_ns: int | None) -> None:
         """Count one message of ``topic`` (with its sample stamp, if it is a per-sample topic)."""
@@ -180,6 +189,11 @@ class ProgressReporter:
         return min(self._latest.values()) if self._latest else -1
 
     def publish(self) -> None:
+        """Publish if anything changed; nothing at all until every input is matched, so that
+        the simulator (``start_ready_topics``) does not start the drive before this consumer can
+        hear it."""
+        if not self._matched():
+            return
         state = (self.stamp_ns, sum(self.received.values()))
         if state != self._last:
             self._last = state

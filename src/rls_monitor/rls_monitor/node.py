@@ -114,7 +114,11 @@ class RlsMonitorNode(CountedNode):
         b, a0, a1, a2 = (float(x) for x in self.estimator.physical)
         cond = float(self._cond)
         faults = {k: v for k, v in self.inputs.faults.items() if v}
-        if b <= 0.0:
+        rejected = int(self.estimator.rejected)
+        if rejected:
+            level, message = ERROR, (f'{rejected} updates refused as numerically broken '
+                                     '(covariance wind-up without excitation?)')
+        elif b <= 0.0:
             level, message = ERROR, f'b_hat={b:.4g} is not positive: estimate unusable'
         elif cond > self._cond_warn:
             level, message = WARN, f'covariance condition {cond:.3g}: poor excitation'
@@ -127,6 +131,7 @@ class RlsMonitorNode(CountedNode):
                                 'mass_hat_kg': float(self.estimator.mass_kg),
                                 'covariance_trace': float(self._trace),
                                 'covariance_condition': cond, 'updates': self._updates,
+                                'rejected_updates': rejected,
                                 **self.inputs.faults}
 
 

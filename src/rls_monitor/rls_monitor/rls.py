@@ -129,8 +129,10 @@ def mass_from_gain(b: np.ndarray, efficiency: float, gear_ratio: float,
 
 
 def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(trace P, condition number of P)``; the condition number is inf if P is singular."""
+    """``(trace P, condition number of P)``; inf if P is singular or not finite."""
     trace = np.trace(covariance, axis1=-2, axis2=-1)
+    if not np.all(np.isfinite(covariance)):
+        return trace, np.full(np.shape(trace), np.inf)
     eig = np.linalg.eigvalsh(0.5 * (covariance + np.swapaxes(covariance, -1, -2)))
     smallest, largest = eig[..., 0], eig[..., -1]
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -153,15 +155,29 @@ class RlsEstimator:
         self.covariance = np.broadcast_to(self.cfg.covariance_init * np.eye(N_BETA),
                                           self.batch_shape + (N_BETA, N_BETA)).copy()
         self.residual = np.zeros(self.batch_shape)
+        self.rejected = np.zeros(self.batch_shape, dtype=int)
 
     def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
                grade_rad: np.ndarray) -> RlsStep:
-        """Fold in one sample: torque applied, speed, measured acceleration and grade."""
+        """Fold in one sample: torque applied, speed, measured acceleration and grade.
+
+        An update whose estimate or covariance is not finite is refused (the state keeps its
+        last finite value) and counted in ``rejected``.
+        """
         cfg = self.cfg
         phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
         y = measured_output(accel, grade_rad, cfg.gravity_mps2)
         step = rls_update(self.beta, self.covariance, phi, y, cfg.forgetting_factor)
-        self.beta, self.covariance, self.residual = step.beta, step.covariance, step.residual
+        finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(
+            axis=(-2, -1))
+        if np.all(finite):
+            self.beta, self.covariance, self.residual = step.beta, step.covariance, step.residual
+        else:  # numerical breakdown (e.g. covariance wind-up): keep the last finite state
+            self.rejected = self.rejected + np.logical_not(finite)
+            keep = finite[..., None]
+            self.beta = np.where(keep, step.beta, self.beta)
+            self.covariance = np.where(keep[..., None], step.covariance, self.covariance)
+            self.residual = np.where(finite, step.residual, np.nan)
         return step
 
     @property

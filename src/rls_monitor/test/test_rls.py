@@ -82,3 +82,15 @@ def test_covariance_health_of_identity():
 def test_config_refuses_bad_values(changes, match):
     with pytest.raises(ConfigError, match=match):
         replace(LESSON, **changes)
+
+
+def test_covariance_wind_up_without_excitation_does_not_break_the_estimator():
+    """Flat, constant cruise: P grows by 1/lambda per sample until it overflows (finding of a
+    one-hour drive); the estimator must refuse non-finite updates instead of failing."""
+    est = RlsEstimator(replace(LESSON, forgetting_factor=0.5))
+    for _ in range(2000):
+        est.update(1200.0, 25.0, 0.0, 0.0)
+    assert np.isfinite(est.beta).all() and np.isfinite(est.covariance).all()
+    assert est.rejected > 0
+    trace, cond = covariance_health(np.full((4, 4), np.inf))
+    assert cond == np.inf

@@ -87,6 +87,8 @@ class VehicleSimNode(CountedNode):
         sync = p('sync_topics', '', 'Labelled-array topics outside the loop (e.g. '
                  '/rls/estimate) that must stay within sync_window_samples and be complete at '
                  'the end: comma-separated')
+        ready = p('start_ready_topics', '', 'Sync topics whose first message (a consumer saying '
+                  'all its inputs are matched) must arrive before t_0: comma-separated')
         self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
                              'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
         if self.mode not in MODES:
@@ -108,6 +110,12 @@ class VehicleSimNode(CountedNode):
         self._wait_since = 0.0
         self._sync_topics = [t.strip() for t in sync.split(',') if t.strip()]
         self._sync_latest = {t: -1 for t in self._sync_topics}
+        self._ready_topics = [t.strip() for t in ready.split(',') if t.strip()]
+        self._ready_seen: set[str] = set()
+        unknown = set(self._ready_topics) - set(self._sync_topics)
+        if unknown:
+            raise ConfigError(f'vehicle_sim: start_ready_topics {sorted(unknown)} must also be '
+                              'sync_topics')
         self._started = False
         self._start_ok_since: float | None = None
         self._start_begin = time.monotonic()
@@ -139,6 +147,9 @@ class VehicleSimNode(CountedNode):
         self._ego_accel_pub = self.counted_publisher(AccelStamped, topics.EGO_ACCEL, q)
         self._truth_msg = labelled_array(TRUTH_FIELDS)
         self._truth_pub = self.counted_publisher(type(self._truth_msg), topics.TRUTH, q)
+        self._own_publishers = {pub.topic_name: pub for pub in (
+            self._clock_pub, self._lead_pose_pub, self._lead_twist_pub, self._ego_pose_pub,
+            self._ego_twist_pub, self._ego_accel_pub, self._truth_pub)}
         self._clock_msg = ClockMsg()
         self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
         self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),
@@ -178,16 +189,25 @@ class VehicleSimNode(CountedNode):
         return ns
 
     # -- start --------------------------------------------------------------------------------
+    def _subscriber_count(self, topic: str) -> int:
+        """Matched readers for the sim's own topics (what DDS has connected), graph counts
+        for the others."""
+        own = self._own_publishers.get(topic)
+        return own.get_subscription_count() if own is not None else self.count_subscribers(topic)
+
     def _graph_ready(self) -> bool:
-        return (all(self.count_subscribers(t) >= n for t, n in self._start_subs.items())
-                and all(self.count_publishers(t) >= n for t, n in self._start_pubs.items()))
+        return (all(self._subscriber_count(t) >= n for t, n in self._start_subs.items())
+                and all(self.count_publishers(t) >= n for t, n in self._start_pubs.items())
+                and all(t in self._ready_seen for t in self._ready_topics))
 
     def _try_start(self, now: float) -> None:
         if not self._graph_ready():
             self._start_ok_since = None
             if now - self._start_begin > self.start_timeout_s:
-                missing = [f'{t} has {self.count_subscribers(t)}/{n} subscribers'
-                           for t, n in self._start_subs.items() if self.count_subscribers(t) < n]
+                missing = [f'{t} has {self._subscriber_count(t)}/{n} subscribers'
+                           for t, n in self._start_subs.items() if self._subscriber_count(t) < n]
+                missing += [f'no ready message on {t}' for t in self._ready_topics
+                            if t not in self._ready_seen]
                 missing += [f'{t} has {self.count_publishers(t)}/{n} publishers'
                             for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
                 self._fail(f'graph not connected after {self.start_timeout_s} s: '
@@ -241,7 +261,8 @@ class VehicleSimNode(CountedNode):
 
     def _sync_cb(self, topic: str):
         def receive(msg: Float64MultiArray) -> None:
-            self._sync_latest[topic] = array_stamp_ns(msg)
+            self._ready_seen.add(topic)
+            self._sync_latest[topic] = max(self._sync_latest[topic], array_stamp_ns(msg))
             if self._command_ready:
                 self._maybe_step()
         return receive

@@ -1,0 +1,180 @@
+"""``acc-whatif``: re-run a node against a recording's inputs with other parameters.
+
+Open loop, in lockstep and faster than real time: for every sample of the recording, the
+recorded inputs of the node are published (serialized, as recorded) and the node's answer for
+that sample is awaited before the next one.  The node starts from the parameters the drive ran
+with (stored in the recording by the recorder) with the overrides given here.  The output is a
+new recording: the original inputs plus the node's new outputs in place of the recorded ones,
+ready for ``acc-analyze --compare``.
+
+Usage::
+
+    acc-whatif RECORDING --node rls_monitor -p forgetting_factor:=0.99 --out DIR
+    acc-whatif RECORDING --node adaptive_inner -p "gamma:=[25.0, 2.5, 0.1, 0.001, 25.0]"
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import yaml
+from mcap.reader import make_reader
+
+from acc_bringup.bag import BagWriter, RecordingError, stamp_reader
+from acc_bringup.recording import RecordingReadError, mcap_path, recorded_parameters
+
+NODES = {'rls_monitor': ('rls_monitor.node', 'RlsMonitorNode'),
+         'adaptive_inner': ('adaptive_inner.node', 'AdaptiveInnerNode'),
+         'acc_outer': ('acc_outer.node', 'AccOuterNode')}
+#: Parameters of the drive that are wiring, not tuning: not carried into the what-if.
+_WIRING = {'use_sim_time', 'report_path'}
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["name:=value", ...]`` with YAML values (as ``--ros-args -p``)."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition(':=')
+        if not sep or not name:
+            raise ValueError(f'expected NAME:=VALUE, got {item!r}')
+        out[name] = yaml.safe_load(value)
+    return out
+
+
+def load_raw(path: Path) -> tuple[dict[str, list], dict[str, Any]]:
+    """Raw messages per topic in file order, and the channels' schema/metadata."""
+    by_topic: dict[str, list] = {}
+    info: dict[str, Any] = {}
+    with open(path, 'rb') as handle:
+        for schema, channel, message in make_reader(handle).iter_messages():
+            by_topic.setdefault(channel.topic, []).append(message)
+            info.setdefault(channel.topic, (schema, channel))
+    return by_topic, info
+
+
+def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
+               out_dir: Path, timeout_s: float = 10.0) -> dict[str, Any]:
+    """Drive ``node_name`` with the recorded inputs; write the new recording to ``out_dir``."""
+    import importlib
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from acc_bringup.recorder import GRAPH_TOPICS, message_class
+    from acc_common import topics as T
+    from acc_common.runtime import ensure_loopback, make_executor
+
+    ensure_loopback()
+    module, cls_name = NODES[node_name]
+    cls = getattr(importlib.import_module(module), cls_name)
+    source = mcap_path(recording)
+    params = {k: v for k, v in recorded_parameters(source).get(node_name, {}).items()
+              if k not in _WIRING}
+    params.update(overrides)
+    raw, channels = load_raw(source)
+    inputs, outputs = list(cls.INPUTS), [t for t in cls.OUTPUTS]
+    missing = [t for t in inputs if t not in raw]
+    if missing:
+        raise RecordingReadError(f'{source} has no {missing}: cannot drive {node_name}')
+    # Inputs grouped by sample stamp, in stamp order.
+    samples: dict[int, list] = {}
+    for topic in inputs:
+        read = stamp_reader(GRAPH_TOPICS[topic])
+        for message in raw[topic]:
+            samples.setdefault(read(message.data), []).append((topic, message.data))
+    stamps = sorted(samples)
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    executor = make_executor(context=ctx)
+    try:
+        node = cls(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        driver = rclpy.create_node('whatif_driver', context=ctx)
+        pubs = {t: driver.create_publisher(message_class(GRAPH_TOPICS[t]), t, T.SAMPLE_QOS)
+                for t in inputs}
+        answers: dict[str, list] = {t: [] for t in outputs}
+        readers = {t: stamp_reader(GRAPH_TOPICS[t]) for t in outputs}
+        for t in outputs:
+            driver.create_subscription(message_class(GRAPH_TOPICS[t]), t,
+                                       lambda data, t=t: answers[t].append(data), T.SAMPLE_QOS,
+                                       raw=True)
+        executor.add_node(node)
+        executor.add_node(driver)
+        deadline = time.monotonic() + timeout_s
+        while not all(p.get_subscription_count() >= 1 for p in pubs.values()) or not all(
+                driver.count_publishers(t) >= 1 for t in outputs):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'{node_name} did not connect within {timeout_s} s')
+            executor.spin_once(timeout_sec=0.02)
+        start = time.perf_counter()
+        for i, stamp in enumerate(stamps):
+            for topic, data in samples[stamp]:
+                pubs[topic].publish(data)
+            deadline = time.monotonic() + timeout_s
+            while any(len(answers[t]) <= i for t in outputs):
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f'{node_name} gave no answer for t={stamp * 1e-9:.3f} s')
+                executor.spin_once(timeout_sec=0.01)
+        wall = time.perf_counter() - start
+        node.destroy_node()
+        driver.destroy_node()
+    finally:
+        executor.shutdown()
+        ctx.try_shutdown()
+
+    # New recording: everything recorded, with the node's outputs replaced by the new ones.
+    writer = BagWriter(out_dir)
+    for topic, messages in raw.items():
+        schema, channel = channels[topic]
+        qos = yaml.safe_load(channel.metadata.get('offered_qos_profiles') or '[]') or []
+        record = writer.add_topic(topic, schema.name, qos,
+                                  channel.metadata.get('topic_type_hash', ''),
+                                  definition=schema.data.decode('utf-8'))
+        if topic in outputs:
+            read = readers[topic]
+            for data in answers[topic]:
+                stamp = read(data)
+                writer.write(record, stamp, stamp, data)
+        else:
+            for message in messages:
+                writer.write(record, message.log_time, message.publish_time, message.data)
+    writer.add_metadata('acc_stack/parameters', {
+        **{n: yaml.safe_dump(v) for n, v in recorded_parameters(source).items()},
+        node_name: yaml.safe_dump({**params})})
+    writer.add_metadata('acc_stack/whatif', {'source': str(source), 'node': node_name,
+                                             'overrides': yaml.safe_dump(overrides)})
+    writer.close()
+    return {'samples': len(stamps), 'wall_time_s': wall, 'path': str(writer.path),
+            'parameters': params}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='acc-whatif', description=__doc__.splitlines()[0])
+    parser.add_argument('recording', help='bag directory or .mcap file')
+    parser.add_argument('--node', required=True, choices=sorted(NODES))
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='parameter override, repeatable')
+    parser.add_argument('--out', type=Path, required=True, help='bag directory to create')
+    args = parser.parse_args(argv)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    try:
+        overrides = parse_overrides(args.param)
+        result = run_whatif(args.recording, args.node, overrides, args.out)
+    except (ValueError, RecordingError, RecordingReadError, RuntimeError) as err:
+        print(f'acc-whatif: {err}', file=sys.stderr)
+        return 2
+    print(f'acc-whatif: {args.node} re-run on {result["samples"]} samples in '
+          f'{result["wall_time_s"]:.2f} s with {overrides or "the recorded parameters"}; '
+          f'new recording {result["path"]}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
