@@ -11,3 +11,7 @@ import sys
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('ACC_TEST_DOMAIN_ID', str(1 + os.getpid() % 100))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), 'tests'))
+
+from acc_common.runtime import ensure_loopback  # noqa: E402  (needs the domain set above)
+
+ensure_loopback()  # and discovery that reaches every participant on this host

@@ -27,15 +27,6 @@ PER_SAMPLE = ('/clock', '/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', 
               '/powertrain/torque_cmd', '/adaptive_inner/state', '/rls/estimate')
 
 
-@pytest.fixture(scope='module')
-def reference_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp('runs') / 'reference'
-    proc = subprocess.run(ACC_RUN + ['--out', str(out)], capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, json.loads((out / 'metrics.json').read_text())
-
-
 def test_nothing_is_lost_on_the_reference_drive(reference_run):
     out, metrics = reference_run
     rec = metrics['recording']

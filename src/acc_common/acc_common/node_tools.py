@@ -124,10 +124,13 @@ class DiagnosticsTimer:
         msg.header.stamp = to_time(stamp_ns)
         self._pub.publish(msg)
         if level != self._last_level and self._last_level is not None:
-            log = self._node.get_logger()
-            (log.warning if level >= WARN else log.info)(
-                f'status {self._level_name(self._last_level)} -> {self._level_name(level)}: '
-                f'{message}')
+            text = (f'status {self._level_name(self._last_level)} -> {self._level_name(level)}: '
+                    f'{message}')
+            # rclpy ties a severity to a call site, so warnings and infos are logged apart.
+            if level >= WARN:
+                self._node.get_logger().warning(text)
+            else:
+                self._node.get_logger().info(text)
         self._last_level = level
 
     @staticmethod

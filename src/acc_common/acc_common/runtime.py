@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from typing import Callable, Sequence
 
 import rclpy
@@ -16,9 +17,56 @@ from acc_common.config import ConfigError
 EXECUTORS = ('events', 'single')
 
 
+#: Participants on this host that discovery reaches (see :func:`localhost_peers_profile`).
+LOCAL_PARTICIPANTS = 32
+
+
+def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS) -> str:
+    """A Fast DDS XML profile whose initial peers are the first ``participants`` of this host.
+
+    With ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps adds 127.0.0.1 as the only
+    initial peer, and Fast DDS then announces itself to participant ids 0-3 only
+    (``s_maximumInitialPeersRange`` = 4).  Two participants with ids of 4 or more never find
+    each other, which happened here as soon as a graph had six processes, or five with an id
+    taken by an earlier process.  Listing the metatraffic unicast port of every id
+    (``7400 + 250 d + 10 + 2 p``) on 127.0.0.1 removes the limit and stays on loopback.
+    """
+    ports = [7400 + 250 * domain_id + 10 + 2 * p for p in range(participants)]
+    peers = '\n'.join(f'          <locator><udpv4><address>127.0.0.1</address><port>{port}'
+                      f'</port></udpv4></locator>' for port in ports)
+    return ('<?xml version="1.0" encoding="UTF-8" ?>\n'
+            '<dds xmlns="http://www.eprosima.com">\n  <profiles>\n'
+            '    <participant profile_name="acc_localhost_peers" is_default_profile="true">\n'
+            '      <rtps>\n        <builtin>\n          <initialPeersList>\n'
+            f'{peers}\n'
+            '          </initialPeersList>\n        </builtin>\n      </rtps>\n'
+            '    </participant>\n  </profiles>\n</dds>\n')
+
+
 def ensure_loopback() -> None:
-    """Keep DDS discovery on this host unless the user chose otherwise on purpose."""
+    """Keep DDS discovery on this host, and let it reach every participant of this host.
+
+    Sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the user chose a range on purpose,
+    and, for localhost discovery with Fast DDS and no profile of the user's, points
+    ``FASTDDS_DEFAULT_PROFILES_FILE`` at :func:`localhost_peers_profile` for the domain.
+    Child processes inherit both.  Call before ``rclpy.init``.
+    """
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if (os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] != 'LOCALHOST'
+            or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE')
+            or os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'):
+        return
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or 0)
+    folder = os.path.join(tempfile.gettempdir(), f'acc-stack-{os.getuid()}')
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f'fastdds_localhost_domain{domain}.xml')
+    text = localhost_peers_profile(domain)
+    if not os.path.exists(path) or open(path, encoding='utf-8').read() != text:
+        tmp = f'{path}.{os.getpid()}'
+        with open(tmp, 'w', encoding='utf-8') as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    os.environ['FASTDDS_DEFAULT_PROFILES_FILE'] = path
 
 
 def make_executor(kind: str | None = None, context: rclpy.context.Context | None = None):

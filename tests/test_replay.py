@@ -1,0 +1,82 @@
+"""Replay and what-if: recordings drive nodes again, with the recorded or other parameters."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from std_msgs.msg import Float64MultiArray
+
+from acc_bringup.analyze import load_series, validation_metrics
+from acc_bringup.recording import read_recording, recorded_parameters
+from acc_bringup.replay import replay
+from acc_common import topics
+from rostools import ros_context, spin_until
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+WHATIF = [sys.executable, '-m', 'acc_bringup.whatif']
+ESTIMATES = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'residual_mps2',
+             'covariance_condition')
+
+
+def whatif(source, out, *params):
+    args = [str(source), '--node', 'rls_monitor', '--out', str(out)]
+    for p in params:
+        args += ['-p', p]
+    proc = subprocess.run(WHATIF + args, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return read_recording(out, topics={topics.RLS_ESTIMATE})[topics.RLS_ESTIMATE]
+
+
+def test_the_recording_knows_the_parameters_of_the_drive(reference_run):
+    params = recorded_parameters(reference_run[0])
+    assert set(params) == {'vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor'}
+    assert params['rls_monitor']['forgetting_factor'] == 0.997
+    assert params['adaptive_inner']['gamma'] == [50.0, 5.0, 0.2, 0.002, 50.0]
+
+
+def test_fresh_rls_with_the_recorded_parameters_reproduces_the_recorded_estimates(
+        reference_run, tmp_path):
+    out, _ = reference_run
+    recorded = read_recording(out, topics={topics.RLS_ESTIMATE})[topics.RLS_ESTIMATE]
+    again = whatif(out, tmp_path / 'same')
+    assert np.array_equal(again.publish_ns, recorded.publish_ns)
+    for name in ESTIMATES:  # decoded values (CDR padding bytes are not deterministic)
+        assert np.array_equal(again.columns[name], recorded.columns[name], equal_nan=True), name
+
+
+def test_a_shorter_forgetting_memory_tracks_the_gain_step_faster(reference_run, tmp_path):
+    out, _ = reference_run
+    base = validation_metrics(load_series(out))
+    whatif(out, tmp_path / 'fast', 'forgetting_factor:=0.99')
+    fast = validation_metrics(load_series(tmp_path / 'fast'))
+    assert fast['final_b_hat'] != base['final_b_hat']
+    assert fast['b_settling_time_s'] < base['b_settling_time_s']
+    # Everything the RLS does not drive is the recorded drive, unchanged.
+    assert fast['min_gap_m'] == base['min_gap_m']
+
+
+def test_replay_republishes_with_timing_offset_and_remapping(reference_run):
+    out, _ = reference_run
+    with ros_context() as (ctx, executor):
+        import rclpy
+        node = rclpy.create_node('replay_probe', context=ctx)
+        got = []
+        node.create_subscription(Float64MultiArray, '/replayed/rls', got.append,
+                                 topics.SAMPLE_QOS)
+        executor.add_node(node)
+        import threading
+        result = {}
+        worker = threading.Thread(target=lambda: result.update(counts=replay(
+            out, rate=20.0, start_s=70.0, topics=[topics.RLS_ESTIMATE],
+            remap={topics.RLS_ESTIMATE: '/replayed/rls'}, context=ctx)))
+        spin_until(executor, lambda: False, 0.5)
+        worker.start()
+        assert spin_until(executor, lambda: not worker.is_alive() and len(got) >= result.get(
+            'counts', {}).get('/replayed/rls', 10**9), 60.0)
+        node.destroy_node()
+    sent = result['counts']['/replayed/rls']
+    assert 900 < sent < 1100  # about the last 10 s of 80 at 100 Hz
+    stamps = [round(m.data[0] * 1e9) for m in got]
+    assert stamps == sorted(stamps) and stamps[-1] == 8001 * 10_000_000
