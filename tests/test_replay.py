@@ -80,3 +80,25 @@ def test_replay_republishes_with_timing_offset_and_remapping(reference_run):
     assert 900 < sent < 1100  # about the last 10 s of 80 at 100 Hz
     stamps = [round(m.data[0] * 1e9) for m in got]
     assert stamps == sorted(stamps) and stamps[-1] == 8001 * 10_000_000
+
+
+def test_closed_loop_whatif_replays_lead_and_road_with_new_ego_parameters(reference_run,
+                                                                         tmp_path):
+    out, metrics = reference_run
+    same = subprocess.run(WHATIF + [str(out), '--closed-loop', '--node', 'adaptive_inner',
+                                    '--out', str(tmp_path / 'same')],
+                          capture_output=True, text=True, timeout=300)
+    assert same.returncode == 0, same.stdout + same.stderr
+    again = validation_metrics(load_series(tmp_path / 'same'))
+    for key in ('min_gap_m', 'max_tracking_error_mps', 'final_b_hat'):
+        assert again[key] == metrics[key], key  # recorded parameters: the same drive
+    stiffer = subprocess.run(WHATIF + [str(out), '--closed-loop', '--node', 'adaptive_inner',
+                                       '-p', 'kv_inner:=3.0', '--out', str(tmp_path / 'k3')],
+                             capture_output=True, text=True, timeout=300)
+    assert stiffer.returncode == 0, stiffer.stdout + stiffer.stderr
+    k3 = validation_metrics(load_series(tmp_path / 'k3'))
+    assert k3['max_tracking_error_mps'] < 0.9 * metrics['max_tracking_error_mps']
+    assert recorded_parameters(tmp_path / 'k3')['adaptive_inner']['kv_inner'] == 3.0
+    lead = read_recording(tmp_path / 'k3', topics={topics.LEAD_POSE})[topics.LEAD_POSE]
+    lead0 = read_recording(out, topics={topics.LEAD_POSE})[topics.LEAD_POSE]
+    assert np.array_equal(lead.columns['x'], lead0.columns['x'])  # the same lead vehicle

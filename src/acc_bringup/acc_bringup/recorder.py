@@ -181,8 +181,8 @@ class RecorderNode(CountedNode):
 
     def report_extra(self) -> dict:
         recorded = {name: t.count for name, t in self.writer.topics.items()}
-        return {'received': self.received, 'recorded': recorded, 'error': self.error,
-                'path': str(self.writer.path)}
+        return {**super().report_extra(), 'received': self.received, 'recorded': recorded,
+                'error': self.error, 'path': str(self.writer.path)}
 
     def destroy_node(self) -> None:
         try:

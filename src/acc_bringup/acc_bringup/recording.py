@@ -226,3 +226,12 @@ def recorded_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
             if record.name == 'acc_stack/parameters':
                 return {node: yaml.safe_load(text) for node, text in record.metadata.items()}
     return {}
+
+
+def recorded_scenario(path: str | Path) -> dict[str, str] | None:
+    """The scenario the drive ran (``name``, ``yaml``, ``duration_s``), if acc-run stored it."""
+    with open(mcap_path(path), 'rb') as handle:
+        for record in make_reader(handle).iter_metadata():
+            if record.name == 'acc_stack/scenario':
+                return dict(record.metadata)
+    return None

@@ -88,6 +88,7 @@ class Run:
         from acc_bringup.graph import NODES, RECORDER
         self.specs = NODES + ((RECORDER,) if self.record else ())
         self.published: dict[str, int] = {}
+        self.faults: dict[str, dict[str, int]] = {}
         self.recorded: dict[str, int] | None = None
         self.recorder_error: str | None = None
         self.errors: list[str] = []
@@ -211,9 +212,12 @@ class Run:
             self.sim_stats = dict(sim.stats)
             executor.shutdown()
             for spec, node in zip(self.specs, nodes):
+                if spec.name == 'recorder':
+                    self._annotate(node)
                 node.destroy_node()  # the recorder finalizes its file here
                 for topic, count in node.published.items():
                     self.published[topic] = self.published.get(topic, 0) + count
+                self._note_faults(spec.name, node.report_extra().get('faults', {}))
                 if spec.name == 'recorder':
                     self.recorded = {t: r.count for t, r in node.writer.topics.items()}
                     self.recorder_error = node.error
@@ -289,6 +293,7 @@ class Run:
             for handle in handles:
                 handle.close()
             if recorder is not None:
+                self._annotate(recorder)
                 recorder.destroy_node()  # finalizes the recording, writes its report
             executor.shutdown()
         for name, proc in procs.items():
@@ -302,6 +307,21 @@ class Run:
         self._read_reports(workdir / 'reports')
         self.sim_stats = {}
         return self._conclude()
+
+    def _note_faults(self, node: str, faults: dict[str, int]) -> None:
+        bad = {k: v for k, v in faults.items() if v}
+        if bad:
+            self.faults[node] = bad
+
+    def _annotate(self, recorder: Any) -> None:
+        """Store the scenario in the recording, so a closed-loop what-if can drive it again."""
+        try:
+            recorder.writer.add_metadata('acc_stack/scenario', {
+                'name': self.scenario.name,
+                'yaml': Path(self.scenario.source).read_text(encoding='utf-8'),
+                'duration_s': str(self.args.duration or self.scenario.duration_s)})
+        except (OSError, ConfigError) as err:
+            self.errors.append(f'could not store the scenario in the recording: {err}')
 
     def _published_counts(self, folder: Path, exclude: str) -> Counter:
         counts: Counter = Counter()
@@ -319,6 +339,7 @@ class Run:
                 self.errors.append(f'{spec.name} wrote no report ({path})')
                 continue
             report = json.loads(path.read_text())
+            self._note_faults(spec.name, report.get('faults', {}))
             for topic, count in report['published'].items():
                 self.published[topic] = self.published.get(topic, 0) + count
             if spec.name == 'recorder':
@@ -386,6 +407,7 @@ class Run:
             'messages_per_topic': counts,
             'recording': recording,
             'node_exit_codes': self.node_exit,
+            'input_faults': self.faults,
             'errors': self.errors,
             'ok': not self.errors,
         }
@@ -439,6 +461,9 @@ class Run:
             lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '
                          f'messages published ({rec["lost"]} lost) in {rec["path"]}')
         lines.append(f'  output                  {self.out}')
+        for node, faults in m['input_faults'].items():
+            lines.append(f'  WARNING: {node} counted input faults {faults} (safe outputs were '
+                         'sent: the drive is not the nominal one)')
         for err in m['errors']:
             lines.append(f'  ERROR: {err}')
         lines.append('  result                  ' + ('ok' if m['ok'] else 'FAILED'))

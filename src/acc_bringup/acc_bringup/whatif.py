@@ -7,10 +7,16 @@ with (stored in the recording by the recorder) with the overrides given here.  T
 new recording: the original inputs plus the node's new outputs in place of the recorded ones,
 ready for ``acc-analyze --compare``.
 
+Closed loop (``--closed-loop``): the recorded lead vehicle and road (the scenario acc-run stored
+in the recording) are driven again through the whole graph, each node starting from its recorded
+parameters, with the overrides applied to ``--node``; the ego loop runs with the new parameters.
+The result is an ordinary acc-run output directory with its recording.
+
 Usage::
 
     acc-whatif RECORDING --node rls_monitor -p forgetting_factor:=0.99 --out DIR
     acc-whatif RECORDING --node adaptive_inner -p "gamma:=[25.0, 2.5, 0.1, 0.001, 25.0]"
+    acc-whatif RECORDING --closed-loop --node adaptive_inner -p kv_inner:=3.0 --out DIR
 """
 
 from __future__ import annotations
@@ -155,9 +161,38 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
             'parameters': params}
 
 
+def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, Any],
+                    out_dir: Path, in_process: bool = True) -> int:
+    """Drive the recorded scenario again through the graph with ``overrides`` on one node."""
+    from acc_bringup.recording import recorded_scenario
+    from acc_bringup.run import Run, build_parser
+    source = mcap_path(recording)
+    scenario = recorded_scenario(source)
+    if scenario is None:
+        raise RecordingReadError(f'{source} holds no scenario (recorded before acc-run stored '
+                                 'one, or not by acc-run): a closed-loop what-if needs it')
+    work = Path(out_dir).with_name(Path(out_dir).name + '-inputs')
+    work.mkdir(parents=True, exist_ok=True)
+    scenario_file = work / f'{scenario["name"]}.yaml'
+    scenario_file.write_text(scenario['yaml'], encoding='utf-8')
+    params = {node: {'ros__parameters': {k: v for k, v in values.items()
+                                         if k not in _WIRING and not (node == 'vehicle_sim')}}
+              for node, values in recorded_parameters(source).items()}
+    params.setdefault(node_name, {'ros__parameters': {}})['ros__parameters'].update(overrides)
+    params_file = work / 'params.yaml'
+    params_file.write_text(yaml.safe_dump(params, sort_keys=False), encoding='utf-8')
+    argv = ['--scenario', str(scenario_file), '--params', str(params_file), '--out',
+            str(out_dir), '--duration', scenario['duration_s']]
+    if in_process:
+        argv.append('--in-process')
+    return Run(build_parser().parse_args(argv)).execute()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='acc-whatif', description=__doc__.splitlines()[0])
     parser.add_argument('recording', help='bag directory or .mcap file')
+    parser.add_argument('--closed-loop', action='store_true',
+                        help='drive the recorded scenario again through the whole graph')
     parser.add_argument('--node', required=True, choices=sorted(NODES))
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='parameter override, repeatable')
@@ -166,6 +201,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         overrides = parse_overrides(args.param)
+        if args.closed_loop:
+            return run_closed_loop(args.recording, args.node, overrides, args.out)
         result = run_whatif(args.recording, args.node, overrides, args.out)
     except (ValueError, RecordingError, RecordingReadError, RuntimeError) as err:
         print(f'acc-whatif: {err}', file=sys.stderr)

@@ -60,8 +60,9 @@ class CountedNode(Node):
         return CountingPublisher(self, msg_type, topic, qos, self.published)
 
     def report_extra(self) -> dict:
-        """More fields for the JSON report (override)."""
-        return {}
+        """More fields for the JSON report: the input faults counted (override to add)."""
+        inputs = getattr(self, 'inputs', None)
+        return {'faults': dict(inputs.faults)} if inputs is not None else {}
 
     def destroy_node(self) -> None:
         try:

@@ -40,9 +40,12 @@ class RlsMonitorNode(CountedNode):
     def __init__(self, **kwargs) -> None:
         super().__init__('rls_monitor', **kwargs)
         self.params = ConfigParameters(self, RlsConfig, self._on_config)
-        timeout = declare_plain(self, 'input_timeout_s', 2.0,
+        timeout = declare_plain(self, 'input_timeout_s', 0.0,
                                 'Wall time a partial sample may wait for its other inputs '
-                                'before it is skipped; 0 = wait forever [s]', 0.0, 3600.0)
+                                'before it is skipped; 0 = only when a newer sample completes '
+                                '(the default: out of the loop, the monitor may lag the drive '
+                                'by the sync window, and a wall-clock limit would skip samples '
+                                'of a loaded machine) [s]', 0.0, 3600.0)
         diag_period = declare_plain(self, 'diagnostics_period_s', 0.1,
                                     'Sim-time period of /diagnostics reports; 0 = off [s]',
                                     0.0, 3600.0)
