@@ -1,4 +1,4 @@
-"""Recordings: open in readers that share no code with the recorder, lose nothing, survive signals."""
+"""Recordings open in readers that share no code with the recorder, lose nothing, survive."""
 
 import json
 import os

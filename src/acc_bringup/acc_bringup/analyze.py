@@ -287,8 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', type=Path, help='output directory (default RECORDING/analysis)')
     parser.add_argument('--no-plots', action='store_true', help='metrics only')
     for option, key, kind in THRESHOLDS:
+        side = 'below' if kind == 'min' else 'above'
         parser.add_argument(f'--{option.replace("_", "-")}', type=float, default=None,
-                            help=f'fail (exit 3) if {key} is {"below" if kind == "min" else "above"}')
+                            help=f'fail (exit 3) if {key} is {side}')
     return parser
 
 

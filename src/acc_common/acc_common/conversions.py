@@ -20,6 +20,11 @@ def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def header_ns(msg) -> int:
+    """Integer-nanosecond stamp of a message with a ``std_msgs/Header``."""
+    return stamp_ns(msg.header.stamp)
+
+
 def to_time(ns: int) -> Time:
     """``builtin_interfaces/Time`` of an integer-nanosecond stamp."""
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)

@@ -8,7 +8,7 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import all_finite, fill, labelled_array, set_time, stamp_ns
+from acc_common.conversions import all_finite, fill, header_ns, labelled_array, set_time
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -17,10 +17,6 @@ from acc_outer.policy import OuterConfig, accel_reference, gap
 #: Fields of /acc_outer/state after stamp_s.
 STATE_FIELDS = ('gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
                 'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid')
-
-
-def _header_ns(msg) -> int:
-    return stamp_ns(msg.header.stamp)
 
 
 class AccOuterNode(CountedNode):
@@ -48,10 +44,10 @@ class AccOuterNode(CountedNode):
         self._accel_msg.header.frame_id = 'ego'
         self._state_msg = labelled_array(STATE_FIELDS)
         self.inputs = GuardedInputs(
-            self, [(topics.LEAD_POSE, PoseStamped, _header_ns),
-                   (topics.LEAD_TWIST, TwistStamped, _header_ns),
-                   (topics.EGO_POSE, PoseStamped, _header_ns),
-                   (topics.EGO_TWIST, TwistStamped, _header_ns)],
+            self, [(topics.LEAD_POSE, PoseStamped, header_ns),
+                   (topics.LEAD_TWIST, TwistStamped, header_ns),
+                   (topics.EGO_POSE, PoseStamped, header_ns),
+                   (topics.EGO_TWIST, TwistStamped, header_ns)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config

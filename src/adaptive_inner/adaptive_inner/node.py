@@ -14,8 +14,8 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchSta
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
-                                    set_time, stamp_ns)
+from acc_common.conversions import (all_finite, fill, header_ns, labelled_array,
+                                    quaternion_pitch, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -24,10 +24,6 @@ from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 #: Fields of /adaptive_inner/state after stamp_s; theta_* is the estimate used for this torque.
 STATE_FIELDS = ('v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0',
                 'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid')
-
-
-def _header_ns(msg) -> int:
-    return stamp_ns(msg.header.stamp)
 
 
 class AdaptiveInnerNode(CountedNode):
@@ -58,9 +54,9 @@ class AdaptiveInnerNode(CountedNode):
         self._cmd_msg = WrenchStamped()
         self._cmd_msg.header.frame_id = 'ego'
         self.inputs = GuardedInputs(
-            self, [(topics.ACCEL_REF, AccelStamped, _header_ns),
-                   (topics.EGO_TWIST, TwistStamped, _header_ns),
-                   (topics.EGO_POSE, PoseStamped, _header_ns)],
+            self, [(topics.ACCEL_REF, AccelStamped, header_ns),
+                   (topics.EGO_TWIST, TwistStamped, header_ns),
+                   (topics.EGO_POSE, PoseStamped, header_ns)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config

@@ -15,8 +15,8 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchSta
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, fill, labelled_array, quaternion_pitch,
-                                    stamp_ns)
+from acc_common.conversions import (all_finite, fill, header_ns, labelled_array,
+                                    quaternion_pitch)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -25,10 +25,6 @@ from rls_monitor.rls import RlsConfig, RlsEstimator, covariance_health
 #: Fields of /rls/estimate after stamp_s.
 ESTIMATE_FIELDS = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg',
                    'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated')
-
-
-def _header_ns(msg) -> int:
-    return stamp_ns(msg.header.stamp)
 
 
 class RlsMonitorNode(CountedNode):
@@ -61,10 +57,10 @@ class RlsMonitorNode(CountedNode):
         self._pub = self.counted_publisher(type(self._msg), topics.RLS_ESTIMATE,
                                           topics.SAMPLE_QOS)
         self.inputs = GuardedInputs(
-            self, [(topics.EGO_TWIST, TwistStamped, _header_ns),
-                   (topics.EGO_ACCEL, AccelStamped, _header_ns),
-                   (topics.EGO_POSE, PoseStamped, _header_ns),
-                   (topics.TORQUE_CMD, WrenchStamped, _header_ns)],
+            self, [(topics.EGO_TWIST, TwistStamped, header_ns),
+                   (topics.EGO_ACCEL, AccelStamped, header_ns),
+                   (topics.EGO_POSE, PoseStamped, header_ns),
+                   (topics.TORQUE_CMD, WrenchStamped, header_ns)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
