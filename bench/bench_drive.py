@@ -3,7 +3,7 @@
 
 Baseline: the offline closed loop (the same cores, no ROS) run in this process.  Measured:
 the node graph in one process with each executor, and (optionally) acc-run with a process per
-node.  For the graph, the drive time is the simulator's own measurement from publishing t_0 to
+node, without recording (bench/bench_recording.py measures what the recorder adds).  For the graph, the drive time is the simulator's own measurement from publishing t_0 to
 the last sample (start-up and discovery excluded; reported separately).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
@@ -31,8 +31,9 @@ from vehicle_sim.scenario import load_scenario  # noqa: E402
 
 
 def graph_in_process(executor: str, duration: float) -> tuple[float, float]:
+    out = tempfile.mkdtemp(prefix='acc-bench-')
     args = build_parser().parse_args(['--in-process', '--executor', executor, '--quiet',
-                                      '--duration', str(duration)])
+                                      '--duration', str(duration), '--no-record', '--out', out])
     run = Run(args)
     start = time.perf_counter()
     import contextlib
@@ -49,7 +50,7 @@ def graph_processes(executor: str, duration: float) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--executor', executor,
-                               '--duration', str(duration), '--out', out],
+                               '--duration', str(duration), '--out', out, '--no-record'],
                               capture_output=True, text=True)
         total = time.perf_counter() - start
         if proc.returncode != 0:

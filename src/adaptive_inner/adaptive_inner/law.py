@@ -56,6 +56,17 @@ class AdaptiveConfig:
     theta_upper: tuple = param((2500.0, 500.0, 50.0, 5.0, 2500.0),
                                'Upper corner of the projection box Omega', -1e7, 1e7,
                                size=N_THETA)
+    # Robust modifications of section 6; all off by default, so the ideal law of the lesson's
+    # reference drive stays reproducible bit for bit.
+    saturation_gating: bool = param(False, 'Section 6 chi_sat: no gradient adaptation while the '
+                                    'applied torque differs from the requested one')
+    sigma_leakage: float = param(0.0, 'Section 6 sigma-leakage of theta_hat toward theta_leak '
+                                 '[1/s]; 0 = off', 0.0, 10.0)
+    theta_leak: tuple = param((900.0, 80.0, 4.0, 0.30, 900.0),
+                              'Leakage target theta_0 (nominal parameters)', -1e7, 1e7,
+                              size=N_THETA)
+    dead_zone_mps: float = param(0.0, 'Section 6 dead zone: no gradient adaptation while '
+                                 '|e| <= epsilon [m/s]; 0 = off', 0.0, 5.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -82,6 +93,8 @@ class InnerOutput(NamedTuple):
     saturated: np.ndarray    #: -1 at T_min, +1 at T_max, 0 inside
     theta_next: np.ndarray   #: estimate after the projected update, shape (..., 5)
     at_bound: np.ndarray     #: bool (..., 5): component held by the projection
+    gated: np.ndarray        #: bool: gradient term switched off (saturation or dead zone)
+    in_dead_zone: np.ndarray  #: bool: |e| <= epsilon
 
 
 def command_speed_step(v_c: np.ndarray, a_ref: np.ndarray, ts: float,
@@ -126,6 +139,23 @@ def projected_gradient_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray,
     Returns ``(theta_next, at_bound)`` where ``at_bound`` marks components the box held.
     """
     unconstrained = theta - ts * np.asarray(gamma) * phi * np.asarray(e)[..., None]
+    theta_next = np.clip(unconstrained, lower, upper)
+    return theta_next, theta_next != unconstrained
+
+
+def robust_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray, gamma: np.ndarray,
+                ts: float, lower: np.ndarray, upper: np.ndarray, chi: np.ndarray,
+                sigma: float, theta_leak: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Euler step of the robust law of section 6, projected on the box.
+
+    ``theta_next = Proj[theta - Ts (chi Gamma phi e + sigma (theta - theta_0))]``; ``chi`` is 1
+    where the gradient term applies and 0 where saturation gating or the dead zone stop it.
+    Returns ``(theta_next, at_bound)``.
+    """
+    chi = np.asarray(chi, dtype=float)[..., None]
+    gradient = np.asarray(gamma) * phi * np.asarray(e)[..., None]
+    rate = chi * gradient + sigma * (theta - np.asarray(theta_leak))
+    unconstrained = theta - ts * rate
     theta_next = np.clip(unconstrained, lower, upper)
     return theta_next, theta_next != unconstrained
 
@@ -196,10 +226,24 @@ class AdaptiveInnerLoop:
         theta = self.theta_hat
         torque_raw = dot(theta, phi)
         torque, saturated = saturate_torque(torque_raw, cfg.torque_min_nm, cfg.torque_max_nm)
-        theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma,
-                                                       cfg.sample_time_s, self._lower,
-                                                       self._upper)
+        in_dead_zone = np.abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else np.zeros(
+            np.shape(e), dtype=bool)
+        gated = in_dead_zone | ((saturated != 0.0) if cfg.saturation_gating else False)
+        if self.robust:
+            theta_next, at_bound = robust_step(theta, phi, e, self._gamma, cfg.sample_time_s,
+                                               self._lower, self._upper, ~gated,
+                                               cfg.sigma_leakage, np.array(cfg.theta_leak))
+        else:  # the lesson's ideal law, evaluated exactly as its listing does
+            theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma,
+                                                           cfg.sample_time_s, self._lower,
+                                                           self._upper)
         self.v_c = v_c
         self.theta_hat = theta_next
         return InnerOutput(v_c, a_c, e, phi, theta, torque_raw, torque, saturated, theta_next,
-                           at_bound)
+                           at_bound, np.asarray(gated), np.asarray(in_dead_zone))
+
+    @property
+    def robust(self) -> bool:
+        """True when any robust modification of section 6 is switched on."""
+        cfg = self.cfg
+        return cfg.saturation_gating or cfg.sigma_leakage > 0 or cfg.dead_zone_mps > 0

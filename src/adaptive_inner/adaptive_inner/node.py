@@ -23,7 +23,8 @@ from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 
 #: Fields of /adaptive_inner/state after stamp_s; theta_* is the estimate used for this torque.
 STATE_FIELDS = ('v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0',
-                'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid')
+                'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid',
+                'gated', 'dead_zone')
 
 
 class AdaptiveInnerNode(CountedNode):
@@ -88,7 +89,8 @@ class AdaptiveInnerNode(CountedNode):
         self._saturated_samples += out.saturated != 0.0
         self._publish(ns, torque, (out.v_c, out.a_c, out.e, out.torque_raw, torque,
                                    *out.theta, out.saturated, float(np.count_nonzero(
-                                       out.at_bound)), 1.0))
+                                       out.at_bound)), 1.0, float(out.gated),
+                                   float(out.in_dead_zone)))
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._publish_safe(ns)
@@ -100,7 +102,8 @@ class AdaptiveInnerNode(CountedNode):
         theta = self.loop.theta_hat if self.loop is not None else self.params.config.theta_init
         v_c = self.loop.v_c if self.loop is not None else math.nan
         nan = math.nan
-        self._publish(ns, torque, (v_c, nan, nan, nan, torque, *theta, 0.0, 0.0, 0.0))
+        self._publish(ns, torque, (v_c, nan, nan, nan, torque, *theta, 0.0, 0.0, 0.0, 1.0,
+                                   0.0))
 
     def _publish(self, ns: int, torque: float, state: tuple) -> None:
         set_time(self._cmd_msg.header.stamp, ns)
