@@ -34,7 +34,9 @@ SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (sec
 def load_series(path: str | Path) -> dict[str, np.ndarray]:
     """The drive's per-sample series from a recording."""
     from acc_bringup.monitor import SERIES_SPEC
-    return series_from_recording(read_recording(path, topics=set(SERIES_SPEC)))
+    columns = {topic: list(fields.values()) for topic, fields in SERIES_SPEC.items()}
+    return series_from_recording(read_recording(path, topics=set(SERIES_SPEC),
+                                                columns=columns))
 
 
 def _rms(x: np.ndarray) -> float:

@@ -14,7 +14,8 @@ import importlib
 import time
 from typing import Any
 
-from acc_bringup.bag import BagWriter, RecordingError, qos_dict, stamp_reader
+from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
+                             stamp_reader)
 from acc_common import topics
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ProgressReporter
@@ -94,6 +95,9 @@ class RecorderNode(CountedNode):
                                                self._callback(t), topics.SAMPLE_QOS, raw=True)
                       for t in names]
         self.progress.subscriptions = [s for s, t in zip(self._subs, names) if t in PER_SAMPLE]
+        self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
+                                       'latest /clock recorded) rather than wall time')
+        self._sim_now = 0
         self._param_nodes = [n.strip() for n in nodes.split(',') if n.strip()]
         self.parameters: dict[str, dict] = {}
         self._param_clients: list = []
@@ -136,10 +140,12 @@ class RecorderNode(CountedNode):
 
     def _callback(self, topic: str):
         seen = self.progress.seen
-        clock = self.get_clock()
+        is_clock = topic == topics.CLOCK
 
         def receive(data: bytes) -> None:
-            log_ns = clock.now().nanoseconds
+            if is_clock:  # receive time in sim time: the latest /clock taken in (what rclpy's
+                self._sim_now = header_stamp_ns(data)  # time source does, without its cost)
+            log_ns = self._sim_now if self._sim_time else time.time_ns()
             if topic == topics.CLOCK and not self._param_clients and self._param_nodes:
                 self._fetch_parameters()  # the graph is up: every node answers now
             if self.error:

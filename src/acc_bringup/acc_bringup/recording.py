@@ -13,7 +13,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from mcap.reader import make_reader
@@ -149,9 +149,12 @@ def _message_offsets(handle, index) -> dict[int, np.ndarray]:
     return out
 
 
-def read_recording(path: str | Path, topics: set[str] | None = None) -> dict[str, Channel]:
-    """All (or ``topics``) fixed-layout channels of a recording as numpy columns.
+def read_recording(path: str | Path, topics: set[str] | None = None,
+                   columns: dict[str, Sequence[str]] | None = None) -> dict[str, Channel]:
+    """All (or ``topics``) channels of a recording, fixed-layout ones with numpy columns.
 
+    ``columns`` limits, per topic, which fields are extracted (all by default): only those
+    8-byte windows are gathered, so a long recording reads at the speed of its decompression.
     Channels whose message lengths vary are returned with times only (no columns).
     """
     file = mcap_path(path)
@@ -166,8 +169,11 @@ def read_recording(path: str | Path, topics: set[str] | None = None) -> dict[str
                                      '(recover it with acc-bag-recover)')
         channels = {cid: ch for cid, ch in summary.channels.items()
                     if topics is None or ch.topic in topics}
-        bodies: dict[int, list[np.ndarray]] = {cid: [] for cid in channels}
-        heads: dict[int, list[np.ndarray]] = {cid: [] for cid in channels}
+        types = {cid: summary.schemas[ch.schema_id].name for cid, ch in channels.items()}
+        times: dict[int, list[np.ndarray]] = {cid: [] for cid in channels}
+        fields: dict[int, dict[str, int] | None] = {}
+        lengths: dict[int, int] = {}
+        values: dict[int, dict[str, list[np.ndarray]]] = {cid: {} for cid in channels}
         for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             if not any(cid in channels for cid in index.message_index_offsets):
                 continue
@@ -175,29 +181,37 @@ def read_recording(path: str | Path, topics: set[str] | None = None) -> dict[str
             for cid, offsets in _message_offsets(handle, index).items():
                 if cid not in channels or len(offsets) == 0:
                     continue
-                lengths = _gather(records, offsets + 1, 8).view('<u8')[:, 0]
-                heads[cid].append(_gather(records, offsets + 11, 20))  # seq, log, publish
-                if np.all(lengths == lengths[0]):
-                    bodies[cid].append(_gather(records, offsets + _MESSAGE_HEADER,
-                                               int(lengths[0]) - 22))
-                else:
-                    bodies[cid].append(None)
+                times[cid].append(_gather(records, offsets + 15, 16))  # log, publish
+                if cid not in fields:  # layout from the channel's first message
+                    length = int(_gather(records, offsets[:1] + 1, 8).view('<u8')[0, 0])
+                    body = records[offsets[0] + _MESSAGE_HEADER:
+                                   offsets[0] + _MESSAGE_HEADER + length - 22].tobytes()
+                    found = field_offsets(types[cid], body) or {}
+                    wanted = columns.get(channels[cid].topic) if columns else None
+                    fields[cid] = {k: v for k, v in found.items()
+                                   if wanted is None or k in wanted}
+                    lengths[cid] = length
+                if fields[cid] is None:
+                    continue
+                sizes = _gather(records, offsets + 1, 8).view('<u8')[:, 0]
+                if np.any(sizes != lengths[cid]):
+                    fields[cid] = None  # variable layout: times only
+                    continue
+                for name, off in fields[cid].items():
+                    values[cid].setdefault(name, []).append(
+                        _gather(records, offsets + _MESSAGE_HEADER + off, 8).view('<f8')[:, 0])
     out: dict[str, Channel] = {}
     for cid, ch in channels.items():
-        if not heads[cid]:
+        if not times[cid]:
             continue
-        head = np.concatenate(heads[cid])
-        log_ns = head[:, 4:12].copy().view('<u8')[:, 0].astype(np.int64)
-        pub_ns = head[:, 12:20].copy().view('<u8')[:, 0].astype(np.int64)
+        head = np.concatenate(times[cid])
+        log_ns = head[:, 0:8].copy().view('<u8')[:, 0].astype(np.int64)
+        pub_ns = head[:, 8:16].copy().view('<u8')[:, 0].astype(np.int64)
         order = np.argsort(log_ns, kind='stable')
-        type_name = summary.schemas[ch.schema_id].name
-        channel = Channel(ch.topic, type_name, log_ns[order], pub_ns[order])
-        parts = bodies[cid]
-        if all(p is not None for p in parts) and len({p.shape[1] for p in parts}) == 1:
-            matrix = np.concatenate(parts)[order]
-            offsets = field_offsets(type_name, matrix[0].tobytes())
-            for name, off in (offsets or {}).items():
-                channel.columns[name] = matrix[:, off:off + 8].copy().view('<f8')[:, 0]
+        channel = Channel(ch.topic, types[cid], log_ns[order], pub_ns[order])
+        if fields.get(cid):
+            for name, parts in values[cid].items():
+                channel.columns[name] = np.concatenate(parts)[order]
         out[ch.topic] = channel
     return out
 

@@ -118,7 +118,8 @@ class Run:
         params['vehicle_sim']['ros__parameters'].update(sim, use_sim_time=False)
         if self.record:
             params['recorder']['ros__parameters'].update(output=str(self.out.resolve()),
-                                                         use_sim_time=True)
+                                                         use_sim_time=False,
+                                                         sim_time_log=True)
         params['run_monitor'] = {'ros__parameters': {'use_sim_time': sim_time}}
         return params
 
@@ -224,12 +225,11 @@ class Run:
         return self._conclude()
 
     def _multi_process(self, ros_args: list[str], workdir: Path) -> int:
-        """A process per node; monitor and recorder run in this process.
+        """A process per node; the monitor and the recorder run in this process.
 
-        The recorder shares this process's DDS participant: with discovery on localhost, Fast DDS
-        pings the first four participant ids only (``s_maximumInitialPeersRange``), so two
-        participants beyond the fifth may never discover each other (seen here: a sixth process
-        recorded nothing of /rls/estimate).  Four nodes plus this process make five.
+        Keeping the recorder here saves a process on this 2-core machine; a standalone recorder
+        (``ros2 run acc_bringup recorder``) works as well now that discovery reaches every local
+        participant (acc_common.runtime.localhost_peers_profile).
         """
         from rclpy.task import Future
 
@@ -375,17 +375,22 @@ class Run:
 
     # -- summary ------------------------------------------------------------------------------
     def _series(self) -> tuple[dict, dict[str, int]]:
+        import numpy as np
+
+        from acc_bringup.monitor import SERIES_SPEC
         """The drive's series and message counts per topic: from the recording if any."""
-        from acc_bringup.monitor import series_from_recording
-        from acc_bringup.recording import RecordingReadError, read_recording
+        from acc_bringup.analyze import load_series
+        from acc_bringup.recording import RecordingReadError
         if not self.record:
             return self.monitor.series(), {t: self.monitor.counts[t] for t in self.monitor.topics}
-        try:
-            channels = read_recording(self.out, topics=set(self.monitor.topics))
+        try:  # the same reading as acc-analyze: the two agree by construction
+            series = load_series(self.out)
         except RecordingReadError as err:
             self.errors.append(f'recording unreadable: {err}')
             return self.monitor.series(), {}
-        return series_from_recording(channels), {t: len(c) for t, c in channels.items()}
+        counts = {t: int(np.count_nonzero(np.isfinite(series[next(iter(fields))])))
+                  for t, fields in SERIES_SPEC.items()}
+        return series, counts
 
     def _conclude(self) -> int:
         from acc_bringup.monitor import summary_metrics, write_trajectory
