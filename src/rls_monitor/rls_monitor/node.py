@@ -24,7 +24,8 @@ from rls_monitor.rls import RlsConfig, RlsEstimator, covariance_health
 
 #: Fields of /rls/estimate after stamp_s.
 ESTIMATE_FIELDS = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg',
-                   'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated')
+                   'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated',
+                   'excitation_rank', 'excitation_condition', 'frozen')
 
 
 class RlsMonitorNode(CountedNode):
@@ -104,9 +105,15 @@ class RlsMonitorNode(CountedNode):
         mass = float(self.estimator.mass_kg)
         residual = float(self.estimator.residual) if updated else math.nan
         self._last_updated = updated
+        excitation = self.estimator.excitation
+        rank, econd = excitation.health() if excitation is not None and excitation.full else (
+            0, math.inf)
+        frozen = updated and self.estimator.frozen
         self._pub.publish(fill(self._msg, ns, (b, a0, a1, a2, mass, residual,
                                                float(self._trace), float(self._cond),
-                                               1.0 if updated else 0.0)))
+                                               1.0 if updated and not frozen else 0.0,
+                                               float(rank), float(econd),
+                                               1.0 if frozen else 0.0)))
         self.diagnostics.tick(ns)
 
     def _report(self):

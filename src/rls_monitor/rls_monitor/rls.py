@@ -44,6 +44,21 @@ class RlsConfig:
                               0.0, 100.0)
     wheel_radius_m: float = param(0.0, 'Tyre radius R_w for the mass estimate; 0 = unknown [m]',
                                   0.0, 3.0)
+    # Excitation (section 5.1, problem 6): off by default, so the lesson's drive is unchanged.
+    excitation_gating: bool = param(False, 'Freeze the estimate (no update, no covariance '
+                                    'inflation) while the windowed information matrix is not '
+                                    'exciting')
+    excitation_window_samples: int = param(200, 'Samples in the sliding information-matrix '
+                                           'window', 4, 100000)
+    excitation_min_rank: int = param(2, 'Freeze while the windowed information matrix has '
+                                     'fewer than this many significant directions (problem 6: '
+                                     'constant cruise is rank one)', 1, 4)
+    excitation_rank_tol: float = param(1.0e-7, 'Eigenvalue, relative to the largest, below '
+                                       'which a direction of the window counts as unexcited',
+                                       1e-15, 0.5)
+    covariance_trace_max: float = param(0.0, 'Bound on trace(P): a step that would exceed it '
+                                        'is taken without forgetting (no wind-up in unexcited '
+                                        'directions); 0 = unbounded (the lesson)', 0.0, 1e300)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -140,6 +155,45 @@ def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return trace, cond
 
 
+class ExcitationWindow:
+    """Information matrix ``S = sum phi phi^T`` over the last ``size`` scaled regressors.
+
+    Kept recursively (add the newest outer product, subtract the one leaving the window), with a
+    full recomputation every ``size`` samples so rounding cannot accumulate.  Rank and condition
+    number say how many parameter directions the recent data constrain (problem 6: constant
+    cruise on a flat road is rank one).
+    """
+
+    def __init__(self, size: int, n: int = N_BETA) -> None:
+        self.size = size
+        self._buffer = np.zeros((size, n))
+        self._count = 0
+        self.information = np.zeros((n, n))
+
+    def add(self, phi: np.ndarray) -> None:
+        slot = self._count % self.size
+        old = self._buffer[slot]
+        self._buffer[slot] = phi
+        self._count += 1
+        if self._count % self.size == 0:
+            self.information = self._buffer.T @ self._buffer
+        else:
+            self.information = self.information + np.outer(phi, phi) - np.outer(old, old)
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.size
+
+    def health(self, rel_tol: float = 1e-9) -> tuple[int, float]:
+        """``(rank, condition number)`` of the windowed information matrix."""
+        eig = np.linalg.eigvalsh(0.5 * (self.information + self.information.T))
+        largest = eig[-1]
+        if largest <= 0 or not np.isfinite(largest):
+            return 0, np.inf
+        rank = int(np.count_nonzero(eig > rel_tol * largest))
+        return rank, (largest / eig[0]) if eig[0] > 0 else np.inf
+
+
 class RlsEstimator:
     """State (scaled estimate and covariance) of one normalized RLS estimator."""
 
@@ -156,6 +210,9 @@ class RlsEstimator:
                                           self.batch_shape + (N_BETA, N_BETA)).copy()
         self.residual = np.zeros(self.batch_shape)
         self.rejected = np.zeros(self.batch_shape, dtype=int)
+        self.frozen = False
+        self.excitation = (ExcitationWindow(self.cfg.excitation_window_samples)
+                           if self.batch_shape == () else None)
 
     def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
                grade_rad: np.ndarray) -> RlsStep:
@@ -167,7 +224,23 @@ class RlsEstimator:
         cfg = self.cfg
         phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
         y = measured_output(accel, grade_rad, cfg.gravity_mps2)
+        if self.excitation is not None:
+            self.excitation.add(phi)
+            if cfg.excitation_gating:
+                rank, _ = self.excitation.health(cfg.excitation_rank_tol)
+                self.frozen = bool(self.excitation.full and rank < cfg.excitation_min_rank)
+                if self.frozen:  # not exciting: keep estimate and covariance (no wind-up)
+                    self.residual = y - _dot(phi, self.beta)
+                    return RlsStep(self.beta, self.covariance, self.residual,
+                                   np.zeros_like(self.beta))
         step = rls_update(self.beta, self.covariance, phi, y, cfg.forgetting_factor)
+        if cfg.covariance_trace_max > 0 and cfg.forgetting_factor < 1.0:
+            trace = np.trace(step.covariance, axis1=-2, axis2=-1)
+            over = trace > cfg.covariance_trace_max
+            if np.any(over):  # this step without forgetting: P * lambda undoes the 1/lambda
+                bounded = step.covariance * cfg.forgetting_factor
+                step = step._replace(covariance=np.where(over[..., None, None], bounded,
+                                                         step.covariance))
         finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(
             axis=(-2, -1))
         if np.all(finite):

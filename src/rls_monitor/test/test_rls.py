@@ -94,3 +94,40 @@ def test_covariance_wind_up_without_excitation_does_not_break_the_estimator():
     assert est.rejected > 0
     trace, cond = covariance_health(np.full((4, 4), np.inf))
     assert cond == np.inf
+
+
+def test_problem_6_constant_cruise_window_is_rank_one_and_freezes_the_estimate():
+    cfg = replace(LESSON, excitation_gating=True, excitation_window_samples=100)
+    est = RlsEstimator(cfg)
+    for _ in range(150):  # exciting data first: the window fills with varied regressors
+        est.update(float(np.random.default_rng(0).uniform(-2000, 2000)), 20.0, 0.3, 0.01)
+    for _ in range(200):  # then flat-road constant cruise
+        est.update(1200.0, 25.0, 0.0, 0.0)
+    rank, _ = est.excitation.health(cfg.excitation_rank_tol)
+    assert rank == 1 and est.frozen
+    before = est.covariance.copy()
+    for _ in range(5000):
+        est.update(1200.0, 25.0, 0.0, 0.0)
+    assert np.array_equal(est.covariance, before)  # no wind-up while frozen
+
+
+def test_covariance_trace_bound_stops_wind_up_in_unexcited_directions():
+    """Torque varies, speed does not: the speed directions are unexcited and, with lambda < 1,
+    their variance grows without bound (the lesson's law went unusable after ~28 min of
+    cruise); the trace bound keeps P bounded and the gain estimate right."""
+    rng = np.random.default_rng(3)
+    b, a0, a1, a2 = 7.2e-4, 0.08, 0.005, 4e-4
+    plain, bounded = RlsEstimator(LESSON), RlsEstimator(replace(LESSON,
+                                                                covariance_trace_max=1e4))
+    for _ in range(20_000):
+        torque = 1200.0 + rng.normal(0.0, 50.0)
+        accel = b * torque - a0 - a1 * 25.0 - a2 * 625.0
+        for est in (plain, bounded):
+            est.update(torque, 25.0, accel, 0.0)
+    assert np.trace(plain.covariance) > 1e20
+    assert np.trace(bounded.covariance) <= 1e4 * (1 + 1e-9)
+    assert bounded.physical[0] == pytest.approx(b, rel=1e-3)
+
+
+def test_excitation_options_off_by_default():
+    assert not LESSON.excitation_gating and LESSON.covariance_trace_max == 0.0
