@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 VENV=${ACC_VENV:-$ROOT/.venv}
-PACKAGES=(acc_common vehicle_sim acc_outer adaptive_inner rls_monitor acc_bringup)
+PACKAGES=(acc_common vehicle_sim acc_outer adaptive_inner rls_monitor safety_supervisor acc_bringup)
 
 python=${PYTHON:-}
 if [ -z "$python" ]; then
