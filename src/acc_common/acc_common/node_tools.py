@@ -168,6 +168,7 @@ class ProgressReporter:
         self._pub = make(type(self._msg), topic, topics.SAMPLE_QOS)
         self._last: tuple = (-1, -1)
         self._every_ns = every_samples_ns
+        self._node = node
         self.subscriptions = list(subscriptions)
         self._ready = not self.subscriptions
         self._timer = node.create_timer(0.05, self.publish,
@@ -176,7 +177,12 @@ class ProgressReporter:
     def _matched(self) -> bool:
         """Every subscription has met at least one publisher (a matched DDS reader)."""
         if not self._ready:
-            self._ready = all(sub.get_publisher_count() >= 1 for sub in self.subscriptions)
+            waiting = [sub.topic_name for sub in self.subscriptions
+                       if sub.get_publisher_count() < 1]
+            self._ready = not waiting
+            if waiting:
+                self._node.get_logger().info(f'waiting for publishers of {waiting}',
+                                             throttle_duration_sec=5.0)
         return self._ready
 
     def seen(self, topic: str, stamp_ns: int | None) -> None:

@@ -24,12 +24,12 @@ LOCAL_PARTICIPANTS = 32
 def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS) -> str:
     """A Fast DDS XML profile whose initial peers are the first ``participants`` of this host.
 
-    With ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps adds 127.0.0.1 as the only
-    initial peer, and Fast DDS then announces itself to participant ids 0-3 only
-    (``s_maximumInitialPeersRange`` = 4).  Two participants with ids of 4 or more never find
-    each other, which happened here as soon as a graph had six processes, or five with an id
-    taken by an earlier process.  Listing the metatraffic unicast port of every id
-    (``7400 + 250 d + 10 + 2 p``) on 127.0.0.1 removes the limit and stays on loopback.
+    Each peer is the metatraffic unicast port of one participant id (``7400 + 250 d + 10 + 2 p``)
+    on 127.0.0.1, so every participant announces itself to every local id explicitly.  Drives
+    here failed at random because two processes of the graph never matched (a sixth process
+    recorded nothing of /rls/estimate); Fast DDS's default initial-peer range is 4 ids, while
+    rmw_fastrtps's LOCALHOST mode asks for 32, so this profile may only be belt and braces: the
+    root cause is not established (see README, notes for developers).  It stays on loopback.
     """
     ports = [7400 + 250 * domain_id + 10 + 2 * p for p in range(participants)]
     peers = '\n'.join(f'          <locator><udpv4><address>127.0.0.1</address><port>{port}'
@@ -116,6 +116,14 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
         code = getattr(node, 'exit_code', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = getattr(node, 'exit_code', 0) if node is not None else 0
+    except Exception:  # noqa: BLE001
+        # A signal shuts the context down under a running callback; rclpy then raises from
+        # the executor (a publish on an invalid context, or a pybind conversion error, seen
+        # here). That is the shutdown we asked for, not a failure; anything else is.
+        if node is not None and not node.context.ok():
+            code = getattr(node, 'exit_code', 0)
+        else:
+            raise
     finally:
         if node is not None:
             node.destroy_node()
