@@ -19,6 +19,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.graph import start_condition
 from acc_common import topics
+from acc_common.node_tools import ProgressReporter
 from rostools import ros_context, spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -89,10 +90,21 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
         node = rclpy.create_node('ros2_run_probe', context=ctx)
         executor.add_node(node)
         estimates = []
-        node.create_subscription(Float64MultiArray, topics.RLS_ESTIMATE, estimates.append,
-                                 topics.SAMPLE_QOS)
+        # The probe is a consumer outside the loop, like acc-run's recorder: it tells the
+        # simulator when it is matched and how far it got, so it misses no estimate.
+        progress = None
+
+        def receive(msg):
+            estimates.append(msg)
+            progress.seen(topics.RLS_ESTIMATE, round(msg.data[0] * 1e9))
+        sub = node.create_subscription(Float64MultiArray, topics.RLS_ESTIMATE, receive,
+                                       topics.SAMPLE_QOS)
+        progress = ProgressReporter(node, '/probe/progress', [topics.RLS_ESTIMATE],
+                                    [topics.RLS_ESTIMATE], subscriptions=[sub])
         # The simulator waits for the whole graph, this probe included, as acc-run has it.
         wiring = start_condition(extra_subscriptions=[topics.RLS_ESTIMATE])
+        wiring['sync_topics'] += ',/probe/progress'
+        wiring['start_ready_topics'] = '/probe/progress'
         sim_args = [arg for key, value in wiring.items() if value
                     for arg in ('-p', f'{key}:={value}')]
         try:
