@@ -50,6 +50,15 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 
+# Console scripts on PATH: the packages' setup.cfg sends scripts to lib/<pkg>/ (the layout
+# `ros2 run` resolves), which pip's editable install follows too; link them into bin/.
+for pkg in "${PACKAGES[@]}"; do
+  for script in "$VENV/lib/$pkg"/*; do
+    [ -f "$script" ] && [ -x "$script" ] && ln -sf "../lib/$pkg/$(basename "$script")" \
+      "$VENV/bin/$(basename "$script")"
+  done
+done
+
 # colcon workspace: what `ros2 run <pkg> <exe>` resolves on a ROS 2 installation.
 echo "setup: colcon build in ros2_ws/"
 (

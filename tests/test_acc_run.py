@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -63,6 +64,17 @@ def test_out_of_range_parameter_is_refused_at_start_up(tmp_path):
     assert proc.returncode == 1
     assert 'refused configuration' in proc.stdout
     assert 'time_headway_s out of range Min: 0.1, Max: 5.0, value: 9.0' in proc.stdout
+
+
+@pytest.mark.parametrize('command', ['acc-run', 'acc-analyze', 'acc-replay', 'acc-whatif',
+                                     'acc-bag-recover', 'vehicle_sim', 'acc_outer',
+                                     'adaptive_inner', 'rls_monitor', 'recorder'])
+def test_console_commands_are_installed_in_the_environment(command):
+    path = Path(sys.executable).parent / command
+    assert path.exists(), f'{path} missing: run scripts/setup_env.sh'
+    if command.startswith('acc-'):
+        proc = subprocess.run([str(path), '--help'], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0 and 'usage' in proc.stdout.lower(), proc.stderr
 
 
 def test_unknown_scenario_is_a_usage_error():

@@ -10,6 +10,7 @@ and the node's own health as ``diagnostic_msgs/DiagnosticArray`` every ``period_
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from typing import Any, Callable, Sequence
 
@@ -169,6 +170,7 @@ class ProgressReporter:
         self._last: tuple = (-1, -1)
         self._every_ns = every_samples_ns
         self._node = node
+        self._created = time.monotonic()
         self.subscriptions = list(subscriptions)
         self._ready = not self.subscriptions
         self._timer = node.create_timer(0.05, self.publish,
@@ -180,7 +182,7 @@ class ProgressReporter:
             waiting = [sub.topic_name for sub in self.subscriptions
                        if sub.get_publisher_count() < 1]
             self._ready = not waiting
-            if waiting:
+            if waiting and time.monotonic() - self._created > 2.0:
                 self._node.get_logger().info(f'waiting for publishers of {waiting}',
                                              throttle_duration_sec=5.0)
         return self._ready
