@@ -104,12 +104,12 @@ class RunMonitor(Node):
         self._subs = []
         if watch_series:
             self.progress = ProgressReporter(self, MONITOR_PROGRESS, tuple(SERIES_SPEC),
-                                             tuple(SERIES_SPEC), subscriptions=[None])
+                                             tuple(SERIES_SPEC))
             for topic, fields in SERIES_SPEC.items():
                 msg_type = _TYPES.get(topic, Float64MultiArray)
                 self._subs.append(self.create_subscription(
                     msg_type, topic, self._callback(topic, fields), topics.SAMPLE_QOS))
-            self.progress.subscriptions = list(self._subs)
+            self.progress.watch(self._subs)
         self.recorder_counts: dict[str, float] = {}
         self._progress_sub = self.create_subscription(
             Float64MultiArray, '/recorder/progress', self._on_progress, topics.SAMPLE_QOS)

@@ -87,14 +87,13 @@ class RecorderNode(CountedNode):
         self.writer = BagWriter(output, chunk_size=chunk, compression=compression)
         self.error: str | None = None
         self.progress = ProgressReporter(self, PROGRESS, names,
-                                         [t for t in names if t in PER_SAMPLE],
-                                         subscriptions=[None])  # set below, once they exist
+                                         [t for t in names if t in PER_SAMPLE])
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
         self._subs = [self.create_subscription(message_class(GRAPH_TOPICS[t]), t,
                                                self._callback(t), topics.SAMPLE_QOS, raw=True)
                       for t in names]
-        self.progress.subscriptions = [s for s, t in zip(self._subs, names) if t in PER_SAMPLE]
+        self.progress.watch([s for s, t in zip(self._subs, names) if t in PER_SAMPLE])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
         self._sim_now = 0

@@ -222,16 +222,6 @@ def _gather(buffer: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
     return buffer[index]
 
 
-def rosbag2_metadata(path: str | Path) -> dict[str, Any] | None:
-    """The ``rosbag2`` metadata record of a recording (its serialized bag information)."""
-    import yaml
-    with open(mcap_path(path), 'rb') as handle:
-        for record in make_reader(handle).iter_metadata():
-            if record.name == 'rosbag2':
-                return yaml.safe_load(record.metadata['serialized_metadata'])
-    return None
-
-
 def recorded_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
     """Parameters of each node as the recorder fetched them during the drive."""
     import yaml

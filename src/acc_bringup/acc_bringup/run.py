@@ -323,26 +323,30 @@ class Run:
         except (OSError, ConfigError) as err:
             self.errors.append(f'could not store the scenario in the recording: {err}')
 
-    def _published_counts(self, folder: Path, exclude: str) -> Counter:
-        counts: Counter = Counter()
+    def _reports(self, folder: Path, exclude: str = ''):
+        """``(node name, report)`` of every node that wrote its report at shutdown."""
         for spec in self.specs:
             path = folder / f'{spec.name}.json'
             if spec.name != exclude and path.is_file():
-                counts.update(json.loads(path.read_text())['published'])
+                yield spec.name, json.loads(path.read_text())
+
+    def _published_counts(self, folder: Path, exclude: str) -> Counter:
+        counts: Counter = Counter()
+        for _, report in self._reports(folder, exclude):
+            counts.update(report['published'])
         return counts
 
     def _read_reports(self, folder: Path) -> None:
         """Publication counts each node wrote at shutdown (and the recorder's counts)."""
+        reports = dict(self._reports(folder))
         for spec in self.specs:
-            path = folder / f'{spec.name}.json'
-            if not path.is_file():
-                self.errors.append(f'{spec.name} wrote no report ({path})')
-                continue
-            report = json.loads(path.read_text())
-            self._note_faults(spec.name, report.get('faults', {}))
+            if spec.name not in reports:
+                self.errors.append(f'{spec.name} wrote no report ({folder / spec.name}.json)')
+        for name, report in reports.items():
+            self._note_faults(name, report.get('faults', {}))
             for topic, count in report['published'].items():
                 self.published[topic] = self.published.get(topic, 0) + count
-            if spec.name == 'recorder':
+            if name == 'recorder':
                 self.recorded = report['recorded']
                 self.recorder_error = report.get('error')
 

@@ -157,8 +157,7 @@ class ProgressReporter:
     """
 
     def __init__(self, node: Node, topic: str, counted: Sequence[str],
-                 per_sample: Sequence[str], every_samples_ns: int = 500_000_000,
-                 subscriptions: Sequence[Any] = ()) -> None:
+                 per_sample: Sequence[str], every_samples_ns: int = 500_000_000) -> None:
         from acc_common.conversions import fill, labelled_array
         self._fill = fill
         self.received: dict[str, int] = dict.fromkeys(counted, 0)
@@ -171,10 +170,15 @@ class ProgressReporter:
         self._every_ns = every_samples_ns
         self._node = node
         self._created = time.monotonic()
-        self.subscriptions = list(subscriptions)
-        self._ready = not self.subscriptions
+        self.subscriptions: list = []
+        self._ready = True
         self._timer = node.create_timer(0.05, self.publish,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def watch(self, subscriptions: Sequence[Any]) -> None:
+        """Publish nothing until each of ``subscriptions`` has met a publisher."""
+        self.subscriptions = list(subscriptions)
+        self._ready = not self.subscriptions
 
     def _matched(self) -> bool:
         """Every subscription has met at least one publisher (a matched DDS reader)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
@@ -38,7 +39,7 @@ class AccOuterNode(CountedNode):
         self._last_a_ref = 0.0
         self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
                                                 topics.SAMPLE_QOS)
-        self._state_pub = self.counted_publisher(type(labelled_array(())), topics.OUTER_STATE,
+        self._state_pub = self.counted_publisher(Float64MultiArray, topics.OUTER_STATE,
                                                 topics.SAMPLE_QOS)
         self._accel_msg = AccelStamped()
         self._accel_msg.header.frame_id = 'ego'

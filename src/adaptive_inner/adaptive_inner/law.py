@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from acc_common.config import check_ordered, check_ranges, param, require
+from acc_common.linalg import dot
 
 N_THETA = 5
 
@@ -110,13 +111,6 @@ def regressor(a_c: np.ndarray, e: np.ndarray, v: np.ndarray, grade_rad: np.ndarr
     a_c, e, v, grade_rad = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                  for x in (a_c, e, v, grade_rad)))
     return np.stack([a_c - kv * e, np.ones_like(v), v, v * v, g * np.sin(grade_rad)], axis=-1)
-
-
-def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Inner product over the last axis (the listing's ``@`` for single vectors)."""
-    if np.ndim(a) == 1 and np.ndim(b) == 1:
-        return a @ b
-    return np.einsum('...i,...i->...', a, b)
 
 
 def saturate_torque(torque_raw: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray,

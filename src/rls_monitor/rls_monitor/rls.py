@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from acc_common.config import check_ranges, param, require
+from acc_common.linalg import dot, matvec, vecmat
 
 N_BETA = 4
 
@@ -95,24 +96,6 @@ def measured_output(accel: np.ndarray, grade_rad: np.ndarray, g: float) -> np.nd
     return accel + g * np.sin(grade_rad)
 
 
-def _matvec(m: np.ndarray, x: np.ndarray) -> np.ndarray:
-    if m.ndim == 2 and x.ndim == 1:
-        return m @ x
-    return np.einsum('...ij,...j->...i', m, x)
-
-
-def _vecmat(x: np.ndarray, m: np.ndarray) -> np.ndarray:
-    if m.ndim == 2 and x.ndim == 1:
-        return x @ m
-    return np.einsum('...i,...ij->...j', x, m)
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    if a.ndim == 1 and b.ndim == 1:
-        return a @ b
-    return np.einsum('...i,...i->...', a, b)
-
-
 def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: np.ndarray,
                lam: float) -> RlsStep:
     """One exponentially weighted RLS step (section 5).
@@ -121,9 +104,9 @@ def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: np.
     ``P = (P - K phi^T P) / lambda``; evaluated in the lesson listing's order.
     """
     y = np.asarray(y, dtype=float)
-    denominator = lam + _dot(_vecmat(phi, covariance), phi)
-    gain = _matvec(covariance, phi) / np.asarray(denominator)[..., None]
-    residual = y - _dot(phi, beta)
+    denominator = lam + dot(vecmat(phi, covariance), phi)
+    gain = matvec(covariance, phi) / np.asarray(denominator)[..., None]
+    residual = y - dot(phi, beta)
     beta_next = beta + gain * residual[..., None]
     outer = gain[..., :, None] * phi[..., None, :]
     covariance_next = (covariance - outer @ covariance) / lam
@@ -230,7 +213,7 @@ class RlsEstimator:
                 rank, _ = self.excitation.health(cfg.excitation_rank_tol)
                 self.frozen = bool(self.excitation.full and rank < cfg.excitation_min_rank)
                 if self.frozen:  # not exciting: keep estimate and covariance (no wind-up)
-                    self.residual = y - _dot(phi, self.beta)
+                    self.residual = y - dot(phi, self.beta)
                     return RlsStep(self.beta, self.covariance, self.residual,
                                    np.zeros_like(self.beta))
         step = rls_update(self.beta, self.covariance, phi, y, cfg.forgetting_factor)

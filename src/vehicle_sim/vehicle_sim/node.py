@@ -17,6 +17,7 @@ Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/t
 
 from __future__ import annotations
 
+import math
 import time
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
@@ -252,7 +253,7 @@ class VehicleSimNode(CountedNode):
         self._maybe_step()
 
     def _take_command(self, torque: float, ns: int) -> None:
-        if torque != torque or torque in (float('inf'), float('-inf')):
+        if not math.isfinite(torque):
             self.stats['nonfinite_commands'] += 1
             self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: applying '
                                     'no propulsion', throttle_duration_sec=1.0)
