@@ -195,8 +195,12 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(timeout=10)
     finally:
-        drive.kill()
-        drive.wait(timeout=30)
+        drive.send_signal(signal.SIGINT)  # only the recorder is killed: leave no other debris
+        try:
+            drive.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            drive.kill()
+            drive.wait(timeout=30)
     assert not (bag / 'metadata.yaml').exists()  # it never finalized
     with open(mcap_file, 'rb') as handle:
         with pytest.raises(Exception):

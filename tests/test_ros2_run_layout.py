@@ -6,6 +6,7 @@ package prefix in the ament index (``AMENT_PREFIX_PATH`` from ``install/setup.ba
 graph and drive; the test listens to the estimates they publish.
 """
 
+import json
 import os
 import shutil
 import signal
@@ -14,13 +15,9 @@ import sys
 from pathlib import Path
 
 import pytest
-import rclpy
-from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.graph import start_condition
 from acc_common import topics
-from acc_common.node_tools import ProgressReporter
-from rostools import ros_context, spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -83,52 +80,42 @@ def test_packages_are_in_the_ament_index_with_their_executables(workspace):
 
 
 def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, tmp_path):
+    """The four executables found through the ament index connect and drive 3 s.
+
+    No probe of the test's own: the simulator keeps /rls/estimate in step (sync_topics) and
+    finishes only once the estimate of the last sample is out, and every node reports what it
+    published (report_path), so the drive itself shows that each executable publishes.
+    """
     env = sourced_env(workspace)
     executables = resolve(env)['executables']
+    wiring = start_condition()
+    sim_args = [arg for key, value in wiring.items() if value
+                for arg in ('-p', f'{key}:={value}')]
     procs = {}
-    with ros_context() as (ctx, executor):
-        node = rclpy.create_node('ros2_run_probe', context=ctx)
-        executor.add_node(node)
-        estimates = []
-        # The probe is a consumer outside the loop, like acc-run's recorder: it tells the
-        # simulator when it is matched and how far it got, so it misses no estimate.
-        progress = None
-
-        def receive(msg):
-            estimates.append(msg)
-            progress.seen(topics.RLS_ESTIMATE, round(msg.data[0] * 1e9))
-        sub = node.create_subscription(Float64MultiArray, topics.RLS_ESTIMATE, receive,
-                                       topics.SAMPLE_QOS)
-        progress = ProgressReporter(node, '/probe/progress', [topics.RLS_ESTIMATE],
-                                    [topics.RLS_ESTIMATE], subscriptions=[sub])
-        # The simulator waits for the whole graph, this probe included, as acc-run has it.
-        wiring = start_condition(extra_subscriptions=[topics.RLS_ESTIMATE])
-        wiring['sync_topics'] += ',/probe/progress'
-        wiring['start_ready_topics'] = '/probe/progress'
-        sim_args = [arg for key, value in wiring.items() if value
-                    for arg in ('-p', f'{key}:={value}')]
-        try:
-            for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
-                log = open(tmp_path / f'{pkg}.log', 'w')
-                extra = sim_args if pkg == 'vehicle_sim' else []
-                procs[pkg] = subprocess.Popen(
-                    [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0', *extra],
-                    env=env, stdout=log, stderr=subprocess.STDOUT)
-            logs = lambda: {pkg: (tmp_path / f'{pkg}.log').read_text()  # noqa: E731
-                            for pkg in procs}
-            assert spin_until(executor, lambda: procs['vehicle_sim'].poll() is not None,
-                              120.0), logs()
-            assert spin_until(executor, lambda: len(estimates) >= 302, 10.0), logs()
-            assert procs['vehicle_sim'].returncode == 0, logs()
-        finally:
-            for proc in procs.values():
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)
-            codes = {pkg: proc.wait(timeout=20) for pkg, proc in procs.items()}
-            node.destroy_node()
-    assert codes == dict.fromkeys(procs, 0)
-    assert len(estimates) == 302  # 301 control samples and the final state, none lost
-    sim_log = (tmp_path / 'vehicle_sim.log').read_text()
+    try:
+        for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
+            log = open(tmp_path / f'{pkg}.log', 'w')
+            extra = sim_args if pkg == 'vehicle_sim' else []
+            procs[pkg] = subprocess.Popen(
+                [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0', '-p',
+                 f'report_path:={tmp_path / pkg}.json', *extra],
+                env=env, stdout=log, stderr=subprocess.STDOUT)
+        procs['vehicle_sim'].wait(timeout=120)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = {pkg: proc.wait(timeout=20) for pkg, proc in procs.items()}
+    logs = {pkg: (tmp_path / f'{pkg}.log').read_text() for pkg in procs}
+    assert codes == dict.fromkeys(procs, 0), logs
+    published = {pkg: json.loads((tmp_path / f'{pkg}.json').read_text())['published']
+                 for pkg in procs}
+    # 301 control samples and the final state, on every per-sample topic of every node.
+    assert published['rls_monitor'][topics.RLS_ESTIMATE] == 302
+    assert published['adaptive_inner'][topics.TORQUE_CMD] == 302
+    assert published['acc_outer'][topics.ACCEL_REF] == 302
+    assert published['vehicle_sim'][topics.EGO_TWIST] == 302
+    sim_log = logs['vehicle_sim']
     assert "drive 'reference' complete: 302 samples" in sim_log
     # The code that ran is the colcon-installed copy (its scenario file), not the source tree.
     assert f"({workspace}/vehicle_sim/lib/python3.11/site-packages/vehicle_sim/scenarios/" \
