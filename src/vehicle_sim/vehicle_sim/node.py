@@ -12,7 +12,8 @@ command (zero-order hold), counting late commands.
 
 Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/twist,
 /ego/pose (orientation carries the road pitch, REP 103: uphill is negative pitch), /ego/twist,
-/ego/accel (acceleration realised over ``[t_k-1, t_k]``) and /vehicle_sim/truth.
+/ego/accel (acceleration realised over ``[t_k-1, t_k]``), /powertrain/status (gear, applied
+torque) and /vehicle_sim/truth.
 """
 
 from __future__ import annotations
@@ -40,7 +41,11 @@ from vehicle_sim.scenario import load_scenario
 
 #: Fields of /vehicle_sim/truth after stamp_s.
 TRUTH_FIELDS = ('gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s',
-                'a2_per_m', 'torque_applied_nm')
+                'a2_per_m', 'torque_applied_nm', 'mass_kg', 'gear')
+
+#: Fields of /powertrain/status after stamp_s: what the powertrain itself reports (a sensor):
+#: the gear engaged for [t_k, t_k+1] and the torque the actuator applied over [t_k-1, t_k].
+STATUS_FIELDS = ('gear', 'torque_applied_nm')
 
 MODES = ('lockstep', 'realtime')
 
@@ -61,7 +66,7 @@ class VehicleSimNode(CountedNode):
 
     INPUTS = (topics.TORQUE_CMD,)
     OUTPUTS = (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE,
-               topics.EGO_TWIST, topics.EGO_ACCEL, topics.TRUTH)
+               topics.EGO_TWIST, topics.EGO_ACCEL, topics.POWERTRAIN_STATUS, topics.TRUTH)
 
     def __init__(self, **kwargs) -> None:
         super().__init__('vehicle_sim', **kwargs)
@@ -148,9 +153,12 @@ class VehicleSimNode(CountedNode):
         self._ego_accel_pub = self.counted_publisher(AccelStamped, topics.EGO_ACCEL, q)
         self._truth_msg = labelled_array(TRUTH_FIELDS)
         self._truth_pub = self.counted_publisher(type(self._truth_msg), topics.TRUTH, q)
+        self._status_msg = labelled_array(STATUS_FIELDS)
+        self._status_pub = self.counted_publisher(type(self._status_msg),
+                                                  topics.POWERTRAIN_STATUS, q)
         self._own_publishers = {pub.topic_name: pub for pub in (
             self._clock_pub, self._lead_pose_pub, self._lead_twist_pub, self._ego_pose_pub,
-            self._ego_twist_pub, self._ego_accel_pub, self._truth_pub)}
+            self._ego_twist_pub, self._ego_accel_pub, self._status_pub, self._truth_pub)}
         self._clock_msg = ClockMsg()
         self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
         self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),
@@ -182,9 +190,12 @@ class VehicleSimNode(CountedNode):
         self._ego_pose_pub.publish(self._ego_pose)
         self._ego_twist_pub.publish(self._ego_twist)
         self._ego_accel_pub.publish(self._ego_accel)
+        self._status_pub.publish(fill(self._status_msg, ns, (float(obs.gear),
+                                                             float(obs.torque_applied))))
         self._truth_pub.publish(fill(self._truth_msg, ns, (
             float(obs.gain), float(obs.grade_rad), float(obs.lead_accel), sc.a0_mps2,
-            sc.a1_per_s, sc.a2_per_m, self._torque)))
+            float(obs.a1_per_s), float(obs.a2_per_m), float(obs.torque_applied),
+            float(obs.mass_kg), float(obs.gear))))
         self.stats['samples_published'] += 1
         self.diagnostics.tick(ns)
         return ns

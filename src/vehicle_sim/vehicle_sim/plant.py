@@ -35,6 +35,11 @@ class Observation(NamedTuple):
     grade_rad: np.ndarray  #: road grade at t_k (uphill positive)
     gain: np.ndarray       #: true propulsion gain b(t_k) [m/s^2 per N m]
     lead_accel: np.ndarray  #: lead acceleration used for the lead's latest step [m/s^2]
+    gear: np.ndarray       #: gear engaged for the interval [t_k, t_k+1] (1 without gearbox)
+    mass_kg: np.ndarray    #: true mass incl. payload (NaN without gearbox) [kg]
+    torque_applied: np.ndarray  #: torque the actuator applied over [t_k-1, t_k] [N m]
+    a1_per_s: np.ndarray   #: true road-load coefficients at t_k (a1, a2 scale with 1/m)
+    a2_per_m: np.ndarray
 
 
 class WorldSim:
@@ -52,6 +57,10 @@ class WorldSim:
         self.x_lead, self.v_lead = full(sc.lead_x0_m), full(sc.lead_v0_mps)
         self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
         self.accel_ego = full(0.0)
+        self.torque_applied = full(0.0)
+        box = sc.gearbox
+        self.gear = (box.initial_gear(self.v_ego) if box is not None
+                     else np.ones(self.batch_shape, dtype=int))
         self._advance_lead()
 
     @property
@@ -66,15 +75,44 @@ class WorldSim:
 
     def _advance_lead(self) -> None:
         sc = self.scenario
+        cut = sc.cut_in
+        if cut is not None and self.k == round(cut.at_s / sc.dt_s):  # a new lead, closer
+            bumper_gap = self.x_lead - self.x_ego - cut.vehicle_length_m
+            self.x_lead = self.x_ego + cut.vehicle_length_m + cut.gap_fraction * bumper_gap
+            self.v_lead = np.full(self.batch_shape, cut.v_mps)
         self.lead_accel = sc.lead_accel(self.t)
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)
 
+    def mass(self, t: float) -> np.ndarray:
+        """True mass at ``t`` (unladen mass plus payload); NaN without a gearbox."""
+        sc = self.scenario
+        return sc.mass_kg + sc.payload_kg(t) if sc.gearbox is not None else np.nan
+
+    def gain(self, t: float) -> np.ndarray:
+        """True propulsion gain for the current gear and mass."""
+        sc = self.scenario
+        if sc.gearbox is None:
+            return sc.gain(t)
+        return sc.gearbox.gain(self.gear, self.mass(t))
+
+    def road_load(self, t: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(a0, a1, a2)`` at ``t``: speed-dependent forces are fixed, so a1, a2 scale
+        with ``m_unladen / m``; a0 = g C_r does not depend on mass."""
+        sc = self.scenario
+        if sc.gearbox is None:
+            return sc.a0_mps2, sc.a1_per_s, sc.a2_per_m
+        scale = sc.mass_kg / self.mass(t)
+        return sc.a0_mps2, sc.a1_per_s * scale, sc.a2_per_m * scale
+
     def observe(self) -> Observation:
         sc = self.scenario
         t = self.t
+        _, a1, a2 = self.road_load(t)
         return Observation(self.k, self.k * sc.dt_ns, t, self.x_lead, self.v_lead, self.x_ego,
-                           self.v_ego, self.accel_ego, sc.grade(t), sc.gain(t), self.lead_accel)
+                           self.v_ego, self.accel_ego, sc.grade(t), self.gain(t),
+                           self.lead_accel, self.gear, self.mass(t), self.torque_applied,
+                           a1, a2)
 
     def advance(self, torque: np.ndarray) -> None:
         """Apply ``torque`` [N m] over ``[t_k, t_k+1]`` and move to sample ``k + 1``."""
@@ -83,8 +121,13 @@ class WorldSim:
                                f'({self.scenario.sample_count} samples applied)')
         sc = self.scenario
         t = self.t
-        accel = ego_acceleration(sc.gain(t), torque, self.v_ego, sc.grade(t), sc.a0_mps2,
-                                 sc.a1_per_s, sc.a2_per_m, sc.gravity_mps2, sc.disturbance(t))
+        torque = np.clip(torque, sc.torque_min_nm, sc.torque_max_nm)  # the actuator's range
+        a0, a1, a2 = self.road_load(t)
+        accel = ego_acceleration(self.gain(t), torque, self.v_ego, sc.grade(t), a0, a1, a2,
+                                 sc.gravity_mps2, sc.disturbance(t))
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
+        self.torque_applied = torque
+        if sc.gearbox is not None:  # the schedule picks the gear of the next interval
+            self.gear = sc.gearbox.shift(self.gear, self.v_ego)
         self.k += 1
         self._advance_lead()

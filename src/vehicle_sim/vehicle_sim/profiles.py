@@ -9,6 +9,8 @@ plain dictionaries (the YAML of a scenario file) by :func:`profile_from_spec`:
     ``V`` on each half-open window ``t0 <= t < t1``, ``D`` elsewhere (first match wins).
 ``{type: steps, initial: V0, steps: [[t, V], ...]}``
     ``V0`` before the first step, then the value of the last step whose time ``<= t``.
+``{type: linear, points: [[t0, V0], [t1, V1], ...]}``
+    Linear between the points (ramps), the first and last value beyond them.
 ``{type: sine, amplitude: A, omega_radps: W, phase_rad: P, offset: C}``
     ``A sin(W t + P) + C``.
 ``{type: sum, terms: [spec, ...]}``
@@ -56,6 +58,16 @@ class Steps:
         times = np.array([s[0] for s in self.steps])
         values = np.array([self.initial] + [s[1] for s in self.steps])
         return values[np.searchsorted(times, t, side='right')]
+
+
+@dataclass(frozen=True)
+class Linear:
+    points: tuple  # ((t, value), ...), sorted by t
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        times = np.array([p[0] for p in self.points])
+        values = np.array([p[1] for p in self.points])
+        return np.interp(np.asarray(t, dtype=float), times, values)
 
 
 @dataclass(frozen=True)
@@ -125,6 +137,13 @@ def profile_from_spec(spec: Any, where: str = 'profile') -> Profile:
         if any(b[0] < a[0] for a, b in zip(steps, steps[1:])):
             raise ConfigError(f'{where}: step times must be ascending')
         return Steps(_number(spec, 'initial', where), steps)
+    if kind == 'linear':
+        points = _rows(spec, 'points', 2, where)
+        if not points:
+            raise ConfigError(f'{where}: "linear" needs at least one point')
+        if any(b[0] <= a[0] for a, b in zip(points, points[1:])):
+            raise ConfigError(f'{where}: point times must increase')
+        return Linear(points)
     if kind == 'sine':
         return Sine(_number(spec, 'amplitude', where), _number(spec, 'omega_radps', where),
                     _number(spec, 'phase_rad', where, 0.0), _number(spec, 'offset', where, 0.0))
@@ -135,4 +154,4 @@ def profile_from_spec(spec: Any, where: str = 'profile') -> Profile:
         return Sum(tuple(profile_from_spec(s, f'{where}.terms[{i}]')
                          for i, s in enumerate(terms)))
     raise ConfigError(f'{where}: unknown profile type {kind!r} '
-                      '(constant, piecewise, steps, sine, sum)')
+                      '(constant, piecewise, steps, linear, sine, sum)')

@@ -17,7 +17,35 @@ from typing import Any, Mapping
 import yaml
 
 from acc_common.config import ConfigError
+from vehicle_sim.gearbox import Gearbox
 from vehicle_sim.profiles import Constant, Profile, profile_from_spec
+
+#: What a scenario's ``faults`` may do to a node of the graph (the harness, acc-run, does it).
+FAULT_ACTIONS = ('hang',)
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected into the running graph at sim time ``at_s``.
+
+    ``hang``: the node stops being executed (a controller that hangs or died without its
+    process ending: it publishes nothing more).
+    """
+
+    at_s: float
+    node: str
+    action: str
+
+
+@dataclass(frozen=True)
+class CutIn:
+    """Another vehicle cuts in at ``at_s``: it becomes the lead, ``gap_fraction`` of the
+    bumper-to-bumper gap ahead of the ego, at ``v_mps``."""
+
+    at_s: float
+    gap_fraction: float
+    v_mps: float
+    vehicle_length_m: float
 
 
 @dataclass(frozen=True)
@@ -39,9 +67,16 @@ class Scenario:
     a0_mps2: float
     a1_per_s: float
     a2_per_m: float
-    gain: Profile
+    gain: Profile | None  #: propulsion gain b(t), when the powertrain has no gearbox
     disturbance: Profile
     source: str = ''
+    gearbox: Gearbox | None = None   #: stepped gearbox (then b = eta i_g / (m R_w))
+    mass_kg: float = math.nan        #: unladen mass with a gearbox [kg]
+    payload_kg: Profile = Constant(0.0)  #: payload on top of mass_kg [kg]
+    torque_min_nm: float = -math.inf  #: actuator: strongest braking torque applied [N m]
+    torque_max_nm: float = math.inf   #: actuator: largest propulsion torque applied [N m]
+    faults: tuple = ()               #: :class:`Fault` events, by time
+    cut_in: CutIn | None = None      #: a vehicle cutting in (it becomes the lead)
 
     @property
     def sample_count(self) -> int:
@@ -55,11 +90,13 @@ class Scenario:
 
 
 _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
-        'powertrain', 'disturbance_mps2'}
-_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2'}
+        'powertrain', 'disturbance_mps2', 'faults'}
+_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in'}
 _EGO = {'x0_m', 'v0_mps'}
 _ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
-_POWERTRAIN = {'gain'}
+_POWERTRAIN = {'gain', 'mass_kg', 'payload_kg', 'wheel_radius_m', 'efficiency', 'gear_ratios',
+               'upshift_mps', 'downshift_mps', 'torque_min_nm', 'torque_max_nm'}
+_GEARBOX = _POWERTRAIN - {'gain', 'torque_min_nm', 'torque_max_nm'}
 
 
 def _section(data: Mapping, key: str, allowed: set, where: str) -> Mapping:
@@ -87,6 +124,73 @@ def _num(section: Mapping, key: str, where: str, lo: float, hi: float,
     return float(value)
 
 
+def _speeds(section: Mapping, key: str, where: str) -> tuple:
+    values = section.get(key, [])
+    if not isinstance(values, (list, tuple)):
+        raise ConfigError(f'{where}: "{key}" must be a list of numbers')
+    return tuple(_num(dict(enumerate(values)), i, f'{where}: {key}', 0.0, 1e3)
+                 for i in range(len(values)))
+
+
+def _gearbox(powertrain: Mapping, where: str) -> tuple[Gearbox | None, float, Profile]:
+    given = set(powertrain) & _GEARBOX
+    if 'gain' in powertrain:
+        if given:
+            raise ConfigError(f'{where}: "powertrain.gain" excludes the gearbox keys '
+                              f'{sorted(given)}: give a gain profile or a gearbox, not both')
+        return None, math.nan, Constant(0.0)
+    if not given:
+        raise ConfigError(f'{where}: "powertrain" needs "gain" or a gearbox '
+                          f'({sorted(_GEARBOX)})')
+    missing = sorted(_GEARBOX - {'payload_kg', 'upshift_mps', 'downshift_mps'} - given)
+    if missing:
+        raise ConfigError(f'{where}: the gearbox needs {missing}')
+    ratios = powertrain['gear_ratios']
+    if not isinstance(ratios, (list, tuple)) or not ratios:
+        raise ConfigError(f'{where}: "gear_ratios" must be a non-empty list')
+    gearbox = Gearbox(
+        ratios=tuple(_num(dict(enumerate(ratios)), i, f'{where}: gear_ratios', 1e-3, 1e3)
+                     for i in range(len(ratios))),
+        upshift_mps=_speeds(powertrain, 'upshift_mps', where),
+        downshift_mps=_speeds(powertrain, 'downshift_mps', where),
+        efficiency=_num(powertrain, 'efficiency', f'{where}: powertrain', 1e-3, 1.0),
+        wheel_radius_m=_num(powertrain, 'wheel_radius_m', f'{where}: powertrain', 0.05, 3.0))
+    mass = _num(powertrain, 'mass_kg', f'{where}: powertrain', 1.0, 1e6)
+    payload = profile_from_spec(powertrain.get('payload_kg', 0.0),
+                                f'{where}: powertrain.payload_kg')
+    return gearbox, mass, payload
+
+
+def _cut_in(lead: Mapping, where: str) -> CutIn | None:
+    spec = lead.get('cut_in')
+    if spec is None:
+        return None
+    at = f'{where}: lead.cut_in'
+    keys = {'at_s', 'gap_fraction', 'v_mps', 'vehicle_length_m'}
+    if not isinstance(spec, Mapping) or set(spec) - keys or not {'at_s', 'gap_fraction',
+                                                                  'v_mps'} <= set(spec):
+        raise ConfigError(f'{at}: expected {sorted(keys)} (vehicle_length_m optional), '
+                          f'got {spec!r}')
+    return CutIn(_num(spec, 'at_s', at, 0.0, 1e6), _num(spec, 'gap_fraction', at, 0.01, 1.0),
+                 _num(spec, 'v_mps', at, 0.0, 100.0),
+                 _num(spec, 'vehicle_length_m', at, 0.0, 30.0, 4.8))
+
+
+def _faults(data: Mapping, where: str) -> tuple:
+    items = data.get('faults', [])
+    if not isinstance(items, (list, tuple)):
+        raise ConfigError(f'{where}: "faults" must be a list')
+    out = []
+    for i, item in enumerate(items):
+        at = f'{where}: faults[{i}]'
+        if not isinstance(item, Mapping) or set(item) != {'at_s', 'node', 'action'}:
+            raise ConfigError(f'{at}: expected {{at_s, node, action}}, got {item!r}')
+        if item['action'] not in FAULT_ACTIONS:
+            raise ConfigError(f'{at}: action {item["action"]!r} is not one of {FAULT_ACTIONS}')
+        out.append(Fault(_num(item, 'at_s', at, 0.0, 1e6), str(item['node']), item['action']))
+    return tuple(sorted(out, key=lambda f: f.at_s))
+
+
 def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scenario:
     """Validate a scenario mapping (the parsed YAML) and build a :class:`Scenario`."""
     if not isinstance(data, Mapping):
@@ -100,8 +204,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
     powertrain = _section(data, 'powertrain', _POWERTRAIN, source)
     dt = _num(data, 'dt_s', source, 1e-4, 1.0)
     duration = _num(data, 'duration_s', source, dt, 1e6)
-    if 'gain' not in powertrain:
-        raise ConfigError(f'{source}: missing "powertrain.gain"')
+    gearbox, mass, payload = _gearbox(powertrain, source)
     scenario = Scenario(
         name=str(data.get('name', Path(source).stem)),
         description=str(data.get('description', '')),
@@ -118,10 +221,20 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
         a0_mps2=_num(road, 'a0_mps2', f'{source}: road', 0.0, 5.0),
         a1_per_s=_num(road, 'a1_per_s', f'{source}: road', 0.0, 5.0),
         a2_per_m=_num(road, 'a2_per_m', f'{source}: road', 0.0, 1.0),
-        gain=profile_from_spec(powertrain['gain'], f'{source}: powertrain.gain'),
+        gain=(profile_from_spec(powertrain['gain'], f'{source}: powertrain.gain')
+              if gearbox is None else None),
         disturbance=profile_from_spec(data.get('disturbance_mps2', Constant(0.0).value),
                                       f'{source}: disturbance_mps2'),
         source=source,
+        gearbox=gearbox,
+        mass_kg=mass,
+        payload_kg=payload,
+        torque_min_nm=_num(powertrain, 'torque_min_nm', f'{source}: powertrain', -1e6, 0.0,
+                           -math.inf),
+        torque_max_nm=_num(powertrain, 'torque_max_nm', f'{source}: powertrain', 0.0, 1e6,
+                           math.inf),
+        faults=_faults(data, source),
+        cut_in=_cut_in(lead, source),
     )
     if scenario.lead_x0_m <= scenario.ego_x0_m:
         raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}) must start ahead of '
