@@ -37,6 +37,14 @@ class OuterConfig:
     kp_speed: float = param(0.60, 'Speed-mode gain k_v^s [1/s]', 1e-4, 10.0)
     accel_min_mps2: float = param(-3.5, 'Lower saturation a_min of a_ref [m/s^2]', -15.0, 0.0)
     accel_max_mps2: float = param(2.0, 'Upper saturation a_max of a_ref [m/s^2]', 0.0, 10.0)
+    stop_speed_mps: float = param(0.0, 'Stop-and-go: below this speed, behind a lead slower '
+                                  'than it and within stop_gap_margin of s_d, a_ref is at most '
+                                  '-stop_decel, so the car stops and waits for the lead to '
+                                  'drive off instead of creeping up [m/s]; 0 = off', 0.0, 5.0)
+    stop_gap_margin_m: float = param(2.0, 'Stop-and-go: stop when the gap error is below this '
+                                     '[m]', 0.0, 50.0)
+    stop_decel_mps2: float = param(1.0, 'Deceleration that completes a stop [m/s^2]', 0.05,
+                                   5.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -56,6 +64,7 @@ class OuterOutput(NamedTuple):
     a_speed: np.ndarray      #: speed-mode acceleration k_v^s (v_set - v) [m/s^2]
     mode: np.ndarray         #: MODE_GAP or MODE_SPEED, whichever the min selected
     saturated: np.ndarray    #: -1 at a_min, +1 at a_max, 0 inside
+    stopping: np.ndarray     #: bool: the stop-and-go stop completes a stop
 
 
 def gap(x_lead: np.ndarray, x_ego: np.ndarray, vehicle_length_m: float) -> np.ndarray:
@@ -92,8 +101,13 @@ def accel_reference(cfg: OuterConfig, s: np.ndarray, v: np.ndarray,
     mode = np.where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
     saturated = np.where(a_min_sel < cfg.accel_min_mps2, -1.0,
                          np.where(a_min_sel > cfg.accel_max_mps2, 1.0, 0.0))
+    stopping = np.zeros(np.shape(a_ref), dtype=bool)
+    if cfg.stop_speed_mps > 0:
+        stopping = ((v < cfg.stop_speed_mps) & (v_lead < cfg.stop_speed_mps)
+                    & (gap_error < cfg.stop_gap_margin_m))
+        a_ref = np.where(stopping, np.minimum(a_ref, -cfg.stop_decel_mps2), a_ref)
     return OuterOutput(a_ref, desired_gap, gap_error, relative_speed, a_gap, a_speed, mode,
-                       saturated)
+                       saturated, stopping)
 
 
 def gap_mode_matrix(cfg: OuterConfig) -> np.ndarray:

@@ -68,6 +68,25 @@ class AdaptiveConfig:
                               size=N_THETA)
     dead_zone_mps: float = param(0.0, 'Section 6 dead zone: no gradient adaptation while '
                                  '|e| <= epsilon [m/s]; 0 = off', 0.0, 5.0)
+    torque_rate_max_nmps: float = param(0.0, 'Rate limit of the torque command, through zero '
+                                        'between propulsion and braking too [N m/s]; 0 = off',
+                                        0.0, 1e7)
+    override_tolerance_nm: float = param(1.0, 'The applied torque (powertrain status) differs '
+                                         'from the last command by more than this: overridden '
+                                         '(by the supervisor or the actuator) [N m]', 0.0, 1e6)
+    bumpless_transfer: bool = param(False, 'While overridden, the command speed follows the '
+                                    'speed and the command restarts from the applied torque '
+                                    '(rate-limited), so authority returns without a bump')
+    standstill_hold_nm: float = param(0.0, 'Stop-and-go: braking torque held while the command '
+                                      'speed is zero and a_ref <= 0, so the car comes to rest '
+                                      'and stays there (no adaptation meanwhile) [N m]; 0 = off',
+                                      0.0, 1e5)
+    gear_scheduling: bool = param(False, 'Section 6.1: schedule theta_0 by gear and adapt the '
+                                  'residual: at a shift theta_hat, the box and theta_leak are '
+                                  'scaled by b_old / b_new (theta_init and the box are gear 1\'s)')
+    gear_gains_nominal: tuple = param((1.0e-3,), 'Nominal propulsion gain b_g of each gear, '
+                                      'gear 1 first (with gear_scheduling) [m/s^2 per N m]',
+                                      1e-7, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -96,6 +115,10 @@ class InnerOutput(NamedTuple):
     at_bound: np.ndarray     #: bool (..., 5): component held by the projection
     gated: np.ndarray        #: bool: gradient term switched off (saturation or dead zone)
     in_dead_zone: np.ndarray  #: bool: |e| <= epsilon
+    overridden: np.ndarray   #: bool: the last command was not what the vehicle got
+    rate_limited: np.ndarray  #: bool: the torque rate limit held this command
+    gear: np.ndarray         #: gear the scheduling used (1 without scheduling)
+    holding: np.ndarray      #: bool: the standstill hold brakes the car
 
 
 def command_speed_step(v_c: np.ndarray, a_ref: np.ndarray, ts: float,
@@ -201,6 +224,25 @@ class AdaptiveInnerLoop:
             self.v_c = float(self.v_c)
         self.theta_hat = np.broadcast_to(np.array(self.cfg.theta_init),
                                          self.batch_shape + (N_THETA,)).copy()
+        self.torque_prev: np.ndarray | None = None  # last command (None before the first)
+        self.gear: np.ndarray | None = None          # gear of the schedule (None: not yet)
+        self._scale = np.ones(self.batch_shape)      # b_1 / b_gear of the box and theta_leak
+
+    def gear_scale(self, gear: np.ndarray) -> np.ndarray:
+        """``b_1 / b_g``: how theta* of gear ``g`` relates to gear 1's (section 6.1)."""
+        gains = np.asarray(self.cfg.gear_gains_nominal, float)
+        index = np.clip(np.asarray(gear, int), 1, len(gains)) - 1
+        return gains[0] / gains[index]
+
+    def _schedule(self, gear: np.ndarray) -> None:
+        """Carry theta_hat across a shift: the residual relative to the nominal is kept."""
+        scale = self.gear_scale(gear)
+        if self.gear is None:  # first sample: start from the engaged gear's nominal
+            self.theta_hat = self.theta_hat * scale[..., None]
+        else:
+            self.theta_hat = self.theta_hat * (scale / self._scale)[..., None]
+        self._scale = scale
+        self.gear = np.asarray(gear)
 
     def set_config(self, cfg: AdaptiveConfig) -> None:
         """Take new gains and limits at run time, keeping the state (projected on the box)."""
@@ -210,34 +252,69 @@ class AdaptiveInnerLoop:
         self._upper = np.array(cfg.theta_upper)
         self.theta_hat = np.clip(self.theta_hat, self._lower, self._upper)
 
-    def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray) -> InnerOutput:
-        """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat."""
+    def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
+               gear: np.ndarray | None = None,
+               torque_applied: np.ndarray | None = None) -> InnerOutput:
+        """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat.
+
+        ``gear`` is the engaged gear (used with ``gear_scheduling``); ``torque_applied`` what
+        the vehicle applied over the last interval (the powertrain's status), which tells
+        whether the last command was overridden.  Both may be omitted (the lesson's loop).
+        """
         cfg = self.cfg
-        v_c, a_c = command_speed_step(self.v_c, a_ref, cfg.sample_time_s,
-                                      cfg.command_speed_max_mps)
+        ts = cfg.sample_time_s
+        if cfg.gear_scheduling and gear is not None:
+            self._schedule(gear)
+        zeros = np.zeros(np.shape(v), dtype=bool)
+        overridden = zeros
+        if torque_applied is not None and self.torque_prev is not None:
+            overridden = np.abs(np.asarray(torque_applied) - self.torque_prev) > (
+                cfg.override_tolerance_nm)
+        base = self.torque_prev
+        if cfg.bumpless_transfer and np.any(overridden):  # the controller was not in charge
+            self.v_c = np.where(overridden, v, self.v_c)
+            base = np.where(overridden, torque_applied, self.torque_prev)
+        v_c, a_c = command_speed_step(self.v_c, a_ref, ts, cfg.command_speed_max_mps)
         e = v - v_c
         phi = regressor(a_c, e, v, grade_rad, cfg.kv_inner, cfg.gravity_mps2)
         theta = self.theta_hat
         torque_raw = dot(theta, phi)
         torque, saturated = saturate_torque(torque_raw, cfg.torque_min_nm, cfg.torque_max_nm)
-        in_dead_zone = np.abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else np.zeros(
-            np.shape(e), dtype=bool)
-        gated = in_dead_zone | ((saturated != 0.0) if cfg.saturation_gating else False)
+        holding = zeros
+        if cfg.standstill_hold_nm > 0:  # at rest by command: brake, whatever theta_hat says
+            holding = (v_c <= 0.0) & (np.asarray(a_ref) <= 0.0)
+            torque = np.where(holding, np.minimum(torque, -cfg.standstill_hold_nm), torque)
+        rate_limited = zeros
+        if cfg.torque_rate_max_nmps > 0 and base is not None:
+            step = cfg.torque_rate_max_nmps * ts
+            limited = np.clip(torque, base - step, base + step)
+            rate_limited = limited != torque
+            torque = limited
+        in_dead_zone = np.abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else zeros
+        gated = in_dead_zone | holding | ((saturated != 0.0) | rate_limited | overridden
+                                           if cfg.saturation_gating else False)
         if self.robust:
-            theta_next, at_bound = robust_step(theta, phi, e, self._gamma, cfg.sample_time_s,
-                                               self._lower, self._upper, ~gated,
-                                               cfg.sigma_leakage, np.array(cfg.theta_leak))
+            scale = self._scale[..., None]
+            theta_next, at_bound = robust_step(theta, phi, e, self._gamma, ts,
+                                               self._lower * scale, self._upper * scale,
+                                               ~gated, cfg.sigma_leakage,
+                                               np.array(cfg.theta_leak) * scale)
         else:  # the lesson's ideal law, evaluated exactly as its listing does
-            theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma,
-                                                           cfg.sample_time_s, self._lower,
-                                                           self._upper)
+            theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma, ts,
+                                                           self._lower, self._upper)
         self.v_c = v_c
         self.theta_hat = theta_next
+        self.torque_prev = torque
+        used_gear = self.gear if self.gear is not None else np.ones(np.shape(v), dtype=int)
         return InnerOutput(v_c, a_c, e, phi, theta, torque_raw, torque, saturated, theta_next,
-                           at_bound, np.asarray(gated), np.asarray(in_dead_zone))
+                           at_bound, np.asarray(gated), np.asarray(in_dead_zone),
+                           np.asarray(overridden), np.asarray(rate_limited), used_gear,
+                           np.asarray(holding))
 
     @property
     def robust(self) -> bool:
-        """True when any robust modification of section 6 is switched on."""
+        """True when any robust modification of sections 6 and 6.1 is switched on."""
         cfg = self.cfg
-        return cfg.saturation_gating or cfg.sigma_leakage > 0 or cfg.dead_zone_mps > 0
+        return (cfg.saturation_gating or cfg.sigma_leakage > 0 or cfg.dead_zone_mps > 0
+                or cfg.gear_scheduling or cfg.torque_rate_max_nmps > 0 or cfg.bumpless_transfer
+                or cfg.standstill_hold_nm > 0)

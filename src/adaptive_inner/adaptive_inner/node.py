@@ -2,7 +2,12 @@
 
 The command is ``geometry_msgs/WrenchStamped`` in the ego frame: ``wrench.torque.y`` is the
 generalized driveline torque T [N m] about the wheel axis (+y, REP 103), positive to propel,
-negative to brake; the other fields are zero.
+negative to brake; the other fields are zero.  It goes to /powertrain/torque_cmd, or with
+``supervised`` to /powertrain/torque_request, which the safety supervisor passes on (or not).
+
+With ``use_powertrain_status`` the node also joins /powertrain/status of each sample: the gear
+(for ``gear_scheduling``) and the torque the vehicle applied over the last interval, which tells
+the law whether its last command was overridden (saturation gating, bumpless transfer).
 """
 
 from __future__ import annotations
@@ -11,11 +16,12 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, fill, header_ns, labelled_array,
-                                    quaternion_pitch, set_time)
+from acc_common.conversions import (all_finite, array_stamp_ns, as_dict, fill, header_ns,
+                                    labelled_array, quaternion_pitch, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -24,7 +30,7 @@ from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 #: Fields of /adaptive_inner/state after stamp_s; theta_* is the estimate used for this torque.
 STATE_FIELDS = ('v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0',
                 'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid',
-                'gated', 'dead_zone')
+                'gated', 'dead_zone', 'overridden', 'rate_limited', 'gear', 'holding')
 
 
 class AdaptiveInnerNode(CountedNode):
@@ -33,9 +39,23 @@ class AdaptiveInnerNode(CountedNode):
     INPUTS = (topics.ACCEL_REF, topics.EGO_TWIST, topics.EGO_POSE)
     OUTPUTS = (topics.TORQUE_CMD, topics.INNER_STATE)
 
+    @classmethod
+    def io(cls, params: dict) -> tuple[tuple, tuple]:
+        """``(inputs, outputs)`` of the node given its ROS parameters (a graph's wiring)."""
+        inputs = cls.INPUTS + ((topics.POWERTRAIN_STATUS,)
+                               if params.get('use_powertrain_status') else ())
+        command = topics.TORQUE_REQUEST if params.get('supervised') else topics.TORQUE_CMD
+        return inputs, (command, topics.INNER_STATE)
+
     def __init__(self, **kwargs) -> None:
         super().__init__('adaptive_inner', **kwargs)
         self.params = ConfigParameters(self, AdaptiveConfig, self._on_config)
+        supervised = declare_plain(self, 'supervised', False,
+                                   f'Publish the command on {topics.TORQUE_REQUEST} for the '
+                                   f'safety supervisor instead of {topics.TORQUE_CMD}')
+        self.use_status = declare_plain(self, 'use_powertrain_status', False,
+                                        f'Join {topics.POWERTRAIN_STATUS} (gear, applied '
+                                        'torque) into every sample')
         timeout = declare_plain(self, 'input_timeout_s', 2.0,
                                 'Wall time a partial sample may wait for its other inputs '
                                 'before it is answered with the safe command; 0 = wait forever '
@@ -47,24 +67,26 @@ class AdaptiveInnerNode(CountedNode):
         self._last_torque = 0.0
         self._saturated_samples = 0
         self._samples = 0
-        self._cmd_pub = self.counted_publisher(WrenchStamped, topics.TORQUE_CMD,
-                                              topics.SAMPLE_QOS)
+        command_topic = topics.TORQUE_REQUEST if supervised else topics.TORQUE_CMD
+        self._cmd_pub = self.counted_publisher(WrenchStamped, command_topic, topics.SAMPLE_QOS)
         self._state_msg = labelled_array(STATE_FIELDS)
         self._state_pub = self.counted_publisher(type(self._state_msg), topics.INNER_STATE,
                                                 topics.SAMPLE_QOS)
         self._cmd_msg = WrenchStamped()
         self._cmd_msg.header.frame_id = 'ego'
-        self.inputs = GuardedInputs(
-            self, [(topics.ACCEL_REF, AccelStamped, header_ns),
-                   (topics.EGO_TWIST, TwistStamped, header_ns),
-                   (topics.EGO_POSE, PoseStamped, header_ns)],
-            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+        inputs = [(topics.ACCEL_REF, AccelStamped, header_ns),
+                  (topics.EGO_TWIST, TwistStamped, header_ns),
+                  (topics.EGO_POSE, PoseStamped, header_ns)]
+        if self.use_status:
+            inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
+        self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
+                                    topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
         self.get_logger().info(
             f'adaptive inner loop ready: Ts={cfg.sample_time_s} s, k_e={cfg.kv_inner}, '
             f'Gamma={list(cfg.gamma)}, theta0={list(cfg.theta_init)}, T in '
-            f'[{cfg.torque_min_nm}, {cfg.torque_max_nm}] N m')
+            f'[{cfg.torque_min_nm}, {cfg.torque_max_nm}] N m; command on {command_topic}')
 
     def _on_config(self, cfg: AdaptiveConfig) -> None:
         if self.loop is not None:
@@ -75,14 +97,19 @@ class AdaptiveInnerNode(CountedNode):
         v = parts[topics.EGO_TWIST].twist.linear.x
         q = parts[topics.EGO_POSE].pose.orientation
         pitch = quaternion_pitch(q.x, q.y, q.z, q.w)
-        if not all_finite(a_ref, v, pitch):
+        gear = applied = None
+        if self.use_status:
+            status = as_dict(parts[topics.POWERTRAIN_STATUS])
+            gear, applied = status['gear'], status['torque_applied_nm']
+        if not all_finite(a_ref, v, pitch, *((gear, applied) if self.use_status else ())):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
-                              f' v={v}, pitch={pitch}); no propulsion, adaptation frozen')
+                              f' v={v}, pitch={pitch}, gear={gear}, applied={applied}); no '
+                              'propulsion, adaptation frozen')
             self._publish_safe(ns)
             return
         if self.loop is None:
             self.loop = AdaptiveInnerLoop(self.params.config, v0=v)
-        out = self.loop.update(a_ref, v, -pitch)
+        out = self.loop.update(a_ref, v, -pitch, None if gear is None else int(gear), applied)
         torque = float(out.torque)
         self._last_torque = torque
         self._samples += 1
@@ -90,7 +117,9 @@ class AdaptiveInnerNode(CountedNode):
         self._publish(ns, torque, (out.v_c, out.a_c, out.e, out.torque_raw, torque,
                                    *out.theta, out.saturated, float(np.count_nonzero(
                                        out.at_bound)), 1.0, float(out.gated),
-                                   float(out.in_dead_zone)))
+                                   float(out.in_dead_zone), float(out.overridden),
+                                   float(out.rate_limited), float(out.gear),
+                                   float(out.holding)))
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._publish_safe(ns)
@@ -99,11 +128,13 @@ class AdaptiveInnerNode(CountedNode):
         """Safe command: keep braking if braking, never propel; theta_hat and v_c are held."""
         torque = min(self._last_torque, 0.0)
         self._last_torque = torque
+        if self.loop is not None:
+            self.loop.torque_prev = torque
         theta = self.loop.theta_hat if self.loop is not None else self.params.config.theta_init
         v_c = self.loop.v_c if self.loop is not None else math.nan
         nan = math.nan
         self._publish(ns, torque, (v_c, nan, nan, nan, torque, *theta, 0.0, 0.0, 0.0, 1.0,
-                                   0.0))
+                                   0.0, 0.0, 0.0, nan, 0.0))
 
     def _publish(self, ns: int, torque: float, state: tuple) -> None:
         set_time(self._cmd_msg.header.stamp, ns)

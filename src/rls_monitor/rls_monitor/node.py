@@ -5,6 +5,10 @@ over ``[t_k-1, t_k]``) and the torque command of ``t_k`` have arrived.  The esti
 in the interval that just ended: the torque applied over it (the command of ``t_k-1``), the
 acceleration realised over it, the grade at its start and the speed at its end, as the lesson's
 listing does.  The estimate is published stamped ``t_k``.
+
+With ``gear_mode`` 'banks' or 'reset' (section 6.1) the node also joins /powertrain/status and
+folds each interval into the estimator of the gear it was driven in (see
+:class:`~rls_monitor.rls.GearRls`); /diagnostics then lists every bank's b_hat and mass.
 """
 
 from __future__ import annotations
@@ -12,20 +16,21 @@ from __future__ import annotations
 import math
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, fill, header_ns, labelled_array,
-                                    quaternion_pitch)
+from acc_common.conversions import (all_finite, array_stamp_ns, as_dict, fill, header_ns,
+                                    labelled_array, quaternion_pitch)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
-from rls_monitor.rls import RlsConfig, RlsEstimator, covariance_health
+from rls_monitor.rls import GearRls, RlsConfig, covariance_health
 
 #: Fields of /rls/estimate after stamp_s.
 ESTIMATE_FIELDS = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg',
                    'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated',
-                   'excitation_rank', 'excitation_condition', 'frozen')
+                   'excitation_rank', 'excitation_condition', 'frozen', 'gear', 'validating')
 
 
 class RlsMonitorNode(CountedNode):
@@ -33,6 +38,11 @@ class RlsMonitorNode(CountedNode):
 
     INPUTS = (topics.EGO_TWIST, topics.EGO_ACCEL, topics.EGO_POSE, topics.TORQUE_CMD)
     OUTPUTS = (topics.RLS_ESTIMATE,)
+
+    @classmethod
+    def io(cls, params: dict) -> tuple[tuple, tuple]:
+        banked = params.get('gear_mode', 'single') != 'single'
+        return cls.INPUTS + ((topics.POWERTRAIN_STATUS,) if banked else ()), cls.OUTPUTS
 
     def __init__(self, **kwargs) -> None:
         super().__init__('rls_monitor', **kwargs)
@@ -49,31 +59,38 @@ class RlsMonitorNode(CountedNode):
         self._cond_warn = declare_plain(self, 'condition_warn', 1.0e8,
                                         'Covariance condition number above which the estimate '
                                         'is reported WARN (poor excitation)', 1.0, 1e300)
-        self.estimator = RlsEstimator(self.params.config)
-        self._previous: tuple[float, float] | None = None  # (torque, grade) of t_k-1
+        self.estimator = GearRls(self.params.config)
+        self._use_status = self.params.config.gear_mode != 'single'
+        self._previous: tuple | None = None  # (torque, grade, gear) of t_k-1
         self._trace, self._cond = covariance_health(self.estimator.covariance)
         self._updates = 0
         self._last_updated = False
         self._msg = labelled_array(ESTIMATE_FIELDS)
         self._pub = self.counted_publisher(type(self._msg), topics.RLS_ESTIMATE,
                                           topics.SAMPLE_QOS)
-        self.inputs = GuardedInputs(
-            self, [(topics.EGO_TWIST, TwistStamped, header_ns),
-                   (topics.EGO_ACCEL, AccelStamped, header_ns),
-                   (topics.EGO_POSE, PoseStamped, header_ns),
-                   (topics.TORQUE_CMD, WrenchStamped, header_ns)],
-            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+        inputs = [(topics.EGO_TWIST, TwistStamped, header_ns),
+                  (topics.EGO_ACCEL, AccelStamped, header_ns),
+                  (topics.EGO_POSE, PoseStamped, header_ns),
+                  (topics.TORQUE_CMD, WrenchStamped, header_ns)]
+        if self._use_status:
+            inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
+        self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
+                                    topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
-        mass = (f'eta_g={cfg.driveline_efficiency}, i_g={cfg.gear_ratio}, '
+        mass = (f'eta_g={cfg.driveline_efficiency}, i_g={list(cfg.gear_ratios)}, '
                 f'R_w={cfg.wheel_radius_m} m' if cfg.mass_known else 'no mass (eta_g, i_g, R_w '
                 'not given)')
         self.get_logger().info(
             f'normalized RLS ready: lambda={cfg.forgetting_factor}, scaling T/'
-            f'{cfg.torque_scale_nm}, v/{cfg.speed_scale_mps}, P0={cfg.covariance_init} I, {mass}')
+            f'{cfg.torque_scale_nm}, v/{cfg.speed_scale_mps}, P0={cfg.covariance_init} I, {mass}; '
+            f'gears: {cfg.gear_mode}')
 
     def _on_config(self, cfg) -> None:
-        self.estimator.cfg = cfg
+        if (cfg.gear_mode != 'single') != self._use_status:
+            self.get_logger().warning('gear_mode changed between single and banked at run time: '
+                                      'the inputs stay as started (restart the node)')
+        self.estimator.set_config(cfg)
 
     def _on_sample(self, ns: int, parts: dict) -> None:
         v = parts[topics.EGO_TWIST].twist.linear.x
@@ -81,19 +98,23 @@ class RlsMonitorNode(CountedNode):
         q = parts[topics.EGO_POSE].pose.orientation
         grade = -quaternion_pitch(q.x, q.y, q.z, q.w)
         torque = parts[topics.TORQUE_CMD].wrench.torque.y
-        if not all_finite(v, accel, grade, torque):
+        gear = as_dict(parts[topics.POWERTRAIN_STATUS])['gear'] if self._use_status else 1.0
+        if not all_finite(v, accel, grade, torque, gear):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (v={v}, '
-                              f'accel={accel}, grade={grade}, T={torque}); update skipped')
+                              f'accel={accel}, grade={grade}, T={torque}, gear={gear}); update '
+                              'skipped')
             self._previous = None
             self._publish(ns, updated=False)
             return
-        updated = self._previous is not None
-        if updated:
-            torque_prev, grade_prev = self._previous
-            self.estimator.update(torque_prev, v, accel, grade_prev)
-            self._trace, self._cond = covariance_health(self.estimator.covariance)
-            self._updates += 1
-        self._previous = (torque, grade)
+        updated = False
+        if self._previous is not None:
+            torque_prev, grade_prev, gear_prev = self._previous
+            updated = self.estimator.update(torque_prev, v, accel, grade_prev,
+                                            int(gear_prev)) is not None
+            if updated:
+                self._trace, self._cond = covariance_health(self.estimator.covariance)
+                self._updates += 1
+        self._previous = (torque, grade, gear)
         self._publish(ns, updated)
 
     def _on_missing(self, ns: int, parts: dict) -> None:
@@ -102,7 +123,7 @@ class RlsMonitorNode(CountedNode):
 
     def _publish(self, ns: int, updated: bool) -> None:
         b, a0, a1, a2 = (float(x) for x in self.estimator.physical)
-        mass = float(self.estimator.mass_kg)
+        mass = self.estimator.mass_kg()
         residual = float(self.estimator.residual) if updated else math.nan
         self._last_updated = updated
         excitation = self.estimator.excitation
@@ -113,7 +134,9 @@ class RlsMonitorNode(CountedNode):
                                                float(self._trace), float(self._cond),
                                                1.0 if updated and not frozen else 0.0,
                                                float(rank), float(econd),
-                                               1.0 if frozen else 0.0)))
+                                               1.0 if frozen else 0.0,
+                                               float(self.estimator.gear),
+                                               1.0 if self.estimator.validating else 0.0)))
         self.diagnostics.tick(ns)
 
     def _report(self):
@@ -134,7 +157,13 @@ class RlsMonitorNode(CountedNode):
         else:
             level, message = OK, 'estimating'
         return level, message, {'b_hat': b, 'a0_hat': a0, 'a1_hat': a1, 'a2_hat': a2,
-                                'mass_hat_kg': float(self.estimator.mass_kg),
+                                'mass_hat_kg': self.estimator.mass_kg(),
+                                'gear': self.estimator.gear,
+                                'bank_switches': self.estimator.switches,
+                                'skipped_updates': self.estimator.skipped,
+                                **{f'gear{g}_{k}': f'{v:.6g}' for g, bank in
+                                   self.estimator.bank_estimates().items()
+                                   for k, v in bank.items()},
                                 'covariance_trace': float(self._trace),
                                 'covariance_condition': cond, 'updates': self._updates,
                                 'rejected_updates': rejected,

@@ -22,6 +22,7 @@ from acc_common.config import check_ranges, param, require
 from acc_common.linalg import dot, matvec, vecmat
 
 N_BETA = 4
+GEAR_MODES = ('single', 'banks', 'reset')
 
 
 @dataclass(frozen=True)
@@ -41,8 +42,9 @@ class RlsConfig:
     gravity_mps2: float = param(9.81, 'Gravitational acceleration g [m/s^2]', 9.0, 10.5)
     driveline_efficiency: float = param(0.0, 'eta_g for the mass estimate; 0 = unknown, no mass',
                                         0.0, 1.0)
-    gear_ratio: float = param(0.0, 'Overall ratio i_g for the mass estimate; 0 = unknown',
-                              0.0, 100.0)
+    gear_ratios: tuple = param((0.0,), 'Overall ratio i_g of each gear (gear 1 first) for the '
+                               'mass estimate; one value serves every gear; 0 = unknown',
+                               0.0, 100.0)
     wheel_radius_m: float = param(0.0, 'Tyre radius R_w for the mass estimate; 0 = unknown [m]',
                                   0.0, 3.0)
     # Excitation (section 5.1, problem 6): off by default, so the lesson's drive is unchanged.
@@ -61,12 +63,32 @@ class RlsConfig:
                                         'is taken without forgetting (no wind-up in unexcited '
                                         'directions); 0 = unbounded (the lesson)', 0.0, 1e300)
 
+    # Modes (section 6.1): off by default ('single' is the lesson's one estimator).
+    gear_mode: str = param('single', "Gear changes: 'single' (one estimator, gears ignored), "
+                           "'banks' (one estimator per gear, resumed on return) or 'reset' (one "
+                           "estimator, covariance reset to P0 at a validated shift)")
+    gear_validation_samples: int = param(20, 'A shift counts once the new gear has held this '
+                                         'many samples; no update meanwhile (the data straddle '
+                                         'two modes)', 1, 100000)
+    standstill_speed_mps: float = param(0.0, 'No update for an interval that ends at or below '
+                                        'this speed: at rest the brakes hold the car and the '
+                                        'model does not apply [m/s]', 0.0, 10.0)
+
     def __post_init__(self) -> None:
         check_ranges(self)
-        known = [self.driveline_efficiency > 0, self.gear_ratio > 0, self.wheel_radius_m > 0]
+        require(len(self.gear_ratios) >= 1, 'gear_ratios needs at least one value')
+        known = [self.driveline_efficiency > 0, all(r > 0 for r in self.gear_ratios),
+                 self.wheel_radius_m > 0]
         require(all(known) or not any(known),
-                'driveline_efficiency, gear_ratio and wheel_radius_m must be given together '
-                f'(got {self.driveline_efficiency}, {self.gear_ratio}, {self.wheel_radius_m})')
+                'driveline_efficiency, gear_ratios and wheel_radius_m must be given together '
+                f'(got {self.driveline_efficiency}, {list(self.gear_ratios)}, '
+                f'{self.wheel_radius_m})')
+        require(self.gear_mode in GEAR_MODES,
+                f'gear_mode={self.gear_mode!r} is not one of {GEAR_MODES}')
+
+    def gear_ratio(self, gear: int) -> float:
+        """i_g of ``gear`` (the last value for gears beyond the list)."""
+        return self.gear_ratios[min(max(int(gear), 1), len(self.gear_ratios)) - 1]
 
     @property
     def mass_known(self) -> bool:
@@ -241,11 +263,115 @@ class RlsEstimator:
         """Current ``[b, a0, a1, a2]``."""
         return unscale(self.beta, self.cfg.torque_scale_nm, self.cfg.speed_scale_mps)
 
-    @property
-    def mass_kg(self) -> np.ndarray:
-        """Mass estimate (section 2.1), NaN when eta_g, i_g, R_w are not configured."""
+    def mass_kg(self, gear: int = 1) -> np.ndarray:
+        """Mass estimate (section 2.1) in ``gear``, NaN when eta_g, i_g, R_w are not given."""
         cfg = self.cfg
         b = self.physical[..., 0]
         if not cfg.mass_known:
             return np.full(np.shape(b), np.nan)
-        return mass_from_gain(b, cfg.driveline_efficiency, cfg.gear_ratio, cfg.wheel_radius_m)
+        return mass_from_gain(b, cfg.driveline_efficiency, cfg.gear_ratio(gear),
+                              cfg.wheel_radius_m)
+
+
+class GearRls:
+    """The estimator of section 6.1 for piecewise-constant powertrain modes (one vehicle).
+
+    ``gear_mode`` 'single' is one :class:`RlsEstimator` that ignores the gear (the lesson);
+    'banks' keeps one estimator per gear and switches at a validated shift, so that returning
+    to a gear resumes its estimate; 'reset' keeps one estimator and resets its covariance at a
+    validated shift.  A shift is validated once the new gear has held ``gear_validation_samples``
+    samples; until then no update is made.  Intervals ending at rest (``standstill_speed_mps``)
+    are not used either.
+    """
+
+    def __init__(self, cfg: RlsConfig) -> None:
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.banks: dict[int, RlsEstimator] = {}
+        self.gear = 1            # gear of the active estimator
+        self._candidate: int | None = None
+        self._held = 0
+        self.switches = 0        # validated shifts acted on
+        self.skipped = 0         # updates not made (shift being validated, or at rest)
+        self.validating = False
+        self.active = self._bank(1)
+
+    def _bank(self, gear: int) -> RlsEstimator:
+        if gear not in self.banks:
+            self.banks[gear] = RlsEstimator(self.cfg)
+        return self.banks[gear]
+
+    def set_config(self, cfg: RlsConfig) -> None:
+        self.cfg = cfg
+        for bank in self.banks.values():
+            bank.cfg = cfg
+
+    def update(self, torque: float, v: float, accel: float, grade_rad: float,
+               gear: int = 1) -> RlsStep | None:
+        """Fold in an interval driven in ``gear``; None when no update was made."""
+        cfg = self.cfg
+        if cfg.gear_mode != 'single':
+            if gear != self._candidate:
+                self._candidate, self._held = gear, 0
+            self._held += 1
+            if gear != self.gear:
+                self.validating = self._held < cfg.gear_validation_samples
+                if self.validating:
+                    self.skipped += 1
+                    return None
+                self._switch(gear)
+            self.validating = False
+        if v <= cfg.standstill_speed_mps:
+            self.skipped += 1
+            return None
+        return self.active.update(torque, v, accel, grade_rad)
+
+    def _switch(self, gear: int) -> None:
+        self.switches += 1
+        if self.cfg.gear_mode == 'banks':
+            first = gear not in self.banks
+            old = self.active
+            self.active = self._bank(gear)
+            if first:  # start from the old bank's road load; b rescaled by i_g when known
+                self.active.beta = old.beta.copy()
+                if self.cfg.mass_known:
+                    self.active.beta[..., 0] *= (self.cfg.gear_ratio(gear)
+                                                 / self.cfg.gear_ratio(self.gear))
+        else:  # 'reset': same estimate, fresh covariance for the new mode
+            self.active.covariance = self.cfg.covariance_init * np.eye(N_BETA)
+        self.gear = gear
+
+    # the active estimator's view, as RlsEstimator has it
+    @property
+    def physical(self) -> np.ndarray:
+        return self.active.physical
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.active.covariance
+
+    @property
+    def residual(self) -> np.ndarray:
+        return self.active.residual
+
+    @property
+    def frozen(self) -> bool:
+        return self.active.frozen
+
+    @property
+    def excitation(self) -> ExcitationWindow | None:
+        return self.active.excitation
+
+    @property
+    def rejected(self) -> int:
+        return int(sum(int(b.rejected) for b in self.banks.values()))
+
+    def mass_kg(self) -> float:
+        return float(self.active.mass_kg(self.gear))
+
+    def bank_estimates(self) -> dict[int, dict[str, float]]:
+        """Per gear: ``b_hat`` and the mass estimate of its bank."""
+        return {g: {'b_hat': float(bank.physical[0]), 'mass_hat_kg': float(bank.mass_kg(g))}
+                for g, bank in sorted(self.banks.items())}

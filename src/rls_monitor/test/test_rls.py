@@ -15,10 +15,10 @@ def test_problem_4_mass_from_propulsion_gain():
 
 
 def test_problem_4_through_the_estimator():
-    cfg = replace(LESSON, driveline_efficiency=0.9, gear_ratio=4.0, wheel_radius_m=0.32,
+    cfg = replace(LESSON, driveline_efficiency=0.9, gear_ratios=(4.0,), wheel_radius_m=0.32,
                   beta_init=(0.8, 0.1, 0.1, 0.1))
-    assert RlsEstimator(cfg).mass_kg == pytest.approx(14062.5)
-    assert np.isnan(RlsEstimator(LESSON).mass_kg)
+    assert RlsEstimator(cfg).mass_kg() == pytest.approx(14062.5)
+    assert np.isnan(RlsEstimator(LESSON).mass_kg())
 
 
 def test_problem_5_scaling_identity():
@@ -76,7 +76,8 @@ def test_covariance_health_of_identity():
 
 @pytest.mark.parametrize('changes, match', [
     ({'forgetting_factor': 1.2}, 'forgetting_factor=1.2 is above'),
-    ({'gear_ratio': 4.0}, 'must be given together'),
+    ({'gear_ratios': (4.0,)}, 'must be given together'),
+    ({'gear_mode': 'per-gear'}, 'is not one of'),
     ({'beta_init': (1.0, 2.0)}, 'beta_init needs 4 elements'),
 ])
 def test_config_refuses_bad_values(changes, match):
