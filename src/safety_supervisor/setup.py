@@ -22,6 +22,8 @@ setup(
     description='Independent safety supervisor of the ACC command path: kinematic margin, limits, watchdog.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [],
+        'console_scripts': [
+            'safety_supervisor = safety_supervisor.node:main'
+        ],
     },
 )

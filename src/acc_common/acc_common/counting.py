@@ -49,6 +49,15 @@ class CountedNode(Node):
     recording).
     """
 
+    #: Topics the node subscribes to and publishes with its default parameters.
+    INPUTS: tuple = ()
+    OUTPUTS: tuple = ()
+
+    @classmethod
+    def io(cls, params: dict) -> tuple[tuple, tuple]:
+        """``(inputs, outputs)`` given the node's ROS parameters (override where they matter)."""
+        return cls.INPUTS, cls.OUTPUTS
+
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.published: Counter = Counter()

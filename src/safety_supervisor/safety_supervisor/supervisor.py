@@ -13,6 +13,14 @@ last command) and decides what reaches the vehicle:
 
 Modes are a small state machine, :func:`next_mode`, kept apart from the stateful class, so that
 transitions are testable on their own.
+
+On the command path the supervisor works in the torque domain (:meth:`Supervisor.command`): it
+reads the requested torque as the *propulsive* acceleration ``b_g T`` of its own calibrated
+model of the unladen vehicle (a gain per gear, ``gear_gains_nominal``; nothing from the adaptive
+loop or the estimator), limits and rate-limits that acceleration, and converts back with the
+same gain.  The unladen vehicle has the largest plausible gain, so a laden one accelerates and
+jerks less than the limits; emergency braking then decelerates less than ``emergency_decel``
+too (a real brake system closes a deceleration loop; this model does not).
 """
 
 from __future__ import annotations
@@ -60,9 +68,17 @@ class SupervisorConfig:
                                       0.001, 10.0)
     speed_max_mps: float = param(70.0, 'Speeds above this are invalid [m/s]', 1.0, 200.0)
     gap_max_m: float = param(500.0, 'Gaps above this are invalid [m]', 1.0, 1e5)
+    gear_gains_nominal: tuple = param((9.0e-4,), 'Calibrated propulsion gain b_g of each gear '
+                                      '(gear 1 first) of the unladen vehicle; one value serves '
+                                      'every gear [m/s^2 per N m]', 1e-7, 1.0)
+    torque_min_nm: float = param(-10000.0, 'Strongest braking torque the supervisor commands '
+                                 '[N m]', -1e6, 0.0)
+    torque_max_nm: float = param(2500.0, 'Largest propulsion torque the supervisor passes '
+                                 '[N m]', 0.0, 1e6)
 
     def __post_init__(self) -> None:
         check_ranges(self)
+        require(len(self.gear_gains_nominal) >= 1, 'gear_gains_nominal needs at least one gain')
         require(self.emergency_decel_mps2 >= self.fallback_decel_mps2,
                 f'emergency_decel_mps2={self.emergency_decel_mps2} must be at least '
                 f'fallback_decel_mps2={self.fallback_decel_mps2}')
@@ -114,6 +130,26 @@ class Decision(NamedTuple):
     transition: bool        #: the mode changed at this sample
 
 
+class TorqueDecision(NamedTuple):
+    mode: Mode
+    torque_nm: float        #: torque that reaches the vehicle
+    accel_cmd_mps2: float   #: its propulsive acceleration b_g T in the supervisor's model
+    safe_gap_m: float
+    ttc_s: float
+    transition: bool
+    reason: str             #: why the mode is what it is (for the log and /diagnostics)
+
+
+def nominal_gain(cfg: SupervisorConfig, gear: float) -> float:
+    """The calibrated gain of ``gear``; NaN for a gear the calibration does not know."""
+    gains = cfg.gear_gains_nominal
+    if len(gains) == 1:
+        return gains[0]
+    if not math.isfinite(gear) or gear != int(gear) or not 1 <= gear <= len(gains):
+        return math.nan
+    return gains[int(gear) - 1]
+
+
 class Supervisor:
     """Stateful supervisor: call :meth:`step` once per sample with the elapsed time ``dt``."""
 
@@ -148,3 +184,32 @@ class Supervisor:
             self.accel = limit_rate(self.accel, target, jerk_step)
         ttc = float(time_to_collision(gap, v, v_lead)) if valid else math.nan
         return Decision(mode, self.accel, s_safe, ttc, transition)
+
+    def command(self, dt: float, gap: float, v: float, v_lead: float,
+                torque_request: float | None, command_age_s: float,
+                gear: float = 1.0) -> TorqueDecision:
+        """Decide the torque passed to the vehicle for this sample (see the module notes).
+
+        ``torque_request`` is None when the controller's request for this sample is missing
+        (the last command is held until the watchdog trips); ``command_age_s`` is the time
+        since the last request arrived.
+        """
+        cfg = self.cfg
+        gain = nominal_gain(cfg, gear)
+        requested = self.accel if torque_request is None else gain * torque_request
+        d = self.step(dt, gap, v, v_lead, requested if math.isfinite(gain) else math.nan,
+                      command_age_s)
+        if d.mode == Mode.OVERRIDE:
+            reason = f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m'
+        elif d.mode == Mode.FAULT:
+            reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
+                      f'torque_request={torque_request}, gear={gear}')
+        elif d.mode == Mode.FALLBACK:
+            reason = f'no command for {command_age_s:.3f} s'
+        else:
+            reason = 'nominal'
+        if not math.isfinite(gain):  # no trustworthy model: decelerate with the weakest gain
+            gain = min(cfg.gear_gains_nominal)
+        torque = min(max(d.accel_cmd_mps2 / gain, cfg.torque_min_nm), cfg.torque_max_nm)
+        return TorqueDecision(d.mode, torque, d.accel_cmd_mps2, d.safe_gap_m, d.ttc_s,
+                              d.transition, reason)

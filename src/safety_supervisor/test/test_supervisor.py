@@ -81,3 +81,37 @@ def test_mode_priorities():
 def test_config_refuses_inconsistent_decelerations():
     with pytest.raises(ConfigError, match='must be at least'):
         replace(CFG, emergency_decel_mps2=1.0, fallback_decel_mps2=2.0)
+
+
+GEARS = replace(CFG, gear_gains_nominal=(2.0e-3, 1.0e-3))
+
+
+def test_torque_domain_uses_the_calibrated_gain_of_the_gear():
+    sup = Supervisor(GEARS)
+    for _ in range(400):  # far from the lead, steady request: the limits are not active
+        d = sup.command(DT, 200.0, 20.0, 25.0, 500.0, 0.0, gear=2)
+    assert d.mode == Mode.NOMINAL and d.torque_nm == pytest.approx(500.0)
+    assert d.accel_cmd_mps2 == pytest.approx(0.5)
+    d = sup.command(DT, 200.0, 20.0, 25.0, 500.0, 0.0, gear=1)  # same request, gear 1: b doubles
+    assert d.accel_cmd_mps2 == pytest.approx(0.5 + GEARS.jerk_max_mps3 * DT)  # jerk-limited
+    assert d.torque_nm == pytest.approx(d.accel_cmd_mps2 / 2.0e-3)
+
+
+def test_emergency_braking_torque_and_unknown_gear_fault():
+    sup = Supervisor(GEARS)
+    d = sup.command(DT, 20.0, 25.0, 10.0, 800.0, 0.0, gear=2)
+    assert d.mode == Mode.OVERRIDE and d.torque_nm == pytest.approx(-6.0 / 1.0e-3)
+    assert 'safe gap' in d.reason
+    d = Supervisor(GEARS).command(DT, 200.0, 20.0, 25.0, 800.0, 0.0, gear=3)
+    assert d.mode == Mode.FAULT and 'gear=3' in d.reason
+
+
+def test_a_missing_request_holds_the_last_command_until_the_watchdog():
+    sup = Supervisor(CFG)
+    for _ in range(400):
+        held = sup.command(DT, 200.0, 20.0, 25.0, 1000.0, 0.0)
+    d = sup.command(DT, 200.0, 20.0, 25.0, None, 0.05)
+    assert d.mode == Mode.NOMINAL and d.torque_nm == held.torque_nm
+    d = sup.command(DT, 200.0, 20.0, 25.0, None, CFG.watchdog_timeout_s + DT)
+    assert d.mode == Mode.FALLBACK and d.transition and 'no command' in d.reason
+    assert d.torque_nm < held.torque_nm

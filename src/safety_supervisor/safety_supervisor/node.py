@@ -1,0 +1,230 @@
+"""ROS node of the safety supervisor: the last stage of the command path (lesson section 6.2).
+
+``adaptive_inner -> /powertrain/torque_request -> safety_supervisor -> /powertrain/torque_cmd ->
+vehicle_sim``.  The supervisor has its own inputs (lead and ego pose and twist, the powertrain's
+gear) and trusts nothing of the adaptive loop but the number it requests.  For each sample it
+decides, with :class:`~safety_supervisor.supervisor.Supervisor`, the torque that reaches the
+vehicle, and publishes it stamped like the sample.
+
+Watchdog (wall clock, so it holds in lockstep and in real time alike): when the state of a sample
+is in but the controller's request is not within ``watchdog_timeout_s`` of the first unanswered
+state, the sample is answered without it (the last command held, then the controlled
+deceleration of FALLBACK).  While the controller is silent every later sample is answered at
+once; a request that arrives late marks it alive again, and the supervisor waits for it from the
+next sample on.  In real time a sample still waiting when the next one comes is answered then,
+holding the last command, so that every sample has its command.  A sample whose own inputs stay incomplete for that time is answered as a FAULT.
+
+Every mode transition is logged once, published on /diagnostics at once (and recorded), and
+counted; /safety_supervisor/state carries the decision of every sample.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.clock import Clock, ClockType
+from std_msgs.msg import Float64MultiArray
+
+from acc_common import topics
+from acc_common.conversions import array_stamp_ns, as_dict as array_dict, fill, header_ns
+from acc_common.conversions import labelled_array, set_time
+from acc_common.counting import CountedNode
+from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
+from acc_common.params import ConfigParameters, declare_plain
+from acc_common.runtime import run_node
+from safety_supervisor.supervisor import Mode, Supervisor, SupervisorConfig
+
+#: Fields of /safety_supervisor/state after stamp_s.
+STATE_FIELDS = ('mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m',
+                'safe_gap_m', 'ttc_s', 'command_age_s', 'gear', 'transition')
+
+_LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBACK: ERROR}
+
+
+class SafetySupervisorNode(CountedNode):
+    """Independent supervisor between the adaptive inner loop and the vehicle."""
+
+    STATE_INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST,
+                    topics.POWERTRAIN_STATUS)
+    INPUTS = STATE_INPUTS + (topics.TORQUE_REQUEST,)
+    OUTPUTS = (topics.TORQUE_CMD, topics.SUPERVISOR_STATE)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('safety_supervisor', **kwargs)
+        self.params = ConfigParameters(self, SupervisorConfig, self._on_config)
+        self.vehicle_length_m = declare_plain(
+            self, 'vehicle_length_m', 4.8, 'Lead-vehicle length L in the gap s = x_L - x - L '
+            '(the supervisor\'s own calibration) [m]', 0.0, 30.0)
+        diag_period = declare_plain(self, 'diagnostics_period_s', 1.0,
+                                    'Sim-time period of /diagnostics reports (transitions are '
+                                    'reported at once); 0 = only transitions [s]', 0.0, 3600.0)
+        self.core = Supervisor(self.params.config)
+        cfg = self.params.config
+        self._cmd_msg = WrenchStamped()
+        self._cmd_msg.header.frame_id = 'ego'
+        self._cmd_pub = self.counted_publisher(WrenchStamped, topics.TORQUE_CMD,
+                                              topics.SAMPLE_QOS)
+        self._state_msg = labelled_array(STATE_FIELDS)
+        self._state_pub = self.counted_publisher(type(self._state_msg), topics.SUPERVISOR_STATE,
+                                                topics.SAMPLE_QOS)
+        self.inputs = GuardedInputs(
+            self, [(topics.LEAD_POSE, PoseStamped, header_ns),
+                   (topics.LEAD_TWIST, TwistStamped, header_ns),
+                   (topics.EGO_POSE, PoseStamped, header_ns),
+                   (topics.EGO_TWIST, TwistStamped, header_ns),
+                   (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
+            self._on_state, self._on_state_missing, topics.SAMPLE_QOS, cfg.watchdog_timeout_s)
+        self._request_sub = self.create_subscription(WrenchStamped, topics.TORQUE_REQUEST,
+                                                     self._on_request, topics.SAMPLE_QOS)
+        self._requests: dict[int, float] = {}
+        self._pending: tuple | None = None       # (ns, gap, v, v_lead, gear) awaiting a request
+        self._waiting_since: float | None = None  # wall time of the first unanswered state
+        self._last_answered_ns = -1
+        self._last_request_wall: float | None = None
+        self._last_ns: int | None = None
+        self._controller_silent = False
+        self.decision = None
+        self.stats = {'samples': 0, 'transitions': 0, 'late_requests': 0,
+                      'missing_requests': 0, 'nonfinite_requests': 0}
+        self.time_in_mode_s = {mode.name: 0.0 for mode in Mode}
+        self.transitions: list[tuple[float, str, str, str]] = []  # (t, from, to, reason)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(max(0.005, cfg.watchdog_timeout_s / 4), self._watchdog,
+                                        clock=steady)
+        self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
+        self.get_logger().info(
+            f'safety supervisor ready: s_safe = {cfg.standstill_gap_m} m + '
+            f'{cfg.time_headway_s} s v + closing/(2*{cfg.brake_decel_mps2} m/s^2), release '
+            f'+{cfg.release_margin_m} m for {cfg.release_time_s} s; limits a in '
+            f'[-{cfg.decel_max_mps2}, {cfg.accel_max_mps2}] m/s^2, jerk {cfg.jerk_max_mps3} '
+            f'm/s^3; watchdog {cfg.watchdog_timeout_s} s; gains {list(cfg.gear_gains_nominal)}')
+
+    def _on_config(self, cfg: SupervisorConfig) -> None:
+        self.core.cfg = cfg
+        self.inputs.timeout_s = cfg.watchdog_timeout_s
+
+    # -- inputs -------------------------------------------------------------------------------
+    def _on_state(self, ns: int, parts: dict) -> None:
+        x_lead = parts[topics.LEAD_POSE].pose.position.x
+        x_ego = parts[topics.EGO_POSE].pose.position.x
+        v_lead = parts[topics.LEAD_TWIST].twist.linear.x
+        v = parts[topics.EGO_TWIST].twist.linear.x
+        gear = array_dict(parts[topics.POWERTRAIN_STATUS])['gear']
+        waiting_since = self._waiting_since
+        if self._pending is not None:  # real time: a newer sample before the request came
+            self._decide(None)           # answer the old one (hold), so none goes unanswered
+        self._pending = (ns, x_lead - x_ego - self.vehicle_length_m, v, v_lead, gear)
+        self._waiting_since = waiting_since or time.monotonic()
+        self._try_answer()
+
+    def _on_state_missing(self, ns: int, parts: dict) -> None:
+        """A sample whose own inputs never completed: answer it as a fault (invalid input)."""
+        if ns <= self._last_answered_ns:
+            return
+        self._pending = (ns, math.nan, math.nan, math.nan, math.nan)
+        self._decide(self._requests.pop(ns, None))
+
+    def _on_request(self, msg: WrenchStamped) -> None:
+        ns = header_ns(msg)
+        torque = msg.wrench.torque.y
+        self._last_request_wall = time.monotonic()
+        if ns <= self._last_answered_ns:
+            self.stats['late_requests'] += 1
+            self.get_logger().warning(
+                f'request for {ns * 1e-9:.3f} s came after that sample was answered without it '
+                '(controller late); waiting for the controller again', throttle_duration_sec=1.0)
+            self._controller_silent = False
+            return
+        if not math.isfinite(torque):
+            self.stats['nonfinite_requests'] += 1
+        self._requests[ns] = torque
+        self._try_answer()
+
+    def _try_answer(self) -> None:
+        if self._pending is None:
+            return
+        ns = self._pending[0]
+        for old in [k for k in self._requests if k < ns]:  # superseded (real time) or stale
+            del self._requests[old]
+        if ns in self._requests:
+            self._decide(self._requests.pop(ns))
+        elif self._controller_silent:
+            self._decide(None)
+
+    def _watchdog(self) -> None:
+        if self._pending is None or self._waiting_since is None:
+            return
+        if time.monotonic() - self._waiting_since > self.core.cfg.watchdog_timeout_s:
+            self._decide(None)
+
+    # -- decision -----------------------------------------------------------------------------
+    def _decide(self, request: float | None) -> None:
+        ns, gap_m, v, v_lead, gear = self._pending
+        self._pending = None
+        now = time.monotonic()
+        cfg = self.core.cfg
+        dt = (ns - self._last_ns) * 1e-9 if self._last_ns is not None else 0.0
+        self._last_ns = ns
+        age = 0.0
+        if request is None:
+            self.stats['missing_requests'] += 1
+            age = now - (self._waiting_since or now)
+            if age > cfg.watchdog_timeout_s:
+                self._controller_silent = True
+            if self._controller_silent:
+                age = now - self._last_request_wall if self._last_request_wall else math.inf
+        self._waiting_since = None
+        previous = self.core.mode
+        d = self.core.command(dt, gap_m, v, v_lead, request, age, gear)
+        self.decision = d
+        self._last_answered_ns = ns
+        self.stats['samples'] += 1
+        self.time_in_mode_s[previous.name] += dt
+        set_time(self._cmd_msg.header.stamp, ns)
+        self._cmd_msg.wrench.torque.y = float(d.torque_nm)
+        self._cmd_pub.publish(self._cmd_msg)
+        self._state_pub.publish(fill(self._state_msg, ns, (
+            float(d.mode), math.nan if request is None else request, d.torque_nm,
+            d.accel_cmd_mps2, gap_m, d.safe_gap_m, d.ttc_s, age, gear, float(d.transition))))
+        if d.transition:
+            self._transition(ns, previous, d.mode, d.reason)
+        self.diagnostics.tick(ns)
+
+    def _transition(self, ns: int, old: Mode, new: Mode, reason: str) -> None:
+        self.stats['transitions'] += 1
+        self.transitions.append((ns * 1e-9, old.name, new.name, reason))
+        text = f'{old.name} -> {new.name} at {ns * 1e-9:.3f} s: {reason}'
+        # one severity per call site (rclpy): nominal is info, everything else a warning
+        if new == Mode.NOMINAL:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+        self.diagnostics.publish(ns)
+
+    def report_extra(self) -> dict:
+        """The JSON report: input faults, every transition and the time spent in each mode."""
+        return {**super().report_extra(), 'stats': dict(self.stats),
+                'transitions': [{'t_s': t, 'from': a, 'to': b, 'reason': r}
+                                for t, a, b, r in self.transitions],
+                'time_in_mode_s': dict(self.time_in_mode_s)}
+
+    def _report(self):
+        d = self.decision
+        mode = self.core.mode
+        message = d.reason if d is not None else 'waiting for the first sample'
+        values = {'mode': mode.name, **self.stats,
+                  **{f'time_{k.lower()}_s': f'{v:.2f}' for k, v in self.time_in_mode_s.items()}}
+        if d is not None:
+            values.update(torque_nm=f'{d.torque_nm:.1f}', safe_gap_m=f'{d.safe_gap_m:.2f}',
+                          ttc_s=f'{d.ttc_s:.2f}')
+        return _LEVEL[mode], f'{mode.name}: {message}', values
+
+
+def main(args=None) -> int:
+    return run_node(SafetySupervisorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
