@@ -14,6 +14,13 @@ Data flow per sample ``k`` (as between the nodes):
   over it, grade at ``t_k-1``, speed ``v_k``;
 * vehicle_sim applies ``T_k``.
 
+With a supervisor (``LoopConfigs.supervisor``, the graph of ``acc-run --supervisor``) the inner
+loop's torque is a request: the safety supervisor decides what the vehicle gets, the inner loop
+learns from the powertrain status (gear, applied torque) whether it was overridden, and the RLS
+folds in the applied command.  ``hang_at_s`` silences the inner loop from that time on (a
+controller that stops publishing): the supervisor then answers without a request, as its
+watchdog does in the graph once the wall-clock timeout has passed.
+
 The final state (``t_N``, after the last control sample) is observed and answered too, so every
 series has ``N + 1`` samples.
 """
@@ -26,7 +33,8 @@ import numpy as np
 
 from acc_outer.policy import OuterConfig, accel_reference, gap
 from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
-from rls_monitor.rls import RlsConfig, RlsEstimator
+from rls_monitor.rls import GearRls, RlsConfig, RlsEstimator
+from safety_supervisor.supervisor import Supervisor, SupervisorConfig
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import Scenario
 
@@ -38,42 +46,111 @@ class LoopConfigs:
     outer: OuterConfig = field(default_factory=OuterConfig)
     inner: AdaptiveConfig = field(default_factory=AdaptiveConfig)
     rls: RlsConfig = field(default_factory=RlsConfig)
+    #: The safety supervisor on the command path (one vehicle only); None = the lesson's graph.
+    supervisor: SupervisorConfig | None = None
+    #: The inner loop joins the powertrain status (gear, applied torque); the supervised
+    #: graph always does.
+    inner_uses_status: bool = False
+    #: Lead-vehicle length the supervisor assumes [m].
+    supervisor_vehicle_length_m: float = 4.8
+
+
+def loop_configs(params: dict[str, dict], supervised: bool = False) -> LoopConfigs:
+    """The configurations a graph's ROS parameters give (per node name, as
+    :func:`acc_bringup.graph.merged_parameters` merges them); node-level parameters that are
+    not part of a core (wiring, timeouts) are left out."""
+    from acc_common.config import field_specs, replace
+
+    def core(cls, name):
+        own = params.get(name, {})
+        return replace(cls(), **{f.name: own[f.name] for f in field_specs(cls)
+                                 if f.name in own})
+    sup = params.get('safety_supervisor', {})
+    return LoopConfigs(outer=core(OuterConfig, 'acc_outer'),
+                       inner=core(AdaptiveConfig, 'adaptive_inner'),
+                       rls=core(RlsConfig, 'rls_monitor'),
+                       supervisor=core(SupervisorConfig, 'safety_supervisor') if supervised
+                       else None,
+                       inner_uses_status=supervised or bool(
+                           params.get('adaptive_inner', {}).get('use_powertrain_status')),
+                       supervisor_vehicle_length_m=float(sup.get('vehicle_length_m', 4.8)))
 
 
 #: Series recorded per sample by :func:`simulate` (graph semantics: values at stamp t_k).
 SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain_true', 'gap',
           'desired_gap', 'a_ref', 'v_c', 'a_c', 'e', 'torque', 'torque_raw', 'theta',
-          'b_hat', 'a0_hat', 'a1_hat', 'a2_hat', 'residual')
+          'b_hat', 'a0_hat', 'a1_hat', 'a2_hat', 'residual', 'gear', 'mass_true',
+          'inner_gated', 'inner_overridden', 'mass_hat', 'rls_frozen', 'rls_gear',
+          'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd')
 
 
 def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
-             batch_shape: tuple = ()) -> dict[str, np.ndarray]:
-    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples."""
+             batch_shape: tuple = (), hang_at_s: float | None = None) -> dict[str, np.ndarray]:
+    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples.
+
+    Series that do not apply (the supervisor's without one) are NaN.
+    """
     configs = configs or LoopConfigs()
     world = WorldSim(scenario, batch_shape)
     inner = AdaptiveInnerLoop(configs.inner, scenario.ego_v0_mps, batch_shape)
-    rls = RlsEstimator(configs.rls, batch_shape)
+    single = batch_shape == ()
+    rls = GearRls(configs.rls) if single else RlsEstimator(configs.rls, batch_shape)
+    if not single and (configs.supervisor is not None or configs.rls.gear_mode != 'single'):
+        raise ValueError('the supervisor and per-gear RLS banks simulate one vehicle at a time')
+    supervisor = Supervisor(configs.supervisor) if configs.supervisor is not None else None
+    uses_status = configs.inner_uses_status or supervisor is not None
     n = scenario.sample_count + 1
+    nan = np.full(batch_shape, np.nan)
     log: dict[str, list] = {name: [] for name in SERIES}
-    prev_torque = prev_grade = None
+    prev = None  # (command, grade, gear) of t_k-1
+    last_request_t = 0.0
+    out = None
     while True:
         obs = world.observe()
         s = gap(obs.x_lead, obs.x_ego, configs.outer.vehicle_length_m)
         outer = accel_reference(configs.outer, s, obs.v_ego, obs.v_lead)
-        out = inner.update(outer.a_ref, obs.v_ego, obs.grade_rad)
-        if prev_torque is not None:
-            rls.update(prev_torque, obs.v_ego, obs.accel_ego, prev_grade)
+        silent = hang_at_s is not None and obs.t >= hang_at_s
+        if not silent:
+            out = inner.update(outer.a_ref, obs.v_ego, obs.grade_rad,
+                               obs.gear if uses_status else None,
+                               obs.torque_applied if uses_status and obs.k > 0 else None)
+            last_request_t = obs.t
+        if out is None:
+            raise ValueError(f'hang_at_s={hang_at_s}: the controller must run at least once')
+        command = out.torque
+        sup = None
+        if supervisor is not None:
+            s_sup = gap(obs.x_lead, obs.x_ego, configs.supervisor_vehicle_length_m)
+            age = 0.0 if not silent else max(obs.t - last_request_t,
+                                             configs.supervisor.watchdog_timeout_s + 1e-9)
+            sup = supervisor.command(scenario.dt_s if obs.k else 0.0, float(s_sup),
+                                     float(obs.v_ego), float(obs.v_lead),
+                                     None if silent else float(out.torque), age,
+                                     float(obs.gear))
+            command = sup.torque_nm
+        if prev is not None:
+            if single:
+                rls.update(prev[0], obs.v_ego, obs.accel_ego, prev[1], int(prev[2]))
+            else:
+                rls.update(prev[0], obs.v_ego, obs.accel_ego, prev[1])
         physical = rls.physical
         values = (obs.t, obs.x_lead, obs.v_lead, obs.x_ego, obs.v_ego, obs.accel_ego,
-                  obs.grade_rad, obs.gain, s, outer.desired_gap, outer.a_ref, out.v_c, out.a_c,
-                  out.e, out.torque, out.torque_raw, out.theta, physical[..., 0],
-                  physical[..., 1], physical[..., 2], physical[..., 3], rls.residual)
+                  obs.grade_rad, obs.gain, s, outer.desired_gap, outer.a_ref,
+                  *((out.v_c, out.a_c, out.e, out.torque, out.torque_raw, out.theta)
+                    if not silent else (nan, nan, nan, nan, nan,
+                                        np.full(batch_shape + (5,), np.nan))),
+                  physical[..., 0], physical[..., 1], physical[..., 2], physical[..., 3],
+                  rls.residual, obs.gear, obs.mass_kg,
+                  out.gated if not silent else nan, out.overridden if not silent else nan,
+                  rls.mass_kg(), rls.frozen if single else nan, rls.gear if single else nan,
+                  command, *((float(sup.mode), sup.safe_gap_m, sup.ttc_s, sup.accel_cmd_mps2)
+                             if sup is not None else (nan, nan, nan, nan)))
         for name, value in zip(SERIES, values):
-            log[name].append(np.copy(value))
-        prev_torque, prev_grade = out.torque, obs.grade_rad
+            log[name].append(np.array(value, dtype=float))
+        prev = (command, obs.grade_rad, obs.gear)
         if world.finished:
             break
-        world.advance(out.torque)
+        world.advance(command)
     result = {name: np.array(values) for name, values in log.items()}
     assert len(result['t']) == n
     return result

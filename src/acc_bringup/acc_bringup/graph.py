@@ -30,6 +30,35 @@ NODES: tuple[NodeSpec, ...] = (
     NodeSpec('rls_monitor', 'rls_monitor.node', 'RlsMonitorNode'),
 )
 
+#: The safety supervisor, on the command path with ``acc-run --supervisor``.
+SUPERVISOR = NodeSpec('safety_supervisor', 'safety_supervisor.node', 'SafetySupervisorNode')
+
+#: Parameters the supervised graph gives its nodes (the wiring, not tuning).
+SUPERVISED_WIRING = {'adaptive_inner': {'supervised': True, 'use_powertrain_status': True}}
+
+
+def graph_nodes(supervised: bool = False) -> tuple[NodeSpec, ...]:
+    """The nodes of a drive: the lesson's four, and the supervisor if ``supervised``."""
+    return NODES + ((SUPERVISOR,) if supervised else ())
+
+
+def merged_parameters(files: Iterable[str], wiring: dict | None = None) -> dict[str, dict]:
+    """Per node name, the ``ros__parameters`` of the YAML ``files`` (later wins), then
+    ``wiring``; what decides a node's inputs and outputs (see ``CountedNode.io``)."""
+    import yaml
+    merged: dict[str, dict] = {}
+    for path in files:
+        with open(path, encoding='utf-8') as handle:
+            data = yaml.safe_load(handle) or {}
+        for name, section in data.items():
+            params = (section or {}).get('ros__parameters', {}) if isinstance(section,
+                                                                             dict) else {}
+            merged.setdefault(name.lstrip('/'), {}).update(params)
+    for name, params in (wiring or {}).items():
+        merged.setdefault(name, {}).update(params)
+    return merged
+
+
 #: The recorder, started by acc-run unless --no-record.
 RECORDER = NodeSpec('recorder', 'acc_bringup.recorder', 'RecorderNode')
 
@@ -38,24 +67,28 @@ SYNC_TOPICS = (topics.RLS_ESTIMATE,)
 
 
 def start_condition(extra_subscriptions: Iterable[str] = (),
-                    nodes: Sequence[NodeSpec] = NODES, record: bool = False) -> dict[str, str]:
+                    nodes: Sequence[NodeSpec] = NODES, record: bool = False,
+                    params: dict[str, dict] | None = None) -> dict[str, str]:
     """Parameters that make the simulator wait until every edge of the graph exists.
 
     Every input of every node (and ``extra_subscriptions``, e.g. a monitor's) must be
     subscribed, and every output published, before ``t_0`` goes out; with ``record`` the
-    recorder's subscriptions too, and the simulator keeps the recorder in step.
+    recorder's subscriptions too, and the simulator keeps the recorder in step.  ``params``
+    (per node name, see :func:`merged_parameters`) decide the topics of nodes whose wiring
+    depends on them.
     """
     subscribers: Counter = Counter()
     publishers: Counter = Counter()
     for spec in nodes:
-        subscribers.update(spec.cls.INPUTS)
-        publishers.update(t for t in spec.cls.OUTPUTS if t != topics.CLOCK)
+        inputs, outputs = spec.cls.io((params or {}).get(spec.name, {}))
+        subscribers.update(inputs)
+        publishers.update(t for t in outputs if t != topics.CLOCK)
     subscribers.update(extra_subscriptions)
     sync = list(SYNC_TOPICS)
     ready = []
     if record:
         recorder = RECORDER.cls
-        subscribers.update(recorder.INPUTS)
+        subscribers.update(recorder.io((params or {}).get('recorder', {}))[0])
         sync.extend(recorder.OUTPUTS)
         ready.extend(recorder.OUTPUTS)
     subscribers.update(sync)

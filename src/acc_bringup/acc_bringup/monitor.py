@@ -28,7 +28,8 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
     topics.LEAD_TWIST: {'v_lead': 'linear_x'},
     topics.EGO_TWIST: {'v_ego': 'linear_x'},
     topics.EGO_ACCEL: {'accel_ego': 'linear_x'},
-    topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad'},
+    topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad', 'mass_true': 'mass_kg'},
+    topics.POWERTRAIN_STATUS: {'gear': 'gear', 'torque_applied': 'torque_applied_nm'},
     topics.OUTER_STATE: {'gap': 'gap_m', 'desired_gap': 'desired_gap_m', 'a_ref': 'a_ref_mps2',
                          'relative_speed': 'relative_speed_mps'},
     topics.INNER_STATE: {
@@ -36,11 +37,15 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'torque_raw': 'torque_raw_nm', 'theta_0': 'theta_0', 'theta_1': 'theta_1',
         'theta_2': 'theta_2', 'theta_3': 'theta_3', 'theta_4': 'theta_4',
         'inner_saturated': 'saturated', 'inner_projected': 'projected',
-        'inner_valid': 'valid'},
+        'inner_valid': 'valid', 'inner_gated': 'gated', 'inner_overridden': 'overridden'},
     topics.RLS_ESTIMATE: {
         'b_hat': 'b_hat', 'a0_hat': 'a0_hat_mps2', 'a1_hat': 'a1_hat_per_s',
         'a2_hat': 'a2_hat_per_m', 'residual': 'residual_mps2',
-        'covariance_condition': 'covariance_condition', 'rls_updated': 'updated'},
+        'covariance_condition': 'covariance_condition', 'rls_updated': 'updated',
+        'mass_hat': 'mass_hat_kg', 'rls_frozen': 'frozen', 'rls_gear': 'gear'},
+    topics.SUPERVISOR_STATE: {
+        'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
+        'accel_cmd': 'accel_cmd_mps2'},
 }
 _TYPES = {topics.LEAD_TWIST: TwistStamped, topics.EGO_TWIST: TwistStamped,
           topics.EGO_ACCEL: AccelStamped}
@@ -80,7 +85,7 @@ def series_from_recording(channels: dict[str, Any]) -> dict[str, np.ndarray]:
         index = np.searchsorted(stamps, channel.publish_ns) if channel is not None else None
         for name, column in fields.items():
             values = np.full(len(stamps), np.nan)
-            if channel is not None:
+            if channel is not None and column in channel.columns:  # older runs lack some
                 values[index] = channel.columns[column]
             out[name] = values
     out['theta'] = np.stack([out[f'theta_{i}'] for i in range(5)], axis=-1)
@@ -96,27 +101,31 @@ class RunMonitor(Node):
 
     WATCHED_TOPICS = tuple(SERIES_SPEC)
 
-    def __init__(self, watch_series: bool = True, **kwargs: Any) -> None:
+    def __init__(self, watch_series: bool = True, watched: tuple[str, ...] | None = None,
+                 progress_topics: tuple[str, ...] | None = None, **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
         self.counts: Counter = Counter()
         self.watch_series = watch_series
+        self.watched = tuple(watched if watched is not None else SERIES_SPEC)
         self._rows: dict[str, dict[int, tuple]] = {t: {} for t in SERIES_SPEC}
         self._subs = []
         if watch_series:
-            self.progress = ProgressReporter(self, MONITOR_PROGRESS, tuple(SERIES_SPEC),
-                                             tuple(SERIES_SPEC))
-            for topic, fields in SERIES_SPEC.items():
+            followed = self.watched if progress_topics is None else progress_topics
+            self.progress = ProgressReporter(self, MONITOR_PROGRESS, self.watched, followed)
+            for topic in self.watched:
+                fields = SERIES_SPEC[topic]
                 msg_type = _TYPES.get(topic, Float64MultiArray)
                 self._subs.append(self.create_subscription(
                     msg_type, topic, self._callback(topic, fields), topics.SAMPLE_QOS))
-            self.progress.watch(self._subs)
+            self.progress.watch([sub for sub, t in zip(self._subs, self.watched)
+                                 if t in followed])
         self.recorder_counts: dict[str, float] = {}
         self._progress_sub = self.create_subscription(
             Float64MultiArray, '/recorder/progress', self._on_progress, topics.SAMPLE_QOS)
 
     @property
     def topics(self) -> tuple[str, ...]:
-        return tuple(SERIES_SPEC)
+        return self.watched
 
     def _callback(self, topic: str, fields: dict):
         rows = self._rows[topic]
@@ -149,9 +158,11 @@ class RunMonitor(Node):
         counts = self.recorder_counts
         return bool(counts) and all(counts.get(t, n) >= n for t, n in published.items())
 
-    def has_all(self, n_samples: int) -> bool:
-        """True when every watched topic delivered ``n_samples`` messages (or not watching)."""
-        return not self.watch_series or all(self.counts[t] >= n_samples for t in SERIES_SPEC)
+    def has_all(self, n_samples: int, topics_: tuple[str, ...] | None = None) -> bool:
+        """True when every watched topic (of ``topics_``, default all) delivered
+        ``n_samples`` messages (or not watching)."""
+        return not self.watch_series or all(self.counts[t] >= n_samples
+                                            for t in (topics_ or self.watched))
 
     def series(self) -> dict[str, np.ndarray]:
         return assemble(self._rows)
@@ -165,6 +176,45 @@ def summary_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
         'max_tracking_error_mps': float(np.nanmax(np.abs(table['velocity_tracking_error']))),
         'final_b_hat': float(table['estimated_propulsion_gain'][-1]),
         'torque_saturated_share': float(np.nanmean(series['inner_saturated'][:-1] != 0.0)),
+    }
+
+
+def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
+    """What the scenarios must show (section 6.2): gap, TTC, jerk, supervisor modes.
+
+    The jerk is the vehicle's, ``d accel / dt`` between samples, leaving out emergency braking
+    (the supervisor in OVERRIDE for either command behind it) and stops (the brakes holding the
+    car at rest end a deceleration at once).  Times in a mode are samples times ``dt``.
+    """
+    from safety_supervisor.supervisor import Mode, time_to_collision
+    t = series['t']
+    dt = float(np.median(np.diff(t)))
+    gap, v, v_lead = series['gap'], series['v_ego'], series['v_lead']
+    ttc = time_to_collision(gap, v, v_lead)
+    accel = series['accel_ego']
+    jerk = np.full(len(t), np.nan)
+    jerk[1:] = np.diff(accel) / dt
+    mode = series.get('sup_mode', np.full(len(t), np.nan))
+    emergency = mode == float(Mode.OVERRIDE)
+    excluded = np.zeros(len(t), dtype=bool)
+    excluded[1:] |= emergency[:-1]
+    excluded[2:] |= emergency[:-2]
+    excluded[1:] |= (v[1:] <= 0.0) | (v[:-1] <= 0.0)
+    excluded[:2] = True  # nothing was applied before t_0
+    kept = np.abs(jerk[~excluded])
+    theta = series['theta']
+    in_mode = {m: float(np.count_nonzero(mode == float(m)) * dt) for m in Mode}
+    changes = np.count_nonzero(np.diff(mode[np.isfinite(mode)]) != 0)
+    return {
+        'min_gap_m': float(np.nanmin(gap)),
+        'min_ttc_s': float(np.nanmin(ttc)) if np.any(np.isfinite(ttc)) else float('inf'),
+        'peak_jerk_mps3': float(np.nanmax(kept)) if kept.size and np.any(np.isfinite(kept))
+        else 0.0,
+        'override_s': in_mode[Mode.OVERRIDE], 'fallback_s': in_mode[Mode.FALLBACK],
+        'fault_s': in_mode[Mode.FAULT], 'transitions': int(changes),
+        'theta_max': [float(x) for x in np.nanmax(theta, axis=0)] if np.any(
+            np.isfinite(theta)) else [],
+        'min_speed_mps': float(np.nanmin(v)),
     }
 
 

@@ -37,6 +37,9 @@ GRAPH_TOPICS: dict[str, str] = {
     topics.ACCEL_REF: 'geometry_msgs/msg/AccelStamped',
     topics.OUTER_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.TORQUE_CMD: 'geometry_msgs/msg/WrenchStamped',
+    topics.POWERTRAIN_STATUS: 'std_msgs/msg/Float64MultiArray',
+    topics.TORQUE_REQUEST: 'geometry_msgs/msg/WrenchStamped',
+    topics.SUPERVISOR_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.INNER_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.RLS_ESTIMATE: 'std_msgs/msg/Float64MultiArray',
     topics.DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
@@ -44,11 +47,19 @@ GRAPH_TOPICS: dict[str, str] = {
     # knows the parameters the drive ran with, which is what a what-if starts from.
     PARAMETER_EVENTS: 'rcl_interfaces/msg/ParameterEvent',
 }
+#: Topics only the supervised graph (acc-run --supervisor) has.
+SUPERVISED_TOPICS = (topics.TORQUE_REQUEST, topics.SUPERVISOR_STATE)
+#: What the recorder records by default: the lesson's graph.
+DEFAULT_TOPICS = tuple(t for t in GRAPH_TOPICS if t not in SUPERVISED_TOPICS)
 #: Nodes whose parameters the recording stores.
 GRAPH_NODES = ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor')
 
 #: Topics with one message per sample (progress is the slowest of these).
 PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t not in (topics.DIAGNOSTICS, PARAMETER_EVENTS))
+
+
+def _topic_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(',') if t.strip()]
 
 
 def message_class(type_name: str) -> Any:
@@ -60,15 +71,23 @@ def message_class(type_name: str) -> Any:
 class RecorderNode(CountedNode):
     """Subscribe raw to the graph's topics (or ``topics``) and write them to a bag directory."""
 
-    INPUTS = tuple(GRAPH_TOPICS)
+    INPUTS = DEFAULT_TOPICS
     OUTPUTS = (PROGRESS,)
+
+    @classmethod
+    def io(cls, params: dict) -> tuple[tuple, tuple]:
+        return tuple(_topic_list(params.get('topics', '')) or DEFAULT_TOPICS), cls.OUTPUTS
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
         output = declare_plain(self, 'output', '', 'Bag directory to create (must not hold a '
                                'recording yet)')
         wanted = declare_plain(self, 'topics', '', 'Comma-separated topics to record; empty = '
-                               'every topic of the ACC graph')
+                               'every topic of the lesson\'s ACC graph (add '
+                               f'{",".join(SUPERVISED_TOPICS)} for the supervised one)')
+        progress_topics = declare_plain(self, 'progress_topics', '', 'Per-sample topics whose '
+                                        'slowest stamp is the progress reported to the '
+                                        'simulator; empty = every per-sample topic recorded')
         chunk = declare_plain(self, 'chunk_size_bytes', 1024 * 1024, 'MCAP chunk size: a '
                               'SIGKILL loses at most the chunk being filled [bytes]', 4096,
                               256 * 1024 * 1024)
@@ -79,21 +98,25 @@ class RecorderNode(CountedNode):
                               'recording (metadata "acc_stack/parameters"); comma-separated')
         if not output:
             raise RecordingError('recorder: parameter "output" (bag directory) is required')
-        names = [t.strip() for t in wanted.split(',') if t.strip()] or list(GRAPH_TOPICS)
+        names = _topic_list(wanted) or list(DEFAULT_TOPICS)
         unknown = [t for t in names if t not in GRAPH_TOPICS]
         if unknown:
             raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
                                  f'graph: {list(GRAPH_TOPICS)}')
+        followed = _topic_list(progress_topics) or [t for t in names if t in PER_SAMPLE]
+        stray = [t for t in followed if t not in names or t not in PER_SAMPLE]
+        if stray:
+            raise RecordingError(f'recorder: progress_topics {stray} are not recorded '
+                                 'per-sample topics')
         self.writer = BagWriter(output, chunk_size=chunk, compression=compression)
         self.error: str | None = None
-        self.progress = ProgressReporter(self, PROGRESS, names,
-                                         [t for t in names if t in PER_SAMPLE])
+        self.progress = ProgressReporter(self, PROGRESS, names, followed)
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
         self._subs = [self.create_subscription(message_class(GRAPH_TOPICS[t]), t,
                                                self._callback(t), topics.SAMPLE_QOS, raw=True)
                       for t in names]
-        self.progress.watch([s for s, t in zip(self._subs, names) if t in PER_SAMPLE])
+        self.progress.watch([s for s, t in zip(self._subs, names) if t in followed])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
         self._sim_now = 0

@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--scenario', default='reference',
                         help='shipped scenario name or path of a scenario YAML file')
     parser.add_argument('--params', action='append', default=[], metavar='FILE',
-                        help='ROS parameters YAML (node_name: ros__parameters: ...); repeatable')
+                        help='ROS parameters YAML (node_name: ros__parameters: ...), or the '
+                             'name of a shipped one (supervised); repeatable')
     parser.add_argument('--duration', type=float, default=0.0, metavar='S',
                         help='drive length in sim seconds; 0 = the scenario\'s')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
@@ -57,10 +58,27 @@ def build_parser() -> argparse.ArgumentParser:
                         help='lockstep: wall time to wait for a command before failing')
     parser.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
                         help='wall time to wait for the graph to connect')
+    parser.add_argument('--supervisor', action='store_true',
+                        help='put the safety supervisor on the command path (inner loop -> '
+                             'supervisor -> vehicle)')
     parser.add_argument('--no-sim-time', action='store_true',
                         help='controllers do not subscribe to /clock (use_sim_time false)')
     parser.add_argument('--quiet', action='store_true', help='print only the summary')
     return parser
+
+
+def shipped_params(name_or_path: str) -> str:
+    """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
+    from importlib import resources
+    if Path(name_or_path).is_file():
+        return name_or_path
+    shipped = resources.files('acc_bringup') / 'config' / f'{name_or_path}.yaml'
+    if '/' not in name_or_path and shipped.is_file():
+        return str(shipped)
+    names = sorted(p.name[:-5] for p in (resources.files('acc_bringup') / 'config').iterdir()
+                   if p.name.endswith('.yaml'))
+    raise ConfigError(f'--params {name_or_path}: no such file, nor a shipped parameters file '
+                      f'({names})')
 
 
 class Run:
@@ -73,9 +91,7 @@ class Run:
         if args.duration > 0:
             self.scenario = type(self.scenario)(**{**self.scenario.__dict__,
                                                    'duration_s': args.duration})
-        for path in args.params:
-            if not Path(path).is_file():
-                raise ConfigError(f'--params {path}: no such file')
+        args.params = [shipped_params(p) for p in args.params]
         self.n_messages = self.scenario.sample_count + 1
         self.record = not args.no_record
         if args.out is None:
@@ -85,8 +101,19 @@ class Run:
         if self.record:
             from acc_bringup.bag import check_writable
             check_writable(self.out)  # before anything starts: fail now, naming the path
-        from acc_bringup.graph import NODES, RECORDER
-        self.specs = NODES + ((RECORDER,) if self.record else ())
+        from acc_bringup.graph import RECORDER, SUPERVISED_WIRING, graph_nodes, merged_parameters
+        self.graph = graph_nodes(args.supervisor)
+        self.specs = self.graph + ((RECORDER,) if self.record else ())
+        self.wiring = SUPERVISED_WIRING if args.supervisor else {}
+        self.node_params = merged_parameters(args.params, self.wiring)
+        names = [spec.name for spec in self.graph]
+        for fault in self.scenario.faults:
+            if fault.node not in names or fault.node == 'vehicle_sim':
+                raise ConfigError(f'scenario {self.scenario.name!r}: fault on {fault.node!r}: '
+                                  f'not a node that can {fault.action} (one of '
+                                  f'{[n for n in names if n != "vehicle_sim"]})')
+        self.pending_faults = list(self.scenario.faults)
+        self.injected: list[dict[str, Any]] = []
         self.published: dict[str, int] = {}
         self.faults: dict[str, dict[str, int]] = {}
         self.recorded: dict[str, int] | None = None
@@ -100,10 +127,13 @@ class Run:
     def wiring_params(self, monitor_topics: Sequence[str]) -> dict[str, Any]:
         from acc_bringup.graph import start_condition
         args = self.args
+        recorder = self._recorder_params() if self.record else {}
         sim = {'scenario': self.scenario.source, 'mode': args.mode,
                'duration_s': float(args.duration), 'command_timeout_s': args.command_timeout,
                'start_timeout_s': args.startup_timeout,
-               **start_condition(extra_subscriptions=monitor_topics, record=self.record)}
+               **start_condition(extra_subscriptions=monitor_topics, nodes=self.graph,
+                                 record=self.record,
+                                 params={**self.node_params, 'recorder': recorder})}
         if monitor_topics:  # the live monitor is out of the loop too: keep it in step
             from acc_bringup.monitor import MONITOR_PROGRESS
             sim['sync_topics'] += f',{MONITOR_PROGRESS}'
@@ -115,11 +145,13 @@ class Run:
         for spec in self.specs:
             own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
             params[spec.name] = {'ros__parameters': own}
+        for name, wiring in self.wiring.items():
+            params[name]['ros__parameters'].update(wiring)
         params['vehicle_sim']['ros__parameters'].update(sim, use_sim_time=False)
         if self.record:
-            params['recorder']['ros__parameters'].update(output=str(self.out.resolve()),
-                                                         use_sim_time=False,
-                                                         sim_time_log=True)
+            params['recorder']['ros__parameters'].update(
+                output=str(self.out.resolve()), use_sim_time=False, sim_time_log=True,
+                **recorder)
         params['run_monitor'] = {'ros__parameters': {'use_sim_time': sim_time}}
         return params
 
@@ -140,7 +172,7 @@ class Run:
         workdir = self.out
         workdir.mkdir(parents=True, exist_ok=True)
         wiring = workdir / 'params.yaml'
-        watched = () if self.record else tuple(SERIES_SPEC)
+        watched = () if self.record else self.expected_topics()
         wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))
         ros_args = self.ros_args(wiring)
         rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
@@ -156,6 +188,67 @@ class Run:
             if rclpy.ok():
                 rclpy.shutdown()
 
+    def _recorder_params(self) -> dict[str, str]:
+        """What the recorder records, and the topics its progress follows: all but those of
+        nodes the scenario will hang (they stop, and the simulator must not wait for them)."""
+        from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
+        recorded = list(DEFAULT_TOPICS) + (list(SUPERVISED_TOPICS) if self.args.supervisor
+                                           else [])
+        silenced = self._outputs(self.planned_hangs)
+        return {'topics': ','.join(recorded),
+                'parameter_nodes': ','.join(s.name for s in self.graph),
+                'progress_topics': ','.join(t for t in recorded
+                                            if t in PER_SAMPLE and t not in silenced)}
+
+    def _outputs(self, names: Sequence[str]) -> set[str]:
+        out: set[str] = set()
+        for spec in self.graph:
+            if spec.name in names:
+                out.update(spec.cls.io(self.node_params.get(spec.name, {}))[1])
+        return out
+
+    @property
+    def planned_hangs(self) -> tuple[str, ...]:
+        return tuple(f.node for f in self.scenario.faults if f.action == 'hang')
+
+    def expected_topics(self, hung: Sequence[str] = ()) -> tuple[str, ...]:
+        """Series topics this graph publishes at every sample (less those of ``hung`` nodes)."""
+        from acc_bringup.monitor import SERIES_SPEC
+        published = self._outputs([s.name for s in self.graph if s.name not in hung])
+        return tuple(t for t in SERIES_SPEC if t in published)
+
+    # -- fault injection ----------------------------------------------------------------------
+    def _due_faults(self, sim_time_s: float) -> list:
+        due = [f for f in self.pending_faults if f.at_s <= sim_time_s]
+        for fault in due:
+            self.pending_faults.remove(fault)
+            self.injected.append({'node': fault.node, 'action': fault.action,
+                                  'at_s': fault.at_s, 'injected_at_sim_s': sim_time_s})
+            print(f'acc-run: fault injected at {sim_time_s:.2f} s sim: {fault.node} '
+                  f'{fault.action}s', flush=True)
+        return due
+
+    @property
+    def hung(self) -> tuple[str, ...]:
+        return tuple(f['node'] for f in self.injected if f['action'] == 'hang')
+
+    def _follow_clock(self, inject: Any) -> None:
+        """With faults to inject, follow /clock in the monitor and ``inject(fault)`` each fault
+        once the drive's sim time has reached it."""
+        if not self.pending_faults:
+            return
+        from rosgraph_msgs.msg import Clock as ClockMsg
+
+        from acc_common import topics
+        from acc_common.conversions import stamp_ns
+
+        def on_clock(msg: Any) -> None:
+            if self.pending_faults:
+                for fault in self._due_faults(stamp_ns(msg.clock) * 1e-9):
+                    inject(fault)
+        self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
+                                                           topics.CLOCK_QOS)
+
     def _on_signal(self, signum: int, frame: Any) -> None:
         self.interrupted = True
         self.errors.append(f'interrupted by {signal.Signals(signum).name}')
@@ -164,7 +257,8 @@ class Run:
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
         from rclpy.exceptions import ParameterException
-        self.monitor = RunMonitor(watch_series=not self.record)
+        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
+                                  progress_topics=self.expected_topics(self.planned_hangs))
         nodes = []
         try:
             for spec in self.specs:
@@ -182,6 +276,11 @@ class Run:
         for node in (self.monitor, *nodes):
             executor.add_node(node)
         start = time.monotonic()
+        by_name = {spec.name: node for spec, node in zip(self.specs, nodes)}
+
+        def hang(fault: Any) -> None:  # the node is no longer executed: alive, but silent
+            executor.remove_node(by_name[fault.node])
+        self._follow_clock(hang)
         try:
             while not sim.done.done() and not self.interrupted:
                 try:
@@ -190,7 +289,8 @@ class Run:
                     self.errors.append(f'a node raised {type(err).__name__}: {err}')
                     break
             deadline = time.monotonic() + 10.0
-            while (not self.interrupted and not self.monitor.has_all(self.n_messages)
+            expected = self.expected_topics(self.hung)
+            while (not self.interrupted and not self.monitor.has_all(self.n_messages, expected)
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
             if self.record and not self.interrupted:
@@ -235,7 +335,8 @@ class Run:
 
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
-        self.monitor = RunMonitor(watch_series=not self.record)
+        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
+                                  progress_topics=self.expected_topics(self.planned_hangs))
         executor = make_executor(self.args.executor)
         executor.add_node(self.monitor)
         recorder = None
@@ -263,6 +364,8 @@ class Run:
                     stderr=subprocess.STDOUT, env=os.environ.copy(),
                     start_new_session=True)  # signals reach them only through us
             sim = procs['vehicle_sim']
+            # hang: the process stays alive but is stopped, so it publishes nothing more
+            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP))
             while not self.interrupted:
                 spin(0.05)
                 if sim.poll() is not None:
@@ -274,8 +377,10 @@ class Run:
                 if recorder is not None and recorder.error:
                     break
             deadline = time.monotonic() + 10.0
+            expected = self.expected_topics(self.hung)
             while (sim.returncode == 0 and not self.interrupted
-                   and not self.monitor.has_all(self.n_messages) and time.monotonic() < deadline):
+                   and not self.monitor.has_all(self.n_messages, expected)
+                   and time.monotonic() < deadline):
                 spin(0.05)
             self.wall_time_s = self._sim_wall_time(logs / 'vehicle_sim.log') or (
                 time.monotonic() - start)
@@ -363,7 +468,11 @@ class Run:
 
     @staticmethod
     def _stop(procs: dict[str, subprocess.Popen]) -> None:
-        """SIGINT every node still running, then SIGTERM, then SIGKILL, with deadlines."""
+        """SIGINT every node still running, then SIGTERM, then SIGKILL, with deadlines
+        (a hung, stopped node is continued first, so that it can shut down cleanly)."""
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
         for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             alive = [p for p in procs.values() if p.poll() is None]
             if not alive:
@@ -397,8 +506,10 @@ class Run:
         return series, counts
 
     def _conclude(self) -> int:
-        from acc_bringup.monitor import summary_metrics, write_trajectory
+        from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
         series, counts = self._series()
+        expected = self.expected_topics(self.hung)
+        counts = {t: c for t, c in counts.items() if t in expected}
         short = {t: self.n_messages - c for t, c in counts.items() if c < self.n_messages}
         if short and not self.errors and not self.interrupted:
             self.errors.append(f'messages missing: {short}')
@@ -417,11 +528,14 @@ class Run:
             'recording': recording,
             'node_exit_codes': self.node_exit,
             'input_faults': self.faults,
+            'supervised': self.args.supervisor,
+            'injected_faults': self.injected,
             'errors': self.errors,
             'ok': not self.errors,
         }
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
+            metrics['safety'] = safety_metrics(series)
         self.metrics, self.series_data = metrics, series
         out = self.out
         out.mkdir(parents=True, exist_ok=True)
@@ -465,6 +579,17 @@ class Run:
             lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
                          f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
         lines.append(f'  samples                 {m["samples"]} (expected {self.n_messages})')
+        safety = m.get('safety')
+        if safety:
+            lines.append(f'  min TTC                 {safety["min_ttc_s"]:.2f} s; peak jerk '
+                         f'{safety["peak_jerk_mps3"]:.2f} m/s^3 outside emergency braking')
+            if m['supervised']:
+                lines.append(f'  supervisor              override {safety["override_s"]:.2f} s, '
+                             f'fallback {safety["fallback_s"]:.2f} s, fault '
+                             f'{safety["fault_s"]:.2f} s, {safety["transitions"]} transitions')
+        for fault in m['injected_faults']:
+            lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
+                         f'{fault["injected_at_sim_s"]:.2f} s sim')
         rec = m.get('recording')
         if rec:
             lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '

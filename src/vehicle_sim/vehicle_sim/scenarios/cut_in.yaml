@@ -1,0 +1,26 @@
+# Section 6.2: a slower vehicle cuts in and halves the gap at once.
+name: cut_in
+description: >-
+  Ego follows a lead at 25 m/s at the policy gap; at 10 s a car at 21 m/s cuts in at half
+  the gap and becomes the lead. 12.5 t vehicle with a 3-speed gearbox.
+dt_s: 0.01
+duration_s: 40.0
+gravity_mps2: 9.81
+lead:
+  x0_m: 48.0
+  v0_mps: 25.0
+  v_min_mps: 0.0
+  cut_in: {at_s: 10.0, gap_fraction: 0.5, v_mps: 21.0, vehicle_length_m: 4.8}
+ego:
+  x0_m: 0.0
+  v0_mps: 25.0
+road: {grade_rad: 0.0, a0_mps2: 0.08, a1_per_s: 0.005, a2_per_m: 0.0004}
+powertrain:
+  mass_kg: 12500.0
+  wheel_radius_m: 0.32
+  efficiency: 0.9
+  gear_ratios: [9.6, 6.4, 4.0]
+  upshift_mps: [7.0, 14.0]
+  downshift_mps: [5.0, 12.0]
+  torque_min_nm: -10000.0
+  torque_max_nm: 2500.0
