@@ -12,6 +12,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('ACC_TEST_DOMAIN_ID', str(1 + os.getpid() % 100))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), 'tests'))
 
-from acc_common.runtime import ensure_loopback  # noqa: E402  (needs the domain set above)
+from acc_common.runtime import clean_stale_shm, ensure_loopback  # noqa: E402  (domain first)
 
 ensure_loopback()  # and discovery that reaches every participant on this host
+clean_stale_shm()  # shared memory left by killed DDS participants of earlier runs

@@ -11,6 +11,7 @@ from acc_common.config import field_specs
 from acc_outer.policy import OuterConfig
 from adaptive_inner.law import AdaptiveConfig
 from rls_monitor.rls import RlsConfig
+from safety_supervisor.supervisor import SupervisorConfig
 
 
 def fmt(value) -> str:
@@ -32,4 +33,5 @@ def table(node: str, cls) -> str:
 if __name__ == '__main__':
     print('\n\n'.join(table(n, c) for n, c in (('acc_outer', OuterConfig),
                                                 ('adaptive_inner', AdaptiveConfig),
-                                                ('rls_monitor', RlsConfig))))
+                                                ('rls_monitor', RlsConfig),
+                                                ('safety_supervisor', SupervisorConfig))))

@@ -39,9 +39,9 @@ from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import Scenario
 
 
-@dataclass
+@dataclass(frozen=True)
 class LoopConfigs:
-    """Configurations of the three controllers (defaults: the lesson's)."""
+    """Configurations of the controllers (defaults: the lesson's); frozen, like each of them."""
 
     outer: OuterConfig = field(default_factory=OuterConfig)
     inner: AdaptiveConfig = field(default_factory=AdaptiveConfig)

@@ -47,6 +47,8 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
         'accel_cmd': 'accel_cmd_mps2'},
 }
+#: The series topics of the lesson's graph (the supervised graph adds the supervisor's).
+LESSON_GRAPH_TOPICS = tuple(t for t in SERIES_SPEC if t != topics.SUPERVISOR_STATE)
 _TYPES = {topics.LEAD_TWIST: TwistStamped, topics.EGO_TWIST: TwistStamped,
           topics.EGO_ACCEL: AccelStamped}
 #: Progress of the live monitor, for the simulator's sync (see ProgressReporter).
@@ -99,14 +101,14 @@ class RunMonitor(Node):
     it always follows ``/recorder/progress`` so acc-run knows what the recorder has taken in.
     """
 
-    WATCHED_TOPICS = tuple(SERIES_SPEC)
+    WATCHED_TOPICS = LESSON_GRAPH_TOPICS
 
     def __init__(self, watch_series: bool = True, watched: tuple[str, ...] | None = None,
                  progress_topics: tuple[str, ...] | None = None, **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
         self.counts: Counter = Counter()
         self.watch_series = watch_series
-        self.watched = tuple(watched if watched is not None else SERIES_SPEC)
+        self.watched = tuple(watched if watched is not None else LESSON_GRAPH_TOPICS)
         self._rows: dict[str, dict[int, tuple]] = {t: {} for t in SERIES_SPEC}
         self._subs = []
         if watch_series:

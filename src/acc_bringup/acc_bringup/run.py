@@ -166,8 +166,12 @@ class Run:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
-        from acc_bringup.monitor import SERIES_SPEC
+        from acc_common.runtime import clean_stale_shm
         ensure_loopback()
+        stale = clean_stale_shm()
+        if stale and not self.args.quiet:
+            print(f'acc-run: removed {len(stale)} Fast DDS shared-memory files no process uses '
+                  '(left by killed participants)', flush=True)
         os.environ['ACC_EXECUTOR'] = self.args.executor
         workdir = self.out
         workdir.mkdir(parents=True, exist_ok=True)

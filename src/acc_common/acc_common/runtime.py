@@ -69,6 +69,56 @@ def ensure_loopback() -> None:
     os.environ['FASTDDS_DEFAULT_PROFILES_FILE'] = path
 
 
+def _mapped_shm_files() -> set[str]:
+    """Names of /dev/shm files that some process of this machine has mapped or open."""
+    names: set[str] = set()
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
+                for line in maps:
+                    at = line.find('/dev/shm/')
+                    if at >= 0:
+                        names.add(line[at + 9:].split()[0])
+            for fd in os.listdir(f'/proc/{pid}/fd'):
+                target = os.readlink(f'/proc/{pid}/fd/{fd}')
+                if target.startswith('/dev/shm/'):
+                    names.add(target[9:].split()[0])
+        except OSError:  # the process ended, or is not ours to read
+            continue
+    return names
+
+
+def clean_stale_shm(min_age_s: float = 30.0, folder: str = '/dev/shm') -> list[str]:
+    """Remove Fast DDS shared-memory files that no living process maps or holds open.
+
+    A process killed without cleanup (SIGKILL, a crash) leaves its segments, port files and
+    port mutexes behind, and new participants reuse the port files; this session saw endpoint
+    matching between processes fail at random as they piled up.  Only files older than
+    ``min_age_s`` are considered, so a participant between creating a file and mapping it is
+    never touched.  Returns the names removed.  Linux only (reads /proc); elsewhere a no-op.
+    """
+    import time
+    if not os.path.isdir(folder) or not os.path.isdir('/proc/self'):
+        return []
+    candidates = [n for n in os.listdir(folder)
+                  if n.startswith('fastdds_') or n.startswith('sem.fastdds_')]
+    if not candidates:
+        return []
+    mapped = _mapped_shm_files()
+    now = time.time()
+    removed = []
+    for name in candidates:
+        path = os.path.join(folder, name)
+        try:
+            if name in mapped or now - os.stat(path).st_mtime < min_age_s:
+                continue
+            os.unlink(path)
+            removed.append(name)
+        except OSError:
+            continue
+    return removed
+
+
 def make_executor(kind: str | None = None, context: rclpy.context.Context | None = None):
     """An executor by name: ``events`` (rclpy's EventsExecutor) or ``single``."""
     kind = kind or os.environ.get('ACC_EXECUTOR', 'events')

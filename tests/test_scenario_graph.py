@@ -1,0 +1,92 @@
+"""The section-6 scenarios through the node graph (acc-run --supervisor): the supervisor on the
+command path, its transitions on /diagnostics and in the recording, and its watchdog in lockstep
+(in-process and with a process per node) and in real time."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from test_scenarios import drive, modes
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def acc_run(out, scenario, *extra):
+    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario', scenario,
+                           '--supervisor', '--params', 'supervised', '--out', str(out), *extra],
+                          capture_output=True, text=True, timeout=300)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    return proc, metrics
+
+
+def supervisor_diagnostics(out):
+    """The supervisor's /diagnostics statuses in the recording: (stamp s, level, message)."""
+    found = []
+    with open(out / f'{out.name}_0.mcap', 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/diagnostics']):
+            for status in msg.status:
+                if status.name == 'safety_supervisor':
+                    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                    found.append((round(stamp, 3), status.level, status.message))
+    return found
+
+
+@pytest.mark.parametrize('scenario', ['lead_brake_stop', 'controller_stops'])
+def test_graph_gives_the_offline_figures_and_records_every_transition(tmp_path, scenario):
+    out = tmp_path / scenario
+    proc, metrics = acc_run(out, scenario, '--in-process')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    series, offline = drive(scenario)
+    graph = metrics['safety']
+    for key in ('min_gap_m', 'min_ttc_s', 'peak_jerk_mps3', 'override_s', 'fallback_s'):
+        assert graph[key] == pytest.approx(offline[key], rel=1e-9, abs=1e-9), key
+    assert graph['transitions'] == offline['transitions']
+    report = json.loads((out / 'reports' / 'safety_supervisor.json').read_text())
+    visited = ['NOMINAL'] + [t['to'] for t in report['transitions']]
+    assert visited == modes(series)
+    diagnostics = supervisor_diagnostics(out)
+    for transition in report['transitions']:  # each on /diagnostics at its own sample
+        at = round(transition['t_s'], 3)
+        assert any(t == at and m.startswith(transition['to']) for t, _, m in diagnostics), (
+            transition, diagnostics)
+    logs = proc.stdout + proc.stderr
+    for transition in report['transitions']:  # and logged once
+        line = f'{transition["from"]} -> {transition["to"]} at {transition["t_s"]:.3f} s'
+        assert logs.count(line) == 1, line
+
+
+def test_watchdog_catches_a_hung_controller_process(tmp_path):
+    """A process per node; at 15 s acc-run SIGSTOPs adaptive_inner (alive, silent)."""
+    proc, metrics = acc_run(tmp_path / 'hang', 'controller_stops')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert metrics['injected_faults'][0]['node'] == 'adaptive_inner'
+    _, offline = drive('controller_stops')
+    assert metrics['safety']['fallback_s'] == pytest.approx(offline['fallback_s'], abs=0.05)
+    assert metrics['safety']['min_gap_m'] > 30.0
+    log = (tmp_path / 'hang' / 'logs' / 'safety_supervisor.log').read_text()
+    assert 'NOMINAL -> FALLBACK' in log
+
+
+def test_watchdog_in_real_time(tmp_path):
+    """Real time at twice wall speed: the fallback follows the hang within the wall-clock
+    watchdog (0.2 s wall = 0.4 s sim) plus a sample or two of scheduling."""
+    params = tmp_path / 'fast.yaml'
+    params.write_text('vehicle_sim:\n  ros__parameters:\n    real_time_factor: 2.0\n')
+    out = tmp_path / 'realtime'
+    proc, metrics = acc_run(out, 'controller_stops', '--in-process', '--mode', 'realtime',
+                            '--duration', '19', '--params', str(params))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads((out / 'reports' / 'safety_supervisor.json').read_text())
+    fallback = [t for t in report['transitions'] if t['to'] == 'FALLBACK']
+    hang = metrics['injected_faults'][0]['injected_at_sim_s']
+    assert len(fallback) == 1
+    assert 0.0 <= fallback[0]['t_s'] - hang <= 0.2 * 2.0 + 0.1, (fallback, hang)
+    series = np.genfromtxt(out / 'trajectory.csv', delimiter=',', names=True)
+    after = series['time'] > fallback[0]['t_s'] + 1.0
+    assert np.all(np.diff(series['ego_speed'][after]) < 0), 'decelerating'

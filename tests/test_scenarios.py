@@ -1,0 +1,146 @@
+"""The six section-6 scenarios and what each must show (issue #4), on the supervised stack.
+
+Every scenario is a file of vehicle_sim/scenarios, driven with the shipped ``supervised``
+parameters (acc_bringup/config/supervised.yaml) through the offline closed loop of the same
+cores the nodes run (fast and deterministic).  Common to all: the gap stays above a stated
+margin, the vehicle's jerk stays within the supervisor's limit outside emergency braking,
+theta_hat stays finite and inside its (gear-scaled) box, and the supervisor visits the modes it
+should, in order.  test_scenario_graph.py drives them through the node graph and checks that the
+graph gives the same figures.
+"""
+
+import functools
+
+import numpy as np
+import pytest
+
+from acc_bringup.closed_loop import LoopConfigs, loop_configs, simulate
+from acc_bringup.graph import merged_parameters
+from acc_bringup.monitor import safety_metrics
+from acc_bringup.run import shipped_params
+from acc_common.config import replace
+from safety_supervisor.supervisor import Mode
+from vehicle_sim.scenario import load_scenario
+
+SUPERVISED = merged_parameters([shipped_params('supervised')])
+CONFIGS = loop_configs(SUPERVISED, supervised=True)
+SUPERVISOR = CONFIGS.supervisor
+#: The supervisor limits the jerk of what it commands; the vehicle's jerk also carries the change
+#: of road load and grade, a few per cent of it.
+JERK_BOUND = 1.1 * SUPERVISOR.jerk_max_mps3
+#: The largest scale of the box over the gears (gear 1's box is given; top gear's is b1/b3 times).
+GEARS = CONFIGS.inner.gear_gains_nominal
+THETA_BOUND = np.array(CONFIGS.inner.theta_upper) * GEARS[0] / GEARS[-1]
+
+
+@functools.lru_cache(maxsize=None)
+def drive(name: str, configs: LoopConfigs = CONFIGS):
+    scenario = load_scenario(name)
+    hang = next((f.at_s for f in scenario.faults if f.action == 'hang'), None)
+    series = simulate(scenario, configs, hang_at_s=hang)
+    return series, safety_metrics(series)
+
+
+def modes(series) -> list[str]:
+    """The supervisor's modes in the order visited (repeats collapsed)."""
+    mode = series['sup_mode']
+    changes = np.flatnonzero(np.diff(mode)) + 1
+    return [Mode(int(mode[k])).name for k in np.concatenate([[0], changes])]
+
+
+def at(series, t):
+    return np.searchsorted(series['t'], t)
+
+
+def assert_common(series, metrics, min_gap_m: float):
+    assert metrics['min_gap_m'] > min_gap_m, 'no collision: the gap stays above the margin'
+    assert metrics['peak_jerk_mps3'] <= JERK_BOUND, 'jerk limited outside emergency braking'
+    theta = series['theta'][np.isfinite(series['theta'][:, 0])]
+    assert np.all(np.isfinite(theta)) and np.all(theta <= THETA_BOUND + 1e-9), 'theta bounded'
+    assert np.all(theta >= 0.0)
+
+
+def test_lead_brakes_at_6_to_standstill_from_25():
+    s, m = drive('lead_brake_stop')
+    assert_common(s, m, min_gap_m=SUPERVISOR.standstill_gap_m)  # 8.9 m here
+    assert modes(s) == ['NOMINAL', 'OVERRIDE', 'NOMINAL']
+    assert 1.0 < m['override_s'] < 3.0 and m['min_ttc_s'] > 2.0
+    assert s['v_lead'][-1] == 0.0 and s['v_ego'][-1] == 0.0, 'both at rest at the end'
+    # Without the supervisor the ACC alone (a_ref >= -3.5 m/s^2) runs into the lead.
+    _, alone = drive('lead_brake_stop', replace(CONFIGS, supervisor=None))
+    assert alone['min_gap_m'] < 0.0
+
+
+def test_cut_in_halving_the_gap():
+    s, m = drive('cut_in')
+    k = at(s, 10.0)
+    assert s['gap'][k + 1] < 0.55 * s['gap'][k - 1], 'the gap halves at once'
+    assert_common(s, m, min_gap_m=15.0)  # 20.4 m here
+    assert modes(s) == ['NOMINAL', 'OVERRIDE', 'NOMINAL']
+    end = at(s, 38.0)
+    assert abs(s['gap'][end] - s['desired_gap'][end]) < 2.0, 'settled on the new lead'
+
+
+def test_stop_and_go_through_standstill():
+    s, m = drive('stop_and_go')
+    assert_common(s, m, min_gap_m=SUPERVISOR.standstill_gap_m)  # 8.7 m here
+    assert modes(s) == ['NOMINAL'], 'no override: the policy stops on its own'
+    stopped = s['v_ego'] == 0.0
+    runs = np.diff(np.concatenate([[0], stopped.astype(int), [0]]))
+    lengths = (np.flatnonzero(runs == -1) - np.flatnonzero(runs == 1)) * 0.01
+    assert len(lengths) == 2 and np.all(lengths > 3.0), 'two real stops of several seconds'
+    assert s['v_ego'][-1] > 10.0, 'and away again'
+    assert np.all(s['v_c'][np.isfinite(s['v_c'])] >= 0.0)
+    # At rest the model does not hold (the brakes do): the RLS makes no update there.
+    b_hat = s['b_hat']
+    assert np.all(b_hat[1:][stopped[1:] & stopped[:-1]] == b_hat[:-1][stopped[1:] & stopped[:-1]])
+    assert np.all(np.isfinite(b_hat))
+
+
+def test_climb_and_descent_at_8_percent():
+    s, m = drive('climb_descent')
+    assert_common(s, m, min_gap_m=30.0)
+    assert modes(s) == ['NOMINAL']
+    assert np.max(np.abs(s['v_ego'] - s['v_lead'])) < 0.2, 'speed held up and down the hill'
+    assert np.max(np.abs(s['e'])) < 0.05
+
+
+def test_payload_doubling_and_shifts_per_gear_banks():
+    s, m = drive('payload_doubling')
+    assert_common(s, m, min_gap_m=15.0)
+    assert modes(s) == ['NOMINAL']
+    assert s['mass_true'][-1] == 2 * s['mass_true'][0]
+    shifts = np.flatnonzero(np.diff(s['gear'])) + 1
+    assert len(shifts) >= 6, 'several shifts between gears 2 and 3'
+
+    def error_after_shifts(series):
+        """Median |b_hat / b - 1| 1 to 3 s after each shift that is not during the load."""
+        err = np.abs(series['b_hat'] / series['gain_true'] - 1.0)
+        t = series['t']
+        return [float(np.median(err[k + 100:k + 300])) for k in shifts
+                if not 50.0 <= t[k] <= 75.0]
+    banked = error_after_shifts(s)
+    single, _ = drive('payload_doubling', replace(CONFIGS, rls=replace(CONFIGS.rls,
+                                                                       gear_mode='single')))
+    one = error_after_shifts(single)
+    assert max(banked) < 0.01, 'returning to a gear resumes its estimate'
+    assert min(one) > 0.03, 'a single estimator re-converges after every shift'
+    assert s['mass_hat'][-1] == pytest.approx(s['mass_true'][-1], rel=0.02), 'mass per bank'
+    cruise = s['t'] > 115.0  # steady cruise: not exciting, the estimate is frozen
+    assert np.mean(s['rls_frozen'][cruise]) > 0.3
+
+
+def test_controller_that_stops_publishing():
+    s, m = drive('controller_stops')
+    assert_common(s, m, min_gap_m=30.0)
+    assert modes(s) == ['NOMINAL', 'FALLBACK']
+    hang = at(s, 15.0)
+    assert np.all(np.isnan(s['torque'][hang:])), 'the controller is silent from 15 s'
+    first = np.flatnonzero(s['sup_mode'] == float(Mode.FALLBACK))[0]
+    assert first == hang, 'fallback at the first sample without a command'
+    assert s['v_ego'][-1] == 0.0, 'brought to a controlled stop'
+    decel = -np.diff(s['v_ego'][hang:]) / 0.01
+    sc = load_scenario('controller_stops')
+    v0 = sc.ego_v0_mps
+    road_load = sc.a0_mps2 + sc.a1_per_s * v0 + sc.a2_per_m * v0 * v0
+    assert decel.max() <= SUPERVISOR.fallback_decel_mps2 + road_load, 'controlled, no emergency'
