@@ -40,7 +40,7 @@ def main() -> int:
         report = json.loads((out / 'reports' / 'safety_supervisor.json').read_text())
         visited = ' -> '.join(['NOMINAL'] + [t['to'] for t in report['transitions']])
         s = metrics['safety']
-        ttc = f'{s["min_ttc_s"]:.2f}' if s['min_ttc_s'] < 1e3 else 'never closing'
+        ttc = f'{s["min_ttc_s"]:.2f}' if s['min_ttc_s'] < 100.0 else '> 100'
         failed += proc.returncode != 0
         rows.append(f'| `{name}` | {s["min_gap_m"]:.2f} | {ttc} | {s["peak_jerk_mps3"]:.2f} | '
                     f'{s["override_s"]:.2f} | {s["fallback_s"]:.2f} | {visited} | '

@@ -37,8 +37,14 @@ fi
 
 # Editable installs: source changes take effect without reinstalling.
 missing=()
+# A package is (re)installed when it is missing or its setup.py/setup.cfg changed since (new
+# console scripts, data files).
 for pkg in "${PACKAGES[@]}"; do
-  "$VENV/bin/python" -c "import $pkg" >/dev/null 2>&1 || missing+=("-e" "src/$pkg")
+  stamp="$VENV/.installed-$pkg"
+  if ! "$VENV/bin/python" -c "import $pkg" >/dev/null 2>&1 || [ ! -f "$stamp" ] ||
+      [ "src/$pkg/setup.py" -nt "$stamp" ] || [ "src/$pkg/setup.cfg" -nt "$stamp" ]; then
+    missing+=("-e" "src/$pkg")
+  fi
 done
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing the stack's packages into $VENV"
@@ -48,6 +54,7 @@ if [ ${#missing[@]} -gt 0 ]; then
     echo "setup: installing the packages failed (log: $VENV/editable-install.log)" >&2
     exit 1
   fi
+  for pkg in "${PACKAGES[@]}"; do touch "$VENV/.installed-$pkg"; done
 fi
 
 # Console scripts on PATH: the packages' setup.cfg sends scripts to lib/<pkg>/ (the layout
@@ -64,7 +71,7 @@ echo "setup: colcon build in ros2_ws/"
 (
   cd ros2_ws
   export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
-  "$VENV/bin/colcon" build --event-handlers console_cohesion- summary- >/dev/null 2>build.err ||
+  "$VENV/bin/colcon" build --symlink-install --event-handlers console_cohesion- summary- >/dev/null 2>build.err ||
     { cat build.err >&2; exit 1; }
   rm -f build.err
 )

@@ -68,7 +68,8 @@ def test_out_of_range_parameter_is_refused_at_start_up(tmp_path):
 
 @pytest.mark.parametrize('command', ['acc-run', 'acc-analyze', 'acc-replay', 'acc-whatif',
                                      'acc-bag-recover', 'vehicle_sim', 'acc_outer',
-                                     'adaptive_inner', 'rls_monitor', 'recorder'])
+                                     'adaptive_inner', 'rls_monitor', 'recorder',
+                                     'safety_supervisor'])
 def test_console_commands_are_installed_in_the_environment(command):
     path = Path(sys.executable).parent / command
     assert path.exists(), f'{path} missing: run scripts/setup_env.sh'

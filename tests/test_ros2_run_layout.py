@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = {'vehicle_sim': 'vehicle_sim', 'acc_outer': 'acc_outer',
                'adaptive_inner': 'adaptive_inner', 'rls_monitor': 'rls_monitor',
-               'acc_bringup': 'acc-run'}
+               'safety_supervisor': 'safety_supervisor', 'acc_bringup': 'acc-run'}
 COLCON = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
 
 RESOLVE = r'''

@@ -71,3 +71,13 @@ def test_config_refuses_bad_values(changes, match):
 def test_config_refuses_inverted_limits():
     with pytest.raises(ConfigError, match='must be below'):
         replace(LESSON, accel_min_mps2=0.0, accel_max_mps2=0.0)
+
+
+def test_stop_and_go_completes_the_stop_behind_a_stopped_lead():
+    cfg = replace(LESSON, stop_speed_mps=0.5, stop_decel_mps2=1.0)
+    # creeping up at 0.2 m/s, 0.5 m beyond s0 behind a stopped lead: stop now
+    out = accel_reference(cfg, np.array([8.5, 30.0, 8.5]), np.array([0.2, 0.2, 0.2]),
+                          np.array([0.0, 0.0, 2.0]))
+    assert out.stopping.tolist() == [True, False, False]
+    assert out.a_ref[0] <= -1.0
+    assert accel_reference(LESSON, 8.5, 0.2, 0.0).a_ref > -1.0  # off by default

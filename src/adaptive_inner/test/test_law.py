@@ -111,3 +111,53 @@ def test_batch_equals_single_vehicle_runs():
 def test_config_refuses_bad_values(changes, match):
     with pytest.raises(ConfigError, match=match):
         replace(LESSON, **changes)
+
+
+def test_torque_rate_limit_holds_every_step_through_zero():
+    cfg = replace(LESSON, torque_rate_max_nmps=2000.0)
+    loop = AdaptiveInnerLoop(cfg, v0=20.0)
+    torques = [float(loop.update(a, 20.0, 0.0).torque) for a in [2.0] * 50 + [-3.5] * 200]
+    steps = np.abs(np.diff(torques))
+    assert steps.max() <= 2000.0 * cfg.sample_time_s + 1e-9
+    assert max(torques) > 0 > min(torques), 'propulsion to braking without a step'
+
+
+def test_override_gates_adaptation_and_bumpless_transfer_restarts_from_the_applied_torque():
+    cfg = replace(LESSON, saturation_gating=True, bumpless_transfer=True,
+                  torque_rate_max_nmps=5000.0)
+    loop = AdaptiveInnerLoop(cfg, v0=20.0)
+    out = loop.update(0.5, 20.0, 0.0, 1, None)
+    theta = loop.theta_hat.copy()
+    # the supervisor braked instead (-3000 N m applied): overridden, no adaptation, v_c := v
+    out = loop.update(0.5, 19.0, 0.0, 1, -3000.0)
+    assert out.overridden and out.gated
+    assert np.array_equal(loop.theta_hat, theta)
+    assert out.v_c == pytest.approx(19.0 + 0.5 * cfg.sample_time_s)
+    assert out.torque <= -3000.0 + 5000.0 * cfg.sample_time_s + 1e-9  # from the applied torque
+    # authority back: the applied torque equals the command, adaptation resumes
+    out = loop.update(0.5, 19.0, 0.0, 1, float(out.torque))
+    assert not out.overridden
+
+
+def test_gear_scheduling_scales_theta_by_the_gain_ratio_at_a_shift():
+    gains = (2.0e-3, 1.0e-3)
+    cfg = replace(LESSON, gear_scheduling=True, gear_gains_nominal=gains,
+                  theta_init=(500.0, 40.0, 2.0, 0.2, 500.0),
+                  theta_lower=(100.0, 0.0, 0.0, 0.0, 100.0),
+                  theta_upper=(1500.0, 200.0, 20.0, 2.0, 1500.0))
+    loop = AdaptiveInnerLoop(cfg, v0=20.0)
+    out = loop.update(0.0, 20.0, 0.0, 2, None)  # starts in gear 2: gear 1's theta x b1/b2
+    assert out.theta.tolist() == pytest.approx([1000.0, 80.0, 4.0, 0.4, 1000.0])
+    before = loop.theta_hat.copy()
+    out = loop.update(0.0, 20.0, 0.0, 1, None)  # downshift: theta x b2/b1
+    assert out.theta == pytest.approx(before / 2.0)
+    assert out.gear == 1
+
+
+def test_standstill_hold_brakes_while_the_command_speed_is_zero():
+    cfg = replace(LESSON, standstill_hold_nm=400.0)
+    loop = AdaptiveInnerLoop(cfg, v0=0.0)
+    out = loop.update(-1.0, 0.0, 0.0)
+    assert out.holding and out.torque <= -400.0 and out.gated
+    out = loop.update(1.0, 0.0, 0.0)  # the lead drives off: a_ref > 0
+    assert not out.holding and out.torque > 0.0

@@ -291,6 +291,7 @@ class GearRls:
     def reset(self) -> None:
         self.banks: dict[int, RlsEstimator] = {}
         self.gear = 1            # gear of the active estimator
+        self._started = False    # the first interval's gear is adopted, not a shift
         self._candidate: int | None = None
         self._held = 0
         self.switches = 0        # validated shifts acted on
@@ -312,6 +313,10 @@ class GearRls:
                gear: int = 1) -> RlsStep | None:
         """Fold in an interval driven in ``gear``; None when no update was made."""
         cfg = self.cfg
+        if cfg.gear_mode != 'single' and not self._started:
+            self.banks = {gear: self.active}
+            self.gear = self._candidate = gear
+        self._started = True
         if cfg.gear_mode != 'single':
             if gear != self._candidate:
                 self._candidate, self._held = gear, 0

@@ -5,7 +5,7 @@ import pytest
 
 from acc_common.config import ConfigError, replace
 from rls_monitor.rls import (RlsConfig, RlsEstimator, covariance_health, mass_from_gain,
-                             scaled_regressor, unscale)
+                             rls_update, scaled_regressor, unscale)
 
 LESSON = RlsConfig()
 
@@ -132,3 +132,53 @@ def test_covariance_trace_bound_stops_wind_up_in_unexcited_directions():
 
 def test_excitation_options_off_by_default():
     assert not LESSON.excitation_gating and LESSON.covariance_trace_max == 0.0
+
+
+def _drive(estimator, b, gear, n, rng, v0=15.0):
+    """Samples of a plant with gain ``b`` in ``gear`` (speed and torque varied: exciting)."""
+    for k in range(n):
+        v = v0 + 3.0 * np.sin(0.05 * k)
+        torque = 600.0 + 400.0 * np.sin(0.13 * k)
+        accel = b * torque - 0.08 - 0.005 * v - 0.0004 * v * v
+        estimator.update(torque, v, accel, 0.0, gear)
+
+
+def test_gear_banks_resume_their_estimate_and_single_does_not():
+    from rls_monitor.rls import GearRls
+    gains = {2: 1.44e-3, 3: 9.0e-4}
+    cfg = replace(LESSON, gear_ratios=(9.6, 6.4, 4.0), driveline_efficiency=0.9,
+                  wheel_radius_m=0.32)
+    results = {}
+    for mode in ('banks', 'single'):
+        est = GearRls(replace(cfg, gear_mode=mode))
+        rng = np.random.default_rng(0)
+        _drive(est, gains[3], 3, 2000, rng)
+        _drive(est, gains[2], 2, 2000, rng)
+        _drive(est, gains[3], 3, 40, rng)  # back in gear 3: 20 to validate, 20 updates
+        results[mode] = est.physical[0] / gains[3] - 1.0
+        if mode == 'banks':
+            assert est.switches == 2 and est.gear == 3
+            assert est.mass_kg() == pytest.approx(12500.0, rel=1e-3)
+            assert est.bank_estimates()[2]['mass_hat_kg'] == pytest.approx(12500.0, rel=1e-3)
+    assert abs(results['banks']) < 1e-3
+    assert abs(results['single']) > 0.05
+
+
+def test_a_shift_is_validated_before_it_is_used_and_rest_is_skipped():
+    from rls_monitor.rls import GearRls
+    est = GearRls(replace(LESSON, gear_mode='reset', gear_validation_samples=5,
+                          standstill_speed_mps=0.1))
+    for k in range(200):
+        est.update(500.0 + 100 * np.sin(k), 10.0 + np.cos(0.1 * k), 0.3, 0.0, 1)
+    assert est.update(500.0, 10.0, 0.3, 0.0, 2) is None and est.validating
+    for _ in range(3):
+        assert est.update(500.0, 10.0, 0.3, 0.0, 2) is None
+    beta = est.active.beta.copy()
+    assert est.update(500.0, 10.0, 0.3, 0.0, 2) is not None  # the 5th sample in gear 2
+    assert not est.validating and est.gear == 2 and est.switches == 1
+    phi = scaled_regressor(500.0, 10.0, LESSON.torque_scale_nm, LESSON.speed_scale_mps)
+    fresh = rls_update(beta, LESSON.covariance_init * np.eye(4), phi, 0.3,
+                       LESSON.forgetting_factor)
+    assert np.array_equal(est.covariance, fresh.covariance)  # reset to P0, then this update
+    skipped = est.skipped
+    assert est.update(-800.0, 0.0, 0.0, 0.0, 2) is None and est.skipped == skipped + 1

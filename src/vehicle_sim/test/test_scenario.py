@@ -54,3 +54,77 @@ def test_bad_scenarios_are_refused_with_a_reason(edit, match):
 def test_unknown_scenario_name_lists_the_shipped_ones():
     with pytest.raises(ConfigError, match='reference'):
         load_scenario('no_such_scenario')
+
+
+GEARBOX = {'name': 'g', 'dt_s': 0.01, 'duration_s': 10.0,
+           'lead': {'x0_m': 50.0, 'v0_mps': 10.0}, 'ego': {'v0_mps': 10.0},
+           'road': {'a0_mps2': 0.08, 'a1_per_s': 0.005, 'a2_per_m': 0.0004},
+           'powertrain': {'mass_kg': 12500.0, 'wheel_radius_m': 0.32, 'efficiency': 0.9,
+                          'gear_ratios': [9.6, 6.4, 4.0], 'upshift_mps': [7.0, 14.0],
+                          'downshift_mps': [5.0, 12.0],
+                          'payload_kg': {'type': 'steps', 'initial': 0.0,
+                                         'steps': [[5.0, 12500.0]]}}}
+
+
+def test_gearbox_schedule_has_hysteresis_and_one_shift_per_sample():
+    box = scenario_from_dict(GEARBOX).gearbox
+    assert box.initial_gear(np.array([0.0, 6.9, 7.1, 13.0, 20.0])).tolist() == [1, 1, 2, 2, 3]
+    # between downshift and upshift speeds the gear stays, whichever it is
+    assert box.shift(np.array([1, 2]), 6.0).tolist() == [1, 2]
+    assert box.shift(np.array([1, 2, 3]), np.array([7.5, 4.5, 11.0])).tolist() == [2, 1, 2]
+    assert box.shift(1, 30.0) == 2  # one gear at a time
+    assert box.gain(3, 12500.0) == pytest.approx(0.9 * 4.0 / (12500.0 * 0.32))
+
+
+def test_payload_scales_gain_and_speed_dependent_road_load():
+    world = WorldSim(scenario_from_dict(GEARBOX))
+    before = world.observe()
+    while world.t < 5.0:
+        world.advance(0.0)
+    after = world.observe()
+    assert before.gear == 2 and before.mass_kg == 12500.0 and after.mass_kg == 25000.0
+    assert after.gain == pytest.approx(0.9 * 6.4 / (25000.0 * 0.32))
+    assert (after.a1_per_s, after.a2_per_m) == pytest.approx((0.0025, 0.0002))
+
+
+def test_actuator_range_and_applied_torque():
+    sc = scenario_from_dict({**GEARBOX, 'powertrain': {**GEARBOX['powertrain'],
+                                                       'torque_max_nm': 1000.0}})
+    world = WorldSim(sc)
+    world.advance(5000.0)
+    assert world.observe().torque_applied == 1000.0
+
+
+def test_cut_in_halves_the_gap_and_sets_the_new_lead_speed():
+    sc = scenario_from_dict({**GEARBOX, 'lead': {'x0_m': 50.0, 'v0_mps': 10.0, 'cut_in': {
+        'at_s': 1.0, 'gap_fraction': 0.5, 'v_mps': 8.0}}})
+    world = WorldSim(sc)
+    while world.k < 99:  # the sample before the cut-in
+        world.advance(300.0)
+    gap_before = float(world.x_lead - world.x_ego - 4.8)
+    world.advance(300.0)
+    obs = world.observe()
+    assert obs.v_lead == 8.0
+    assert float(obs.x_lead - obs.x_ego - 4.8) == pytest.approx(0.5 * gap_before, abs=0.3)
+
+
+@pytest.mark.parametrize('change, match', [
+    ({'powertrain': {**GEARBOX['powertrain'], 'gain': 9e-4}}, 'excludes the gearbox keys'),
+    ({'powertrain': {**GEARBOX['powertrain'], 'downshift_mps': [7.5, 12.0]}}, 'hysteresis'),
+    ({'powertrain': {**GEARBOX['powertrain'], 'gear_ratios': [4.0, 6.4, 9.6]}}, 'decrease'),
+    ({'powertrain': {'mass_kg': 1000.0}}, 'the gearbox needs'),
+    ({'faults': [{'at_s': 1.0, 'node': 'adaptive_inner', 'action': 'explode'}]}, 'not one of'),
+    ({'road': {**GEARBOX['road'], 'grade_rad': {'type': 'linear', 'points': [[2, 0], [1, 0]]}}},
+     'must increase'),
+])
+def test_bad_gearbox_and_events_are_refused(change, match):
+    with pytest.raises(ConfigError, match=match):
+        scenario_from_dict({**GEARBOX, **change})
+
+
+def test_shipped_section_6_scenarios_load():
+    for name in ('lead_brake_stop', 'cut_in', 'stop_and_go', 'climb_descent',
+                 'payload_doubling', 'controller_stops'):
+        sc = load_scenario(name)
+        assert sc.gearbox is not None and sc.gearbox.gear_count == 3, name
+    assert load_scenario('controller_stops').faults[0].node == 'adaptive_inner'
