@@ -1,6 +1,7 @@
 """Bad input does not crash a node: it is counted, logged (throttled) and answered safely."""
 
 import math
+import time
 
 import pytest
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
@@ -243,3 +244,87 @@ def test_sim_fails_the_drive_when_no_command_comes(sim):
     assert spin_until(sim.executor, sim.node.done.done, 5.0)
     assert sim.node.exit_code == 1
     assert sim.node.error.startswith('no torque command for t=0.000 s within 0.5 s')
+
+
+class SupervisorHarness:
+    """The safety supervisor fed by hand: the state of a sample, and (or not) a request."""
+
+    def __init__(self, ctx, executor):
+        from safety_supervisor.node import SafetySupervisorNode
+        self.node = SafetySupervisorNode(context=ctx)
+        self.h = Harness(ctx, executor, self.node, {
+            topics.TORQUE_CMD: WrenchStamped, topics.SUPERVISOR_STATE: Float64MultiArray})
+        self.feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
+                      topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped,
+                      topics.POWERTRAIN_STATUS: Float64MultiArray,
+                      topics.TORQUE_REQUEST: WrenchStamped}
+        for topic, msg_type in self.feeds.items():
+            self.h.publisher(topic, msg_type)
+        self.h.connect()
+
+    def state(self, ns, gap=100.0, v=20.0, v_lead=20.0, skip=()):
+        from acc_common.conversions import fill, labelled_array
+        msgs = {topics.LEAD_POSE: pose(ns, gap + 4.8), topics.LEAD_TWIST: twist(ns, v_lead),
+                topics.EGO_POSE: pose(ns, 0.0), topics.EGO_TWIST: twist(ns, v),
+                topics.POWERTRAIN_STATUS: fill(labelled_array(('gear', 'torque_applied_nm')),
+                                               ns, (1.0, 0.0))}
+        for topic, msg in msgs.items():
+            if topic not in skip:
+                self.h.pubs[topic].publish(msg)
+
+    def request(self, ns, torque):
+        self.h.pubs[topics.TORQUE_REQUEST].publish(wrench(ns, torque))
+
+    def answers(self, n, timeout=5.0):
+        assert self.h.wait_answers(topics.SUPERVISOR_STATE, n, timeout)
+        return [as_dict(m) for m in self.h.received[topics.SUPERVISOR_STATE]]
+
+
+@pytest.fixture
+def supervisor():
+    with ros_context() as (ctx, executor):
+        harness = SupervisorHarness(ctx, executor)
+        yield harness
+        harness.node.destroy_node()
+        harness.h.io.destroy_node()
+
+
+def test_supervisor_turns_invalid_and_missing_inputs_into_a_fault(supervisor):
+    supervisor.state(0)
+    supervisor.request(0, 500.0)
+    supervisor.state(DT_NS, v=math.nan)  # NaN speed
+    supervisor.request(DT_NS, 500.0)
+    supervisor.state(2 * DT_NS, gap=-50.0)  # out of range
+    supervisor.request(2 * DT_NS, 500.0)
+    supervisor.state(3 * DT_NS, skip=(topics.LEAD_POSE,))  # the radar's message never comes
+    supervisor.request(3 * DT_NS, 500.0)
+    answers = supervisor.answers(4)
+    assert [a['mode'] for a in answers] == [0.0, 2.0, 2.0, 2.0]  # NOMINAL, then FAULT
+    torques = [m.wrench.torque.y for m in supervisor.h.received[topics.TORQUE_CMD]]
+    assert torques[1] < torques[0] and torques[3] < torques[2] < 0.0  # decelerating
+    assert supervisor.node.inputs.faults['missing'] == 1
+    assert supervisor.node.stats['transitions'] == 1
+
+
+def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor):
+    for k in range(3):
+        supervisor.state(k * DT_NS)
+        supervisor.request(k * DT_NS, 500.0)
+    supervisor.answers(3)
+    start = time.monotonic()
+    supervisor.state(3 * DT_NS)  # no request: the watchdog answers after its timeout
+    answers = supervisor.answers(4, timeout=3.0)
+    waited = time.monotonic() - start
+    timeout = supervisor.node.core.cfg.watchdog_timeout_s
+    assert answers[3]['mode'] == 3.0 and math.isnan(answers[3]['torque_request_nm'])
+    assert timeout <= waited < timeout + 0.5
+    start = time.monotonic()
+    supervisor.state(4 * DT_NS)  # still silent: answered at once
+    answers = supervisor.answers(5, timeout=3.0)
+    assert answers[4]['mode'] == 3.0 and time.monotonic() - start < timeout
+    supervisor.request(4 * DT_NS, 500.0)  # the controller again, one sample late
+    assert spin_until(supervisor.h.executor, lambda: supervisor.node.stats['late_requests'], 3.0)
+    supervisor.state(5 * DT_NS)
+    supervisor.request(5 * DT_NS, 500.0)
+    answers = supervisor.answers(6, timeout=3.0)
+    assert answers[5]['mode'] == 0.0, 'waiting for the controller again, and it answered'
