@@ -59,6 +59,13 @@ def test_graph_gives_the_offline_figures_and_records_every_transition(tmp_path, 
     for transition in report['transitions']:  # and logged once
         line = f'{transition["from"]} -> {transition["to"]} at {transition["t_s"]:.3f} s'
         assert logs.count(line) == 1, line
+    # acc-analyze reads the same figures back from the recording, with the supervisor's plot
+    from acc_bringup.analyze import main as analyze
+    assert analyze([str(out), '--out', str(tmp_path / 'analysis')]) == 0
+    analysis = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
+    assert analysis['override_s'] == graph['override_s']
+    assert analysis['fallback_s'] == graph['fallback_s']
+    assert (tmp_path / 'analysis' / 'supervisor_and_gears.png').is_file()
 
 
 def test_watchdog_catches_a_hung_controller_process(tmp_path):

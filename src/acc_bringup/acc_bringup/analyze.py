@@ -110,6 +110,13 @@ def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
                               if step is not None else math.nan),
         'b_true_after_step': float(s['gain_true'][-1]) if len(t) else math.nan,
     }
+    if np.any(np.isfinite(series.get('sup_mode', np.array([np.nan])))):  # supervised drive
+        from acc_bringup.monitor import safety_metrics
+        safety = safety_metrics(series)
+        metrics.update({'peak_jerk_outside_emergency_mps3': safety['peak_jerk_mps3'],
+                        'override_s': safety['override_s'], 'fallback_s': safety['fallback_s'],
+                        'fault_s': safety['fault_s'],
+                        'supervisor_transitions': safety['transitions']})
     return metrics
 
 
@@ -208,7 +215,37 @@ def make_plots(runs: dict[str, dict[str, np.ndarray]], out: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     save(fig, 'rls_health')
+    modes = {run: srs for run, srs in runs.items()
+             if np.any(np.isfinite(srs.get('sup_mode', np.array([np.nan]))))
+             or np.nanmax(srs.get('gear', np.array([1.0]))) > 1}
+    if modes:  # supervised or geared drives: the supervisor's view, gears and mass
+        fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+        for (run, s), ls in zip(modes.items(), styles):
+            t, g, sg, mode, gear, ac = _decimate(s['t'], s['gap'], s['safe_gap'],
+                                                 s['sup_mode'], s['gear'], s['accel_cmd'])
+            axes[0].plot(t, g, ls, label=label(run, 'gap s'))
+            axes[0].plot(t, sg, ls, alpha=0.6, label=label(run, 's_safe'))
+            axes[1].step(t, mode, ls, where='post', label=label(run, 'mode'))
+            axes[1].plot(t, ac, ls, alpha=0.6, label=label(run, 'commanded b_g T [m/s^2]'))
+            axes[2].step(t, gear, ls, where='post', label=label(run, 'gear'))
+            tm, mh, mt = _decimate(s['t'], s['mass_hat'], s['mass_true'])
+            axes[3].plot(tm, mh / 1e3, ls, label=label(run, 'RLS mass (bank in use)'))
+            if i_first(run, modes):
+                axes[3].plot(tm, mt / 1e3, 'k', lw=1.0, label='true mass')
+        axes[0].set(ylabel='[m]', title='Gap and the supervisor\'s safe gap')
+        axes[1].set(ylabel='mode / accel', title='Supervisor mode (0 nominal, 1 override, '
+                    '2 fault, 3 fallback) and its command')
+        axes[2].set(ylabel='gear', title='Gear engaged')
+        axes[3].set(xlabel='time [s]', ylabel='[t]', title='Mass: RLS estimate and truth')
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8)
+        save(fig, 'supervisor_and_gears')
     return files
+
+
+def i_first(run: str, runs: dict) -> bool:
+    return run == next(iter(runs))
 
 
 METRIC_ROWS = (
@@ -228,6 +265,11 @@ METRIC_ROWS = (
     ('rms_residual_after_step_mps2', 'RMS RLS residual after the gain step', 'm/s^2', '.3g'),
     ('b_settling_time_s', 'b_hat settling (2 % of new gain) after the step', 's', '.2f'),
     ('final_b_hat', 'final b_hat', '', '.6e'),
+    ('peak_jerk_outside_emergency_mps3', 'peak jerk outside emergency braking', 'm/s^3', '.2f'),
+    ('override_s', 'supervisor: emergency-braking override', 's', '.2f'),
+    ('fallback_s', 'supervisor: fallback (no command)', 's', '.2f'),
+    ('fault_s', 'supervisor: fault (invalid input)', 's', '.2f'),
+    ('supervisor_transitions', 'supervisor: mode transitions', '', 'd'),
 )
 
 
@@ -247,6 +289,8 @@ def write_report(out: Path, metrics: dict[str, dict[str, Any]], plots: list[Path
     lines += ['', '| metric | ' + ' | '.join(names) + ' | unit |',
               '|---|' + '---|' * len(names) + '---|']
     for key, title, unit, spec in METRIC_ROWS:
+        if all(key not in metrics[n] for n in names):  # e.g. the supervisor's, unsupervised
+            continue
         values = ' | '.join(_fmt(metrics[n].get(key, math.nan), spec) for n in names)
         lines.append(f'| {title} | {values} | {unit} |')
     lines.append('')

@@ -175,9 +175,10 @@ def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, 
     work.mkdir(parents=True, exist_ok=True)
     scenario_file = work / f'{scenario["name"]}.yaml'
     scenario_file.write_text(scenario['yaml'], encoding='utf-8')
+    recorded = recorded_parameters(source)
     params = {node: {'ros__parameters': {k: v for k, v in values.items()
                                          if k not in _WIRING and not (node == 'vehicle_sim')}}
-              for node, values in recorded_parameters(source).items()}
+              for node, values in recorded.items()}
     params.setdefault(node_name, {'ros__parameters': {}})['ros__parameters'].update(overrides)
     params_file = work / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params, sort_keys=False), encoding='utf-8')
@@ -185,6 +186,8 @@ def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, 
             str(out_dir), '--duration', scenario['duration_s']]
     if in_process:
         argv.append('--in-process')
+    if 'safety_supervisor' in recorded:  # the recorded drive was supervised: so is this one
+        argv.append('--supervisor')
     return Run(build_parser().parse_args(argv)).execute()
 
 
