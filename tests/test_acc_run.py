@@ -105,3 +105,24 @@ def test_sigint_stops_every_node_cleanly(tmp_path):
     # Every node got SIGINT from acc-run and exited by itself (no SIGKILL: code 0).
     assert set(metrics['node_exit_codes'].values()) == {0}, metrics['node_exit_codes']
     assert 0 < metrics['samples'] < SAMPLE_COUNT
+
+
+def test_a_start_that_does_not_connect_is_retried_with_fresh_processes(tmp_path, monkeypatch,
+                                                                       capsys):
+    """The first start fails as a graph that never connects does (injected here: the real
+    failure is rare); acc-run keeps that attempt's output and drives again in a fresh process."""
+    from acc_bringup import run as acc_run
+
+    def failed_start(self):
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / 'metrics.json').write_text('{}')
+        self.errors.append('vehicle_sim: graph not connected after 60.0 s: no ready message '
+                           'on /recorder/progress')
+        return acc_run.EXIT_FAILED
+    monkeypatch.setattr(acc_run.Run, 'execute', failed_start)
+    out = tmp_path / 'retry'
+    code = acc_run.main(['--in-process', '--no-record', '--duration', '1', '--out', str(out)])
+    assert code == 0
+    assert 'starting it again with fresh processes (1 retry left' in capsys.readouterr().out
+    assert (tmp_path / 'retry.failed-start' / 'metrics.json').read_text() == '{}'
+    assert json.loads((out / 'metrics.json').read_text())['ok']

@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='lockstep: wall time to wait for a command before failing')
     parser.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
                         help='wall time to wait for the graph to connect')
+    parser.add_argument('--startup-retries', type=int, default=1, metavar='N',
+                        help='when the graph does not connect (before t_0), start it again '
+                             'with fresh processes up to N times')
     parser.add_argument('--supervisor', action='store_true',
                         help='put the safety supervisor on the command path (inner loop -> '
                              'supervisor -> vehicle)')
@@ -252,6 +255,11 @@ class Run:
                     inject(fault)
         self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
                                                            topics.CLOCK_QOS)
+
+    @property
+    def start_failed(self) -> bool:
+        """The drive failed because the graph did not connect before ``t_0``."""
+        return not self.interrupted and any('graph not connected' in e for e in self.errors)
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         self.interrupted = True
@@ -609,13 +617,39 @@ class Run:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:
         run = Run(args)
     except ConfigError as err:  # includes RecordingError: an output path that cannot be written
         print(f'acc-run: {err}', file=sys.stderr)
         return EXIT_USAGE
-    return run.execute()
+    code = run.execute()
+    if code == EXIT_FAILED and run.start_failed and args.startup_retries > 0:
+        return retry_start(run, argv, args.startup_retries)
+    return code
+
+
+def retry_start(run: Run, argv: list[str], retries: int) -> int:
+    """Start the drive again in a fresh process after the graph did not connect.
+
+    Nothing of the drive happened (the failure is before ``t_0``); the failed attempt's output
+    (logs, metrics) is kept beside the new one as ``<out>.failed-start``.
+    """
+    import shutil
+    kept = run.out.with_name(run.out.name + '.failed-start')
+    shutil.rmtree(kept, ignore_errors=True)
+    run.out.rename(kept)
+    print(f'acc-run: the graph did not connect; starting it again with fresh processes '
+          f'({retries} retr{"y" if retries == 1 else "ies"} left; the failed start is in '
+          f'{kept})', flush=True)
+    child = subprocess.Popen([sys.executable, '-m', 'acc_bringup.run', *argv,
+                              '--out', str(run.out), '--startup-retries', str(retries - 1)])
+    while True:
+        try:
+            return child.wait()
+        except KeyboardInterrupt:  # the child has the terminal's SIGINT too; let it finish
+            continue
 
 
 if __name__ == '__main__':
