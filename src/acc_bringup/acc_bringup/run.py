@@ -122,6 +122,7 @@ class Run:
         self.recorded: dict[str, int] | None = None
         self.recorder_error: str | None = None
         self.errors: list[str] = []
+        self.warnings: list[str] = []
         self.node_exit: dict[str, int | None] = {}
         self.interrupted = False
         self.wall_time_s: float | None = None
@@ -417,8 +418,12 @@ class Run:
             self.node_exit[name] = proc.returncode
             if proc.returncode not in (0, None):
                 tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
-                self.errors.append(f'{name} exited with code {proc.returncode}; last lines:\n    '
-                                   + '\n    '.join(tail))
+                text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
+                        + '\n    '.join(tail))
+                if name in self.hung:  # hung on purpose: how it ends is not the drive's result
+                    self.warnings.append(f'(hung by the scenario) {text}')
+                else:
+                    self.errors.append(text)
         if recorder is not None:
             self.node_exit['recorder'] = 0
         self._read_reports(workdir / 'reports')
@@ -458,7 +463,8 @@ class Run:
         reports = dict(self._reports(folder))
         for spec in self.specs:
             if spec.name not in reports:
-                self.errors.append(f'{spec.name} wrote no report ({folder / spec.name}.json)')
+                text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
+                (self.warnings if spec.name in self.hung else self.errors).append(text)
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
             for topic, count in report['published'].items():
@@ -478,13 +484,15 @@ class Run:
                     return None
         return None
 
-    @staticmethod
-    def _stop(procs: dict[str, subprocess.Popen]) -> None:
+    def _stop(self, procs: dict[str, subprocess.Popen]) -> None:
         """SIGINT every node still running, then SIGTERM, then SIGKILL, with deadlines
-        (a hung, stopped node is continued first, so that it can shut down cleanly)."""
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGCONT)
+        (a node the scenario hung is continued first, and given a second to catch up on what
+        queued while it was stopped, so that it can shut down cleanly)."""
+        hung = [procs[n] for n in self.hung if n in procs and procs[n].poll() is None]
+        for proc in hung:
+            proc.send_signal(signal.SIGCONT)
+        if hung:
+            time.sleep(1.0)
         for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             alive = [p for p in procs.values() if p.poll() is None]
             if not alive:
@@ -543,6 +551,7 @@ class Run:
             'supervised': self.args.supervisor,
             'injected_faults': self.injected,
             'errors': self.errors,
+            'warnings': self.warnings,
             'ok': not self.errors,
         }
         if len(series['t']) >= 2:
@@ -610,6 +619,8 @@ class Run:
         for node, faults in m['input_faults'].items():
             lines.append(f'  WARNING: {node} counted input faults {faults} (safe outputs were '
                          'sent: the drive is not the nominal one)')
+        for warning in m['warnings']:
+            lines.append(f'  WARNING: {warning}')
         for err in m['errors']:
             lines.append(f'  ERROR: {err}')
         lines.append('  result                  ' + ('ok' if m['ok'] else 'FAILED'))
