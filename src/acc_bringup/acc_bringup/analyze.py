@@ -26,6 +26,7 @@ import numpy as np
 
 from acc_bringup.monitor import series_from_recording, summary_metrics
 from acc_bringup.recording import RecordingReadError, read_recording
+from safety_supervisor.supervisor import time_to_collision
 
 EXIT_OK, EXIT_USAGE, EXIT_THRESHOLD = 0, 2, 3
 SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (section 14)
@@ -75,9 +76,7 @@ def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     s = {k: v[:-1] for k, v in series.items()}  # the final state has no applied command
     t = s['t']
     dt = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
-    closing = s['v_ego'] - s['v_lead']
-    with np.errstate(divide='ignore', invalid='ignore'):
-        ttc = np.where(closing > 1e-6, s['gap'] / closing, np.inf)
+    ttc = time_to_collision(s['gap'], s['v_ego'], s['v_lead'])
     spacing_error = s['gap'] - s['desired_gap']
     accel = s['accel_ego'][1:]  # realised over [t_k-1, t_k]; none at t_0
     jerk = np.diff(accel) / dt if len(accel) > 1 else np.array([])

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
-from acc_common.conversions import labels, stamp_ns
+from acc_common.conversions import FieldPicker, labels, stamp_ns
 from acc_common.node_tools import ProgressReporter
 
 #: topic -> {series name: column} (columns as :mod:`acc_bringup.recording` names them).
@@ -131,8 +131,7 @@ class RunMonitor(Node):
 
     def _callback(self, topic: str, fields: dict):
         rows = self._rows[topic]
-        columns = list(fields.values())
-        indices: list[int] = []
+        pick = FieldPicker(('stamp_s', *fields.values()))
 
         seen = self.progress.seen
 
@@ -143,12 +142,9 @@ class RunMonitor(Node):
                 vector = msg.twist if topic != topics.EGO_ACCEL else msg.accel
                 rows[stamp] = (vector.linear.x,)
             else:
-                if not indices:
-                    order = labels(msg)
-                    indices.extend(order.index(c) for c in columns)
-                data = msg.data
-                stamp = round(data[0] * 1e9)
-                rows[stamp] = tuple(data[i] for i in indices)
+                stamp_s, *values = pick(msg)
+                stamp = round(stamp_s * 1e9)
+                rows[stamp] = tuple(values)
             seen(topic, stamp)
         return receive
 

@@ -77,6 +77,26 @@ def as_dict(msg: Float64MultiArray) -> dict[str, float]:
     return dict(zip(labels(msg), msg.data))
 
 
+class FieldPicker:
+    """Values of named fields of a labelled array, in the order asked.
+
+    The positions are looked up once, from the first message's labels: a topic of the graph
+    keeps its layout, so the per-message cost is indexing only (``as_dict`` splits the labels
+    and builds a dict every time).
+    """
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        self._index: tuple[int, ...] | None = None
+
+    def __call__(self, msg: Float64MultiArray) -> tuple[float, ...]:
+        if self._index is None:
+            order = labels(msg)
+            self._index = tuple(order.index(name) for name in self.names)
+        data = msg.data
+        return tuple(data[i] for i in self._index)
+
+
 def all_finite(*values: float) -> bool:
     """True if every value is a finite float."""
     return all(math.isfinite(v) for v in values)

@@ -210,12 +210,17 @@ class AdaptiveInnerLoop:
 
     def __init__(self, cfg: AdaptiveConfig, v0: np.ndarray | float = 0.0,
                  batch_shape: tuple = ()) -> None:
+        self._take(cfg)
+        self.batch_shape = batch_shape
+        self.reset(v0)
+
+    def _take(self, cfg: AdaptiveConfig) -> None:
+        """The config and its vectors as arrays (built here, not every sample)."""
         self.cfg = cfg
         self._gamma = np.array(cfg.gamma)
         self._lower = np.array(cfg.theta_lower)
         self._upper = np.array(cfg.theta_upper)
-        self.batch_shape = batch_shape
-        self.reset(v0)
+        self._leak = np.array(cfg.theta_leak)
 
     def reset(self, v0: np.ndarray | float) -> None:
         """Restart from ``theta_init`` with the command speed at the current speed ``v0``."""
@@ -246,10 +251,7 @@ class AdaptiveInnerLoop:
 
     def set_config(self, cfg: AdaptiveConfig) -> None:
         """Take new gains and limits at run time, keeping the state (projected on the box)."""
-        self.cfg = cfg
-        self._gamma = np.array(cfg.gamma)
-        self._lower = np.array(cfg.theta_lower)
-        self._upper = np.array(cfg.theta_upper)
+        self._take(cfg)
         self.theta_hat = np.clip(self.theta_hat, self._lower, self._upper)
 
     def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
@@ -298,7 +300,7 @@ class AdaptiveInnerLoop:
             theta_next, at_bound = robust_step(theta, phi, e, self._gamma, ts,
                                                self._lower * scale, self._upper * scale,
                                                ~gated, cfg.sigma_leakage,
-                                               np.array(cfg.theta_leak) * scale)
+                                               self._leak * scale)
         else:  # the lesson's ideal law, evaluated exactly as its listing does
             theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma, ts,
                                                            self._lower, self._upper)

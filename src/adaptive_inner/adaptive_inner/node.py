@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, array_stamp_ns, as_dict, fill, header_ns,
+from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
@@ -79,6 +79,7 @@ class AdaptiveInnerNode(CountedNode):
                   (topics.EGO_POSE, PoseStamped, header_ns)]
         if self.use_status:
             inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
+            self._status = FieldPicker(('gear', 'torque_applied_nm'))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -99,8 +100,7 @@ class AdaptiveInnerNode(CountedNode):
         pitch = quaternion_pitch(q.x, q.y, q.z, q.w)
         gear = applied = None
         if self.use_status:
-            status = as_dict(parts[topics.POWERTRAIN_STATUS])
-            gear, applied = status['gear'], status['torque_applied_nm']
+            gear, applied = self._status(parts[topics.POWERTRAIN_STATUS])
         if not all_finite(a_ref, v, pitch, *((gear, applied) if self.use_status else ())):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
                               f' v={v}, pitch={pitch}, gear={gear}, applied={applied}); no '

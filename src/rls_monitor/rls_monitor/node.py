@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
-from acc_common.conversions import (all_finite, array_stamp_ns, as_dict, fill, header_ns,
+from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
@@ -74,6 +74,7 @@ class RlsMonitorNode(CountedNode):
                   (topics.TORQUE_CMD, WrenchStamped, header_ns)]
         if self._use_status:
             inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
+            self._gear = FieldPicker(('gear',))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -98,7 +99,7 @@ class RlsMonitorNode(CountedNode):
         q = parts[topics.EGO_POSE].pose.orientation
         grade = -quaternion_pitch(q.x, q.y, q.z, q.w)
         torque = parts[topics.TORQUE_CMD].wrench.torque.y
-        gear = as_dict(parts[topics.POWERTRAIN_STATUS])['gear'] if self._use_status else 1.0
+        gear = self._gear(parts[topics.POWERTRAIN_STATUS])[0] if self._use_status else 1.0
         if not all_finite(v, accel, grade, torque, gear):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (v={v}, '
                               f'accel={accel}, grade={grade}, T={torque}, gear={gear}); update '

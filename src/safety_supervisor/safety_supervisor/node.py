@@ -28,7 +28,7 @@ from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
-from acc_common.conversions import array_stamp_ns, as_dict as array_dict, fill, header_ns
+from acc_common.conversions import FieldPicker, array_stamp_ns, fill, header_ns
 from acc_common.conversions import labelled_array, set_time
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
@@ -76,6 +76,7 @@ class SafetySupervisorNode(CountedNode):
                    (topics.EGO_TWIST, TwistStamped, header_ns),
                    (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, cfg.watchdog_timeout_s)
+        self._gear = FieldPicker(('gear',))
         self._request_sub = self.create_subscription(WrenchStamped, topics.TORQUE_REQUEST,
                                                      self._on_request, topics.SAMPLE_QOS)
         self._requests: dict[int, float] = {}
@@ -111,7 +112,7 @@ class SafetySupervisorNode(CountedNode):
         x_ego = parts[topics.EGO_POSE].pose.position.x
         v_lead = parts[topics.LEAD_TWIST].twist.linear.x
         v = parts[topics.EGO_TWIST].twist.linear.x
-        gear = array_dict(parts[topics.POWERTRAIN_STATUS])['gear']
+        gear, = self._gear(parts[topics.POWERTRAIN_STATUS])
         waiting_since = self._waiting_since
         if self._pending is not None:  # real time: a newer sample before the request came
             self._decide(None)           # answer the old one (hold), so none goes unanswered

@@ -42,6 +42,17 @@ class Observation(NamedTuple):
     a2_per_m: np.ndarray
 
 
+class _Conditions(NamedTuple):
+    """What the road and the powertrain are at one sample (evaluated once per sample)."""
+
+    grade_rad: np.ndarray
+    gain: np.ndarray
+    mass_kg: np.ndarray
+    a0: float
+    a1: np.ndarray
+    a2: np.ndarray
+
+
 class WorldSim:
     """Lead and ego of one scenario, advanced one sample per :meth:`advance`."""
 
@@ -62,6 +73,7 @@ class WorldSim:
         self.gear = (box.initial_gear(self.v_ego) if box is not None
                      else np.ones(self.batch_shape, dtype=int))
         self._advance_lead()
+        self._here = self._conditions()
 
     @property
     def t(self) -> float:
@@ -84,35 +96,31 @@ class WorldSim:
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)
 
-    def mass(self, t: float) -> np.ndarray:
-        """True mass at ``t`` (unladen mass plus payload); NaN without a gearbox."""
-        sc = self.scenario
-        return sc.mass_kg + sc.payload_kg(t) if sc.gearbox is not None else np.nan
+    def _conditions(self) -> _Conditions:
+        """Grade, gain and road load of the current sample, for the engaged gear.
 
-    def gain(self, t: float) -> np.ndarray:
-        """True propulsion gain for the current gear and mass."""
+        Without a gearbox the gain is the scenario's profile and the mass unknown (NaN); with
+        one, ``m = m_unladen + payload(t)`` and ``b = eta i_g / (m R_w)``, and the speed
+        dependent road-load forces are fixed, so a1, a2 scale with ``m_unladen / m`` (a0 =
+        g C_r does not depend on mass).
+        """
         sc = self.scenario
+        t = self.t
         if sc.gearbox is None:
-            return sc.gain(t)
-        return sc.gearbox.gain(self.gear, self.mass(t))
-
-    def road_load(self, t: float) -> tuple[float, np.ndarray, np.ndarray]:
-        """``(a0, a1, a2)`` at ``t``: speed-dependent forces are fixed, so a1, a2 scale
-        with ``m_unladen / m``; a0 = g C_r does not depend on mass."""
-        sc = self.scenario
-        if sc.gearbox is None:
-            return sc.a0_mps2, sc.a1_per_s, sc.a2_per_m
-        scale = sc.mass_kg / self.mass(t)
-        return sc.a0_mps2, sc.a1_per_s * scale, sc.a2_per_m * scale
+            return _Conditions(sc.grade(t), sc.gain(t), np.nan, sc.a0_mps2, sc.a1_per_s,
+                               sc.a2_per_m)
+        mass = sc.mass_kg + sc.payload_kg(t)
+        scale = sc.mass_kg / mass
+        return _Conditions(sc.grade(t), sc.gearbox.gain(self.gear, mass), mass, sc.a0_mps2,
+                           sc.a1_per_s * scale, sc.a2_per_m * scale)
 
     def observe(self) -> Observation:
         sc = self.scenario
-        t = self.t
-        _, a1, a2 = self.road_load(t)
-        return Observation(self.k, self.k * sc.dt_ns, t, self.x_lead, self.v_lead, self.x_ego,
-                           self.v_ego, self.accel_ego, sc.grade(t), self.gain(t),
-                           self.lead_accel, self.gear, self.mass(t), self.torque_applied,
-                           a1, a2)
+        here = self._here
+        return Observation(self.k, self.k * sc.dt_ns, self.t, self.x_lead, self.v_lead,
+                           self.x_ego, self.v_ego, self.accel_ego, here.grade_rad, here.gain,
+                           self.lead_accel, self.gear, here.mass_kg, self.torque_applied,
+                           here.a1, here.a2)
 
     def advance(self, torque: np.ndarray) -> None:
         """Apply ``torque`` [N m] over ``[t_k, t_k+1]`` and move to sample ``k + 1``."""
@@ -120,14 +128,14 @@ class WorldSim:
             raise RuntimeError(f'scenario {self.scenario.name!r} is over '
                                f'({self.scenario.sample_count} samples applied)')
         sc = self.scenario
-        t = self.t
+        here = self._here
         torque = np.clip(torque, sc.torque_min_nm, sc.torque_max_nm)  # the actuator's range
-        a0, a1, a2 = self.road_load(t)
-        accel = ego_acceleration(self.gain(t), torque, self.v_ego, sc.grade(t), a0, a1, a2,
-                                 sc.gravity_mps2, sc.disturbance(t))
+        accel = ego_acceleration(here.gain, torque, self.v_ego, here.grade_rad, here.a0, here.a1,
+                                 here.a2, sc.gravity_mps2, sc.disturbance(self.t))
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
         self.torque_applied = torque
         if sc.gearbox is not None:  # the schedule picks the gear of the next interval
             self.gear = sc.gearbox.shift(self.gear, self.v_ego)
         self.k += 1
         self._advance_lead()
+        self._here = self._conditions()

@@ -48,26 +48,35 @@ class Piecewise:
         return np.select(conditions, [v for _, _, v in self.segments], self.default)
 
 
+def _columns(obj: object, rows: tuple, leading: tuple = ()) -> None:
+    """Store a profile's breakpoints as arrays once (profiles run every sample)."""
+    object.__setattr__(obj, '_times', np.array([r[0] for r in rows], dtype=float))
+    object.__setattr__(obj, '_values', np.array(list(leading) + [r[1] for r in rows],
+                                                dtype=float))
+
+
 @dataclass(frozen=True)
 class Steps:
     initial: float
     steps: tuple  # ((t, value), ...), sorted by t
 
+    def __post_init__(self) -> None:
+        _columns(self, self.steps, (self.initial,))
+
     def __call__(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        times = np.array([s[0] for s in self.steps])
-        values = np.array([self.initial] + [s[1] for s in self.steps])
-        return values[np.searchsorted(times, t, side='right')]
+        return self._values[np.searchsorted(self._times, t, side='right')]
 
 
 @dataclass(frozen=True)
 class Linear:
     points: tuple  # ((t, value), ...), sorted by t
 
+    def __post_init__(self) -> None:
+        _columns(self, self.points)
+
     def __call__(self, t: np.ndarray) -> np.ndarray:
-        times = np.array([p[0] for p in self.points])
-        values = np.array([p[1] for p in self.points])
-        return np.interp(np.asarray(t, dtype=float), times, values)
+        return np.interp(np.asarray(t, dtype=float), self._times, self._values)
 
 
 @dataclass(frozen=True)
