@@ -151,6 +151,9 @@ class Run:
             params[spec.name] = {'ros__parameters': own}
         for name, wiring in self.wiring.items():
             params[name]['ros__parameters'].update(wiring)
+        if args.supervisor and args.mode == 'lockstep':  # the sim waits too: no need to hurry
+            params['safety_supervisor']['ros__parameters']['request_wait_s'] = min(
+                2.0, args.command_timeout / 2)
         params['vehicle_sim']['ros__parameters'].update(sim, use_sim_time=False)
         if self.record:
             params['recorder']['ros__parameters'].update(

@@ -7,12 +7,16 @@ decides, with :class:`~safety_supervisor.supervisor.Supervisor`, the torque that
 vehicle, and publishes it stamped like the sample.
 
 Watchdog (wall clock, so it holds in lockstep and in real time alike): when the state of a sample
-is in but the controller's request is not within ``watchdog_timeout_s`` of the first unanswered
-state, the sample is answered without it (the last command held, then the controlled
-deceleration of FALLBACK).  While the controller is silent every later sample is answered at
+is in but the controller's request is not within the wait (``watchdog_timeout_s``, or the longer
+``request_wait_s``) of the first unanswered state, the sample is answered without it (the last
+command held, then the controlled deceleration of FALLBACK).  In lockstep the simulator does not
+advance while the supervisor waits, so the fallback still comes at the first sample without a
+command whatever the wait; a longer wait there only keeps a loaded machine from a FALLBACK the
+controller did not earn (acc-run waits 2 s in lockstep).  While the controller is silent every later sample is answered at
 once; a request that arrives late marks it alive again, and the supervisor waits for it from the
 next sample on.  In real time a sample still waiting when the next one comes is answered then,
-holding the last command, so that every sample has its command.  A sample whose own inputs stay incomplete for that time is answered as a FAULT.
+holding the last command, so that every sample has its command.  A sample whose own inputs
+stay incomplete for the same wait is answered as a FAULT.
 
 Every mode transition is logged once, published on /diagnostics at once (and recorded), and
 counted; /safety_supervisor/state carries the decision of every sample.
@@ -57,6 +61,10 @@ class SafetySupervisorNode(CountedNode):
         self.vehicle_length_m = declare_plain(
             self, 'vehicle_length_m', 4.8, 'Lead-vehicle length L in the gap s = x_L - x - L '
             '(the supervisor\'s own calibration) [m]', 0.0, 30.0)
+        self._request_wait_s = declare_plain(
+            self, 'request_wait_s', 0.0, 'Wall time to wait for the request (and the inputs) of '
+            'a sample before answering without them, at least watchdog_timeout_s; longer only '
+            'in lockstep, where the simulator waits too (0 = watchdog_timeout_s) [s]', 0.0, 60.0)
         diag_period = declare_plain(self, 'diagnostics_period_s', 1.0,
                                     'Sim-time period of /diagnostics reports (transitions are '
                                     'reported at once); 0 = only transitions [s]', 0.0, 3600.0)
@@ -75,7 +83,7 @@ class SafetySupervisorNode(CountedNode):
                    (topics.EGO_POSE, PoseStamped, header_ns),
                    (topics.EGO_TWIST, TwistStamped, header_ns),
                    (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
-            self._on_state, self._on_state_missing, topics.SAMPLE_QOS, cfg.watchdog_timeout_s)
+            self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s)
         self._gear = FieldPicker(('gear',))
         self._request_sub = self.create_subscription(WrenchStamped, topics.TORQUE_REQUEST,
                                                      self._on_request, topics.SAMPLE_QOS)
@@ -100,11 +108,17 @@ class SafetySupervisorNode(CountedNode):
             f'{cfg.time_headway_s} s v + closing/(2*{cfg.brake_decel_mps2} m/s^2), release '
             f'+{cfg.release_margin_m} m for {cfg.release_time_s} s; limits a in '
             f'[-{cfg.decel_max_mps2}, {cfg.accel_max_mps2}] m/s^2, jerk {cfg.jerk_max_mps3} '
-            f'm/s^3; watchdog {cfg.watchdog_timeout_s} s; gains {list(cfg.gear_gains_nominal)}')
+            f'm/s^3; watchdog {cfg.watchdog_timeout_s} s (waits {self.wait_s} s for a sample); '
+            f'gains {list(cfg.gear_gains_nominal)}')
+
+    @property
+    def wait_s(self) -> float:
+        """Wall time a sample waits for its request and inputs."""
+        return max(self._request_wait_s, self.core.cfg.watchdog_timeout_s)
 
     def _on_config(self, cfg: SupervisorConfig) -> None:
         self.core.cfg = cfg
-        self.inputs.timeout_s = cfg.watchdog_timeout_s
+        self.inputs.timeout_s = self.wait_s
 
     # -- inputs -------------------------------------------------------------------------------
     def _on_state(self, ns: int, parts: dict) -> None:
@@ -157,7 +171,7 @@ class SafetySupervisorNode(CountedNode):
     def _watchdog(self) -> None:
         if self._pending is None or self._waiting_since is None:
             return
-        if time.monotonic() - self._waiting_since > self.core.cfg.watchdog_timeout_s:
+        if time.monotonic() - self._waiting_since > self.wait_s:
             self._decide(None)
 
     # -- decision -----------------------------------------------------------------------------
@@ -165,14 +179,13 @@ class SafetySupervisorNode(CountedNode):
         ns, gap_m, v, v_lead, gear = self._pending
         self._pending = None
         now = time.monotonic()
-        cfg = self.core.cfg
         dt = (ns - self._last_ns) * 1e-9 if self._last_ns is not None else 0.0
         self._last_ns = ns
         age = 0.0
         if request is None:
             self.stats['missing_requests'] += 1
             age = now - (self._waiting_since or now)
-            if age > cfg.watchdog_timeout_s:
+            if age > self.wait_s:
                 self._controller_silent = True
             if self._controller_silent:
                 age = now - self._last_request_wall if self._last_request_wall else math.inf
