@@ -252,7 +252,8 @@ class AdaptiveInnerLoop:
     def set_config(self, cfg: AdaptiveConfig) -> None:
         """Take new gains and limits at run time, keeping the state (projected on the box)."""
         self._take(cfg)
-        self.theta_hat = np.clip(self.theta_hat, self._lower, self._upper)
+        scale = self._scale[..., None]  # the box of the engaged gear (gear scheduling)
+        self.theta_hat = np.clip(self.theta_hat, self._lower * scale, self._upper * scale)
 
     def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
                gear: np.ndarray | None = None,

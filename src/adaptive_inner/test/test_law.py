@@ -161,3 +161,16 @@ def test_standstill_hold_brakes_while_the_command_speed_is_zero():
     assert out.holding and out.torque <= -400.0 and out.gated
     out = loop.update(1.0, 0.0, 0.0)  # the lead drives off: a_ref > 0
     assert not out.holding and out.torque > 0.0
+
+
+def test_a_runtime_change_projects_on_the_box_of_the_engaged_gear():
+    gains = (2.0e-3, 1.0e-3)
+    cfg = replace(LESSON, gear_scheduling=True, gear_gains_nominal=gains,
+                  theta_init=(1200.0, 40.0, 2.0, 0.2, 1200.0),
+                  theta_lower=(100.0, 0.0, 0.0, 0.0, 100.0),
+                  theta_upper=(1500.0, 200.0, 20.0, 2.0, 1500.0))
+    loop = AdaptiveInnerLoop(cfg, v0=20.0)
+    loop.update(0.0, 20.0, 0.0, 2, None)  # gear 2: theta_0 ~ 2400, its box up to 3000
+    before = loop.theta_hat.copy()
+    loop.set_config(replace(cfg, kv_inner=2.0))
+    assert np.array_equal(loop.theta_hat, before), 'inside gear 2 box: kept, not cut to gear 1'
