@@ -19,32 +19,54 @@ EXECUTORS = ('events', 'single')
 
 #: Participants on this host that discovery reaches (see :func:`localhost_peers_profile`).
 LOCAL_PARTICIPANTS = 32
+#: How often a reliable writer with unacknowledged messages sends a heartbeat, so a reader
+#: asks again for what it missed (Fast DDS's default is 3 s) [s].
+HEARTBEAT_PERIOD_S = 0.1
 
 
 def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS) -> str:
-    """A Fast DDS XML profile whose initial peers are the first ``participants`` of this host.
+    """A Fast DDS XML profile that keeps discovery on 127.0.0.1 and repairs losses quickly.
 
-    Each peer is the metatraffic unicast port of one participant id (``7400 + 250 d + 10 + 2 p``)
-    on 127.0.0.1, so every participant announces itself to every local id explicitly.  Drives
-    here failed at random because two processes of the graph never matched (a sixth process
-    recorded nothing of /rls/estimate); Fast DDS's default initial-peer range is 4 ids, while
-    rmw_fastrtps's LOCALHOST mode asks for 32, so this profile may only be belt and braces: the
-    root cause is not established (see README, notes for developers).  It stays on loopback.
+    - Initial peers: the metatraffic unicast port of each of the first ``participants``
+      participant ids (``7400 + 250 d + 10 + 2 p``) on 127.0.0.1, so every participant
+      announces itself to every local id explicitly.
+    - Metatraffic unicast locator 127.0.0.1.  rmw_fastrtps's LOCALHOST mode leaves the
+      participant's discovery locators to Fast DDS, which announces the machine's network
+      addresses (here 192.0.2.2 of eth0), not loopback; discovery traffic then went to that
+      address, and 3 of 10 graph starts on this machine had readers that never matched the
+      writers of a whole process (asymmetric discovery).  With discovery on 127.0.0.1,
+      16 of 16 started.  User data keeps Fast DDS's own locators (shared memory between
+      the processes of this host; listing a UDP locator here would replace it and cost 50 %
+      of the drive's speed, measured).
+    - Data writers send a heartbeat every ``HEARTBEAT_PERIOD_S`` while a reader has not
+      acknowledged everything, so a reader asks again for what it missed within 0.1 s rather
+      than Fast DDS's 3 s: with 3 s a sample the supervisor missed came more than its 2 s
+      wait too late, and it went to FAULT (1 of 5 hung-controller drives).
     """
     ports = [7400 + 250 * domain_id + 10 + 2 * p for p in range(participants)]
+    loopback = ('          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>')
     peers = '\n'.join(f'          <locator><udpv4><address>127.0.0.1</address><port>{port}'
                       f'</port></udpv4></locator>' for port in ports)
     return ('<?xml version="1.0" encoding="UTF-8" ?>\n'
             '<dds xmlns="http://www.eprosima.com">\n  <profiles>\n'
             '    <participant profile_name="acc_localhost_peers" is_default_profile="true">\n'
-            '      <rtps>\n        <builtin>\n          <initialPeersList>\n'
+            '      <rtps>\n'
+            '        <builtin>\n'
+            f'          <metatrafficUnicastLocatorList>\n{loopback}\n'
+            '          </metatrafficUnicastLocatorList>\n'
+            '          <initialPeersList>\n'
             f'{peers}\n'
             '          </initialPeersList>\n        </builtin>\n      </rtps>\n'
-            '    </participant>\n  </profiles>\n</dds>\n')
+            '    </participant>\n'
+            '    <data_writer profile_name="acc_writer" is_default_profile="true">\n'
+            '      <times>\n        <heartbeat_period><sec>0</sec>'
+            f'<nanosec>{int(HEARTBEAT_PERIOD_S * 1e9)}</nanosec></heartbeat_period>\n'
+            '      </times>\n    </data_writer>\n'
+            '  </profiles>\n</dds>\n')
 
 
 def ensure_loopback() -> None:
-    """Keep DDS discovery on this host, and let it reach every participant of this host.
+    """Keep DDS discovery on this host (on 127.0.0.1), and let it reach every participant.
 
     Sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the user chose a range on purpose,
     and, for localhost discovery with Fast DDS and no profile of the user's, points
@@ -69,10 +91,11 @@ def ensure_loopback() -> None:
     os.environ['FASTDDS_DEFAULT_PROFILES_FILE'] = path
 
 
-def _mapped_shm_files() -> set[str]:
-    """Names of /dev/shm files that some process of this machine has mapped or open."""
+def shm_files_of(pids: Sequence[str | int] | None = None) -> set[str]:
+    """Names of /dev/shm files that the processes ``pids`` (all of this machine's by default)
+    have mapped or open."""
     names: set[str] = set()
-    for pid in filter(str.isdigit, os.listdir('/proc')):
+    for pid in (filter(str.isdigit, os.listdir('/proc')) if pids is None else map(str, pids)):
         try:
             with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
                 for line in maps:
@@ -88,23 +111,27 @@ def _mapped_shm_files() -> set[str]:
     return names
 
 
-def clean_stale_shm(min_age_s: float = 30.0, folder: str = '/dev/shm') -> list[str]:
+def clean_stale_shm(min_age_s: float = 30.0, folder: str = '/dev/shm',
+                    only: set[str] | None = None) -> list[str]:
     """Remove Fast DDS shared-memory files that no living process maps or holds open.
 
     A process killed without cleanup (SIGKILL, a crash) leaves its segments, port files and
     port mutexes behind, and new participants reuse the port files; this session saw endpoint
     matching between processes fail at random as they piled up.  Only files older than
     ``min_age_s`` are considered, so a participant between creating a file and mapping it is
-    never touched.  Returns the names removed.  Linux only (reads /proc); elsewhere a no-op.
+    never touched; ``only`` limits the candidates to these names (the files of a process that
+    was just killed: read them with :func:`shm_files_of` before the kill, then clean with
+    ``min_age_s=0``).  Returns the names removed.  Linux only (reads /proc); elsewhere a no-op.
     """
     import time
     if not os.path.isdir(folder) or not os.path.isdir('/proc/self'):
         return []
     candidates = [n for n in os.listdir(folder)
-                  if n.startswith('fastdds_') or n.startswith('sem.fastdds_')]
+                  if (n.startswith('fastdds_') or n.startswith('sem.fastdds_'))
+                  and (only is None or n in only)]
     if not candidates:
         return []
-    mapped = _mapped_shm_files()
+    mapped = shm_files_of()
     now = time.time()
     removed = []
     for name in candidates:
