@@ -72,7 +72,8 @@ def start_condition(extra_subscriptions: Iterable[str] = (),
     """Parameters that make the simulator wait until every edge of the graph exists.
 
     Every input of every node (and ``extra_subscriptions``, e.g. a monitor's) must be
-    subscribed, and every output published, before ``t_0`` goes out; with ``record`` the
+    subscribed, and every output published, before ``t_0`` goes out, and every node's writers
+    matched to as many readers on the writing side (``start_matched_nodes``); with ``record`` the
     recorder's subscriptions too, and the simulator keeps the recorder in step.  ``params``
     (per node name, see :func:`merged_parameters`) decide the topics of nodes whose wiring
     depends on them.
@@ -92,6 +93,10 @@ def start_condition(extra_subscriptions: Iterable[str] = (),
         sync.extend(recorder.OUTPUTS)
         ready.extend(recorder.OUTPUTS)
     subscribers.update(sync)
+    matched = [spec.name for spec in nodes if spec.name != 'vehicle_sim']  # sees its own
+    if record:
+        matched.append(RECORDER.name)
     fmt = lambda c: ','.join(f'{t}={n}' for t, n in sorted(c.items()))  # noqa: E731
     return {'start_subscribers': fmt(subscribers), 'start_publishers': fmt(publishers),
-            'sync_topics': ','.join(sync), 'start_ready_topics': ','.join(ready)}
+            'sync_topics': ','.join(sync), 'start_ready_topics': ','.join(ready),
+            'start_matched_nodes': ','.join(matched)}

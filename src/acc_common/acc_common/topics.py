@@ -18,6 +18,9 @@ SUPERVISOR_STATE = '/safety_supervisor/state'
 INNER_STATE = '/adaptive_inner/state'
 RLS_ESTIMATE = '/rls/estimate'
 DIAGNOSTICS = '/diagnostics'
+#: Each node's writers and how many readers DDS has matched to each (see
+#: acc_common.counting.CountedNode); the simulator's start condition reads it.
+WRITERS_MATCHED = '/acc_graph/writers_matched'
 
 #: Per-sample data: reliable, and deep enough that a consumer lagging the lockstep by the sim's
 #: sync window (see vehicle_sim's ``sync_window_samples``) never loses a sample.
@@ -33,3 +36,12 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 #: /diagnostics, the ROS convention (timed, a monitor may join late).
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                              reliability=ReliabilityPolicy.RELIABLE)
+
+#: /acc_graph/writers_matched: a node's latest report is kept for late joiners (transient
+#: local, one per writer); readers keep one per node of the graph.
+MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+MATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -23,7 +23,7 @@ import time
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from acc_common.counting import CountedNode
+from acc_common.counting import CountedNode, matched_report
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -93,6 +93,10 @@ class VehicleSimNode(CountedNode):
         sync = p('sync_topics', '', 'Labelled-array topics outside the loop (e.g. '
                  '/rls/estimate) that must stay within sync_window_samples and be complete at '
                  'the end: comma-separated')
+        matched = p('start_matched_nodes', '', 'Nodes whose every writer must report on '
+                    '/acc_graph/writers_matched at least the readers start_subscribers names '
+                    'for its topic before t_0 (DDS matched on the writing side too): '
+                    'comma-separated')
         ready = p('start_ready_topics', '', 'Sync topics whose first message (a consumer saying '
                   'all its inputs are matched) must arrive before t_0: comma-separated')
         self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
@@ -122,6 +126,8 @@ class VehicleSimNode(CountedNode):
         if unknown:
             raise ConfigError(f'vehicle_sim: start_ready_topics {sorted(unknown)} must also be '
                               'sync_topics')
+        self._matched_nodes = [n.strip() for n in matched.split(',') if n.strip()]
+        self._matched: dict[str, dict[str, int]] = {}  # node -> topic -> readers matched
         self._started = False
         self._start_ok_since: float | None = None
         self._start_begin = time.monotonic()
@@ -132,6 +138,11 @@ class VehicleSimNode(CountedNode):
         self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
                                                     topics.SAMPLE_QOS)
                            for t in self._sync_topics]
+        if self._matched_nodes:
+            from diagnostic_msgs.msg import DiagnosticStatus
+            self._matched_sub = self.create_subscription(
+                DiagnosticStatus, topics.WRITERS_MATCHED, self._on_matched,
+                topics.MATCHED_READER_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
         self._step_timer = None
@@ -207,10 +218,27 @@ class VehicleSimNode(CountedNode):
         own = self._own_publishers.get(topic)
         return own.get_subscription_count() if own is not None else self.count_subscribers(topic)
 
+    def _on_matched(self, msg) -> None:
+        node, counts = matched_report(msg)
+        self._matched[node] = counts
+
+    def _unmatched_writers(self) -> list[str]:
+        """What keeps ``start_matched_nodes`` from being connected, as readable reasons."""
+        out = []
+        for node in self._matched_nodes:
+            counts = self._matched.get(node)
+            if counts is None:
+                out.append(f'no report from {node} on {topics.WRITERS_MATCHED}')
+                continue
+            out += [f"{node}'s writer on {t} has {n}/{self._start_subs[t]} readers matched"
+                    for t, n in counts.items() if n < self._start_subs.get(t, 0)]
+        return out
+
     def _graph_ready(self) -> bool:
         return (all(self._subscriber_count(t) >= n for t, n in self._start_subs.items())
                 and all(self.count_publishers(t) >= n for t, n in self._start_pubs.items())
-                and all(t in self._ready_seen for t in self._ready_topics))
+                and all(t in self._ready_seen for t in self._ready_topics)
+                and not self._unmatched_writers())
 
     def _try_start(self, now: float) -> None:
         if not self._graph_ready():
@@ -222,6 +250,7 @@ class VehicleSimNode(CountedNode):
                             if t not in self._ready_seen]
                 missing += [f'{t} has {self.count_publishers(t)}/{n} publishers'
                             for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
+                missing += self._unmatched_writers()
                 self._fail(f'graph not connected after {self.start_timeout_s} s: '
                            + '; '.join(missing))
             return
