@@ -84,6 +84,16 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     assert metrics['safety']['min_gap_m'] > 30.0
     log = (tmp_path / 'hang' / 'logs' / 'safety_supervisor.log').read_text()
     assert 'NOMINAL -> FALLBACK' in log
+    # the hung process is killed, never continued: its topics end at the hang, with no gap
+    # before it, and /diagnostics is complete for every node that reported
+    assert metrics['node_exit_codes']['adaptive_inner'] == -9
+    topics_ = metrics['recording']['topics']
+    hang_s = metrics['injected_faults'][0]['injected_at_sim_s']
+    for topic in ('/adaptive_inner/state', '/powertrain/torque_request'):
+        assert topics_[topic]['published'] is None and topics_[topic]['gaps_before_hang'] == 0
+        assert round(hang_s / 0.01) <= topics_[topic]['recorded'] <= round(hang_s / 0.01) + 20
+    assert topics_['/diagnostics']['published'] == topics_['/diagnostics']['recorded']
+    assert topics_['/diagnostics']['recorded_from_killed']['adaptive_inner'] >= 15
 
 
 def test_watchdog_in_real_time(tmp_path):

@@ -239,3 +239,20 @@ def recorded_scenario(path: str | Path) -> dict[str, str] | None:
             if record.name == 'acc_stack/scenario':
                 return dict(record.metadata)
     return None
+
+
+def diagnostics_by_node(path: str | Path, topic: str = '/diagnostics') -> dict[str, int]:
+    """How many /diagnostics messages of each node a recording holds.
+
+    Each node of the graph names its statuses after itself, so a message counts once for every
+    distinct status name in it.  Decodes the messages (a few hundred per drive).
+    """
+    from collections import Counter
+
+    from mcap_ros2.decoder import DecoderFactory
+    counts: Counter = Counter()
+    with open(mcap_path(path), 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=[topic]):
+            counts.update({status.name for status in msg.status})
+    return dict(counts)

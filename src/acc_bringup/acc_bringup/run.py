@@ -118,12 +118,14 @@ class Run:
         self.pending_faults = list(self.scenario.faults)
         self.injected: list[dict[str, Any]] = []
         self.published: dict[str, int] = {}
+        self.published_by: dict[str, dict[str, int]] = {}  # node -> topic -> count
         self.faults: dict[str, dict[str, int]] = {}
         self.recorded: dict[str, int] | None = None
         self.recorder_error: str | None = None
         self.errors: list[str] = []
         self.warnings: list[str] = []
         self.node_exit: dict[str, int | None] = {}
+        self.killed: list[str] = []  # hung nodes killed at the end (they wrote no report)
         self.interrupted = False
         self.wall_time_s: float | None = None
 
@@ -182,6 +184,8 @@ class Run:
         os.environ['ACC_EXECUTOR'] = self.args.executor
         workdir = self.out
         workdir.mkdir(parents=True, exist_ok=True)
+        for stale_report in (workdir / 'reports').glob('*.json'):  # of an earlier drive here
+            stale_report.unlink()
         wiring = workdir / 'params.yaml'
         watched = () if self.record else self.expected_topics()
         wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))
@@ -332,8 +336,7 @@ class Run:
                 if spec.name == 'recorder':
                     self._annotate(node)
                 node.destroy_node()  # the recorder finalizes its file here
-                for topic, count in node.published.items():
-                    self.published[topic] = self.published.get(topic, 0) + count
+                self._count_published(spec.name, node.published)
                 self._note_faults(spec.name, node.report_extra().get('faults', {}))
                 if spec.name == 'recorder':
                     self.recorded = {t: r.count for t, r in node.writer.topics.items()}
@@ -419,7 +422,11 @@ class Run:
             executor.shutdown()
         for name, proc in procs.items():
             self.node_exit[name] = proc.returncode
-            if proc.returncode not in (0, None):
+            if name in self.killed:
+                self.warnings.append(f'(hung by the scenario) {name} was killed at the end of '
+                                     'the drive, never continued: it wrote no report; its '
+                                     'topics were checked for gaps up to the hang instead')
+            elif proc.returncode not in (0, None):
                 tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
                 text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
                         + '\n    '.join(tail))
@@ -465,16 +472,20 @@ class Run:
         """Publication counts each node wrote at shutdown (and the recorder's counts)."""
         reports = dict(self._reports(folder))
         for spec in self.specs:
-            if spec.name not in reports:
+            if spec.name not in reports and spec.name not in self.killed:
                 text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
                 (self.warnings if spec.name in self.hung else self.errors).append(text)
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
-            for topic, count in report['published'].items():
-                self.published[topic] = self.published.get(topic, 0) + count
+            self._count_published(name, report['published'])
             if name == 'recorder':
                 self.recorded = report['recorded']
                 self.recorder_error = report.get('error')
+
+    def _count_published(self, node: str, counts: dict[str, int]) -> None:
+        self.published_by[node] = dict(counts)
+        for topic, count in counts.items():
+            self.published[topic] = self.published.get(topic, 0) + count
 
     @staticmethod
     def _sim_wall_time(log: Path) -> float | None:
@@ -488,14 +499,25 @@ class Run:
         return None
 
     def _stop(self, procs: dict[str, subprocess.Popen]) -> None:
-        """SIGINT every node still running, then SIGTERM, then SIGKILL, with deadlines
-        (a node the scenario hung is continued first, and given a second to catch up on what
-        queued while it was stopped, so that it can shut down cleanly)."""
-        hung = [procs[n] for n in self.hung if n in procs and procs[n].poll() is None]
-        for proc in hung:
-            proc.send_signal(signal.SIGCONT)
-        if hung:
-            time.sleep(1.0)
+        """Kill what the scenario hung, then SIGINT every node still running, then SIGTERM,
+        then SIGKILL, with deadlines.
+
+        A hung node is never continued: once running again it would work off the inputs that
+        queued while it was stopped and publish outputs of the past after the drive (CI saw 917
+        of them, stamped after the hang, which the recorder did not get), so the recording would
+        no longer show the fault.  It is killed where it stands, like a process supervisor
+        deals with a hung process, and its Fast DDS shared-memory files are removed with it.
+        """
+        from acc_common.runtime import clean_stale_shm, shm_files_of
+        for name in self.hung:
+            proc = procs.get(name)
+            if proc is None or proc.poll() is not None:
+                continue
+            held = shm_files_of([proc.pid])
+            proc.kill()
+            proc.wait()
+            self.killed.append(name)
+            clean_stale_shm(min_age_s=0.0, only=held)
         for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             alive = [p for p in procs.values() if p.poll() is None]
             if not alive:
@@ -572,25 +594,79 @@ class Run:
         return EXIT_OK if not self.errors else EXIT_FAILED
 
     def _recording_summary(self) -> dict[str, Any] | None:
-        """Published against recorded, per recorded topic; lost messages are errors."""
+        """Published against recorded, per recorded topic; lost messages are errors.
+
+        A node killed at the end of the drive (hung by the scenario) wrote no counts, so its
+        topics are checked another way: a per-sample topic must hold every sample from the
+        start up to the hang with no gap (see :meth:`_gaps_before_hang`), and /diagnostics is
+        compared node by node (each node's statuses carry its name) for the nodes that did
+        report.
+        """
+        from acc_common.topics import DIAGNOSTICS
         if not self.record:
             return None
         if self.recorder_error:
             self.errors.append(f'recorder: {self.recorder_error}')
         recorded = self.recorded or {}
+        path = self.out / f'{self.out.name}_0.mcap'
+        # counts at the source unknown for these (every node publishes /diagnostics)
+        unknown = self._outputs(self.killed) | ({DIAGNOSTICS} if self.killed else set())
         # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
         topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
                    for t in sorted(set(recorded) | {t for t in self.published
                                                     if t != '/recorder/progress'})}
-        lost = {t: c['published'] - c['recorded'] for t, c in topics_.items()
-                if c['published'] is not None and c['published'] != c['recorded']}
+        lost: dict[str, int] = {}
+        for topic, entry in topics_.items():
+            if topic in unknown and topic == DIAGNOSTICS and path.is_file():
+                entry.update(self._diagnostics_by_node(path))
+            elif topic in unknown:
+                entry['published'] = None
+                if path.is_file():
+                    entry['gaps_before_hang'] = gaps = self._gaps_before_hang(path, topic)
+                    if gaps:
+                        lost[topic] = gaps
+            if entry['published'] is not None and entry['published'] != entry['recorded']:
+                lost[topic] = entry['published'] - entry['recorded']
         if lost and not self.interrupted:
             self.errors.append(f'recording lost messages: {lost}')
-        return {'path': str(self.out / f'{self.out.name}_0.mcap'), 'topics': topics_,
+        return {'path': str(path), 'topics': topics_,
                 'published': sum(c['published'] or 0 for c in topics_.values()),
                 'recorded': sum(c['recorded'] for c in topics_.values()
                                 if c['published'] is not None),
                 'lost': sum(lost.values())}
+
+    def _diagnostics_by_node(self, path: Path) -> dict[str, Any]:
+        """/diagnostics of the nodes that reported, published against recorded, node by node
+        (the recorded statuses of killed nodes are listed, but cannot be checked)."""
+        from acc_bringup.recording import diagnostics_by_node
+        from acc_common.topics import DIAGNOSTICS
+        found = diagnostics_by_node(path)
+        reporting = {n: c[DIAGNOSTICS] for n, c in self.published_by.items() if DIAGNOSTICS in c}
+        return {'published': sum(reporting.values()),
+                'recorded': sum(found.get(n, 0) for n in reporting),
+                'recorded_from_killed': {n: found.get(n, 0) for n in self.killed}}
+
+    def _gaps_before_hang(self, path: Path, topic: str) -> int:
+        """Samples missing from ``topic`` (of a node killed after its hang): every sample
+        before the hang must be there, and none after the first that is not.  The recording
+        keeps each message's own stamp as its publish time, so these are compared with the
+        stamps of /clock."""
+        import numpy as np
+
+        from acc_bringup.recording import read_recording
+        from acc_common.topics import CLOCK
+        channels = read_recording(path, {topic, CLOCK}, columns={topic: (), CLOCK: ()})
+        samples = channels[CLOCK].publish_ns if CLOCK in channels else np.zeros(0, np.int64)
+        stamps = channels[topic].publish_ns if topic in channels else np.zeros(0, np.int64)
+        present = np.isin(samples, stamps)
+        hang_s = min(f['injected_at_sim_s'] for f in self.injected if f['action'] == 'hang')
+        gaps = int(np.count_nonzero((samples < round(hang_s * 1e9)) & ~present))
+        late = int(np.count_nonzero(present & (np.cumsum(~present) > 0)))
+        stray = int(np.count_nonzero(~np.isin(stamps, samples)))
+        if late or stray:
+            self.errors.append(f'{topic}: {late} samples recorded after one that is missing, '
+                               f'{stray} at no sample, although its node hung at {hang_s:.2f} s')
+        return gaps
 
     def _print_summary(self, m: dict[str, Any]) -> None:
         lines = [f'acc-run: scenario {m["scenario"]!r}, {m["mode"]}, {m["time_mode"]}, '
