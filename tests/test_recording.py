@@ -166,10 +166,16 @@ def test_a_signal_mid_drive_leaves_a_finalized_indexed_recording(tmp_path, sig):
     proc = subprocess.Popen(ACC_RUN + ['--out', str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     log = out / 'logs' / 'vehicle_sim.log'
-    wait_for(lambda: log.exists() and 'graph connected' in log.read_text(), 60, 'the drive')
-    time.sleep(2.0)
-    proc.send_signal(sig)
-    output, _ = proc.communicate(timeout=60)
+    try:  # a start that fails (60 s) is retried once by acc-run in a fresh process
+        wait_for(lambda: log.exists() and 'graph connected' in log.read_text(), 150,
+                 'the drive')
+        time.sleep(2.0)
+        proc.send_signal(sig)
+        output, _ = proc.communicate(timeout=60)
+    finally:  # never leave a drive running into the next test's graph
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
     assert proc.returncode == 130, output
     with open(out / f'{out.name}_0.mcap', 'rb') as handle:
         summary = make_reader(handle).get_summary()  # footer, summary and indexes are there
@@ -213,11 +219,17 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
     assert recovered > 1000
     with RosbagsReader(fixed) as reader:
         stamps = Counter()
-        for conn, _, _ in reader.messages():
+        last: dict[str, int] = {}
+        for conn, log_ns, _ in reader.messages():
             stamps[conn.topic] += 1
+            last[conn.topic] = max(last.get(conn.topic, 0), log_ns)
     assert sum(stamps.values()) == recovered
-    # Complete chunks only: per-sample topics are whole up to the last chunk boundary.
-    assert max(stamps.values()) - min(stamps[t] for t in PER_SAMPLE if t in stamps) < 200
+    # Complete chunks only: every per-sample topic goes on up to the last chunk boundary.
+    # (Where each starts depends on when this recorder, which the drive does not wait for,
+    # matched that topic's writer, so the counts are not compared.)
+    ends = [last[t] for t in PER_SAMPLE if t in last]
+    assert len(ends) == len(PER_SAMPLE)
+    assert max(ends) - min(ends) < 200 * 10_000_000  # 200 samples of 0.01 s
 
 
 ANALYZE = [sys.executable, '-m', 'acc_bringup.analyze']
