@@ -11,7 +11,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from test_scenarios import drive, modes
+from acc_bringup.closed_loop import simulate
+from acc_bringup.monitor import safety_metrics
+from test_scenarios import CONFIGS, drive, modes
+from vehicle_sim.scenario import load_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -79,9 +82,14 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     proc, metrics = acc_run(tmp_path / 'hang', 'controller_stops')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert metrics['injected_faults'][0]['node'] == 'adaptive_inner'
-    _, offline = drive('controller_stops')
-    assert metrics['safety']['fallback_s'] == pytest.approx(offline['fallback_s'], abs=0.05)
-    assert metrics['safety']['min_gap_m'] > 30.0
+    # SIGSTOP goes out when acc-run's monitor sees /clock reach 15 s, and the monitor may lag
+    # the loop by a few samples: the controller hangs after the last sample it published
+    # (checked gap-free below), and the offline loop silenced from there agrees to a sample.
+    published = metrics['recording']['topics']['/powertrain/torque_request']['recorded']
+    offline = safety_metrics(simulate(load_scenario('controller_stops'), CONFIGS,
+                                      hang_at_s=(published - 0.5) * 0.01))
+    assert metrics['safety']['fallback_s'] == pytest.approx(offline['fallback_s'], abs=0.011)
+    assert metrics['safety']['min_gap_m'] == pytest.approx(offline['min_gap_m'], rel=1e-3)
     log = (tmp_path / 'hang' / 'logs' / 'safety_supervisor.log').read_text()
     assert 'NOMINAL -> FALLBACK' in log
     # the hung process is killed, never continued: its topics end at the hang, with no gap

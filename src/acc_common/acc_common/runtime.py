@@ -168,6 +168,19 @@ def spin_until(executor, future: Future, slice_s: float = 0.2) -> None:
         executor.spin_until_future_complete(future, timeout_sec=slice_s)
 
 
+def _shutting_down(context, wait_s: float = 1.0) -> bool:
+    """The context is shut down, or is within ``wait_s``: rclpy's signal handler shuts it
+    down from another thread, so the executor can raise just before ``ok()`` turns False
+    (seen in CI: SIGINT, then the pybind error, with the context still ok for a moment)."""
+    import time
+    deadline = time.monotonic() + wait_s
+    while context.ok():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node, spin until shutdown (Ctrl-C, SIGTERM or the node's wish).
 
@@ -197,7 +210,7 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
         # A signal shuts the context down under a running callback; rclpy then raises from
         # the executor (a publish on an invalid context, or a pybind conversion error, seen
         # here). That is the shutdown we asked for, not a failure; anything else is.
-        if node is not None and not node.context.ok():
+        if node is not None and _shutting_down(node.context):
             code = getattr(node, 'exit_code', 0)
         else:
             raise
