@@ -734,12 +734,17 @@ def retry_start(run: Run, argv: list[str], retries: int) -> int:
           f'({retries} retr{"y" if retries == 1 else "ies"} left; the failed start is in '
           f'{kept})', flush=True)
     child = subprocess.Popen([sys.executable, '-m', 'acc_bringup.run', *argv,
-                              '--out', str(run.out), '--startup-retries', str(retries - 1)])
-    while True:
-        try:
-            return child.wait()
-        except KeyboardInterrupt:  # the child has the terminal's SIGINT too; let it finish
-            continue
+                              '--out', str(run.out), '--startup-retries', str(retries - 1)],
+                             start_new_session=True)  # signals reach it through us, once
+
+    def forward(signum: int, frame: Any) -> None:  # Ctrl-C or a kill of acc-run's own pid
+        child.send_signal(signum)
+    previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return child.wait()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == '__main__':
