@@ -19,7 +19,7 @@ from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dic
 from acc_common import topics
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ProgressReporter
-from acc_common.params import declare_plain
+from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
 
 PROGRESS = '/recorder/progress'
@@ -58,10 +58,6 @@ GRAPH_NODES = ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor')
 PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t not in (topics.DIAGNOSTICS, PARAMETER_EVENTS))
 
 
-def _topic_list(text: str) -> list[str]:
-    return [t.strip() for t in text.split(',') if t.strip()]
-
-
 def message_class(type_name: str) -> Any:
     """``pkg/msg/Type`` -> the Python message class."""
     package, _, name = type_name.split('/')
@@ -76,7 +72,7 @@ class RecorderNode(CountedNode):
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
-        return tuple(_topic_list(params.get('topics', '')) or DEFAULT_TOPICS), cls.OUTPUTS
+        return tuple(comma_list(params.get('topics', '')) or DEFAULT_TOPICS), cls.OUTPUTS
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
@@ -98,12 +94,12 @@ class RecorderNode(CountedNode):
                               'recording (metadata "acc_stack/parameters"); comma-separated')
         if not output:
             raise RecordingError('recorder: parameter "output" (bag directory) is required')
-        names = _topic_list(wanted) or list(DEFAULT_TOPICS)
+        names = comma_list(wanted) or list(DEFAULT_TOPICS)
         unknown = [t for t in names if t not in GRAPH_TOPICS]
         if unknown:
             raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
                                  f'graph: {list(GRAPH_TOPICS)}')
-        followed = _topic_list(progress_topics) or [t for t in names if t in PER_SAMPLE]
+        followed = comma_list(progress_topics) or [t for t in names if t in PER_SAMPLE]
         stray = [t for t in followed if t not in names or t not in PER_SAMPLE]
         if stray:
             raise RecordingError(f'recorder: progress_topics {stray} are not recorded '
@@ -120,7 +116,7 @@ class RecorderNode(CountedNode):
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
         self._sim_now = 0
-        self._param_nodes = [n.strip() for n in nodes.split(',') if n.strip()]
+        self._param_nodes = comma_list(nodes)
         self.parameters: dict[str, dict] = {}
         self._param_clients: list = []
         self.get_logger().info(f'recording {len(names)} topics to {self.writer.path}')

@@ -117,7 +117,6 @@ class Run:
                                   f'{[n for n in names if n != "vehicle_sim"]})')
         self.pending_faults = list(self.scenario.faults)
         self.injected: list[dict[str, Any]] = []
-        self.published: dict[str, int] = {}
         self.published_by: dict[str, dict[str, int]] = {}  # node -> topic -> count
         self.faults: dict[str, dict[str, int]] = {}
         self.recorded: dict[str, int] | None = None
@@ -484,8 +483,14 @@ class Run:
 
     def _count_published(self, node: str, counts: dict[str, int]) -> None:
         self.published_by[node] = dict(counts)
-        for topic, count in counts.items():
-            self.published[topic] = self.published.get(topic, 0) + count
+
+    @property
+    def published(self) -> Counter:
+        """Messages published per topic, summed over the nodes that reported."""
+        total: Counter = Counter()
+        for counts in self.published_by.values():
+            total.update(counts)
+        return total
 
     @staticmethod
     def _sim_wall_time(log: Path) -> float | None:
@@ -616,15 +621,17 @@ class Run:
                    for t in sorted(set(recorded) | {t for t in self.published
                                                     if t != '/recorder/progress'})}
         lost: dict[str, int] = {}
+        per_sample = sorted(unknown & set(topics_) - {DIAGNOSTICS})
+        gaps = self._gaps_before_hang(path, per_sample) if path.is_file() and per_sample else {}
         for topic, entry in topics_.items():
             if topic in unknown and topic == DIAGNOSTICS and path.is_file():
                 entry.update(self._diagnostics_by_node(path))
             elif topic in unknown:
                 entry['published'] = None
-                if path.is_file():
-                    entry['gaps_before_hang'] = gaps = self._gaps_before_hang(path, topic)
-                    if gaps:
-                        lost[topic] = gaps
+                if topic in gaps:
+                    entry['gaps_before_hang'] = gaps[topic]
+                    if gaps[topic]:
+                        lost[topic] = gaps[topic]
             if entry['published'] is not None and entry['published'] != entry['recorded']:
                 lost[topic] = entry['published'] - entry['recorded']
         if lost and not self.interrupted:
@@ -646,26 +653,32 @@ class Run:
                 'recorded': sum(found.get(n, 0) for n in reporting),
                 'recorded_from_killed': {n: found.get(n, 0) for n in self.killed}}
 
-    def _gaps_before_hang(self, path: Path, topic: str) -> int:
-        """Samples missing from ``topic`` (of a node killed after its hang): every sample
-        before the hang must be there, and none after the first that is not.  The recording
-        keeps each message's own stamp as its publish time, so these are compared with the
-        stamps of /clock."""
+    def _gaps_before_hang(self, path: Path, topics_: Sequence[str]) -> dict[str, int]:
+        """Samples missing from each of ``topics_`` (of a node killed after its hang): every
+        sample before the hang must be there, and none after the first that is not.  The
+        recording keeps each message's own stamp as its publish time, so these are compared
+        with the stamps of /clock (the recording is read once for all of them)."""
         import numpy as np
 
         from acc_bringup.recording import read_recording
         from acc_common.topics import CLOCK
-        channels = read_recording(path, {topic, CLOCK}, columns={topic: (), CLOCK: ()})
-        samples = channels[CLOCK].publish_ns if CLOCK in channels else np.zeros(0, np.int64)
-        stamps = channels[topic].publish_ns if topic in channels else np.zeros(0, np.int64)
-        present = np.isin(samples, stamps)
+        none = np.zeros(0, np.int64)
+        channels = read_recording(path, {*topics_, CLOCK}, columns=dict.fromkeys(
+            (*topics_, CLOCK), ()))
+        samples = channels[CLOCK].publish_ns if CLOCK in channels else none
         hang_s = min(f['injected_at_sim_s'] for f in self.injected if f['action'] == 'hang')
-        gaps = int(np.count_nonzero((samples < round(hang_s * 1e9)) & ~present))
-        late = int(np.count_nonzero(present & (np.cumsum(~present) > 0)))
-        stray = int(np.count_nonzero(~np.isin(stamps, samples)))
-        if late or stray:
-            self.errors.append(f'{topic}: {late} samples recorded after one that is missing, '
-                               f'{stray} at no sample, although its node hung at {hang_s:.2f} s')
+        before = samples < round(hang_s * 1e9)
+        gaps = {}
+        for topic in topics_:
+            stamps = channels[topic].publish_ns if topic in channels else none
+            present = np.isin(samples, stamps)
+            gaps[topic] = int(np.count_nonzero(before & ~present))
+            late = int(np.count_nonzero(present & (np.cumsum(~present) > 0)))
+            stray = int(np.count_nonzero(~np.isin(stamps, samples)))
+            if late or stray:
+                self.errors.append(f'{topic}: {late} samples recorded after one that is '
+                                   f'missing, {stray} at no sample, although its node hung at '
+                                   f'{hang_s:.2f} s')
         return gaps
 
     def _print_summary(self, m: dict[str, Any]) -> None:

@@ -87,13 +87,14 @@ class CountedNode(Node):
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.published: Counter = Counter()
+        self._writers: dict[str, CountingPublisher] = {}  # counted writers, by topic
         from acc_common.params import declare_plain
         self._report_path = declare_plain(self, 'report_path', '', 'Where to write this node\'s '
                                           'publication counts as JSON at shutdown; empty = not')
 
     def counted_publisher(self, msg_type: Any, topic: str, qos: Any) -> CountingPublisher:
         pub = CountingPublisher(self, msg_type, topic, qos, self.published)
-        if not hasattr(self, '_writers'):
+        if not self._writers:  # the first writer: from now on, say what it has matched
             self._start_match_reports()
         self._writers[pub.topic_name] = pub
         return pub
@@ -103,7 +104,6 @@ class CountedNode(Node):
         from rclpy.clock import Clock, ClockType
 
         from acc_common import topics
-        self._writers: dict[str, CountingPublisher] = {}
         self._matched_last: dict[str, int] | None = None
         self._matched_msg = DiagnosticStatus(name=self.get_name(), hardware_id='acc_stack',
                                              message='readers matched to each writer')
@@ -114,8 +114,7 @@ class CountedNode(Node):
 
     def writers_matched(self) -> dict[str, int]:
         """Readers DDS has matched to each of this node's counted writers, by topic."""
-        return {t: pub.get_subscription_count() for t, pub in getattr(self, '_writers',
-                                                                      {}).items()}
+        return {t: pub.get_subscription_count() for t, pub in self._writers.items()}
 
     def _report_matches(self) -> None:
         counts = self.writers_matched()
@@ -142,7 +141,7 @@ class CountedNode(Node):
         import time
         deadline = time.monotonic() + timeout_s
         late = []
-        for topic, pub in getattr(self, '_writers', {}).items():
+        for topic, pub in self._writers.items():
             try:
                 if not pub.wait_for_all_acked(max(0.0, deadline - time.monotonic())):
                     late.append(topic)

@@ -23,6 +23,11 @@ C = TypeVar('C')
 _BIG = 1.0e300
 
 
+def comma_list(text: str) -> list[str]:
+    """``" /a, /b ,"`` -> ``['/a', '/b']``: a string parameter holding a comma-separated list."""
+    return [part.strip() for part in text.split(',') if part.strip()]
+
+
 def descriptor_for(name: str, default: Any, meta: dict) -> ParameterDescriptor:
     """The ParameterDescriptor of one config field."""
     lo, hi = meta.get('lo'), meta.get('hi')

@@ -139,12 +139,17 @@ def test_override_gates_adaptation_and_bumpless_transfer_restarts_from_the_appli
     assert not out.overridden
 
 
+def two_gears(theta_0: float):
+    """Gear scheduling over two gears (b 2e-3 and 1e-3), theta_0 and theta_4 starting at
+    ``theta_0`` in gear 1, inside a box for gear 1."""
+    return replace(LESSON, gear_scheduling=True, gear_gains_nominal=(2.0e-3, 1.0e-3),
+                   theta_init=(theta_0, 40.0, 2.0, 0.2, theta_0),
+                   theta_lower=(100.0, 0.0, 0.0, 0.0, 100.0),
+                   theta_upper=(1500.0, 200.0, 20.0, 2.0, 1500.0))
+
+
 def test_gear_scheduling_scales_theta_by_the_gain_ratio_at_a_shift():
-    gains = (2.0e-3, 1.0e-3)
-    cfg = replace(LESSON, gear_scheduling=True, gear_gains_nominal=gains,
-                  theta_init=(500.0, 40.0, 2.0, 0.2, 500.0),
-                  theta_lower=(100.0, 0.0, 0.0, 0.0, 100.0),
-                  theta_upper=(1500.0, 200.0, 20.0, 2.0, 1500.0))
+    cfg = two_gears(500.0)
     loop = AdaptiveInnerLoop(cfg, v0=20.0)
     out = loop.update(0.0, 20.0, 0.0, 2, None)  # starts in gear 2: gear 1's theta x b1/b2
     assert out.theta.tolist() == pytest.approx([1000.0, 80.0, 4.0, 0.4, 1000.0])
@@ -164,11 +169,7 @@ def test_standstill_hold_brakes_while_the_command_speed_is_zero():
 
 
 def test_a_runtime_change_projects_on_the_box_of_the_engaged_gear():
-    gains = (2.0e-3, 1.0e-3)
-    cfg = replace(LESSON, gear_scheduling=True, gear_gains_nominal=gains,
-                  theta_init=(1200.0, 40.0, 2.0, 0.2, 1200.0),
-                  theta_lower=(100.0, 0.0, 0.0, 0.0, 100.0),
-                  theta_upper=(1500.0, 200.0, 20.0, 2.0, 1500.0))
+    cfg = two_gears(1200.0)
     loop = AdaptiveInnerLoop(cfg, v0=20.0)
     loop.update(0.0, 20.0, 0.0, 2, None)  # gear 2: theta_0 ~ 2400, its box up to 3000
     before = loop.theta_hat.copy()

@@ -33,7 +33,7 @@ from acc_common.config import ConfigError
 from acc_common.conversions import (array_stamp_ns, fill, labelled_array, pitch_quaternion,
                                     set_time, stamp_ns)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
-from acc_common.params import declare_plain
+from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
 from vehicle_sim.dynamics import pitch_from_grade
 from vehicle_sim.plant import WorldSim
@@ -53,7 +53,7 @@ MODES = ('lockstep', 'realtime')
 def parse_counts(text: str, what: str) -> dict[str, int]:
     """``"/a=2,/b=1"`` -> ``{'/a': 2, '/b': 1}``; raises ConfigError naming the bad item."""
     counts = {}
-    for item in filter(None, (part.strip() for part in text.split(','))):
+    for item in comma_list(text):
         topic, sep, count = item.partition('=')
         if not sep or not topic.startswith('/') or not count.strip().isdigit():
             raise ConfigError(f'{what}: expected "/topic=N", got {item!r}')
@@ -118,15 +118,15 @@ class VehicleSimNode(CountedNode):
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
         self._command_ready = False   # lockstep: command for _awaiting_ns has arrived
         self._wait_since = 0.0
-        self._sync_topics = [t.strip() for t in sync.split(',') if t.strip()]
+        self._sync_topics = comma_list(sync)
         self._sync_latest = {t: -1 for t in self._sync_topics}
-        self._ready_topics = [t.strip() for t in ready.split(',') if t.strip()]
+        self._ready_topics = comma_list(ready)
         self._ready_seen: set[str] = set()
         unknown = set(self._ready_topics) - set(self._sync_topics)
         if unknown:
             raise ConfigError(f'vehicle_sim: start_ready_topics {sorted(unknown)} must also be '
                               'sync_topics')
-        self._matched_nodes = [n.strip() for n in matched.split(',') if n.strip()]
+        self._matched_nodes = comma_list(matched)
         self._matched: dict[str, dict[str, int]] = {}  # node -> topic -> readers matched
         self._started = False
         self._start_ok_since: float | None = None
