@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Drive the six section-6 scenarios through the supervised graph and print the README table.
+"""Drive the shipped section-6 scenarios through the supervised graph and print the docs table.
 
     scripts/scenario_table.py [--out runs/scenarios] [--multi-process]
 
 Each scenario runs with ``acc-run --supervisor --params supervised`` (in one process unless
 --multi-process) and is recorded under ``--out``; the table is made from each run's
-metrics.json (``safety``), the figures ``acc-analyze`` reads from the same recording.
+metrics.json (``safety``, ``preventable``, ``reference_margin_m``), the figures ``acc-analyze``
+reads from the same recording.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import sys
 from pathlib import Path
 
 SCENARIOS = ('lead_brake_stop', 'cut_in', 'stop_and_go', 'climb_descent', 'payload_doubling',
-             'controller_stops')
+             'controller_stops', *(f'truck_brake_{load}_{road}' for load in ('unladen', 'laden')
+                                   for road in ('flat', 'descent', 'climb')))
 
 
 def main() -> int:
@@ -25,8 +27,9 @@ def main() -> int:
     parser.add_argument('--out', type=Path, default=Path('runs/scenarios'))
     parser.add_argument('--multi-process', action='store_true')
     args = parser.parse_args()
-    rows = ['| scenario | min gap [m] | min TTC [s] | peak jerk [m/s^3] | override [s] | '
-            'fallback [s] | supervisor modes | result |', '|---|---|---|---|---|---|---|---|']
+    rows = ['| scenario | preventable | reference margin [m] | min gap [m] | min TTC [s] | '
+            'peak jerk [m/s^3] | override [s] | fallback [s] | supervisor modes | result |',
+            '|---|---|---|---|---|---|---|---|---|---|']
     failed = 0
     for name in SCENARIOS:
         out = args.out / name
@@ -42,7 +45,11 @@ def main() -> int:
         s = metrics['safety']
         ttc = f'{s["min_ttc_s"]:.2f}' if s['min_ttc_s'] < 100.0 else '> 100'
         failed += proc.returncode != 0
-        rows.append(f'| `{name}` | {s["min_gap_m"]:.2f} | {ttc} | {s["peak_jerk_mps3"]:.2f} | '
+        prevent = {True: 'yes', False: 'no', None: 'n/a'}[metrics['preventable']]
+        margin = metrics['reference_margin_m']
+        rows.append(f'| `{name}` | {prevent} | '
+                    f'{"n/a" if margin is None else format(margin, ".2f")} | '
+                    f'{s["min_true_gap_m"]:.2f} | {ttc} | {s["peak_jerk_mps3"]:.2f} | '
                     f'{s["override_s"]:.2f} | {s["fallback_s"]:.2f} | {visited} | '
                     f'{"ok" if proc.returncode == 0 else "FAILED"} |')
     print('\n'.join(rows))

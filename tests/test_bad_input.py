@@ -256,6 +256,7 @@ class SupervisorHarness:
             topics.TORQUE_CMD: WrenchStamped, topics.SUPERVISOR_STATE: Float64MultiArray})
         self.feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
                       topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped,
+                      topics.EGO_ACCEL: AccelStamped,
                       topics.POWERTRAIN_STATUS: Float64MultiArray,
                       topics.TORQUE_REQUEST: WrenchStamped}
         for topic, msg_type in self.feeds.items():
@@ -266,6 +267,7 @@ class SupervisorHarness:
         from acc_common.conversions import fill, labelled_array
         msgs = {topics.LEAD_POSE: pose(ns, gap + 4.8), topics.LEAD_TWIST: twist(ns, v_lead),
                 topics.EGO_POSE: pose(ns, 0.0), topics.EGO_TWIST: twist(ns, v),
+                topics.EGO_ACCEL: accel(ns, 0.0),
                 topics.POWERTRAIN_STATUS: fill(labelled_array(('gear', 'torque_applied_nm')),
                                                ns, (1.0, 0.0))}
         for topic, msg in msgs.items():
@@ -294,7 +296,7 @@ def test_supervisor_turns_invalid_and_missing_inputs_into_a_fault(supervisor):
     supervisor.request(0, 500.0)
     supervisor.state(DT_NS, v=math.nan)  # NaN speed
     supervisor.request(DT_NS, 500.0)
-    supervisor.state(2 * DT_NS, gap=-50.0)  # out of range
+    supervisor.state(2 * DT_NS, gap=1e6)  # out of range
     supervisor.request(2 * DT_NS, 500.0)
     supervisor.state(3 * DT_NS, skip=(topics.LEAD_POSE,))  # the radar's message never comes
     supervisor.request(3 * DT_NS, 500.0)
@@ -304,6 +306,19 @@ def test_supervisor_turns_invalid_and_missing_inputs_into_a_fault(supervisor):
     assert torques[1] < torques[0] and torques[3] < torques[2] < 0.0  # decelerating
     assert supervisor.node.inputs.faults['missing'] == 1
     assert supervisor.node.stats['transitions'] == 1
+
+
+def test_supervisor_brakes_fully_on_a_negative_gap(supervisor):
+    """A negative gap is a collision (or one being measured), not a sensor fault: full
+    braking at once, never the fault's gentle deceleration."""
+    supervisor.state(0)
+    supervisor.request(0, 500.0)
+    supervisor.state(DT_NS, gap=-2.0)
+    supervisor.request(DT_NS, 500.0)
+    answers = supervisor.answers(2)
+    assert [a['mode'] for a in answers] == [0.0, 1.0]  # NOMINAL, then OVERRIDE
+    torques = [m.wrench.torque.y for m in supervisor.h.received[topics.TORQUE_CMD]]
+    assert torques[1] == supervisor.node.core.cfg.torque_min_nm
 
 
 def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor):

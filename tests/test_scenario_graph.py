@@ -40,7 +40,8 @@ def supervisor_diagnostics(out):
     return found
 
 
-@pytest.mark.parametrize('scenario', ['lead_brake_stop', 'controller_stops'])
+@pytest.mark.parametrize('scenario', ['lead_brake_stop', 'controller_stops',
+                                      'truck_brake_laden_descent'])
 def test_graph_gives_the_offline_figures_and_records_every_transition(tmp_path, scenario):
     out = tmp_path / scenario
     proc, metrics = acc_run(out, scenario, '--in-process')

@@ -14,7 +14,7 @@ import functools
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import LoopConfigs, loop_configs, simulate
+from acc_bringup.closed_loop import LoopConfigs, collision_of, loop_configs, simulate
 from acc_bringup.graph import merged_parameters
 from acc_bringup.monitor import safety_metrics
 from acc_bringup.run import shipped_params
@@ -66,9 +66,12 @@ def test_lead_brakes_at_6_to_standstill_from_25():
     assert modes(s) == ['NOMINAL', 'OVERRIDE', 'NOMINAL']
     assert 1.0 < m['override_s'] < 3.0 and m['min_ttc_s'] > 2.0
     assert s['v_lead'][-1] == 0.0 and s['v_ego'][-1] == 0.0, 'both at rest at the end'
-    # Without the supervisor the ACC alone (a_ref >= -3.5 m/s^2) runs into the lead.
-    _, alone = drive('lead_brake_stop', replace(CONFIGS, supervisor=None))
-    assert alone['min_gap_m'] < 0.0
+    # Without the supervisor the ACC alone (a_ref >= -3.5 m/s^2) runs into the lead: the
+    # simulator stops it at the contact point and ends the drive there.
+    crash, alone = drive('lead_brake_stop', replace(CONFIGS, supervisor=None))
+    collision = collision_of(crash)
+    assert collision is not None and collision['relative_speed_mps'] > 1.0
+    assert alone['min_gap_m'] < 1e-9 and crash['t'][-1] == collision['t_s'] < 30.0
 
 
 def test_cut_in_halving_the_gap():

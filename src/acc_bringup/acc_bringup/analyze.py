@@ -8,8 +8,11 @@ Usage::
 
 ``RECORDING`` is a bag directory or its ``.mcap`` file.  The metrics are those of the lesson's
 section 14 (validation); ``--out`` (default ``RECORDING/analysis``) receives ``metrics.json``,
-PNG plots and ``report.md``.  With a threshold given, the exit code is 3 when it is violated,
-so CI can gate on a drive.  Nothing here needs ROS: the recording is read with mcap and numpy.
+PNG plots and ``report.md``.  A drive that ended in a collision is a failure: ``collision``
+(time, relative speed) in the metrics, ``ok`` false, exit code 1, and whether the reference of
+:mod:`vehicle_sim.preventability` would have avoided it (from the scenario stored in the
+recording).  With a threshold given, the exit code is 3 when it is violated, so CI can gate on
+a drive.  Nothing here needs ROS: the recording is read with mcap and numpy.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from acc_bringup.monitor import series_from_recording, summary_metrics
 from acc_bringup.recording import RecordingReadError, read_recording
 from safety_supervisor.supervisor import time_to_collision
 
-EXIT_OK, EXIT_USAGE, EXIT_THRESHOLD = 0, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_THRESHOLD = 0, 1, 2, 3
 SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (section 14)
 
 
@@ -249,6 +252,7 @@ def i_first(run: str, runs: dict) -> bool:
 
 METRIC_ROWS = (
     ('min_gap_m', 'minimum gap', 'm', '.3f'),
+    ('reference_margin_m', 'gap the preventability reference keeps', 'm', '.3f'),
     ('min_ttc_s', 'minimum time to collision', 's', '.2f'),
     ('peak_spacing_error_m', 'peak spacing error', 'm', '.3f'),
     ('rms_spacing_error_m', 'RMS spacing error', 'm', '.3f'),
@@ -273,6 +277,8 @@ METRIC_ROWS = (
 
 
 def _fmt(value: Any, spec: str) -> str:
+    if value is None:
+        return 'n/a'
     if isinstance(value, float) and not math.isfinite(value):
         return 'never' if math.isnan(value) else 'inf'
     return format(value, spec)
@@ -283,8 +289,12 @@ def write_report(out: Path, metrics: dict[str, dict[str, Any]], plots: list[Path
     names = list(metrics)
     lines = ['# ACC drive analysis', '']
     for name in names:
-        lines.append(f'- **{name}**: `{sources[name]}`, {metrics[name]["samples"]} samples, '
-                     f'{metrics[name]["duration_s"]:.2f} s')
+        m = metrics[name]
+        verdict = m.get('collision_line') if m.get('collision') else 'no collision'
+        if m.get('preventable') is not None:
+            verdict += '; preventable' if m['preventable'] else '; not preventable'
+        lines.append(f'- **{name}**: `{sources[name]}`, {m["samples"]} samples, '
+                     f'{m["duration_s"]:.2f} s: **{verdict}**')
     lines += ['', '| metric | ' + ' | '.join(names) + ' | unit |',
               '|---|' + '---|' * len(names) + '---|']
     for key, title, unit, spec in METRIC_ROWS:
@@ -357,6 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'acc-analyze: {err}', file=sys.stderr)
             return EXIT_USAGE
         metrics[name] = validation_metrics(runs[name])
+        metrics[name].update(drive_verdict(runs[name], source))
     out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else
                        Path(sources[0]).parent) / ('comparison' if args.compare else 'analysis')
     out.mkdir(parents=True, exist_ok=True)
@@ -369,11 +380,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'{name}: min gap {m["min_gap_m"]:.3f} m, min TTC {_fmt(m["min_ttc_s"], ".2f")} s, '
               f'max tracking error {m["max_tracking_error_mps"]:.3f} m/s, final b_hat '
               f'{m["final_b_hat"]:.6e}, b_hat settles in {_fmt(m["b_settling_time_s"], ".2f")} s')
+        if m['collision'] is not None:
+            print(f'{name}: {m["collision_line"]}')
     print(f'report: {report} ({len(plots)} plots, {took:.2f} s)')
     failures = [f for m in metrics.values() for f in check_thresholds(m, args)]
     for failure in failures:
         print(f'THRESHOLD VIOLATED: {failure}')
+    if any(m['collision'] is not None for m in metrics.values()):
+        return EXIT_FAILED
     return EXIT_THRESHOLD if failures else EXIT_OK
+
+
+def drive_verdict(series: dict[str, np.ndarray], source: str | Path) -> dict[str, Any]:
+    """Collision and preventability of a recorded drive (``ok`` false after a collision).
+
+    Preventability needs the scenario, which acc-run stores in the recording; without it (a
+    recording of another tool) ``preventable`` is None.
+    """
+    import yaml
+
+    from acc_bringup.closed_loop import collision_of
+    from acc_bringup.recording import recorded_scenario
+    from acc_common.config import ConfigError
+    from vehicle_sim.preventability import collision_line, judge
+    from vehicle_sim.scenario import scenario_from_dict
+    collision = collision_of(series) if len(series['t']) else None
+    figures: dict[str, Any] = {'preventable': None, 'reference_margin_m': None}
+    stored = recorded_scenario(source)
+    if stored is not None:
+        try:
+            scenario = scenario_from_dict(yaml.safe_load(stored['yaml']), stored['name'])
+            duration = float(stored.get('duration_s') or scenario.duration_s)
+            scenario = type(scenario)(**{**scenario.__dict__, 'duration_s': duration})
+            figures = judge(scenario)
+        except (ConfigError, ValueError, yaml.YAMLError) as err:
+            figures['preventability_note'] = f'the stored scenario does not load: {err}'
+    else:
+        figures['preventability_note'] = 'no scenario stored in the recording'
+    out = {'collision': collision, **figures, 'ok': collision is None}
+    if collision is not None:
+        out['collision_line'] = collision_line(collision, figures)
+    return out
 
 
 if __name__ == '__main__':

@@ -22,7 +22,8 @@ controller that stops publishing): the supervisor then answers without a request
 watchdog does in the graph once the wall-clock timeout has passed.
 
 The final state (``t_N``, after the last control sample) is observed and answered too, so every
-series has ``N + 1`` samples.
+series has ``N + 1`` samples; a drive that ends in a collision ends at the sample of contact
+(the simulator ends it there too), so its series are shorter (:func:`collision_of`).
 """
 
 from __future__ import annotations
@@ -81,12 +82,14 @@ SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain
           'desired_gap', 'a_ref', 'v_c', 'a_c', 'e', 'torque', 'torque_raw', 'theta',
           'b_hat', 'a0_hat', 'a1_hat', 'a2_hat', 'residual', 'gear', 'mass_true',
           'inner_gated', 'inner_overridden', 'mass_hat', 'rls_frozen', 'rls_gear',
-          'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd')
+          'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd', 'gap_true',
+          'collision_speed', 'sup_brake_decel')
 
 
 def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
              batch_shape: tuple = (), hang_at_s: float | None = None) -> dict[str, np.ndarray]:
-    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples.
+    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples (fewer
+    when it ends in a collision).
 
     Series that do not apply (the supervisor's without one) are NaN.
     """
@@ -126,7 +129,8 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
             sup = supervisor.command(scenario.dt_s if obs.k else 0.0, float(s_sup),
                                      float(obs.v_ego), float(obs.v_lead),
                                      None if silent else float(out.torque), age,
-                                     float(obs.gear))
+                                     float(obs.gear), float(obs.accel_ego),
+                                     float(obs.grade_rad))
             command = sup.torque_nm
         if prev is not None:
             if single:
@@ -144,7 +148,9 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
                   out.gated if not silent else nan, out.overridden if not silent else nan,
                   rls.mass_kg(), rls.frozen if single else nan, rls.gear if single else nan,
                   command, *((float(sup.mode), sup.safe_gap_m, sup.ttc_s, sup.accel_cmd_mps2)
-                             if sup is not None else (nan, nan, nan, nan)))
+                             if sup is not None else (nan, nan, nan, nan)),
+                  obs.gap_m, obs.collision_speed_mps,
+                  sup.brake_decel_mps2 if sup is not None else nan)
         for name, value in zip(SERIES, values):
             log[name].append(np.array(value, dtype=float))
         prev = (command, obs.grade_rad, obs.gear)
@@ -152,8 +158,27 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
             break
         world.advance(command)
     result = {name: np.array(values) for name, values in log.items()}
-    assert len(result['t']) == n
+    assert len(result['t']) == n or np.all(world.collided)
     return result
+
+
+def collision_of(series: dict[str, np.ndarray]) -> dict[str, float] | None:
+    """The drive's collision, from the simulator's truth: ``{'t_s', 'relative_speed_mps'}`` of
+    the first contact, or None.  A drive whose truth is missing (an older recording) falls back
+    to a non-positive gap of the outer loop's measurement."""
+    speed = series.get('collision_speed')
+    if speed is not None and np.any(np.isfinite(speed)):
+        k = int(np.flatnonzero(np.isfinite(speed))[0])
+        return {'t_s': float(series['t'][k]), 'relative_speed_mps': float(speed[k])}
+    gap_true = series.get('gap_true')
+    if gap_true is not None and np.any(np.isfinite(gap_true)):
+        return None  # the truth was there, and no contact in it
+    gap_ = series.get('gap')
+    if gap_ is not None and np.any(gap_ <= 0.0):
+        k = int(np.flatnonzero(gap_ <= 0.0)[0])
+        return {'t_s': float(series['t'][k]),
+                'relative_speed_mps': float(series['v_ego'][k] - series['v_lead'][k])}
+    return None
 
 
 #: Columns of the lesson's CSV (section 9 listing) and how they map onto graph series.

@@ -28,7 +28,8 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
     topics.LEAD_TWIST: {'v_lead': 'linear_x'},
     topics.EGO_TWIST: {'v_ego': 'linear_x'},
     topics.EGO_ACCEL: {'accel_ego': 'linear_x'},
-    topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad', 'mass_true': 'mass_kg'},
+    topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad', 'mass_true': 'mass_kg',
+                   'gap_true': 'gap_m', 'collision_speed': 'collision_speed_mps'},
     topics.POWERTRAIN_STATUS: {'gear': 'gear', 'torque_applied': 'torque_applied_nm'},
     topics.OUTER_STATE: {'gap': 'gap_m', 'desired_gap': 'desired_gap_m', 'a_ref': 'a_ref_mps2',
                          'relative_speed': 'relative_speed_mps'},
@@ -45,7 +46,7 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'mass_hat': 'mass_hat_kg', 'rls_frozen': 'frozen', 'rls_gear': 'gear'},
     topics.SUPERVISOR_STATE: {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
-        'accel_cmd': 'accel_cmd_mps2'},
+        'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2'},
 }
 #: The series topics of the lesson's graph (the supervised graph adds the supervisor's).
 LESSON_GRAPH_TOPICS = tuple(t for t in SERIES_SPEC if t != topics.SUPERVISOR_STATE)
@@ -213,6 +214,8 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
         'theta_max': [float(x) for x in np.nanmax(theta, axis=0)] if np.any(
             np.isfinite(theta)) else [],
         'min_speed_mps': float(np.nanmin(v)),
+        'min_true_gap_m': (float(np.nanmin(series['gap_true']))
+                           if np.any(np.isfinite(series.get('gap_true', np.nan))) else None),
     }
 
 

@@ -31,6 +31,8 @@ from acc_common.config import ConfigError
 from acc_common.runtime import EXECUTORS, ensure_loopback
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: vehicle_sim's exit code when the drive ended in a collision (vehicle_sim.node.EXIT_COLLISION).
+EXIT_COLLISION = 3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,6 +129,7 @@ class Run:
         self.killed: list[str] = []  # hung nodes killed at the end (they wrote no report)
         self.interrupted = False
         self.wall_time_s: float | None = None
+        self.sim_collision: dict | None = None  # the simulator's report of a contact
 
     # -- parameters ---------------------------------------------------------------------------
     def wiring_params(self, monitor_topics: Sequence[str]) -> dict[str, Any]:
@@ -307,6 +310,7 @@ class Run:
                 except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
                     self.errors.append(f'a node raised {type(err).__name__}: {err}')
                     break
+            self._note_sim_end(sim.collision, sim.stats)
             deadline = time.monotonic() + 10.0
             expected = self.expected_topics(self.hung)
             while (not self.interrupted and not self.monitor.has_all(self.n_messages, expected)
@@ -330,6 +334,7 @@ class Run:
                 self.node_exit[spec.name] = 0
             self.node_exit['vehicle_sim'] = sim.exit_code
             self.sim_stats = dict(sim.stats)
+            self._note_sim_end(sim.collision, sim.stats)
             executor.shutdown()
             for spec, node in zip(self.specs, nodes):
                 if spec.name == 'recorder':
@@ -425,6 +430,8 @@ class Run:
                 self.warnings.append(f'(hung by the scenario) {name} was killed at the end of '
                                      'the drive, never continued: it wrote no report; its '
                                      'topics were checked for gaps up to the hang instead')
+            elif name == 'vehicle_sim' and proc.returncode == EXIT_COLLISION:
+                pass  # the drive ended in a collision: the summary says so (from its report)
             elif proc.returncode not in (0, None):
                 tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
                 text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
@@ -438,6 +445,15 @@ class Run:
         self._read_reports(workdir / 'reports')
         self.sim_stats = {}
         return self._conclude()
+
+    def _note_sim_end(self, collision: dict | None, stats: dict) -> None:
+        """The simulator's word on how the drive ended: a collision ends it early, so fewer
+        samples are expected than the scenario has."""
+        if collision is not None:
+            self.sim_collision = dict(collision)
+            published = stats.get('samples_published')
+            if published:
+                self.n_messages = int(published)
 
     def _note_faults(self, node: str, faults: dict[str, int]) -> None:
         bad = {k: v for k, v in faults.items() if v}
@@ -474,6 +490,9 @@ class Run:
             if spec.name not in reports and spec.name not in self.killed:
                 text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
                 (self.warnings if spec.name in self.hung else self.errors).append(text)
+        sim = reports.get('vehicle_sim')
+        if sim is not None:
+            self._note_sim_end(sim.get('collision'), sim.get('stats', {}))
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
             self._count_published(name, report['published'])
@@ -556,14 +575,16 @@ class Run:
         return series, counts
 
     def _conclude(self) -> int:
+        from acc_bringup.closed_loop import collision_of
         from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
+        from vehicle_sim.preventability import collision_line, judge
         series, counts = self._series()
         expected = self.expected_topics(self.hung)
         counts = {t: c for t, c in counts.items() if t in expected}
         short = {t: self.n_messages - c for t, c in counts.items() if c < self.n_messages}
         if short and not self.errors and not self.interrupted:
             self.errors.append(f'messages missing: {short}')
-        sim_time = self.scenario.sample_count * self.scenario.dt_s
+        sim_time = (self.n_messages - 1) * self.scenario.dt_s  # shorter after a collision
         recording = self._recording_summary()
         metrics: dict[str, Any] = {
             'scenario': self.scenario.name,
@@ -587,6 +608,14 @@ class Run:
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
             metrics['safety'] = safety_metrics(series)
+        collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
+        figures = judge(self.scenario)
+        metrics['collision'] = collision
+        metrics.update(figures)
+        if collision is not None:
+            self.errors.append(collision_line(collision, figures))
+        metrics['errors'] = self.errors
+        metrics['ok'] = not self.errors
         self.metrics, self.series_data = metrics, series
         out = self.out
         out.mkdir(parents=True, exist_ok=True)
@@ -700,6 +729,11 @@ class Run:
                 lines.append(f'  supervisor              override {safety["override_s"]:.2f} s, '
                              f'fallback {safety["fallback_s"]:.2f} s, fault '
                              f'{safety["fault_s"]:.2f} s, {safety["transitions"]} transitions')
+        if m.get('preventable') is not None:
+            margin = m['reference_margin_m']
+            lines.append('  preventable             ' + (
+                f'yes: the reference (AEB model) stops with {margin:.2f} m to spare'
+                if m['preventable'] else 'no: the reference (AEB model) collides too'))
         for fault in m['injected_faults']:
             lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
                          f'{fault["injected_at_sim_s"]:.2f} s sim')

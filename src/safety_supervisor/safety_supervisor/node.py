@@ -2,7 +2,8 @@
 
 ``adaptive_inner -> /powertrain/torque_request -> safety_supervisor -> /powertrain/torque_cmd ->
 vehicle_sim``.  The supervisor has its own inputs (lead and ego pose and twist, the powertrain's
-gear) and trusts nothing of the adaptive loop but the number it requests.  For each sample it
+gear, the measured acceleration and the road grade from the ego's pose) and trusts nothing of
+the adaptive loop but the number it requests.  For each sample it
 decides, with :class:`~safety_supervisor.supervisor.Supervisor`, the torque that reaches the
 vehicle, and publishes it stamped like the sample.
 
@@ -27,13 +28,13 @@ from __future__ import annotations
 import math
 import time
 
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.conversions import FieldPicker, array_stamp_ns, fill, header_ns
-from acc_common.conversions import labelled_array, set_time
+from acc_common.conversions import labelled_array, quaternion_pitch, set_time
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
@@ -42,7 +43,8 @@ from safety_supervisor.supervisor import Mode, Supervisor, SupervisorConfig
 
 #: Fields of /safety_supervisor/state after stamp_s.
 STATE_FIELDS = ('mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m',
-                'safe_gap_m', 'ttc_s', 'command_age_s', 'gear', 'transition')
+                'safe_gap_m', 'ttc_s', 'command_age_s', 'gear', 'transition',
+                'brake_decel_mps2', 'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad')
 
 _LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBACK: ERROR}
 
@@ -51,7 +53,7 @@ class SafetySupervisorNode(CountedNode):
     """Independent supervisor between the adaptive inner loop and the vehicle."""
 
     STATE_INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST,
-                    topics.POWERTRAIN_STATUS)
+                    topics.EGO_ACCEL, topics.POWERTRAIN_STATUS)
     INPUTS = STATE_INPUTS + (topics.TORQUE_REQUEST,)
     OUTPUTS = (topics.TORQUE_CMD, topics.SUPERVISOR_STATE)
 
@@ -82,13 +84,14 @@ class SafetySupervisorNode(CountedNode):
                    (topics.LEAD_TWIST, TwistStamped, header_ns),
                    (topics.EGO_POSE, PoseStamped, header_ns),
                    (topics.EGO_TWIST, TwistStamped, header_ns),
+                   (topics.EGO_ACCEL, AccelStamped, header_ns),
                    (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s)
         self._gear = FieldPicker(('gear',))
         self._request_sub = self.create_subscription(WrenchStamped, topics.TORQUE_REQUEST,
                                                      self._on_request, topics.SAMPLE_QOS)
         self._requests: dict[int, float] = {}
-        self._pending: tuple | None = None       # (ns, gap, v, v_lead, gear) awaiting a request
+        self._pending: tuple | None = None  # (ns, gap, v, v_lead, gear, accel, grade) waiting
         self._waiting_since: float | None = None  # wall time of the first unanswered state
         self._last_answered_ns = -1
         self._last_request_wall: float | None = None
@@ -105,7 +108,9 @@ class SafetySupervisorNode(CountedNode):
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         self.get_logger().info(
             f'safety supervisor ready: s_safe = {cfg.standstill_gap_m} m + '
-            f'{cfg.time_headway_s} s v + closing/(2*{cfg.brake_decel_mps2} m/s^2), release '
+            f'{cfg.time_headway_s} s v + stopping distance after {cfg.reaction_time_s} s at '
+            f'the achievable deceleration (<= {cfg.brake_decel_mps2} m/s^2, full braking '
+            f'{cfg.torque_min_nm} N m for up to {cfg.mass_ratio_max}x the unladen mass), release '
             f'+{cfg.release_margin_m} m for {cfg.release_time_s} s; limits a in '
             f'[-{cfg.decel_max_mps2}, {cfg.accel_max_mps2}] m/s^2, jerk {cfg.jerk_max_mps3} '
             f'm/s^3; watchdog {cfg.watchdog_timeout_s} s (waits {self.wait_s} s for a sample); '
@@ -126,11 +131,15 @@ class SafetySupervisorNode(CountedNode):
         x_ego = parts[topics.EGO_POSE].pose.position.x
         v_lead = parts[topics.LEAD_TWIST].twist.linear.x
         v = parts[topics.EGO_TWIST].twist.linear.x
+        accel = parts[topics.EGO_ACCEL].accel.linear.x
+        q = parts[topics.EGO_POSE].pose.orientation
+        grade = -quaternion_pitch(q.x, q.y, q.z, q.w)  # REP 103: uphill is negative pitch
         gear, = self._gear(parts[topics.POWERTRAIN_STATUS])
         waiting_since = self._waiting_since
         if self._pending is not None:  # real time: a newer sample before the request came
             self._decide(None)           # answer the old one (hold), so none goes unanswered
-        self._pending = (ns, x_lead - x_ego - self.vehicle_length_m, v, v_lead, gear)
+        self._pending = (ns, x_lead - x_ego - self.vehicle_length_m, v, v_lead, gear, accel,
+                         grade)
         self._waiting_since = waiting_since or time.monotonic()
         self._try_answer()
 
@@ -138,7 +147,7 @@ class SafetySupervisorNode(CountedNode):
         """A sample whose own inputs never completed: answer it as a fault (invalid input)."""
         if ns <= self._last_answered_ns:
             return
-        self._pending = (ns, math.nan, math.nan, math.nan, math.nan)
+        self._pending = (ns, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
         self._decide(self._requests.pop(ns, None))
 
     def _on_request(self, msg: WrenchStamped) -> None:
@@ -176,7 +185,7 @@ class SafetySupervisorNode(CountedNode):
 
     # -- decision -----------------------------------------------------------------------------
     def _decide(self, request: float | None) -> None:
-        ns, gap_m, v, v_lead, gear = self._pending
+        ns, gap_m, v, v_lead, gear, accel, grade = self._pending
         self._pending = None
         now = time.monotonic()
         dt = (ns - self._last_ns) * 1e-9 if self._last_ns is not None else 0.0
@@ -191,7 +200,7 @@ class SafetySupervisorNode(CountedNode):
                 age = now - self._last_request_wall if self._last_request_wall else math.inf
         self._waiting_since = None
         previous = self.core.mode
-        d = self.core.command(dt, gap_m, v, v_lead, request, age, gear)
+        d = self.core.command(dt, gap_m, v, v_lead, request, age, gear, accel, grade)
         self.decision = d
         self._last_answered_ns = ns
         self.stats['samples'] += 1
@@ -201,7 +210,8 @@ class SafetySupervisorNode(CountedNode):
         self._cmd_pub.publish(self._cmd_msg)
         self._state_pub.publish(fill(self._state_msg, ns, (
             float(d.mode), math.nan if request is None else request, d.torque_nm,
-            d.accel_cmd_mps2, gap_m, d.safe_gap_m, d.ttc_s, age, gear, float(d.transition))))
+            d.accel_cmd_mps2, gap_m, d.safe_gap_m, d.ttc_s, age, gear, float(d.transition),
+            d.brake_decel_mps2, d.loop_correction_mps2, accel, grade)))
         if d.transition:
             self._transition(ns, previous, d.mode, d.reason)
         self.diagnostics.tick(ns)

@@ -1,15 +1,28 @@
 """Safety supervisor core (lesson section 6.2), pure numpy, independent of the adaptive loop.
 
-It sees only its own inputs (gap, ego and lead speed, the requested command, the time since the
-last command) and decides what reaches the vehicle:
+It sees only its own inputs (gap, ego and lead speed, the ego's measured acceleration and road
+grade, the engaged gear, the requested command, the time since the last command) and decides
+what reaches the vehicle:
 
-* kinematic margin ``s_safe = s0 + h v + max(0, v^2 - v_L^2) / (2 a_brake)``; an override to
-  emergency braking when ``s <= s_safe``, released with hysteresis when ``s > s_safe + margin``
-  for ``release_time_s``;
+* a kinematic margin ``s_safe`` (:func:`safe_gap`): the lesson's
+  ``s0 + h v + max(0, v^2 - v_L^2) / (2 a_brake)``, made honest about what section 6.2 says it
+  leaves out: the supervisor's own reaction delay, the deceleration the vehicle can *achieve
+  now* (:func:`achievable_decel`: full braking of the engaged gear for the heaviest admissible
+  load, on the measured grade), and a lead that brakes harder than that (its measured
+  deceleration);
+* emergency braking (OVERRIDE) when ``s <= s_safe``, with the actuator's full braking authority
+  (``torque_min_nm``) at once, released with hysteresis when ``s > s_safe + margin`` for
+  ``release_time_s``; a negative gap is a collision, so it is an emergency, never a fault;
 * acceleration and jerk limits on the command it passes (emergency braking excepted);
-* sensor validity (non-finite, out of range, stale or backwards-in-time inputs are faults) and a
-  command watchdog: without a command for ``watchdog_timeout_s`` the vehicle gets a controlled
-  deceleration (fallback).
+* sensor validity (non-finite or out-of-range inputs are faults) and a command watchdog:
+  without a command for ``watchdog_timeout_s`` the vehicle gets a controlled deceleration
+  (FALLBACK).  Neither brakes less than a collision the valid kinematic inputs still show
+  coming: the margin is checked first, whatever else is wrong.
+
+The controlled decelerations (FAULT, FALLBACK and a request clipped at the comfort limit) run
+through a deceleration loop on the measured acceleration (:func:`decel_loop_step`), so the
+vehicle decelerates as asked whether laden or not and on any grade; feedforward alone, through
+the calibrated gain of the unladen vehicle, would brake a laden one by the mass ratio less.
 
 Modes are a small state machine, :func:`next_mode`, kept apart from the stateful class, so that
 transitions are testable on their own.
@@ -19,8 +32,7 @@ reads the requested torque as the *propulsive* acceleration ``b_g T`` of its own
 model of the unladen vehicle (a gain per gear, ``gear_gains_nominal``; nothing from the adaptive
 loop or the estimator), limits and rate-limits that acceleration, and converts back with the
 same gain.  The unladen vehicle has the largest plausible gain, so a laden one accelerates and
-jerks less than the limits; emergency braking then decelerates less than ``emergency_decel``
-too (a real brake system closes a deceleration loop; this model does not).
+jerks less than the limits.
 """
 
 from __future__ import annotations
@@ -33,6 +45,7 @@ from typing import NamedTuple
 import numpy as np
 
 from acc_common.config import check_ranges, param, require
+from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
 
 class Mode(IntEnum):
@@ -44,18 +57,45 @@ class Mode(IntEnum):
     FALLBACK = 3  #: no command within the watchdog time: controlled deceleration
 
 
+#: Below this speed the vehicle is taken as stopped: the brakes hold it, so the measured
+#: acceleration no longer answers the command and the deceleration loop does not integrate.
+STANDSTILL_SPEED_MPS = 0.1
+#: The achievable deceleration is never taken below this (a steep descent with weak brakes
+#: would otherwise make the margin infinite) [m/s^2].
+DECEL_FLOOR_MPS2 = 0.1
+
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     """Margins, limits and timing of the supervisor."""
 
     standstill_gap_m: float = param(5.0, 'Margin standstill gap s0 of s_safe [m]', 0.0, 50.0)
     time_headway_s: float = param(0.5, 'Margin headway h of s_safe [s]', 0.0, 5.0)
-    brake_decel_mps2: float = param(6.0, 'Deceleration a_brake assumed by s_safe [m/s^2]',
-                                    0.5, 15.0)
+    brake_decel_mps2: float = param(6.0, 'Deceleration a_brake assumed by s_safe, at most; the '
+                                    'margin takes less when full braking achieves less '
+                                    '(achievable_decel) [m/s^2]', 0.5, 15.0)
+    reaction_time_s: float = param(0.05, 'The supervisor\'s own reaction delay in s_safe: the '
+                                   'ego may still accelerate at accel_max_mps2 for this long '
+                                   'before it brakes (a sample of hold and the actuator) [s]',
+                                   0.0, 2.0)
+    mass_ratio_max: float = param(2.0, 'Heaviest admissible vehicle over the unladen one of '
+                                  'the calibration (payload bound); full braking is assumed '
+                                  'to decelerate it no more than this allows [-]', 1.0, 10.0)
+    lead_decel_max_mps2: float = param(10.0, 'Largest lead deceleration taken from the lead\'s '
+                                       'measured speeds into s_safe (larger steps are clipped: '
+                                       'a cut-in, not braking) [m/s^2]', 0.5, 30.0)
+    gravity_mps2: float = param(9.81, 'Gravity in the grade term of the achievable '
+                                'deceleration [m/s^2]', 9.0, 10.5)
+    grade_max_rad: float = param(0.15, 'Steepest plausible grade; a grade beyond it (or not '
+                                 'finite) is invalid, and the margin then assumes a descent '
+                                 'this steep [rad]', 0.0, 0.5)
     release_margin_m: float = param(2.0, 'Hysteresis: release the override only above '
                                     's_safe + this [m]', 0.0, 50.0)
     release_time_s: float = param(1.0, 'Hysteresis: ... held for this long [s]', 0.0, 60.0)
-    emergency_decel_mps2: float = param(6.0, 'Emergency braking deceleration [m/s^2]', 0.5, 15.0)
+    emergency_decel_mps2: float = param(6.0, 'Emergency braking deceleration of the '
+                                        'acceleration-domain step(); on the command path '
+                                        'emergency braking is the full authority, '
+                                        'torque_min_nm [m/s^2]', 0.5, 15.0)
     fallback_decel_mps2: float = param(2.0, 'Controlled deceleration on fault or watchdog '
                                        '[m/s^2]', 0.1, 10.0)
     accel_max_mps2: float = param(2.0, 'Largest acceleration passed in NOMINAL [m/s^2]',
@@ -64,15 +104,23 @@ class SupervisorConfig:
                                   0.0, 15.0)
     jerk_max_mps3: float = param(2.5, 'Jerk limit outside emergency braking [m/s^3]',
                                  0.1, 100.0)
+    decel_loop_gain_per_s: float = param(8.0, 'Integral gain of the deceleration loop on the '
+                                         'measured acceleration (FAULT, FALLBACK, a request '
+                                         'clipped at decel_max_mps2); 0 = feedforward only '
+                                         '[1/s]', 0.0, 50.0)
+    decel_loop_authority_mps2: float = param(10.0, 'Largest correction the deceleration loop '
+                                             'adds to its target [m/s^2]', 0.0, 30.0)
     watchdog_timeout_s: float = param(0.2, 'No command for this long: FALLBACK [s]',
                                       0.001, 10.0)
     speed_max_mps: float = param(70.0, 'Speeds above this are invalid [m/s]', 1.0, 200.0)
-    gap_max_m: float = param(500.0, 'Gaps above this are invalid [m]', 1.0, 1e5)
+    gap_max_m: float = param(500.0, 'Gaps above this (or below its negative) are invalid [m]',
+                             1.0, 1e5)
     gear_gains_nominal: tuple = param((9.0e-4,), 'Calibrated propulsion gain b_g of each gear '
                                       '(gear 1 first) of the unladen vehicle; one value serves '
                                       'every gear [m/s^2 per N m]', 1e-7, 1.0)
-    torque_min_nm: float = param(-10000.0, 'Strongest braking torque the supervisor commands '
-                                 '[N m]', -1e6, 0.0)
+    torque_min_nm: float = param(-10000.0, 'Strongest braking torque the supervisor commands: '
+                                 'the actuator\'s full braking authority, commanded in '
+                                 'emergency braking [N m]', -1e6, 0.0)
     torque_max_nm: float = param(2500.0, 'Largest propulsion torque the supervisor passes '
                                  '[N m]', 0.0, 1e6)
 
@@ -84,34 +132,75 @@ class SupervisorConfig:
                 f'fallback_decel_mps2={self.fallback_decel_mps2}')
 
 
-def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
-    """``s_safe = s0 + h v + max(0, v^2 - v_L^2) / (2 a_brake)`` [m] (section 6.2)."""
-    closing = np.maximum(0.0, v * v - v_lead * v_lead)
-    return cfg.standstill_gap_m + cfg.time_headway_s * v + closing / (2.0 * cfg.brake_decel_mps2)
+def achievable_decel(cfg: SupervisorConfig, gain: np.ndarray,
+                     grade_rad: np.ndarray) -> np.ndarray:
+    """Deceleration that full braking achieves at least now, capped at ``brake_decel_mps2``.
+
+    ``b_g |T_min| / mass_ratio_max + g sin(alpha)`` [m/s^2]: the engaged gear's calibrated gain
+    ``gain`` scaled to the heaviest admissible load (a bound, not a measurement: it holds
+    before the first braking and cannot be talked down by a load the supervisor has not seen),
+    on the measured grade (uphill helps, downhill costs).  Road load, which helps, is left out.
+    Gears only shift down while braking, and a lower gear has the larger gain, so the bound of
+    the engaged gear holds for the rest of the stop.
+    """
+    full = np.asarray(gain) * -cfg.torque_min_nm / cfg.mass_ratio_max
+    decel = full + cfg.gravity_mps2 * np.sin(grade_rad)
+    return np.clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
-def time_to_collision(gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
-    """``s / (v - v_L)`` while closing, inf otherwise [s]."""
-    closing = np.asarray(v - v_lead, dtype=float)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        return np.where(closing > 1e-9, gap / closing, np.inf)
+def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
+             ego_decel_mps2: np.ndarray | None = None,
+             lead_decel_mps2: np.ndarray | None = None) -> np.ndarray:
+    """The margin ``s_safe`` [m] (section 6.2, with the delay and decelerations it asks for).
+
+    ``s_safe = s0 + h v + max(0, d_ego - v_L^2 / (2 a_L))`` with the ego's stopping distance
+    after its reaction time ``tau`` (accelerating at most at ``a_up = accel_max_mps2`` till
+    then) ``d_ego = v tau + a_up tau^2 / 2 + (v + a_up tau)^2 / (2 a_e)``.  ``a_e`` is the
+    ego's deceleration (default ``brake_decel_mps2``; the supervisor passes
+    :func:`achievable_decel`), ``a_L`` the lead's (default ``a_e``, the lesson's assumption
+    that the lead brakes no harder; the supervisor passes the larger of the two and the lead's
+    measured deceleration).  With ``tau = 0`` and ``a_L = a_e = a_brake`` it is the lesson's
+    ``s0 + h v + max(0, v^2 - v_L^2) / (2 a_brake)``.
+    """
+    a_e = cfg.brake_decel_mps2 if ego_decel_mps2 is None else ego_decel_mps2
+    a_lead = a_e if lead_decel_mps2 is None else lead_decel_mps2
+    tau, a_up = cfg.reaction_time_s, cfg.accel_max_mps2
+    v_brake = v + a_up * tau
+    d_ego = v * tau + 0.5 * a_up * tau * tau + v_brake * v_brake / (2.0 * a_e)
+    closing = np.maximum(0.0, d_ego - v_lead * v_lead / (2.0 * a_lead))
+    return cfg.standstill_gap_m + cfg.time_headway_s * v + closing
 
 
-def inputs_valid(cfg: SupervisorConfig, gap: float, v: float, v_lead: float) -> bool:
-    """Finite and physically plausible inputs."""
-    return (all(math.isfinite(x) for x in (gap, v, v_lead)) and -1.0 <= gap <= cfg.gap_max_m
+def kinematics_valid(cfg: SupervisorConfig, gap: float, v: float, v_lead: float) -> bool:
+    """Finite and physically plausible gap and speeds: what the margin needs.
+
+    A negative gap is valid: it is a collision (or one about to be measured), answered by
+    emergency braking, not a sensor fault.
+    """
+    return (all(math.isfinite(x) for x in (gap, v, v_lead)) and abs(gap) <= cfg.gap_max_m
             and 0.0 <= v <= cfg.speed_max_mps and 0.0 <= v_lead <= cfg.speed_max_mps)
+
+
+def inputs_valid(cfg: SupervisorConfig, gap: float, v: float, v_lead: float,
+                 grade_rad: float = 0.0) -> bool:
+    """Every input plausible: the kinematics and the grade."""
+    return (kinematics_valid(cfg, gap, v, v_lead) and math.isfinite(grade_rad)
+            and abs(grade_rad) <= cfg.grade_max_rad)
 
 
 def next_mode(mode: Mode, valid: bool, command_age_s: float, violated: bool,
               released_for_s: float, cfg: SupervisorConfig) -> Mode:
-    """The supervisor's mode transition (priority: fault, override, watchdog, nominal)."""
-    if not valid:
-        return Mode.FAULT
+    """The supervisor's mode transition.
+
+    Priority: emergency (the margin is violated, judged on the kinematic inputs whenever they
+    are valid, whatever else is wrong), the override's hysteresis, fault, watchdog, nominal.
+    """
     if violated:
         return Mode.OVERRIDE
     if mode == Mode.OVERRIDE and released_for_s < cfg.release_time_s:
         return Mode.OVERRIDE  # hysteresis: hold until clear for long enough
+    if not valid:
+        return Mode.FAULT
     if command_age_s > cfg.watchdog_timeout_s:
         return Mode.FALLBACK
     return Mode.NOMINAL
@@ -120,6 +209,24 @@ def next_mode(mode: Mode, valid: bool, command_age_s: float, violated: bool,
 def limit_rate(previous: float, target: float, max_step: float) -> float:
     """Move from ``previous`` toward ``target`` by at most ``max_step``."""
     return previous + min(max(target - previous, -max_step), max_step)
+
+
+def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mps2: np.ndarray,
+                    v: np.ndarray, dt: float, cfg: SupervisorConfig,
+                    held: np.ndarray = False) -> np.ndarray:
+    """One step of the deceleration loop's integral correction [m/s^2].
+
+    ``correction += k_i dt (target - measured)``, bounded by ``decel_loop_authority_mps2``;
+    ``target`` is the acceleration asked over the interval just measured.  It does not
+    integrate at a standstill (the brakes hold the car whatever the command), with a
+    non-finite measurement, or while the command was ``held`` from following it (the
+    actuator's braking authority or the jerk limit: anti-windup).
+    """
+    error = np.asarray(target_mps2) - measured_mps2
+    hold = (~np.isfinite(error)) | (np.asarray(v) <= STANDSTILL_SPEED_MPS) | np.asarray(held)
+    step = np.where(hold, 0.0, cfg.decel_loop_gain_per_s * dt * np.where(hold, 0.0, error))
+    limit = cfg.decel_loop_authority_mps2
+    return np.clip(correction + step, -limit, limit)
 
 
 class Decision(NamedTuple):
@@ -138,6 +245,8 @@ class TorqueDecision(NamedTuple):
     ttc_s: float
     transition: bool
     reason: str             #: why the mode is what it is (for the log and /diagnostics)
+    brake_decel_mps2: float = math.nan  #: the achievable deceleration the margin assumed
+    loop_correction_mps2: float = 0.0   #: the deceleration loop's correction
 
 
 def nominal_gain(cfg: SupervisorConfig, gear: float) -> float:
@@ -151,7 +260,8 @@ def nominal_gain(cfg: SupervisorConfig, gear: float) -> float:
 
 
 class Supervisor:
-    """Stateful supervisor: call :meth:`step` once per sample with the elapsed time ``dt``."""
+    """Stateful supervisor: call :meth:`step` (acceleration domain) or :meth:`command` (torque
+    domain, the command path) once per sample with the elapsed time ``dt``."""
 
     def __init__(self, cfg: SupervisorConfig) -> None:
         self.cfg = cfg
@@ -161,20 +271,55 @@ class Supervisor:
         self.mode = Mode.NOMINAL
         self.accel = 0.0
         self._clear_for = 0.0
+        self._v_lead_prev = math.nan
+        self.correction = 0.0          # deceleration loop's integral correction [m/s^2]
+        self._loop_target = math.nan   # what the loop asked over the interval now measured
+        self._held = False             # the last command could not follow the loop
+        self._propulsive = 0.0         # the last command, as b_g T of the calibration [m/s^2]
+        self.response = 1.0            # measured braking response over the calibration's
+
+    def _lead_decel(self, dt: float, v_lead: float) -> float:
+        """The lead's deceleration over the last interval, from its measured speeds."""
+        previous, self._v_lead_prev = self._v_lead_prev, v_lead
+        if not dt > 0.0 or not math.isfinite(previous) or not math.isfinite(v_lead):
+            return 0.0
+        return min(max((previous - v_lead) / dt, 0.0), self.cfg.lead_decel_max_mps2)
 
     def step(self, dt: float, gap: float, v: float, v_lead: float, requested_mps2: float,
-             command_age_s: float) -> Decision:
-        """Decide the acceleration passed to the vehicle for this sample."""
+             command_age_s: float, ego_decel_mps2: float | None = None,
+             grade_rad: float = 0.0, accel_meas_mps2: float = math.nan) -> Decision:
+        """Decide the acceleration passed to the vehicle for this sample.
+
+        ``ego_decel_mps2`` is the deceleration the margin may count on (default
+        ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`).
+        """
         cfg = self.cfg
-        valid = inputs_valid(cfg, gap, v, v_lead) and math.isfinite(requested_mps2)
-        s_safe = float(safe_gap(cfg, v, v_lead)) if valid else math.nan
-        violated = valid and gap <= s_safe
-        clear = valid and gap > s_safe + cfg.release_margin_m
+        kinematic = kinematics_valid(cfg, gap, v, v_lead)
+        valid = (kinematic and inputs_valid(cfg, gap, v, v_lead, grade_rad)
+                 and math.isfinite(requested_mps2))
+        lead_decel = self._lead_decel(dt, v_lead)
+        if kinematic:
+            a_e = cfg.brake_decel_mps2 if ego_decel_mps2 is None else ego_decel_mps2
+            a_lead = max(a_e, lead_decel)
+            s_safe = float(safe_gap(cfg, v, v_lead, a_e, a_lead))
+            # released, the vehicle brakes at most at the comfort limit: clear only if that
+            # suffices against a lead braking as hard (or harder, as measured)
+            a_comfort = min(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
+            s_release = float(safe_gap(cfg, v, v_lead, a_comfort, max(a_comfort, lead_decel)))
+        else:
+            s_safe = s_release = math.nan
+        violated = kinematic and gap <= s_safe
+        clear = valid and gap > max(s_safe, s_release) + cfg.release_margin_m
         self._clear_for = self._clear_for + dt if clear else 0.0
-        mode = next_mode(self.mode, valid, command_age_s, violated, self._clear_for, cfg)
-        transition = mode != self.mode
+        previous = self.mode
+        mode = next_mode(previous, valid, command_age_s, violated, self._clear_for, cfg)
+        transition = mode != previous
         self.mode = mode
         jerk_step = cfg.jerk_max_mps3 * dt
+        if previous == Mode.OVERRIDE and mode != Mode.OVERRIDE:
+            # leave emergency braking from what the vehicle does now, within the comfort limits
+            start = accel_meas_mps2 if math.isfinite(accel_meas_mps2) else -cfg.decel_max_mps2
+            self.accel = min(max(start, -cfg.decel_max_mps2), cfg.accel_max_mps2)
         if mode == Mode.OVERRIDE:
             self.accel = -cfg.emergency_decel_mps2  # emergency braking: no jerk limit
         elif mode in (Mode.FAULT, Mode.FALLBACK):
@@ -182,34 +327,83 @@ class Supervisor:
         else:
             target = min(max(requested_mps2, -cfg.decel_max_mps2), cfg.accel_max_mps2)
             self.accel = limit_rate(self.accel, target, jerk_step)
-        ttc = float(time_to_collision(gap, v, v_lead)) if valid else math.nan
+        ttc = float(time_to_collision(gap, v, v_lead)) if kinematic else math.nan
         return Decision(mode, self.accel, s_safe, ttc, transition)
 
     def command(self, dt: float, gap: float, v: float, v_lead: float,
                 torque_request: float | None, command_age_s: float,
-                gear: float = 1.0) -> TorqueDecision:
+                gear: float = 1.0, accel_meas_mps2: float = math.nan,
+                grade_rad: float = 0.0) -> TorqueDecision:
         """Decide the torque passed to the vehicle for this sample (see the module notes).
 
         ``torque_request`` is None when the controller's request for this sample is missing
         (the last command is held until the watchdog trips); ``command_age_s`` is the time
-        since the last request arrived.
+        since the last request arrived.  ``accel_meas_mps2`` is the acceleration measured over
+        the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive).
         """
         cfg = self.cfg
         gain = nominal_gain(cfg, gear)
+        model_gain = gain if math.isfinite(gain) else min(cfg.gear_gains_nominal)
+        grade_ok = math.isfinite(grade_rad) and abs(grade_rad) <= cfg.grade_max_rad
+        a_e = float(achievable_decel(cfg, model_gain, grade_rad if grade_ok
+                                     else -cfg.grade_max_rad))
+        # what the loop learns from the interval just measured (taken if it goes on)
+        learned = (float(decel_loop_step(self.correction, self._loop_target, accel_meas_mps2,
+                                         v, dt, cfg, self._held))
+                   if math.isfinite(self._loop_target) else 0.0)
+        grade_term = cfg.gravity_mps2 * math.sin(grade_rad) if grade_ok else 0.0
+        previous = self.mode
+        if previous == Mode.OVERRIDE and self._propulsive < 0.0 and math.isfinite(
+                accel_meas_mps2) and v > STANDSTILL_SPEED_MPS:
+            # how the vehicle answered full braking: its gain over the calibration's
+            self.response = min(max((accel_meas_mps2 + grade_term) / self._propulsive,
+                                    1.0 / cfg.mass_ratio_max), 1.0)
         requested = self.accel if torque_request is None else gain * torque_request
         d = self.step(dt, gap, v, v_lead, requested if math.isfinite(gain) else math.nan,
-                      command_age_s)
+                      command_age_s, a_e, grade_rad, accel_meas_mps2)
         if d.mode == Mode.OVERRIDE:
-            reason = f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m'
+            reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
+                      f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
         elif d.mode == Mode.FAULT:
             reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
-                      f'torque_request={torque_request}, gear={gear}')
+                      f'torque_request={torque_request}, gear={gear}, grade={grade_rad}')
         elif d.mode == Mode.FALLBACK:
             reason = f'no command for {command_age_s:.3f} s'
         else:
             reason = 'nominal'
-        if not math.isfinite(gain):  # no trustworthy model: decelerate with the weakest gain
-            gain = min(cfg.gear_gains_nominal)
-        torque = min(max(d.accel_cmd_mps2 / gain, cfg.torque_min_nm), cfg.torque_max_nm)
-        return TorqueDecision(d.mode, torque, d.accel_cmd_mps2, d.safe_gap_m, d.ttc_s,
-                              d.transition, reason)
+        looped = cfg.decel_loop_gain_per_s > 0.0 and (
+            d.mode in (Mode.FAULT, Mode.FALLBACK) or (
+                d.mode == Mode.NOMINAL and math.isfinite(requested)
+                and requested < -cfg.decel_max_mps2))
+        jerk_step = cfg.jerk_max_mps3 * dt
+        self._held = False
+        if d.mode == Mode.OVERRIDE:
+            self.correction = 0.0
+            propulsive = model_gain * cfg.torque_min_nm  # full braking authority, at once
+            self._loop_target = math.nan
+        elif previous == Mode.OVERRIDE:
+            # released: go on from what the vehicle does now (within the comfort limits),
+            # with the command the measured braking response says that takes
+            start = d.accel_cmd_mps2
+            propulsive = (start + grade_term) / self.response
+            self.accel = start if looped else propulsive
+            self.correction = propulsive - start if looped else 0.0
+            self._loop_target = start if looped else math.nan
+        elif looped:
+            self.correction = learned if math.isfinite(self._loop_target) else 0.0
+            target = self.accel + self.correction
+            propulsive = limit_rate(self._propulsive, target, jerk_step)  # jerk-limited too
+            self._held = propulsive != target
+            self._loop_target = self.accel
+        else:
+            if math.isfinite(self._loop_target):  # the loop hands over what it sent, bumpless
+                self.accel = limit_rate(self._propulsive, min(max(
+                    requested, -cfg.decel_max_mps2), cfg.accel_max_mps2), jerk_step)
+            self.correction = 0.0
+            propulsive = self.accel
+            self._loop_target = math.nan
+        torque = min(max(propulsive / model_gain, cfg.torque_min_nm), cfg.torque_max_nm)
+        self._held = self._held or torque <= cfg.torque_min_nm
+        self._propulsive = model_gain * torque
+        return TorqueDecision(d.mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
+                              d.transition, reason, a_e, self.correction)

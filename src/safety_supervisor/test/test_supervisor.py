@@ -5,17 +5,20 @@ import math
 import pytest
 
 from acc_common.config import ConfigError, replace
-from safety_supervisor.supervisor import (Mode, Supervisor, SupervisorConfig, next_mode,
-                                          safe_gap, time_to_collision)
+from safety_supervisor.supervisor import (Mode, Supervisor, SupervisorConfig,
+                                          achievable_decel, next_mode, safe_gap,
+                                          time_to_collision)
 
 CFG = SupervisorConfig()
 DT = 0.01
+#: Without a reaction delay the margin is the lesson's formula.
+LESSON = replace(CFG, reaction_time_s=0.0)
 
 
 def test_safe_gap_formula():
     # s0 + h v + (v^2 - vL^2) / (2 a): 5 + 0.5*25 + (625 - 100) / 12
-    assert safe_gap(CFG, 25.0, 10.0) == pytest.approx(5 + 12.5 + 525 / 12)
-    assert safe_gap(CFG, 10.0, 25.0) == pytest.approx(5 + 5.0)  # opening: no closing term
+    assert safe_gap(LESSON, 25.0, 10.0) == pytest.approx(5 + 12.5 + 525 / 12)
+    assert safe_gap(LESSON, 10.0, 25.0) == pytest.approx(5 + 5.0)  # opening: no closing term
     assert time_to_collision(30.0, 25.0, 10.0) == pytest.approx(2.0)
     assert time_to_collision(30.0, 10.0, 25.0) == math.inf
 
@@ -72,7 +75,10 @@ def test_watchdog_falls_back_within_a_bounded_time():
 
 
 def test_mode_priorities():
-    assert next_mode(Mode.NOMINAL, False, 0.0, True, 0.0, CFG) == Mode.FAULT
+    # a collision the valid kinematic inputs show coming is braked for, whatever else is wrong
+    assert next_mode(Mode.NOMINAL, False, 0.0, True, 0.0, CFG) == Mode.OVERRIDE
+    assert next_mode(Mode.NOMINAL, False, 0.0, False, 0.0, CFG) == Mode.FAULT
+    assert next_mode(Mode.OVERRIDE, False, 0.0, False, 0.0, CFG) == Mode.OVERRIDE  # held
     assert next_mode(Mode.FALLBACK, True, 9.0, True, 0.0, CFG) == Mode.OVERRIDE
     assert next_mode(Mode.OVERRIDE, True, 9.0, False, 0.0, CFG) == Mode.OVERRIDE
     assert next_mode(Mode.OVERRIDE, True, 9.0, False, 5.0, CFG) == Mode.FALLBACK
@@ -100,7 +106,8 @@ def test_torque_domain_uses_the_calibrated_gain_of_the_gear():
 def test_emergency_braking_torque_and_unknown_gear_fault():
     sup = Supervisor(GEARS)
     d = sup.command(DT, 20.0, 25.0, 10.0, 800.0, 0.0, gear=2)
-    assert d.mode == Mode.OVERRIDE and d.torque_nm == pytest.approx(-6.0 / 1.0e-3)
+    # full braking authority at once, not the torque a model of the vehicle says it needs
+    assert d.mode == Mode.OVERRIDE and d.torque_nm == GEARS.torque_min_nm
     assert 'safe gap' in d.reason
     d = Supervisor(GEARS).command(DT, 200.0, 20.0, 25.0, 800.0, 0.0, gear=3)
     assert d.mode == Mode.FAULT and 'gear=3' in d.reason
@@ -115,3 +122,84 @@ def test_a_missing_request_holds_the_last_command_until_the_watchdog():
     d = sup.command(DT, 200.0, 20.0, 25.0, None, CFG.watchdog_timeout_s + DT)
     assert d.mode == Mode.FALLBACK and d.transition and 'no command' in d.reason
     assert d.torque_nm < held.torque_nm
+
+
+def test_safe_gap_counts_the_reaction_delay_and_a_harder_braking_lead():
+    tau, a_up = CFG.reaction_time_s, CFG.accel_max_mps2
+    v_brake = 20.0 + a_up * tau
+    d_ego = 20.0 * tau + 0.5 * a_up * tau ** 2 + v_brake ** 2 / (2 * 4.0)
+    assert safe_gap(CFG, 20.0, 20.0, 4.0, 4.0) == pytest.approx(
+        5 + 10 + d_ego - 400 / 8.0)  # equal speeds: only what the delay costs
+    assert safe_gap(CFG, 20.0, 20.0, 4.0, 8.0) == pytest.approx(5 + 10 + d_ego - 400 / 16.0)
+    assert safe_gap(CFG, 20.0, 20.0, 4.0, 8.0) > safe_gap(CFG, 20.0, 20.0, 4.0, 4.0)
+
+
+@pytest.mark.parametrize('title, gain, grade, expected', [
+    ('unladen bound of gear 3, flat', 9.0e-4, 0.0, 9.0e-4 * 1e4 / 2.0),
+    ('the same on a 5 % descent', 9.0e-4, -0.05, 4.5 - 9.81 * math.sin(0.05)),
+    ('climb helps', 9.0e-4, 0.05, 4.5 + 9.81 * math.sin(0.05)),
+    ('gear 1 is capped at brake_decel', 2.16e-3, 0.0, 6.0),
+    ('weak brakes on a steep descent: floor', 1.0e-5, -0.15, 0.1),
+])
+def test_achievable_decel_is_full_braking_of_the_heaviest_admissible_load(title, gain, grade,
+                                                                          expected):
+    assert achievable_decel(CFG, gain, grade) == pytest.approx(expected), title
+
+
+def test_a_negative_gap_is_an_emergency_not_a_fault():
+    d = Supervisor(CFG).command(DT, -3.0, 10.0, 5.0, 100.0, 0.0)
+    assert d.mode == Mode.OVERRIDE and d.torque_nm == CFG.torque_min_nm
+
+
+def test_a_fault_never_brakes_less_than_the_collision_it_sees_coming():
+    # the request is garbage (a fault), but gap and speeds are valid and show a collision
+    d = Supervisor(CFG).command(DT, 15.0, 25.0, 5.0, math.nan, 0.0)
+    assert d.mode == Mode.OVERRIDE and d.torque_nm == CFG.torque_min_nm
+    d = Supervisor(CFG).command(DT, 200.0, 25.0, 25.0, math.nan, 0.0)  # nothing coming
+    assert d.mode == Mode.FAULT
+
+
+def drive_plant(sup, samples, mass_ratio, grade_rad, request=None, age=0.0, v0=25.0):
+    """A vehicle whose true gain is the calibration's over ``mass_ratio``; returns the
+    accelerations it realised and the decisions."""
+    gain = sup.cfg.gear_gains_nominal[0] / mass_ratio
+    v, accel, out = v0, math.nan, []
+    for k in range(samples):
+        d = sup.command(DT if k else 0.0, 300.0, v, v, request, age, 1.0, accel, grade_rad)
+        accel = gain * d.torque_nm - 9.81 * math.sin(grade_rad)
+        v = max(0.0, v + DT * accel)
+        out.append((accel, d))
+    return out
+
+
+@pytest.mark.parametrize('mass_ratio', [1.0, 1.5, 2.0])
+@pytest.mark.parametrize('grade_rad', [-0.06, 0.0, 0.06])
+def test_fallback_decelerates_as_asked_whatever_the_load_and_grade(mass_ratio, grade_rad):
+    sup = Supervisor(CFG)
+    out = drive_plant(sup, 400, mass_ratio, grade_rad, request=None,
+                      age=CFG.watchdog_timeout_s + DT)
+    assert all(d.mode == Mode.FALLBACK for _, d in out)
+    # the command is jerk-limited for the lightest vehicle, so a laden one takes longer: 3 s
+    settled = [a for a, _ in out[300:]]
+    assert max(abs(a + CFG.fallback_decel_mps2) for a in settled) < 0.02
+    jerks = [abs(b[0] - a[0]) / DT for a, b in zip(out[1:], out[2:])]
+    assert max(jerks) <= CFG.jerk_max_mps3 * 1.01
+    # feedforward alone (the loop off) brakes a laden vehicle on a descent by far less
+    if mass_ratio == 2.0 and grade_rad < 0:
+        alone = drive_plant(Supervisor(replace(CFG, decel_loop_gain_per_s=0.0)), 400,
+                            mass_ratio, grade_rad, request=None,
+                            age=CFG.watchdog_timeout_s + DT)
+        assert -alone[-1][0] < 0.5 * CFG.fallback_decel_mps2
+
+
+def test_a_request_clipped_at_the_comfort_limit_is_achieved_when_laden():
+    sup = Supervisor(CFG)
+    request = -8.0 / CFG.gear_gains_nominal[0]  # asks for 8 m/s^2: clipped at 3.5
+    out = drive_plant(sup, 400, 2.0, 0.0, request=request)
+    assert all(d.mode == Mode.NOMINAL for _, d in out)
+    assert out[-1][0] == pytest.approx(-CFG.decel_max_mps2, abs=0.02)
+    # a request within the limits is passed as asked: the loop lets go of it without a jump
+    out = drive_plant(sup, 300, 2.0, 0.0, request=-1.0 / CFG.gear_gains_nominal[0])
+    jumps = [abs(b[0] - a[0]) / DT for a, b in zip(out, out[1:])]
+    assert max(jumps) <= CFG.jerk_max_mps3 * 1.01
+    assert out[-1][1].torque_nm == pytest.approx(-1.0 / CFG.gear_gains_nominal[0])

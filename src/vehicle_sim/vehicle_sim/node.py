@@ -13,7 +13,12 @@ command (zero-order hold), counting late commands.
 Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/twist,
 /ego/pose (orientation carries the road pitch, REP 103: uphill is negative pitch), /ego/twist,
 /ego/accel (acceleration realised over ``[t_k-1, t_k]``), /powertrain/status (gear, applied
-torque) and /vehicle_sim/truth.
+torque) and /vehicle_sim/truth (with the true bumper gap and, from a contact on, the relative
+speed at contact).
+
+A collision (the bumper gap reaches 0; see :mod:`vehicle_sim.plant`) ends the drive at that
+sample: it is logged and published on /diagnostics (ERROR) at once, kept in the node's report,
+and the process exits with :data:`EXIT_COLLISION`.
 """
 
 from __future__ import annotations
@@ -41,13 +46,17 @@ from vehicle_sim.scenario import load_scenario
 
 #: Fields of /vehicle_sim/truth after stamp_s.
 TRUTH_FIELDS = ('gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s',
-                'a2_per_m', 'torque_applied_nm', 'mass_kg', 'gear')
+                'a2_per_m', 'torque_applied_nm', 'mass_kg', 'gear', 'gap_m',
+                'collision_speed_mps')
 
 #: Fields of /powertrain/status after stamp_s: what the powertrain itself reports (a sensor):
 #: the gear engaged for [t_k, t_k+1] and the torque the actuator applied over [t_k-1, t_k].
 STATUS_FIELDS = ('gear', 'torque_applied_nm')
 
 MODES = ('lockstep', 'realtime')
+
+#: Exit code of a drive that ended in a collision (0: the drive ran to its end, 1: it failed).
+EXIT_COLLISION = 3
 
 
 def parse_counts(text: str, what: str) -> dict[str, int]:
@@ -111,6 +120,7 @@ class VehicleSimNode(CountedNode):
         self.done = Future()
         self.exit_code = 0
         self.error: str | None = None
+        self.collision: dict | None = None  # {'t_s', 'relative_speed_mps'} of the contact
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0}
@@ -206,8 +216,11 @@ class VehicleSimNode(CountedNode):
         self._truth_pub.publish(fill(self._truth_msg, ns, (
             float(obs.gain), float(obs.grade_rad), float(obs.lead_accel), sc.a0_mps2,
             float(obs.a1_per_s), float(obs.a2_per_m), float(obs.torque_applied),
-            float(obs.mass_kg), float(obs.gear))))
+            float(obs.mass_kg), float(obs.gear), float(obs.gap_m),
+            float(obs.collision_speed_mps))))
         self.stats['samples_published'] += 1
+        if self.collision is None and bool(self.world.collided):
+            self._collided(obs)
         self.diagnostics.tick(ns)
         return ns
 
@@ -354,6 +367,23 @@ class VehicleSimNode(CountedNode):
             self._fail(f'sync topics lag at t={ns * 1e-9:.3f} s for {self.command_timeout_s} s: '
                        f'latest stamps {late}')
 
+    def _collided(self, obs) -> None:
+        """Contact with the lead: the drive ends at this sample (once its command is in and
+        the out-of-loop consumers have it), reported at once."""
+        self.collision = {'t_s': float(obs.t),
+                          'relative_speed_mps': float(obs.collision_speed_mps)}
+        self.exit_code = EXIT_COLLISION
+        self.get_logger().error(
+            f'COLLISION at t = {obs.t:.2f} s, relative speed '
+            f'{float(obs.collision_speed_mps):.2f} m/s: the drive ends here')
+        self.diagnostics.publish(obs.stamp_ns)
+
+    def report_extra(self) -> dict:
+        """The JSON report: how the drive ended (collision, error) besides the counts."""
+        return {**super().report_extra(), 'stats': dict(self.stats),
+                'collision': self.collision, 'error': self.error,
+                'wall_time_s': self.wall_time_s}
+
     def _fail(self, reason: str) -> None:
         self.error = reason
         self.exit_code = 1
@@ -364,7 +394,9 @@ class VehicleSimNode(CountedNode):
         wall = time.monotonic() - self._t_start
         sim = self.world.t
         self.get_logger().info(
-            f'drive {self.scenario.name!r} complete: {self.stats["samples_published"]} samples, '
+            f'drive {self.scenario.name!r} '
+            f'{"ended by a collision" if self.collision else "complete"}: '
+            f'{self.stats["samples_published"]} samples, '
             f'{sim:.2f} s sim in {wall:.3f} s wall ({sim / wall:.1f}x real time); '
             f'{self.stats}')
         self.wall_time_s = wall
@@ -381,6 +413,12 @@ class VehicleSimNode(CountedNode):
     def _report(self):
         if self.error:
             return ERROR, self.error, dict(self.stats)
+        if self.collision is not None:
+            c = self.collision
+            return ERROR, (f'COLLISION at t = {c["t_s"]:.2f} s, relative speed '
+                           f'{c["relative_speed_mps"]:.2f} m/s'), {
+                **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
+                'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
         faults = self.stats['late_commands'] + self.stats['stale_commands'] + self.stats[
             'nonfinite_commands']
         return (WARN if faults else OK), ('command faults' if faults else 'nominal'), {

@@ -9,6 +9,11 @@ acceleration realised over the previous interval.
 
 The state is held in arrays of ``batch_shape``, so one object can simulate many scenarios that
 share ``dt`` (pass arrays as initial states); the nodes use ``batch_shape=()``.
+
+Collisions: after every step the bumper gap ``x_lead - x_ego - L`` (``L`` the lead's length) is
+checked; at contact (gap <= 0) the time and the relative speed ``v_ego - v_lead`` are kept, the
+ego is put at the contact point with the lead's speed (no driving through the lead) and stays
+there, and a drive of one vehicle is over (:attr:`WorldSim.finished`).
 """
 
 from __future__ import annotations
@@ -40,6 +45,8 @@ class Observation(NamedTuple):
     torque_applied: np.ndarray  #: torque the actuator applied over [t_k-1, t_k] [N m]
     a1_per_s: np.ndarray   #: true road-load coefficients at t_k (a1, a2 scale with 1/m)
     a2_per_m: np.ndarray
+    gap_m: np.ndarray      #: true bumper gap x_lead - x_ego - L [m]
+    collision_speed_mps: np.ndarray  #: relative speed at contact; NaN while there was none
 
 
 class _Conditions(NamedTuple):
@@ -69,6 +76,9 @@ class WorldSim:
         self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
         self.accel_ego = full(0.0)
         self.torque_applied = full(0.0)
+        self.lead_length = full(sc.lead_length_m)
+        self.collision_t = full(np.nan)       #: time of contact [s] (NaN: none)
+        self.collision_speed = full(np.nan)   #: v_ego - v_lead at contact [m/s]
         box = sc.gearbox
         self.gear = (box.initial_gear(self.v_ego) if box is not None
                      else np.ones(self.batch_shape, dtype=int))
@@ -81,9 +91,15 @@ class WorldSim:
         return self.k * self.scenario.dt_s
 
     @property
+    def collided(self) -> np.ndarray:
+        """Which vehicles have touched their lead."""
+        return np.isfinite(self.collision_t)
+
+    @property
     def finished(self) -> bool:
-        """True once every control sample has been applied (the final state is observable)."""
-        return self.k >= self.scenario.sample_count
+        """True once every control sample has been applied, or every vehicle has collided
+        (the final state is observable)."""
+        return self.k >= self.scenario.sample_count or bool(np.all(self.collided))
 
     def _advance_lead(self) -> None:
         sc = self.scenario
@@ -92,6 +108,7 @@ class WorldSim:
             bumper_gap = self.x_lead - self.x_ego - cut.vehicle_length_m
             self.x_lead = self.x_ego + cut.vehicle_length_m + cut.gap_fraction * bumper_gap
             self.v_lead = np.full(self.batch_shape, cut.v_mps)
+            self.lead_length = np.full(self.batch_shape, cut.vehicle_length_m)
         self.lead_accel = sc.lead_accel(self.t)
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)
@@ -120,7 +137,19 @@ class WorldSim:
         return Observation(self.k, self.k * sc.dt_ns, self.t, self.x_lead, self.v_lead,
                            self.x_ego, self.v_ego, self.accel_ego, here.grade_rad, here.gain,
                            self.lead_accel, self.gear, here.mass_kg, self.torque_applied,
-                           here.a1, here.a2)
+                           here.a1, here.a2, self.x_lead - self.x_ego - self.lead_length,
+                           self.collision_speed)
+
+    def holding_torque(self) -> np.ndarray:
+        """The torque that keeps the ego's speed over the next interval: it cancels the true
+        road load, grade and disturbance of the current sample [N m] (an oracle: it knows the
+        true gain and mass)."""
+        sc = self.scenario
+        here = self._here
+        v = self.v_ego
+        load = (here.a0 + here.a1 * v + here.a2 * v * v
+                + sc.gravity_mps2 * np.sin(here.grade_rad) - sc.disturbance(self.t))
+        return load / here.gain
 
     def advance(self, torque: np.ndarray) -> None:
         """Apply ``torque`` [N m] over ``[t_k, t_k+1]`` and move to sample ``k + 1``."""
@@ -138,4 +167,19 @@ class WorldSim:
             self.gear = sc.gearbox.shift(self.gear, self.v_ego)
         self.k += 1
         self._advance_lead()
+        self._contact()
         self._here = self._conditions()
+
+    def _contact(self) -> None:
+        """Detect contact with the lead; a vehicle that touched it stays at the contact point
+        and moves with the lead from then on."""
+        gap = self.x_lead - self.x_ego - self.lead_length
+        new = (gap <= 0.0) & ~self.collided
+        if np.any(new):
+            self.collision_t = np.where(new, self.t, self.collision_t)
+            self.collision_speed = np.where(new, self.v_ego - self.v_lead,
+                                            self.collision_speed)
+        stuck = self.collided
+        if np.any(stuck):
+            self.x_ego = np.where(stuck, self.x_lead - self.lead_length, self.x_ego)
+            self.v_ego = np.where(stuck, self.v_lead, self.v_ego)

@@ -77,6 +77,7 @@ class Scenario:
     torque_max_nm: float = math.inf   #: actuator: largest propulsion torque applied [N m]
     faults: tuple = ()               #: :class:`Fault` events, by time
     cut_in: CutIn | None = None      #: a vehicle cutting in (it becomes the lead)
+    lead_length_m: float = 4.8       #: the lead's length: contact at x_lead - x_ego - L <= 0
 
     @property
     def sample_count(self) -> int:
@@ -91,7 +92,7 @@ class Scenario:
 
 _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
         'powertrain', 'disturbance_mps2', 'faults'}
-_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in'}
+_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'length_m'}
 _EGO = {'x0_m', 'v0_mps'}
 _ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
 _POWERTRAIN = {'gain', 'mass_kg', 'payload_kg', 'wheel_radius_m', 'efficiency', 'gear_ratios',
@@ -235,10 +236,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
                            math.inf),
         faults=_faults(data, source),
         cut_in=_cut_in(lead, source),
+        lead_length_m=_num(lead, 'length_m', f'{source}: lead', 0.0, 30.0, 4.8),
     )
-    if scenario.lead_x0_m <= scenario.ego_x0_m:
-        raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}) must start ahead of '
-                          f'the ego (x0_m={scenario.ego_x0_m})')
+    if scenario.lead_x0_m - scenario.lead_length_m <= scenario.ego_x0_m:
+        raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}, length_m='
+                          f'{scenario.lead_length_m}) must start ahead of the ego (x0_m='
+                          f'{scenario.ego_x0_m}) with a positive gap')
     if abs(scenario.dt_ns - scenario.dt_s * 1e9) > 1e-3:
         raise ConfigError(f'{source}: dt_s={dt} is not a whole number of nanoseconds')
     return scenario

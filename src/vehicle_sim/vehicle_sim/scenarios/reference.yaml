@@ -28,3 +28,7 @@ road:
   a2_per_m: 0.0004
 powertrain:
   gain: {type: steps, initial: 9.0e-4, steps: [[45.0, 7.2e-4]]}
+  # the listing's torque saturation: the controller never asks for more, so the actuator's
+  # range changes nothing of the drive; it gives full braking a meaning (preventability)
+  torque_min_nm: -2500.0
+  torque_max_nm: 2500.0

@@ -1,0 +1,12 @@
+"""Kinematic figures shared by the simulator, the supervisor and the analyses (pure numpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def time_to_collision(gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
+    """``s / (v - v_L)`` while closing, inf otherwise [s]."""
+    closing = np.asarray(v - v_lead, dtype=float)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(closing > 1e-9, gap / closing, np.inf)

@@ -1,0 +1,148 @@
+"""Emergency braking that stops the truck whatever its load, and collisions that are never ok.
+
+A lead brakes hard (6-8 m/s^2) to a standstill in front of a 12.5 t truck, unladen or laden to
+25 t, on a flat road, a descent and a climb.  The supervised stack must stop behind it whenever
+the stated reference (vehicle_sim.preventability: an AEB-like driver with a reaction time and
+the vehicle's full braking) can; and a drive that does end in a collision fails, whichever
+way it was run (offline, one process, a process per node, acc-analyze of the recording).
+"""
+
+import copy
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from scipy.stats import qmc
+
+from acc_bringup.closed_loop import collision_of, loop_configs, simulate
+from acc_bringup.monitor import safety_metrics
+from safety_supervisor.supervisor import Mode
+from test_scenarios import CONFIGS, JERK_BOUND, SUPERVISED, modes
+from vehicle_sim.preventability import judge
+from vehicle_sim.scenario import load_scenario, scenario_from_dict, scenario_path
+
+#: The gap the stack must keep where the reference can stop [m].
+MIN_GAP_M = 2.0
+TRUCKS = [f'truck_brake_{load}_{road}' for load in ('unladen', 'laden')
+          for road in ('flat', 'descent', 'climb')]
+
+
+def true_min_gap(series) -> float:
+    return float(np.nanmin(series['gap_true']))
+
+
+@pytest.mark.parametrize('name', TRUCKS)
+def test_truck_behind_a_lead_braking_hard_stops_behind_it(name):
+    scenario = load_scenario(name)
+    figures = judge(scenario)
+    assert figures['preventable'], 'the reference stops in time: physics allows a stop'
+    series = simulate(scenario, CONFIGS)
+    metrics = safety_metrics(series)
+    assert collision_of(series) is None
+    assert true_min_gap(series) >= MIN_GAP_M
+    assert series['v_ego'][-1] == 0.0 and series['v_lead'][-1] == 0.0, 'both at rest'
+    assert modes(series)[:2] == ['NOMINAL', 'OVERRIDE'], 'the supervisor braked'
+    assert metrics['peak_jerk_mps3'] <= JERK_BOUND, 'jerk limited outside emergency braking'
+    # emergency braking is the actuator's full authority, at once
+    override = series['sup_mode'] == float(Mode.OVERRIDE)
+    assert np.all(series['torque_cmd'][override] == CONFIGS.supervisor.torque_min_nm)
+
+
+def family_member(base: dict, decel: float, grade: float, payload: float, v0: float) -> dict:
+    """The lead-braking family: a lead at ``v0`` brakes at ``decel`` to a standstill at 10 s,
+    the truck at the same speed at the policy gap, on ``grade`` with ``payload``."""
+    data = copy.deepcopy(base)
+    data['name'] = f'brake_{decel:.2f}_grade_{grade:+.3f}_payload_{payload:.0f}_v_{v0:.1f}'
+    data['lead']['accel_mps2']['segments'] = [[10.0, data['duration_s'], -decel]]
+    data['lead']['v0_mps'] = data['ego']['v0_mps'] = v0
+    policy = CONFIGS.outer
+    data['lead']['x0_m'] = (policy.standstill_gap_m + policy.time_headway_s * v0
+                            + data['lead']['length_m'])
+    data['road']['grade_rad'] = grade
+    data['powertrain']['payload_kg'] = payload
+    return data
+
+
+def test_no_preventable_collision_across_the_lead_braking_family():
+    """A Latin hypercube over deceleration 6-8 m/s^2, grade +-5 %, payload 0-12.5 t and speed
+    15-30 m/s (seeded): wherever the reference stops in time, so does the stack."""
+    with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
+        base = yaml.safe_load(handle)
+    sample = qmc.scale(qmc.LatinHypercube(d=4, seed=8).random(16),
+                       [6.0, -0.05, 0.0, 15.0], [8.0, 0.05, 12500.0, 30.0])
+    preventable, failures = 0, []
+    for decel, grade, payload, v0 in sample:
+        scenario = scenario_from_dict(family_member(base, decel, grade, payload, v0))
+        figures = judge(scenario)
+        series = simulate(scenario, CONFIGS)
+        if figures['preventable']:
+            preventable += 1
+            if collision_of(series) is not None or true_min_gap(series) < MIN_GAP_M:
+                failures.append((scenario.name, true_min_gap(series)))
+    assert preventable >= 12, 'the family is mostly preventable (else the test says little)'
+    assert failures == []
+
+
+def test_the_acc_alone_collides_offline_and_the_series_say_so():
+    """The graph acc_run() below drives, offline: the same collision, to the sample."""
+    series = simulate(load_scenario('lead_brake_stop'), loop_configs(SUPERVISED))
+    collision = collision_of(series)
+    assert collision is not None and collision['t_s'] == pytest.approx(15.72)
+    assert collision['relative_speed_mps'] == pytest.approx(5.72, abs=0.01)
+    k = int(np.flatnonzero(np.isfinite(series['collision_speed']))[0])
+    assert k == len(series['t']) - 1, 'the drive ends at the sample of contact'
+    assert series['gap_true'][k] == pytest.approx(0.0, abs=1e-9)
+    assert np.all(series['gap_true'][:k] > 0.0)
+
+
+def acc_run(out, *extra):
+    """The ACC alone (no supervisor) on the truck of lead_brake_stop: it runs into the lead."""
+    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario',
+                           'lead_brake_stop', '--params', 'supervised', '--out', str(out),
+                           '--quiet', *extra], capture_output=True, text=True, timeout=300)
+    return proc, json.loads((out / 'metrics.json').read_text())
+
+
+def assert_collision_fails(proc, metrics):
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert metrics['ok'] is False
+    assert metrics['collision']['t_s'] == pytest.approx(15.72)
+    assert metrics['preventable'] is True and metrics['reference_margin_m'] > 30.0
+    assert 'COLLISION at t = 15.72 s, relative speed 5.72 m/s' in proc.stdout
+    assert 'result                  FAILED' in proc.stdout
+    assert metrics['samples'] == 1573, 'the drive ended at the contact'
+    assert not [e for e in metrics['errors'] if 'missing' in e or 'lost' in e]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_collision_fails_the_drive_in_one_process(tmp_path):
+    assert_collision_fails(*acc_run(tmp_path / 'crash', '--in-process'))
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_collision_fails_the_drive_with_a_process_per_node_and_in_acc_analyze(tmp_path):
+    out = tmp_path / 'crash'
+    proc, metrics = acc_run(out)
+    assert_collision_fails(proc, metrics)
+    assert metrics['node_exit_codes']['vehicle_sim'] == 3, 'the simulator says how it ended'
+    report = json.loads((out / 'reports' / 'vehicle_sim.json').read_text())
+    assert report['collision']['t_s'] == pytest.approx(15.72)
+    analysis = subprocess.run([sys.executable, '-m', 'acc_bringup.analyze', str(out),
+                               '--no-plots'], capture_output=True, text=True, timeout=120)
+    assert analysis.returncode == 1, analysis.stdout + analysis.stderr
+    assert 'COLLISION at t = 15.72 s' in analysis.stdout
+    analyzed = json.loads((out / 'analysis' / 'metrics.json').read_text())
+    assert analyzed['ok'] is False and analyzed['collision'] == metrics['collision']
+    assert analyzed['preventable'] is True
+    assert analyzed['reference_margin_m'] == pytest.approx(metrics['reference_margin_m'])
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_collision_fails_the_drive_without_a_recording(tmp_path):
+    assert_collision_fails(*acc_run(tmp_path / 'crash', '--in-process', '--no-record'))
