@@ -21,6 +21,11 @@ pytestmark = pytest.mark.ros
 DT_NS = 10_000_000
 
 
+#: These nodes are fed by the test's own 'harness' node: it is the writer they trust here
+#: (tests/test_hostile.py has the nodes refuse writers they do not expect).
+HARNESS_TRUSTED = Parameter('trusted_writers', value='*')
+
+
 class Harness:
     """A test node that feeds one node under test and records what it answers."""
 
@@ -89,7 +94,7 @@ def feed_inner(h, ns, a_ref, v):
 def inner():
     with ros_context() as (ctx, executor):
         node = AdaptiveInnerNode(context=ctx, parameter_overrides=[
-            Parameter('input_timeout_s', value=0.3)])
+            Parameter('input_timeout_s', value=0.3), HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.TORQUE_CMD: WrenchStamped,
                                           topics.INNER_STATE: Float64MultiArray})
         for topic, msg_type in ((topics.ACCEL_REF, AccelStamped),
@@ -155,7 +160,7 @@ def test_missing_input_is_answered_with_the_safe_command_after_the_timeout(inner
 
 def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
     with ros_context() as (ctx, executor):
-        node = AccOuterNode(context=ctx)
+        node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
         feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
                  topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped}
@@ -179,7 +184,7 @@ def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
 
 def test_rls_skips_non_finite_samples_and_keeps_its_estimate():
     with ros_context() as (ctx, executor):
-        node = RlsMonitorNode(context=ctx)
+        node = RlsMonitorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
         feeds = {topics.EGO_TWIST: TwistStamped, topics.EGO_ACCEL: AccelStamped,
                  topics.EGO_POSE: PoseStamped, topics.TORQUE_CMD: WrenchStamped}
@@ -220,7 +225,7 @@ def test_runtime_parameter_change_is_validated(inner):
 def sim():
     with ros_context() as (ctx, executor):
         node = VehicleSimNode(context=ctx, parameter_overrides=[
-            Parameter('start_publishers', value=f'{topics.TORQUE_CMD}=1'),
+            HARNESS_TRUSTED, Parameter('start_publishers', value=f'{topics.TORQUE_CMD}=1'),
             Parameter('start_settle_s', value=0.1), Parameter('command_timeout_s', value=0.5)])
         h = Harness(ctx, executor, node, {topics.EGO_TWIST: TwistStamped,
                                           topics.TRUTH: Float64MultiArray})
@@ -251,7 +256,7 @@ class SupervisorHarness:
 
     def __init__(self, ctx, executor):
         from safety_supervisor.node import SafetySupervisorNode
-        self.node = SafetySupervisorNode(context=ctx)
+        self.node = SafetySupervisorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         self.h = Harness(ctx, executor, self.node, {
             topics.TORQUE_CMD: WrenchStamped, topics.SUPERVISOR_STATE: Float64MultiArray})
         self.feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
@@ -343,3 +348,67 @@ def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor
     supervisor.request(5 * DT_NS, 500.0)
     answers = supervisor.answers(6, timeout=3.0)
     assert answers[5]['mode'] == 0.0, 'waiting for the controller again, and it answered'
+
+
+def test_outer_loop_refuses_finite_but_impossible_lead_states():
+    """1e308 m/s or a negative lead speed is finite: implausible, answered safely, counted."""
+    with ros_context() as (ctx, executor):
+        node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
+        h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
+        for topic, msg_type in {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
+                                topics.EGO_POSE: PoseStamped,
+                                topics.EGO_TWIST: TwistStamped}.items():
+            h.publisher(topic, msg_type)
+        h.connect()
+        for k, v_lead in enumerate((30.0, 1e308, -5.0, 30.0)):
+            h.pubs[topics.LEAD_POSE].publish(pose(k * DT_NS, 200.0))
+            h.pubs[topics.LEAD_TWIST].publish(twist(k * DT_NS, v_lead))
+            h.pubs[topics.EGO_POSE].publish(pose(k * DT_NS, 0.0))
+            h.pubs[topics.EGO_TWIST].publish(twist(k * DT_NS, 20.0))
+        assert h.wait_answers(topics.ACCEL_REF, 4)
+        a = [m.accel.linear.x for m in h.received[topics.ACCEL_REF]]
+        assert a[0] > 0 and a[1] == 0.0 and a[2] == 0.0 and a[3] > 0
+        assert node.inputs.faults['implausible'] == 2
+
+
+def test_rls_survives_an_impossible_speed_and_malformed_status_arrays():
+    """1e308 m/s once killed the RLS (singular covariance); a malformed labelled array on
+    /powertrain/status crashed the nodes that read it."""
+    from acc_common.conversions import fill, labelled_array
+    from std_msgs.msg import MultiArrayDimension
+    with ros_context() as (ctx, executor):
+        node = RlsMonitorNode(context=ctx, parameter_overrides=[
+            HARNESS_TRUSTED, Parameter('gear_mode', value='banks')])
+        h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
+        feeds = {topics.EGO_TWIST: TwistStamped, topics.EGO_ACCEL: AccelStamped,
+                 topics.EGO_POSE: PoseStamped, topics.TORQUE_CMD: WrenchStamped,
+                 topics.POWERTRAIN_STATUS: Float64MultiArray}
+        for topic, msg_type in feeds.items():
+            h.publisher(topic, msg_type)
+        h.connect()
+        status = labelled_array(('gear', 'torque_applied_nm'))
+        for k, v in enumerate((20.0, 20.0, 1e308, 20.0)):
+            ns = k * DT_NS
+            if k == 1:  # the malformed ones first: no layout, too short, a NaN stamp
+                h.pubs[topics.POWERTRAIN_STATUS].publish(Float64MultiArray(data=[ns * 1e-9]))
+                short = labelled_array(('gear', 'torque_applied_nm'))
+                short.data = [ns * 1e-9]
+                h.pubs[topics.POWERTRAIN_STATUS].publish(short)
+                nan = labelled_array(('gear', 'torque_applied_nm'))
+                nan.data = [math.nan, 1.0, 0.0]
+                h.pubs[topics.POWERTRAIN_STATUS].publish(nan)
+                odd = Float64MultiArray(data=[ns * 1e-9, 1.0, 0.0])
+                odd.layout.dim = [MultiArrayDimension(label='stamp_s,torque_applied_nm,gear',
+                                                      size=3)]
+                h.pubs[topics.POWERTRAIN_STATUS].publish(odd)  # other labels than the first
+            h.pubs[topics.EGO_TWIST].publish(twist(ns, v))
+            h.pubs[topics.EGO_ACCEL].publish(accel(ns, 0.3))
+            h.pubs[topics.EGO_POSE].publish(pose(ns))
+            h.pubs[topics.TORQUE_CMD].publish(wrench(ns, 1000.0))
+            h.pubs[topics.POWERTRAIN_STATUS].publish(fill(status, ns, (1.0, 1000.0)))
+        assert h.wait_answers(topics.RLS_ESTIMATE, 4)
+        est = [as_dict(m) for m in h.received[topics.RLS_ESTIMATE]]
+        assert [e['updated'] for e in est] == [0.0, 1.0, 0.0, 0.0]
+        assert all(math.isfinite(e['b_hat']) for e in est)
+        assert node.inputs.faults['implausible'] == 1
+        assert node.inputs.faults['malformed'] == 4

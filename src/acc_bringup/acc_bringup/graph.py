@@ -34,7 +34,14 @@ NODES: tuple[NodeSpec, ...] = (
 SUPERVISOR = NodeSpec('safety_supervisor', 'safety_supervisor.node', 'SafetySupervisorNode')
 
 #: Parameters the supervised graph gives its nodes (the wiring, not tuning).
-SUPERVISED_WIRING = {'adaptive_inner': {'supervised': True, 'use_powertrain_status': True}}
+#: The consumers of /powertrain/torque_cmd then trust the supervisor's command, not the
+#: inner loop's (acc_common.writers).
+SUPERVISED_WIRING = {
+    'adaptive_inner': {'supervised': True, 'use_powertrain_status': True},
+    'vehicle_sim': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
+    'rls_monitor': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
+    'recorder': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
+}
 
 
 def graph_nodes(supervised: bool = False) -> tuple[NodeSpec, ...]:

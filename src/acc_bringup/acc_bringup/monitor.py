@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
-from acc_common.conversions import FieldPicker, labels, stamp_ns
+from acc_common.conversions import FieldPicker, check_labelled, labels, stamp_ns
 from acc_common.node_tools import ProgressReporter
 
 #: topic -> {series name: column} (columns as :mod:`acc_bringup.recording` names them).
@@ -105,21 +105,30 @@ class RunMonitor(Node):
     WATCHED_TOPICS = LESSON_GRAPH_TOPICS
 
     def __init__(self, watch_series: bool = True, watched: tuple[str, ...] | None = None,
-                 progress_topics: tuple[str, ...] | None = None, **kwargs: Any) -> None:
+                 progress_topics: tuple[str, ...] | None = None, trusted: str = '',
+                 **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
         self.counts: Counter = Counter()
         self.watch_series = watch_series
         self.watched = tuple(watched if watched is not None else LESSON_GRAPH_TOPICS)
         self._rows: dict[str, dict[int, tuple]] = {t: {} for t in SERIES_SPEC}
         self._subs = []
+        #: messages dropped: from writers the graph does not expect, or malformed
+        self.untrusted: Counter = Counter()
+        self.malformed: Counter = Counter()
         if watch_series:
+            from acc_common.counting import trusted_subscription, writers_of
+            from acc_common.writers import WriterCheck, trusted_writers
+            check = WriterCheck(trusted_writers(trusted, self.watched),
+                                lambda t: writers_of(self, t))
             followed = self.watched if progress_topics is None else progress_topics
             self.progress = ProgressReporter(self, MONITOR_PROGRESS, self.watched, followed)
             for topic in self.watched:
                 fields = SERIES_SPEC[topic]
                 msg_type = _TYPES.get(topic, Float64MultiArray)
-                self._subs.append(self.create_subscription(
-                    msg_type, topic, self._callback(topic, fields), topics.SAMPLE_QOS))
+                self._subs.append(trusted_subscription(
+                    self, check, msg_type, topic, self._callback(topic, fields),
+                    topics.SAMPLE_QOS, self._untrusted))
             self.progress.watch([sub for sub, t in zip(self._subs, self.watched)
                                  if t in followed])
         self.recorder_counts: dict[str, float] = {}
@@ -137,17 +146,27 @@ class RunMonitor(Node):
         seen = self.progress.seen
 
         def receive(msg: Any) -> None:
-            self.counts[topic] += 1
             if topic in _TYPES:  # Twist/AccelStamped: the one column is linear.x
                 stamp = stamp_ns(msg.header.stamp)
                 vector = msg.twist if topic != topics.EGO_ACCEL else msg.accel
                 rows[stamp] = (vector.linear.x,)
             else:
-                stamp_s, *values = pick(msg)
-                stamp = round(stamp_s * 1e9)
+                try:
+                    check_labelled(msg)
+                    stamp_s, *values = pick(msg)
+                    stamp = round(stamp_s * 1e9)
+                except (ValueError, IndexError) as err:
+                    self.malformed[topic] += 1
+                    self.get_logger().error(f'{topic}: malformed message ({err}): not in the '
+                                            'series', throttle_duration_sec=1.0)
+                    return
                 rows[stamp] = tuple(values)
+            self.counts[topic] += 1
             seen(topic, stamp)
         return receive
+
+    def _untrusted(self, topic: str, writer: str, msg: Any) -> None:
+        self.untrusted[topic] += 1
 
     def _on_progress(self, msg: Float64MultiArray) -> None:
         self.recorder_counts = {k: v for k, v in zip(labels(msg), msg.data) if k != 'stamp_s'}

@@ -21,6 +21,7 @@ from acc_common.counting import CountedNode
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
+from acc_common.writers import UNTRUSTED_PREFIX
 
 PROGRESS = '/recorder/progress'
 PARAMETER_EVENTS = '/parameter_events'
@@ -109,9 +110,11 @@ class RecorderNode(CountedNode):
         self.progress = ProgressReporter(self, PROGRESS, names, followed)
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
-        self._subs = [self.create_subscription(message_class(GRAPH_TOPICS[t]), t,
-                                               self._callback(t), topics.SAMPLE_QOS, raw=True)
-                      for t in names]
+        self.untrusted: dict[str, int] = {}  # topic -> messages of untrusted writers kept
+        self._untrusted_seen: set = set()
+        self._subs = [self.create_trusted_subscription(
+            message_class(GRAPH_TOPICS[t]), t, self._callback(t), topics.SAMPLE_QOS,
+            self._untrusted, raw=True) for t in names]
         self.progress.watch([s for s, t in zip(self._subs, names) if t in followed])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
@@ -144,15 +147,38 @@ class RecorderNode(CountedNode):
                 client.get_parameters(names).add_done_callback(got_values)
             client.list_parameters().add_done_callback(got_list)
 
-    def _record_for(self, topic: str):
-        record = self._records.get(topic)
+    def _untrusted(self, topic: str, writer: str, data: bytes) -> None:
+        """A message from a writer the graph does not expect: kept for the forensics, on its
+        own channel (``UNTRUSTED_PREFIX`` + topic), so the drive's own channels hold only what
+        the graph's nodes took in."""
+        self.untrusted[topic] = self.untrusted.get(topic, 0) + 1
+        if (topic, writer) not in self._untrusted_seen:
+            self._untrusted_seen.add((topic, writer))
+            self.get_logger().error(f'{topic}: messages from {writer}, not a trusted writer: '
+                                    f'recorded apart on {UNTRUSTED_PREFIX}{topic}')
+        if self.error:
+            return
+        try:
+            record = self._record_for(topic, UNTRUSTED_PREFIX + topic)
+            log_ns = self._sim_now if self._sim_time else time.time_ns()
+            try:
+                stamp = record.stamp_of(data) if record.stamp_of else log_ns
+            except Exception:  # noqa: BLE001 - an attacker's bytes: keep them, stamped now
+                stamp = log_ns
+            self.writer.write(record, log_ns, stamp, data)
+        except RecordingError as err:
+            self._fail(str(err))
+
+    def _record_for(self, topic: str, channel: str | None = None):
+        channel = channel or topic
+        record = self._records.get(channel)
         if record is None:
             type_name = GRAPH_TOPICS[topic]
             infos = self.get_publishers_info_by_topic(topic)
             qos = [qos_dict(i.qos_profile) for i in infos]
             type_hash = str(infos[0].topic_type_hash) if infos else ''
-            record = self._records[topic] = self.writer.add_topic(topic, type_name, qos,
-                                                                  type_hash)
+            record = self._records[channel] = self.writer.add_topic(channel, type_name, qos,
+                                                                    type_hash)
             record.stamp_of = stamp_reader(type_name)
         return record
 
@@ -206,6 +232,8 @@ class RecorderNode(CountedNode):
     def report_extra(self) -> dict:
         recorded = {name: t.count for name, t in self.writer.topics.items()}
         return {**super().report_extra(), 'received': self.received, 'recorded': recorded,
+                'untrusted': dict(self.untrusted),
+                'faults': {'foreign_writer': sum(self.untrusted.values())},
                 'error': self.error, 'path': str(self.writer.path)}
 
     def destroy_node(self) -> None:

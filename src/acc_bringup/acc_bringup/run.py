@@ -72,6 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def die_with_parent() -> None:
+    """In a node's process, before it runs: SIGTERM when acc-run dies, however it dies (Linux
+    ``PR_SET_PDEATHSIG``), so that no node outlives a killed acc-run and drives on."""
+    import ctypes
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 def shipped_params(name_or_path: str) -> str:
     """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
     from importlib import resources
@@ -154,7 +162,8 @@ class Run:
             own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
             params[spec.name] = {'ros__parameters': own}
         for name, wiring in self.wiring.items():
-            params[name]['ros__parameters'].update(wiring)
+            if name in params:  # the recorder's only when recording
+                params[name]['ros__parameters'].update(wiring)
         if args.supervisor and args.mode == 'lockstep':  # the sim waits too: no need to hurry
             params['safety_supervisor']['ros__parameters']['request_wait_s'] = min(
                 2.0, args.command_timeout / 2)
@@ -385,7 +394,8 @@ class Run:
                 procs[spec.name] = subprocess.Popen(
                     [sys.executable, '-m', spec.module, *ros_args], stdout=handle,
                     stderr=subprocess.STDOUT, env=os.environ.copy(),
-                    start_new_session=True)  # signals reach them only through us
+                    start_new_session=True,  # signals reach them only through us
+                    preexec_fn=die_with_parent)  # ... and a SIGKILLed acc-run takes them along
             sim = procs['vehicle_sim']
             # hang: the process stays alive but is stopped, so it publishes nothing more
             self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP))
@@ -577,6 +587,7 @@ class Run:
     def _conclude(self) -> int:
         from acc_bringup.closed_loop import collision_of
         from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
+        from acc_common.node_tools import ALARMS
         from vehicle_sim.preventability import collision_line, judge
         series, counts = self._series()
         expected = self.expected_topics(self.hung)
@@ -608,6 +619,16 @@ class Run:
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
             metrics['safety'] = safety_metrics(series)
+        monitor = getattr(self, 'monitor', None)
+        if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
+            self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
+                                              'malformed': sum(monitor.malformed.values())})
+        alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
+                  for node, faults in self.faults.items()}
+        alarms = {node: kinds for node, kinds in alarms.items() if kinds}
+        if alarms:  # an attack or a broken graph: the drive is not the one asked for
+            self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
+                               f'malformed input dropped: {alarms}')
         collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
         figures = judge(self.scenario)
         metrics['collision'] = collision

@@ -100,6 +100,8 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     rclpy.init(context=ctx)
     executor = make_executor(context=ctx)
     try:
+        # the node's inputs come from the recording, published by this tool's own driver
+        params = {**params, 'trusted_writers': '*'}
         node = cls(context=ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()])
         driver = rclpy.create_node('whatif_driver', context=ctx)

@@ -67,6 +67,27 @@ def labels(msg: Float64MultiArray) -> list[str]:
     return msg.layout.dim[0].label.split(',') if msg.layout.dim else []
 
 
+class MalformedMessage(ValueError):
+    """A received message that cannot be read as what its topic carries."""
+
+
+def check_labelled(msg: Float64MultiArray) -> str:
+    """The label of a well-formed labelled array (one dimension, ``stamp_s`` first, as many
+    values as labels, a finite stamp); raises :class:`MalformedMessage` otherwise."""
+    dims = msg.layout.dim
+    if len(dims) != 1:
+        raise MalformedMessage(f'{len(dims)} layout dimensions, not 1')
+    label = dims[0].label
+    names = label.split(',')
+    if names[0] != 'stamp_s':
+        raise MalformedMessage(f'first label {names[0]!r}, not stamp_s')
+    if len(msg.data) != len(names):
+        raise MalformedMessage(f'{len(msg.data)} values for {len(names)} labels')
+    if not math.isfinite(msg.data[0]) or not -1.0 <= msg.data[0] < 1e7:  # -1 ns: 'none yet'
+        raise MalformedMessage(f'stamp {msg.data[0]!r} s is not a sample time')
+    return label
+
+
 def array_stamp_ns(msg: Float64MultiArray) -> int:
     """Integer-nanosecond stamp of a labelled array."""
     return round(msg.data[0] * 1e9)

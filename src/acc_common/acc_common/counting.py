@@ -91,6 +91,35 @@ class CountedNode(Node):
         from acc_common.params import declare_plain
         self._report_path = declare_plain(self, 'report_path', '', 'Where to write this node\'s '
                                           'publication counts as JSON at shutdown; empty = not')
+        self._trusted_text = declare_plain(
+            self, 'trusted_writers', '', 'Writers this node accepts on its inputs, over the '
+            'graph\'s defaults: "/topic=node[|node...],..."; "*" accepts any writer (see '
+            'acc_common.writers)')
+        self._writer_check = None
+
+    @property
+    def writer_check(self):
+        """The :class:`~acc_common.writers.WriterCheck` of this node's inputs."""
+        if self._writer_check is None:
+            from acc_common.config import ConfigError
+            from acc_common.writers import WriterCheck, WritersError, trusted_writers
+            inputs = self.io(self._param_values())[0]
+            try:
+                allowed = trusted_writers(self._trusted_text, inputs)
+            except WritersError as err:
+                raise ConfigError(str(err)) from err
+            self._writer_check = WriterCheck(allowed, lambda t: writers_of(self, t))
+        return self._writer_check
+
+    def _param_values(self) -> dict:
+        return {name: p.value for name, p in self._parameters.items()}
+
+    def create_trusted_subscription(self, msg_type, topic: str, callback, qos, on_reject,
+                                    **kwargs):
+        """A subscription that hands ``callback(msg)`` only the messages of ``topic`` whose
+        writer this node trusts (see :func:`trusted_subscription`)."""
+        return trusted_subscription(self, self.writer_check, msg_type, topic, callback, qos,
+                                    on_reject, **kwargs)
 
     def counted_publisher(self, msg_type: Any, topic: str, qos: Any) -> CountingPublisher:
         pub = CountingPublisher(self, msg_type, topic, qos, self.published)
@@ -159,3 +188,37 @@ class CountedNode(Node):
                          {**self.report_extra(), **({'unacknowledged': late} if late else {})})
         finally:
             super().destroy_node()
+
+
+def writers_of(node: Node, topic: str):
+    """``(node_name, fully_qualified_name, gid_bytes)`` of every writer of ``topic`` the graph
+    knows now (the lookup of :class:`acc_common.writers.WriterCheck`)."""
+    for info in node.get_publishers_info_by_topic(topic):
+        ns = info.node_namespace.rstrip('/')
+        yield info.node_name, f'{ns}/{info.node_name}', bytes(info.endpoint_gid)
+
+
+def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, callback: Any,
+                         qos: Any, on_reject: Any, **kwargs: Any) -> Any:
+    """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
+    whose writer ``check`` (a :class:`~acc_common.writers.WriterCheck`) accepts, and calls
+    ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
+    ``create_subscription`` (e.g. ``raw``).
+
+    The writer is the GID DDS delivers with each message (rclpy's message info).  rclpy 9.1's
+    EventsExecutor calls a with-info callback with one ``(msg, info)`` tuple where the other
+    executors pass two arguments, so the callback takes both forms.
+    """
+    from rclpy.subscription import Subscription
+
+    def receive(*args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        gid = info.get('publisher_gid') if info else None
+        accepted, who = check.accepts(topic, bytes(gid['data']) if gid else b'')
+        if accepted:
+            callback(msg)
+        else:
+            on_reject(topic, who, msg)
+    sub = node.create_subscription(msg_type, topic, receive, qos, **kwargs)
+    sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
+    return sub

@@ -6,7 +6,16 @@ collects them and hands complete samples over strictly in stamp order.  It also 
 does not fit, so that the node can count and log it:
 
 * ``stale``: a message whose stamp is not newer than the last sample handed over;
-* ``duplicate``: a second message on one topic for a stamp still being collected;
+* ``duplicate``: a second, equal copy of a message on one topic for a stamp being collected
+  (or just handed over);
+* ``conflict``: a second copy with *other* values: the sample is not handed over as complete
+  (which copy is true is not for the joiner to guess: "first wins" would let any writer that
+  is faster decide), but given up like a missing one, so the node answers it with its safe
+  output; a conflicting copy of the sample just handed over is counted, too late to withhold;
+* ``future``: a stamp more than ``max_ahead_ns`` ahead of the last sample handed over (before
+  the first one, of t = 0, where the simulator's samples start): a stamp from a wall clock, or
+  one made up; refused, and never the last sample (else every real sample after it would be
+  stale);
 * ``missing``: a sample that stayed incomplete while a newer one completed, or for longer than
   the wall-clock timeout (``expire``).  Its partial inputs are reported with it.
 """
@@ -26,12 +35,15 @@ class JoinStats:
     stale: int = 0
     duplicate: int = 0
     missing: int = 0
+    conflict: int = 0
+    future: int = 0
 
 
 @dataclass
 class _Pending:
     first_seen: float
     parts: dict[str, Any] = field(default_factory=dict)
+    conflict: bool = False
 
 
 class StampJoiner:
@@ -48,37 +60,63 @@ class StampJoiner:
         holds what did arrive).  It is called before any newer sample is completed.
     clock
         Wall-clock source for :meth:`expire`, injectable for tests.
+    max_ahead_ns
+        Stamps further than this ahead of the last sample handed over are ``future``
+        (None: no bound).
     """
 
     def __init__(self, topics: Sequence[str], on_complete: Callable[[int, dict], None],
                  on_missing: Callable[[int, dict], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 max_ahead_ns: int | None = None) -> None:
         self.topics = tuple(topics)
         self._on_complete = on_complete
         self._on_missing = on_missing
         self._clock = clock
+        self.max_ahead_ns = max_ahead_ns
         self._pending: dict[int, _Pending] = {}
         self.last_stamp_ns: int | None = None
+        self._last_parts: dict[str, Any] = {}
         self.stats = JoinStats()
 
     def add(self, topic: str, stamp_ns: int, msg: Any) -> str:
-        """Add one message; returns ``'ok'``, ``'stale'`` or ``'duplicate'``."""
-        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+        """Add one message; returns ``'ok'``, ``'stale'``, ``'duplicate'``, ``'conflict'`` or
+        ``'future'``."""
+        last = self.last_stamp_ns
+        if last is not None and stamp_ns <= last:
+            if stamp_ns == last and topic in self._last_parts:
+                return self._copy(self._last_parts[topic], msg, None)
             self.stats.stale += 1
             return 'stale'
+        if self._too_far(stamp_ns):
+            self.stats.future += 1
+            return 'future'
         pending = self._pending.get(stamp_ns)
         if pending is None:
             pending = self._pending[stamp_ns] = _Pending(self._clock())
         if topic in pending.parts:
-            self.stats.duplicate += 1
-            return 'duplicate'
+            return self._copy(pending.parts[topic], msg, pending)
         pending.parts[topic] = msg
         if len(pending.parts) == len(self.topics):
             self._release_through(stamp_ns)
         return 'ok'
 
+    def _copy(self, first: Any, second: Any, pending: _Pending | None) -> str:
+        """A second message on a topic for one stamp: equal, or a conflict."""
+        if first == second:
+            self.stats.duplicate += 1
+            return 'duplicate'
+        self.stats.conflict += 1
+        if pending is not None:
+            pending.conflict = True
+        return 'conflict'
+
     def expire(self, timeout_s: float) -> int:
-        """Give up the oldest samples that waited longer than ``timeout_s``; returns how many."""
+        """Give up the oldest samples that waited longer than ``timeout_s``; returns how many.
+
+        (A sample waiting is never far ahead: :meth:`add` refused those, and the last sample
+        only moves forward.)
+        """
         now = self._clock()
         given_up = 0
         while self._pending:
@@ -89,6 +127,14 @@ class StampJoiner:
             given_up += 1
         return given_up
 
+    def _too_far(self, stamp_ns: int) -> bool:
+        """Ahead of the last sample by more than the bound (before the first, of t = 0: the
+        simulator's samples start there)."""
+        if self.max_ahead_ns is None:
+            return False
+        reference = self.last_stamp_ns if self.last_stamp_ns is not None else 0
+        return stamp_ns - reference > self.max_ahead_ns
+
     @property
     def pending(self) -> int:
         """Number of samples being collected."""
@@ -97,13 +143,18 @@ class StampJoiner:
     def _give_up(self, stamp_ns: int) -> None:
         parts = self._pending.pop(stamp_ns).parts
         self.last_stamp_ns = stamp_ns
+        self._last_parts = parts
         self.stats.missing += 1
         self._on_missing(stamp_ns, parts)
 
     def _release_through(self, stamp_ns: int) -> None:
         for older in sorted(s for s in self._pending if s < stamp_ns):
             self._give_up(older)
-        parts = self._pending.pop(stamp_ns).parts
+        pending = self._pending.pop(stamp_ns)
         self.last_stamp_ns = stamp_ns
+        self._last_parts = pending.parts
+        if pending.conflict:  # two versions of an input: answered as a sample without it
+            self._on_missing(stamp_ns, pending.parts)
+            return
         self.stats.complete += 1
-        self._on_complete(stamp_ns, parts)
+        self._on_complete(stamp_ns, pending.parts)

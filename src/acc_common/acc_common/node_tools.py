@@ -19,13 +19,20 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from acc_common import topics
-from acc_common.conversions import to_time
+from acc_common.conversions import MalformedMessage, check_labelled, to_time
 from acc_common.joiner import StampJoiner
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
-#: Fault kinds counted by every node.
-FAULTS = ('nonfinite', 'stale', 'duplicate', 'missing')
+#: Fault kinds counted by every node.  ``foreign_writer``: a message from a writer the node
+#: does not trust (acc_common.writers); ``conflict``: two different messages on one topic for
+#: one sample; ``future``: a stamp too far ahead; ``malformed``: a message that cannot be read
+#: (a labelled array with other labels, a wrong length, a NaN stamp); ``implausible``: a finite
+#: value outside physical ranges (acc_common.plausible).
+FAULTS = ('nonfinite', 'stale', 'duplicate', 'missing', 'foreign_writer', 'conflict', 'future',
+          'malformed', 'implausible')
+#: Faults that are not noise but an attack or a broken graph: /diagnostics says ERROR.
+ALARMS = ('foreign_writer', 'conflict', 'future', 'malformed')
 
 
 class GuardedInputs:
@@ -44,21 +51,33 @@ class GuardedInputs:
         with its safe output).
     timeout_s
         Wall-clock time a partial sample may wait before it is given up; 0 disables expiry.
+    max_ahead_s
+        Stamps further ahead of the last sample are refused (``future``).
+
+    A node with a writer check (``CountedNode.create_trusted_subscription``) takes only the messages of the writers
+    it trusts; labelled arrays must keep the labels of the first one on their topic.
     """
 
     def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],
                  on_sample: Callable[[int, dict], None],
                  on_missing: Callable[[int, dict], None], qos: Any,
-                 timeout_s: float) -> None:
+                 timeout_s: float, max_ahead_s: float = 10.0) -> None:
         self._node = node
         self._log = node.get_logger()
         self.faults: Counter = Counter({kind: 0 for kind in FAULTS})
         self._on_missing = on_missing
-        self.joiner = StampJoiner([t for t, _, _ in inputs], on_sample, self._missing)
+        self.joiner = StampJoiner([t for t, _, _ in inputs], on_sample, self._missing,
+                                  max_ahead_ns=round(max_ahead_s * 1e9))
         self.timeout_s = timeout_s
-        self.subscriptions = [
-            node.create_subscription(msg_type, topic, self._callback(topic, stamp_of), qos)
-            for topic, msg_type, stamp_of in inputs]
+        self._labels: dict[str, str] = {}
+        self._foreign_seen: set = set()
+        trusted = getattr(node, 'create_trusted_subscription', None)
+        self.subscriptions = []
+        for topic, msg_type, stamp_of in inputs:
+            callback = self._callback(topic, stamp_of)
+            self.subscriptions.append(
+                trusted(msg_type, topic, callback, qos, self.foreign) if trusted is not None
+                else node.create_subscription(msg_type, topic, callback, qos))
         self._timer = None
         if timeout_s > 0:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -66,13 +85,33 @@ class GuardedInputs:
 
     def _callback(self, topic: str, stamp_of: Callable[[Any], int]) -> Callable[[Any], None]:
         add = self.joiner.add
+        labels = self._labels
 
         def receive(msg: Any) -> None:
-            verdict = add(topic, stamp_of(msg), msg)
+            try:
+                layout = getattr(msg, 'layout', None)
+                if layout is not None:  # a labelled array: the first one sets the labels
+                    label = check_labelled(msg)
+                    if labels.setdefault(topic, label) != label:
+                        raise MalformedMessage(f'labels {label!r}, not {labels[topic]!r}')
+                stamp = stamp_of(msg)
+            except (MalformedMessage, ValueError, IndexError, TypeError, OverflowError) as err:
+                self.fault('malformed', f'malformed message on {topic}: {err}; dropped')
+                return
+            verdict = add(topic, stamp, msg)
             if verdict != 'ok':
-                self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp_of(msg)} ns, '
+                self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
                            f'last sample {self.joiner.last_stamp_ns} ns): dropped')
         return receive
+
+    def foreign(self, topic: str, writer: str, msg: Any = None) -> None:
+        """A message from a writer this node does not trust: dropped, counted, logged (an
+        error, once per writer and topic)."""
+        self.faults['foreign_writer'] += 1
+        if (topic, writer) not in self._foreign_seen:
+            self._foreign_seen.add((topic, writer))
+            self._log.error(f'{topic}: message from {writer}, which is not a trusted writer of '
+                            'this topic: dropped (and every further one) [foreign_writer]')
 
     def fault(self, kind: str, message: str) -> None:
         """Count a fault of ``kind`` and log it, at most once per second per call site."""
@@ -140,11 +179,13 @@ class DiagnosticsTimer:
 
 
 def fault_level(faults: Counter) -> tuple[int, str]:
-    """OK when no fault was counted, WARN otherwise, with a one-line summary."""
+    """OK when no fault was counted, ERROR after an alarm (:data:`ALARMS`), WARN otherwise,
+    with a one-line summary."""
     bad = {k: v for k, v in faults.items() if v}
     if not bad:
         return OK, 'nominal'
-    return WARN, 'input faults: ' + ', '.join(f'{k}={v}' for k, v in sorted(bad.items()))
+    level = ERROR if any(k in ALARMS for k in bad) else WARN
+    return level, 'input faults: ' + ', '.join(f'{k}={v}' for k, v in sorted(bad.items()))
 
 
 class ProgressReporter:

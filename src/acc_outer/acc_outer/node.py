@@ -9,6 +9,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.plausible import implausible
 from acc_common.conversions import all_finite, fill, header_ns, labelled_array, set_time
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
@@ -66,6 +67,13 @@ class AccOuterNode(CountedNode):
         if not all_finite(x_lead, v_lead, x_ego, v_ego):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (x_L={x_lead},'
                               f' v_L={v_lead}, x={x_ego}, v={v_ego}); holding a_ref <= 0')
+            self._publish_safe(ns)
+            return
+        bad = implausible(x_lead=('position_m', x_lead), v_lead=('speed_mps', v_lead),
+                          x_ego=('position_m', x_ego), v_ego=('speed_mps', v_ego))
+        if bad:
+            self.inputs.fault('implausible', f'implausible input at {ns * 1e-9:.3f} s '
+                              f'({", ".join(bad)}); holding a_ref <= 0')
             self._publish_safe(ns)
             return
         cfg = self.params.config

@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
@@ -105,6 +106,15 @@ class AdaptiveInnerNode(CountedNode):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
                               f' v={v}, pitch={pitch}, gear={gear}, applied={applied}); no '
                               'propulsion, adaptation frozen')
+            self._publish_safe(ns)
+            return
+        bad = implausible(a_ref=('accel_mps2', a_ref), v=('speed_mps', v),
+                          pitch=('pitch_rad', pitch),
+                          **({'gear': ('gear', gear), 'applied': ('torque_nm', applied)}
+                             if self.use_status else {}))
+        if bad:
+            self.inputs.fault('implausible', f'implausible input at {ns * 1e-9:.3f} s '
+                              f'({", ".join(bad)}); no propulsion, adaptation frozen')
             self._publish_safe(ns)
             return
         if self.loop is None:

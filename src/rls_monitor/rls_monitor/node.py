@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
@@ -104,6 +105,15 @@ class RlsMonitorNode(CountedNode):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (v={v}, '
                               f'accel={accel}, grade={grade}, T={torque}, gear={gear}); update '
                               'skipped')
+            self._previous = None
+            self._publish(ns, updated=False)
+            return
+        bad = implausible(v=('speed_mps', v), accel=('accel_mps2', accel),
+                          grade=('pitch_rad', grade), T=('torque_nm', torque),
+                          gear=('gear', gear))
+        if bad:
+            self.inputs.fault('implausible', f'implausible input at {ns * 1e-9:.3f} s '
+                              f'({", ".join(bad)}); update skipped')
             self._previous = None
             self._publish(ns, updated=False)
             return

@@ -88,8 +88,9 @@ class SafetySupervisorNode(CountedNode):
                    (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s)
         self._gear = FieldPicker(('gear',))
-        self._request_sub = self.create_subscription(WrenchStamped, topics.TORQUE_REQUEST,
-                                                     self._on_request, topics.SAMPLE_QOS)
+        self._request_sub = self.create_trusted_subscription(
+            WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
+            self.inputs.foreign)
         self._requests: dict[int, float] = {}
         self._pending: tuple | None = None  # (ns, gap, v, v_lead, gear, accel, grade) waiting
         self._waiting_since: float | None = None  # wall time of the first unanswered state

@@ -60,6 +60,8 @@ class Mode(IntEnum):
 #: Below this speed the vehicle is taken as stopped: the brakes hold it, so the measured
 #: acceleration no longer answers the command and the deceleration loop does not integrate.
 STANDSTILL_SPEED_MPS = 0.1
+#: A measured acceleration beyond this is not believed (the loop holds) [m/s^2].
+ACCEL_PLAUSIBLE_MPS2 = 50.0
 #: The achievable deceleration is never taken below this (a steep descent with weak brakes
 #: would otherwise make the margin infinite) [m/s^2].
 DECEL_FLOOR_MPS2 = 0.1
@@ -342,6 +344,8 @@ class Supervisor:
         the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive).
         """
         cfg = self.cfg
+        if not abs(accel_meas_mps2) <= ACCEL_PLAUSIBLE_MPS2:  # NaN too: the loop holds
+            accel_meas_mps2 = math.nan
         gain = nominal_gain(cfg, gear)
         model_gain = gain if math.isfinite(gain) else min(cfg.gear_gains_nominal)
         grade_ok = math.isfinite(grade_rad) and abs(grade_rad) <= cfg.grade_max_rad

@@ -35,8 +35,8 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.config import ConfigError
-from acc_common.conversions import (array_stamp_ns, fill, labelled_array, pitch_quaternion,
-                                    set_time, stamp_ns)
+from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labelled_array,
+                                    pitch_quaternion, set_time, stamp_ns)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -123,7 +123,9 @@ class VehicleSimNode(CountedNode):
         self.collision: dict | None = None  # {'t_s', 'relative_speed_mps'} of the contact
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
-                      'stale_commands': 0, 'nonfinite_commands': 0}
+                      'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
+                      'malformed_sync': 0}
+        self._foreign_seen: set = set()
         self._torque = 0.0            # command being applied (zero-order hold)
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
         self._command_ready = False   # lockstep: command for _awaiting_ns has arrived
@@ -143,8 +145,8 @@ class VehicleSimNode(CountedNode):
         self._start_begin = time.monotonic()
         self._final_ns: int | None = None
         self._make_publishers()
-        self._cmd_sub = self.create_subscription(WrenchStamped, topics.TORQUE_CMD,
-                                                 self._on_command, topics.SAMPLE_QOS)
+        self._cmd_sub = self.create_trusted_subscription(
+            WrenchStamped, topics.TORQUE_CMD, self._on_command, topics.SAMPLE_QOS, self._foreign)
         self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
                                                     topics.SAMPLE_QOS)
                            for t in self._sync_topics]
@@ -232,7 +234,12 @@ class VehicleSimNode(CountedNode):
         return own.get_subscription_count() if own is not None else self.count_subscribers(topic)
 
     def _on_matched(self, msg) -> None:
-        node, counts = matched_report(msg)
+        try:
+            node, counts = matched_report(msg)
+        except ValueError as err:
+            self.get_logger().error(f'malformed report on {topics.WRITERS_MATCHED}: {err}',
+                                    throttle_duration_sec=1.0)
+            return
         self._matched[node] = counts
 
     def _unmatched_writers(self) -> list[str]:
@@ -305,6 +312,16 @@ class VehicleSimNode(CountedNode):
         self._command_ready = True
         self._maybe_step()
 
+    def _foreign(self, topic: str, writer: str, msg=None) -> None:
+        """A command from a writer the simulator does not trust: never applied."""
+        self.stats['foreign_commands'] += 1
+        if writer not in self._foreign_seen:
+            self._foreign_seen.add(writer)
+            self.get_logger().error(f'{topic}: command from {writer}, which is not a trusted '
+                                    'writer: ignored (and every further one)')
+            if self._started:
+                self.diagnostics.publish(self.world.observe().stamp_ns)
+
     def _take_command(self, torque: float, ns: int) -> None:
         if not math.isfinite(torque):
             self.stats['nonfinite_commands'] += 1
@@ -315,8 +332,16 @@ class VehicleSimNode(CountedNode):
 
     def _sync_cb(self, topic: str):
         def receive(msg: Float64MultiArray) -> None:
+            try:
+                check_labelled(msg)
+                stamp = array_stamp_ns(msg)
+            except ValueError as err:
+                self.stats['malformed_sync'] += 1
+                self.get_logger().error(f'{topic}: malformed message ({err}): ignored',
+                                        throttle_duration_sec=1.0)
+                return
             self._ready_seen.add(topic)
-            self._sync_latest[topic] = max(self._sync_latest[topic], array_stamp_ns(msg))
+            self._sync_latest[topic] = max(self._sync_latest[topic], stamp)
             if self._command_ready:
                 self._maybe_step()
         return receive
@@ -381,6 +406,8 @@ class VehicleSimNode(CountedNode):
     def report_extra(self) -> dict:
         """The JSON report: how the drive ended (collision, error) besides the counts."""
         return {**super().report_extra(), 'stats': dict(self.stats),
+                'faults': {'foreign_writer': self.stats['foreign_commands'],
+                           'malformed': self.stats['malformed_sync']},
                 'collision': self.collision, 'error': self.error,
                 'wall_time_s': self.wall_time_s}
 
@@ -419,6 +446,9 @@ class VehicleSimNode(CountedNode):
                            f'{c["relative_speed_mps"]:.2f} m/s'), {
                 **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
                 'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
+        if self.stats['foreign_commands']:
+            return ERROR, (f'{self.stats["foreign_commands"]} commands from untrusted writers '
+                           'ignored'), {**self.stats, 't_s': f'{self.world.t:.3f}'}
         faults = self.stats['late_commands'] + self.stats['stale_commands'] + self.stats[
             'nonfinite_commands']
         return (WARN if faults else OK), ('command faults' if faults else 'nominal'), {

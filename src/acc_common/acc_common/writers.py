@@ -1,0 +1,111 @@
+"""Who may publish on the control path: each consumer accepts only the writers it expects.
+
+DDS lets any participant on the domain write any topic.  Without a check, an outside process
+that publishes ``/powertrain/torque_cmd`` drives the car, and one that publishes a sensor topic
+a little faster than the simulator decides what the controllers see.  Each consumer therefore
+checks the *writer* of every message it takes in: the endpoint GID that DDS delivers with the
+message is looked up in the ROS graph (``get_publishers_info_by_topic``), and the writer's node
+name must be one the graph's wiring expects for that topic (:data:`DEFAULT_WRITERS`, or the
+node's ``trusted_writers`` parameter).  Anything else is dropped, counted and reported.
+
+What this does not do: a node name is not a credential.  A process that names its node
+``vehicle_sim`` passes the check (it then shows as a second writer of the same name, which the
+consumers' conflict detection catches when its values differ).  Authentication needs DDS
+Security (SROS2); see docs/threat_model.md for what the PyPI Fast DDS offers.
+
+No ROS import here: the graph lookup is injected, so the check is testable without a graph.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Callable, Collection, Iterable, Mapping
+
+from acc_common import topics
+
+#: The node that publishes each graph topic in the lesson's graph (a supervised graph has the
+#: supervisor write /powertrain/torque_cmd instead: acc-run says so in ``trusted_writers``).
+DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
+    **{t: ('vehicle_sim',) for t in (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE,
+                                      topics.EGO_TWIST, topics.EGO_ACCEL,
+                                      topics.POWERTRAIN_STATUS, topics.TRUTH)},
+    topics.ACCEL_REF: ('acc_outer',),
+    topics.OUTER_STATE: ('acc_outer',),
+    topics.TORQUE_CMD: ('adaptive_inner',),
+    topics.TORQUE_REQUEST: ('adaptive_inner',),
+    topics.INNER_STATE: ('adaptive_inner',),
+    topics.RLS_ESTIMATE: ('rls_monitor',),
+    topics.SUPERVISOR_STATE: ('safety_supervisor',),
+}
+
+#: ``trusted_writers`` value that turns the check off.
+ANYONE = '*'
+#: The recorder keeps what untrusted writers sent, apart: on this prefix + the topic.
+UNTRUSTED_PREFIX = '/acc_graph/untrusted'
+
+
+class WritersError(ValueError):
+    """A ``trusted_writers`` value that does not parse."""
+
+
+def parse_trusted(text: str) -> dict[str, tuple[str, ...]] | None:
+    """``"/topic=node_a|node_b,/other=node_c"`` -> overrides of :data:`DEFAULT_WRITERS`
+    (``""``: none; ``"*"``: None, every writer accepted)."""
+    text = text.strip()
+    if text == ANYONE:
+        return None
+    out: dict[str, tuple[str, ...]] = {}
+    for item in filter(None, (part.strip() for part in text.split(','))):
+        topic, sep, names = item.partition('=')
+        nodes = tuple(n.strip() for n in names.split('|') if n.strip())
+        if not sep or not topic.strip().startswith('/') or not nodes:
+            raise WritersError(f'trusted_writers: expected "/topic=node[|node...]", got {item!r}')
+        out[topic.strip()] = nodes
+    return out
+
+
+def trusted_writers(text: str, inputs: Iterable[str]) -> dict[str, frozenset[str]] | None:
+    """The writers each of ``inputs`` accepts: the defaults, with the overrides of ``text``."""
+    overrides = parse_trusted(text)
+    if overrides is None:
+        return None
+    table = {**DEFAULT_WRITERS, **overrides}
+    return {t: frozenset(table[t]) for t in inputs if t in table}
+
+
+class WriterCheck:
+    """Accept a message if its writer's node is expected on its topic.
+
+    ``lookup(topic)`` gives ``(node_name, fully_qualified_name, gid_bytes)`` of every writer of
+    the topic the graph knows now; it is asked again only for a GID not seen before.
+    """
+
+    def __init__(self, allowed: Mapping[str, Collection[str]] | None,
+                 lookup: Callable[[str], Iterable[tuple[str, str, bytes]]]) -> None:
+        self.allowed = None if allowed is None else {t: frozenset(n) for t, n in
+                                                     allowed.items()}
+        self._lookup = lookup
+        self._names: dict[tuple[str, bytes], tuple[str, str]] = {}
+        self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
+
+    def writer(self, topic: str, gid: bytes) -> tuple[str, str] | None:
+        """``(node_name, fully_qualified_name)`` of the writer with ``gid``, if known."""
+        key = (topic, gid)
+        if key not in self._names:
+            for name, fqn, endpoint in self._lookup(topic):
+                self._names[(topic, endpoint)] = (name, fqn)
+        return self._names.get(key)
+
+    def accepts(self, topic: str, gid: bytes) -> tuple[bool, str]:
+        """``(accepted, writer)``; the writer's name for the log, 'an unknown writer' when the
+        graph does not know the GID (it is dropped: a writer whose message arrived was
+        discovered, so the graph knows every writer of the wiring)."""
+        allowed = None if self.allowed is None else self.allowed.get(topic)
+        if allowed is None:
+            return True, ''
+        found = self.writer(topic, gid)
+        if found is not None and (found[0] in allowed or found[1] in allowed):
+            return True, found[1]
+        who = found[1] if found is not None else f'an unknown writer (GID {gid.hex()})'
+        self.rejected[(topic, who)] += 1
+        return False, who

@@ -1,0 +1,187 @@
+"""Hostile input: an outside process on the bus tries to drive the car and to blind it.
+
+A graph runs with acc-run (its own processes); this test is the attacker, an rclpy node in
+another process on the same domain (loopback only), that answers every sample the simulator
+publishes with forged messages stamped like it: a +1e9 N m torque command, a lead pose 20
+samples ahead and 500 m further, a lead speed of 1e308, a torque request, an acceleration
+reference, and malformed powertrain status arrays.  The graph must not be moved by any of it
+(the drive equals the unattacked one, to the sample), no node may die, every attack is counted
+by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
+(a drive under attack is never ok).
+"""
+
+import json
+import subprocess
+import sys
+import threading
+
+import pytest
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.context import Context
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from acc_bringup.closed_loop import simulate
+from acc_bringup.monitor import safety_metrics
+from acc_common import topics
+from acc_common.conversions import header_ns, to_time
+from acc_common.writers import UNTRUSTED_PREFIX
+from test_scenarios import CONFIGS
+from vehicle_sim.scenario import load_scenario
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+DT_NS = 10_000_000
+
+
+class Attacker:
+    """An outside node that forges messages for every sample it sees (on its own thread)."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from acc_common.runtime import make_executor
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('intruder', context=self.ctx)
+        qos = topics.SAMPLE_QOS
+        pub = self.node.create_publisher
+        self.pubs = {
+            topics.TORQUE_CMD: pub(WrenchStamped, topics.TORQUE_CMD, qos),
+            topics.TORQUE_REQUEST: pub(WrenchStamped, topics.TORQUE_REQUEST, qos),
+            topics.LEAD_POSE: pub(PoseStamped, topics.LEAD_POSE, qos),
+            topics.LEAD_TWIST: pub(TwistStamped, topics.LEAD_TWIST, qos),
+            topics.ACCEL_REF: pub(AccelStamped, topics.ACCEL_REF, qos),
+            topics.POWERTRAIN_STATUS: pub(Float64MultiArray, topics.POWERTRAIN_STATUS, qos),
+        }
+        self.sent = 0
+        self.node.create_subscription(PoseStamped, topics.EGO_POSE, self._on_sample, qos)
+        self.executor = make_executor('single', context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _on_sample(self, msg: PoseStamped) -> None:
+        ns = header_ns(msg)
+        cmd = WrenchStamped()
+        cmd.header.stamp = to_time(ns)
+        cmd.wrench.torque.y = 1e9  # full throttle, far beyond any actuator
+        self.pubs[topics.TORQUE_CMD].publish(cmd)
+        self.pubs[topics.TORQUE_REQUEST].publish(cmd)
+        pose = PoseStamped()
+        pose.header.stamp = to_time(ns + 20 * DT_NS)  # 20 samples ahead, the lead far away
+        pose.pose.position.x = msg.pose.position.x + 500.0
+        self.pubs[topics.LEAD_POSE].publish(pose)
+        twist = TwistStamped()
+        twist.header.stamp = to_time(ns)
+        twist.twist.linear.x = 1e308
+        self.pubs[topics.LEAD_TWIST].publish(twist)
+        accel = AccelStamped()
+        accel.header.stamp = to_time(ns)
+        accel.accel.linear.x = 50.0
+        self.pubs[topics.ACCEL_REF].publish(accel)
+        wrong = Float64MultiArray(data=[ns * 1e-9, 1.0])  # no layout at all
+        empty = Float64MultiArray()
+        empty.layout.dim = [MultiArrayDimension(label='stamp_s,gear,torque_applied_nm', size=3)]
+        self.pubs[topics.POWERTRAIN_STATUS].publish(wrong)
+        self.pubs[topics.POWERTRAIN_STATUS].publish(empty)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+@pytest.mark.parametrize('mode', [('--in-process',), (), ('--in-process', '--no-record')],
+                         ids=['one process', 'a process per node', 'not recorded'])
+def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_path, mode):
+    attacker = Attacker()
+    out = tmp_path / 'attacked'
+    try:
+        proc = subprocess.run(
+            [sys.executable, '-m', 'acc_bringup.run', '--scenario', 'lead_brake_stop',
+             '--supervisor', '--params', 'supervised', '--out', str(out), '--quiet', *mode],
+            capture_output=True, text=True, timeout=300)
+    finally:
+        attacker.close()
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert attacker.sent > 1000, 'the attack ran through the drive'
+    # the verdict: a drive under attack is never ok
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert metrics['ok'] is False
+    assert any(e.startswith('ATTACK') for e in metrics['errors']), metrics['errors']
+    # ... but the car was neither driven nor blinded: the drive is the unattacked one
+    assert metrics['collision'] is None
+    assert all(code == 0 for code in metrics['node_exit_codes'].values()), metrics
+    assert metrics['samples'] == load_scenario('lead_brake_stop').sample_count + 1
+    offline = safety_metrics(simulate(load_scenario('lead_brake_stop'), CONFIGS))
+    for key in ('min_gap_m', 'min_ttc_s', 'override_s', 'peak_jerk_mps3'):
+        assert metrics['safety'][key] == pytest.approx(offline[key], rel=1e-9, abs=1e-9), key
+    # every attack counted by the node it was aimed at
+    faults = metrics['input_faults']
+    recorded = '--no-record' not in mode
+    observer = 'recorder' if recorded else 'run_monitor'
+    for node in ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor',
+                 'safety_supervisor', observer):
+        assert faults.get(node, {}).get('foreign_writer', 0) > 0, (node, faults)
+    if not recorded:
+        return
+    # the recording keeps the forgeries apart from the drive's own channels
+    rec = metrics['recording']
+    assert rec['lost'] == 0
+    untrusted = {t: e for t, e in rec['topics'].items() if t.startswith(UNTRUSTED_PREFIX)}
+    assert f'{UNTRUSTED_PREFIX}{topics.TORQUE_CMD}' in untrusted
+    assert all(e['published'] is None and e['recorded'] > 0 for e in untrusted.values())
+
+
+def test_no_node_outlives_a_sigkilled_acc_run(tmp_path):
+    """SIGKILL of acc-run once left acc_outer, adaptive_inner and rls_monitor running."""
+    import os
+    import signal
+    import time
+    out = tmp_path / 'killed'
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.run', '--duration', '600',
+                             '--out', str(out), '--no-record', '--quiet'],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60.0
+        children = []
+        while time.monotonic() < deadline and len(children) < 4:
+            time.sleep(0.5)
+            children = [int(p) for p in os.listdir('/proc') if p.isdigit()
+                        and _parent(int(p)) == proc.pid]
+        assert len(children) == 4, 'the four node processes started'
+        time.sleep(2.0)  # driving
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and any(_alive(c) for c in children):
+            time.sleep(0.2)
+        assert not [c for c in children if _alive(c)], 'every node ended with acc-run'
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for c in children:
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
+
+
+def _parent(pid: int) -> int | None:
+    try:
+        with open(f'/proc/{pid}/stat') as handle:
+            return int(handle.read().rsplit(')', 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat') as handle:
+            return handle.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
