@@ -412,3 +412,19 @@ def test_rls_survives_an_impossible_speed_and_malformed_status_arrays():
         assert all(math.isfinite(e['b_hat']) for e in est)
         assert node.inputs.faults['implausible'] == 1
         assert node.inputs.faults['malformed'] == 4
+
+
+def test_start_only_parameters_are_read_only_and_a_typo_is_refused_by_name():
+    from acc_common.config import ConfigError
+    from acc_common.params import refuse_unknown_parameters
+    with ros_context() as (ctx, executor):
+        node = AdaptiveInnerNode(context=ctx)
+        result = node.set_parameters([Parameter('supervised', value=True)])[0]
+        assert not result.successful and 'read-only' in result.reason.lower()
+        assert node.set_parameters([Parameter('kv_inner', value=2.0)])[0].successful
+        node.destroy_node()
+        typo = AccOuterNode(context=ctx, parameter_overrides=[Parameter('time_headway', value=2.0)])
+        with pytest.raises(ConfigError, match="unknown parameter 'time_headway' "
+                                              r"\(did you mean 'time_headway_s'\?\)"):
+            refuse_unknown_parameters(typo)
+        typo.destroy_node()

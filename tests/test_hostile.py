@@ -185,3 +185,126 @@ def _alive(pid: int) -> bool:
             return handle.read().rsplit(')', 1)[1].split()[0] != 'Z'
     except OSError:
         return False
+
+
+def test_controllers_still_running_follow_a_simulator_that_starts_again_at_zero(tmp_path):
+    """A second drive against the controllers of the first (sim time back at 0) once failed:
+    every controller dropped the new samples as stale.  They reset on the backwards clock: the
+    controllers run here, the simulator twice in a process of its own (as `ros2 run`)."""
+    from acc_bringup.graph import NODES
+    from rostools import ros_context, spin_until
+    commands: list = []
+    with ros_context('events') as (ctx, executor):
+        controllers = [spec.cls(context=ctx) for spec in NODES[1:]]
+        import rclpy
+        listener = rclpy.create_node('listener', context=ctx)
+        listener.create_subscription(WrenchStamped, topics.TORQUE_CMD, lambda m: commands.append(
+            (header_ns(m), m.wrench.torque.y)), topics.SAMPLE_QOS)
+        for node in (*controllers, listener):
+            executor.add_node(node)
+        drives = []
+        for run in range(2):
+            commands.clear()
+            sim = subprocess.Popen(
+                [sys.executable, '-m', 'vehicle_sim.node', '--ros-args', '-p', 'duration_s:=2.0',
+                 '-p', 'start_settle_s:=0.2', '-p', f'sync_topics:={topics.RLS_ESTIMATE}',
+                 '-p', f'start_publishers:={topics.TORQUE_CMD}=1',
+                 '-p', f'start_subscribers:={topics.TORQUE_CMD}=2'],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            try:
+                assert spin_until(executor, lambda: sim.poll() is not None, 120.0)
+            finally:
+                if sim.poll() is None:
+                    sim.kill()
+            output = sim.stdout.read()
+            assert sim.returncode == 0, output
+            assert spin_until(executor, lambda: len(commands) >= 202, 10.0)  # 201 + the final
+            drives.append(sorted(commands))
+        assert len(drives[0]) == 202 and drives[0] == drives[1], 'the second drive is the first'
+        for node in controllers:
+            assert node.inputs.joiner.restarts == 1, node.get_name()
+            assert node.inputs.faults['stale'] == 0, node.get_name()
+            node.destroy_node()
+        listener.destroy_node()
+
+
+def test_a_dead_controller_is_answered_by_the_supervisor_and_the_drive_goes_on(tmp_path):
+    """A SIGKILLed controller in a supervised lockstep drive once stopped the drive at once: the
+    supervisor never got to show its fallback.  Now the drive goes on to a controlled stop, and
+    the verdict names the dead node."""
+    import os
+    import signal
+    import time
+
+    import yaml
+
+    from vehicle_sim.scenario import scenario_path
+    with open(scenario_path('controller_stops'), encoding='utf-8') as handle:
+        data = yaml.safe_load(handle)
+    data.pop('faults')
+    data['name'] = 'controller_dies'
+    data['duration_s'] = 40.0
+    scenario = tmp_path / 'controller_dies.yaml'
+    scenario.write_text(yaml.safe_dump(data))
+    out = tmp_path / 'dies'
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.run', '--scenario', str(scenario),
+                             '--supervisor', '--params', 'supervised', '--out', str(out),
+                             '--quiet'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + 90.0
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            for pid in (int(p) for p in os.listdir('/proc') if p.isdigit()):
+                if _parent(pid) == proc.pid and b'adaptive_inner.node' in _cmdline(pid):
+                    victim = pid
+        assert victim is not None, 'adaptive_inner started'
+        # mid-drive: once the simulator's log says it is driving, and a little more
+        log = out / 'logs' / 'vehicle_sim.log'
+        while time.monotonic() < deadline and 'graph connected' not in (
+                log.read_text(errors='replace') if log.exists() else ''):
+            time.sleep(0.2)
+        time.sleep(2.0)
+        os.kill(victim, signal.SIGKILL)
+        output, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert proc.returncode == 1 and metrics['ok'] is False, output
+    died = [e for e in metrics['errors'] if e.startswith('adaptive_inner died')]
+    assert died and 'the supervisor answered for it' in died[0], metrics['errors']
+    assert metrics['collision'] is None
+    assert metrics['samples'] == load_scenario(str(scenario)).sample_count + 1, 'to the end'
+    safety = metrics['safety']
+    assert safety['fallback_s'] > 10.0 and safety['min_speed_mps'] == 0.0, safety
+    assert metrics['recording']['lost'] == 0
+    assert metrics['node_exit_codes']['adaptive_inner'] == -9
+    assert all(c == 0 for n, c in metrics['node_exit_codes'].items() if n != 'adaptive_inner')
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as handle:
+            return handle.read()
+    except OSError:
+        return b''
+
+
+def test_a_stall_in_real_time_fails_the_drive(tmp_path):
+    """A 3 s controller stall in real time once gave `result ok` (late commands only in the
+    simulator's log).  Unsupervised, nothing answers for the hung controller: the vehicle holds
+    its last command, and the drive fails on the stall."""
+    params = tmp_path / 'fast.yaml'
+    params.write_text('vehicle_sim:\n  ros__parameters:\n    real_time_factor: 4.0\n')
+    out = tmp_path / 'stall'
+    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario',
+                           'controller_stops', '--params', 'supervised', '--params', str(params),
+                           '--in-process', '--mode', 'realtime', '--duration', '18', '--out',
+                           str(out), '--quiet'], capture_output=True, text=True, timeout=300)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert proc.returncode == 1 and metrics['ok'] is False, proc.stdout
+    assert metrics['real_time']['longest_stall_s'] > 2.5
+    assert any(e.startswith('real time: the vehicle went') for e in metrics['errors'])
+    assert 'longest stall' in proc.stdout

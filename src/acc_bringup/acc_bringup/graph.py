@@ -52,15 +52,20 @@ def graph_nodes(supervised: bool = False) -> tuple[NodeSpec, ...]:
 def merged_parameters(files: Iterable[str], wiring: dict | None = None) -> dict[str, dict]:
     """Per node name, the ``ros__parameters`` of the YAML ``files`` (later wins), then
     ``wiring``; what decides a node's inputs and outputs (see ``CountedNode.io``)."""
-    import yaml
+    from acc_common.config import ConfigError
+    from acc_common.config import read_yaml
     merged: dict[str, dict] = {}
     for path in files:
-        with open(path, encoding='utf-8') as handle:
-            data = yaml.safe_load(handle) or {}
+        data = read_yaml(path, 'parameters file') or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f'parameters file {path}: expected a mapping of node names, got '
+                              f'{type(data).__name__}')
         for name, section in data.items():
-            params = (section or {}).get('ros__parameters', {}) if isinstance(section,
-                                                                             dict) else {}
-            merged.setdefault(name.lstrip('/'), {}).update(params)
+            params = section.get('ros__parameters', {}) if isinstance(section, dict) else None
+            if not isinstance(params, dict):
+                raise ConfigError(f'parameters file {path}: {name}: expected '
+                                  '"ros__parameters:" with a mapping of parameters')
+            merged.setdefault(str(name).lstrip('/'), {}).update(params)
     for name, params in (wiring or {}).items():
         merged.setdefault(name, {}).update(params)
     return merged

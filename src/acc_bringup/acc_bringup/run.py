@@ -33,6 +33,10 @@ from acc_common.runtime import EXECUTORS, ensure_loopback
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: vehicle_sim's exit code when the drive ended in a collision (vehicle_sim.node.EXIT_COLLISION).
 EXIT_COLLISION = 3
+#: Fault actions after which a node publishes nothing more.
+SILENCING = ('hang', 'kill', 'died')
+#: The controllers on the supervised command path: the supervisor answers for them if they die.
+CONTROLLERS = ('acc_outer', 'adaptive_inner')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help='rclpy executor of every node')
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
                         help='time mode of the simulator')
+    parser.add_argument('--max-stall', type=float, default=1.0, metavar='S',
+                        help='real time: fail the drive when the vehicle went longer than this '
+                             'without a fresh command (held commands in a row)')
+    parser.add_argument('--max-late-share', type=float, default=0.25, metavar='F',
+                        help='real time: fail the drive when more than this share of samples '
+                             'got no command of their own')
     parser.add_argument('--command-timeout', type=float, default=5.0, metavar='S',
                         help='lockstep: wall time to wait for a command before failing')
     parser.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
@@ -119,6 +129,15 @@ class Run:
         self.specs = self.graph + ((RECORDER,) if self.record else ())
         self.wiring = SUPERVISED_WIRING if args.supervisor else {}
         self.node_params = merged_parameters(args.params, self.wiring)
+        # every node acc-run can start (a file may serve the supervised graph and the other)
+        known = [spec.name for spec in graph_nodes(True)] + [RECORDER.name, 'run_monitor', '**']
+        for name in self.node_params:
+            if name not in known:
+                import difflib
+                near = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
+                raise ConfigError(f'--params: no node {name!r} in the graph'
+                                  + (f' (did you mean {near[0]!r}?)' if near else '')
+                                  + f'; nodes: {", ".join(known[:-1])}')
         names = [spec.name for spec in self.graph]
         for fault in self.scenario.faults:
             if fault.node not in names or fault.node == 'vehicle_sim':
@@ -135,9 +154,12 @@ class Run:
         self.warnings: list[str] = []
         self.node_exit: dict[str, int | None] = {}
         self.killed: list[str] = []  # hung nodes killed at the end (they wrote no report)
+        #: controllers that died during a supervised lockstep drive, which went on without them
+        self.dead: dict[str, dict[str, Any]] = {}
         self.interrupted = False
         self.wall_time_s: float | None = None
         self.sim_collision: dict | None = None  # the simulator's report of a contact
+        self.sim_stats: dict[str, Any] = {}  # the simulator's counts (its report)
 
     # -- parameters ---------------------------------------------------------------------------
     def wiring_params(self, monitor_topics: Sequence[str]) -> dict[str, Any]:
@@ -256,7 +278,14 @@ class Run:
 
     @property
     def hung(self) -> tuple[str, ...]:
-        return tuple(f['node'] for f in self.injected if f['action'] == 'hang')
+        """Nodes silent since a time of the drive: hung or killed by the scenario, or dead."""
+        return tuple(dict.fromkeys(f['node'] for f in self.injected
+                                   if f['action'] in SILENCING))
+
+    @property
+    def silenced(self) -> list[str]:
+        """Nodes that wrote no report: hung ones killed at the end, and dead ones."""
+        return [*self.killed, *(n for n in self.dead if n not in self.killed)]
 
     def _follow_clock(self, inject: Any) -> None:
         """With faults to inject, follow /clock in the monitor and ``inject(fault)`` each fault
@@ -290,10 +319,12 @@ class Run:
         from rclpy.exceptions import ParameterException
         self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
                                   progress_topics=self.expected_topics(self.planned_hangs))
+        from acc_common.params import refuse_unknown_parameters
         nodes = []
         try:
             for spec in self.specs:
                 nodes.append(spec.cls())
+                refuse_unknown_parameters(nodes[-1])
         except (ConfigError, ParameterException) as err:
             self.errors.append(f'refused configuration: {err}')
             self.node_exit = {spec.name: (2 if i == len(nodes) else None)
@@ -393,17 +424,22 @@ class Run:
                 handles.append(handle)
                 procs[spec.name] = subprocess.Popen(
                     [sys.executable, '-m', spec.module, *ros_args], stdout=handle,
-                    stderr=subprocess.STDOUT, env=os.environ.copy(),
+                    stderr=subprocess.STDOUT,  # a crash's traceback, even a segfault's, logged
+                    env={**os.environ, 'PYTHONFAULTHANDLER': '1'},
                     start_new_session=True,  # signals reach them only through us
                     preexec_fn=die_with_parent)  # ... and a SIGKILLed acc-run takes them along
             sim = procs['vehicle_sim']
             # hang: the process stays alive but is stopped, so it publishes nothing more
-            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP))
+            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP
+                                                     if fault.action == 'hang'
+                                                     else signal.SIGKILL))
             while not self.interrupted:
                 spin(0.05)
                 if sim.poll() is not None:
                     break
                 dead = [n for n, p in procs.items() if p.poll() is not None]
+                if dead and self._survive(dead, procs, recorder):
+                    continue  # the supervisor answers for the dead controller
                 if dead:
                     self.errors += [f'{n} died (exit code {procs[n].returncode})' for n in dead]
                     break
@@ -436,7 +472,15 @@ class Run:
             executor.shutdown()
         for name, proc in procs.items():
             self.node_exit[name] = proc.returncode
-            if name in self.killed:
+            if name in self.dead:
+                death = self.dead[name]
+                text = (f'{name} died (exit code {proc.returncode}) at {death["at_sim_s"]:.2f} s '
+                        'sim; the supervisor answered for it to the end of the drive')
+                planned = any(f['node'] == name and f['action'] == 'kill'
+                              for f in self.injected)
+                (self.warnings if planned else self.errors).append(
+                    ('(killed by the scenario) ' if planned else '') + text)
+            elif name in self.killed:
                 self.warnings.append(f'(hung by the scenario) {name} was killed at the end of '
                                      'the drive, never continued: it wrote no report; its '
                                      'topics were checked for gaps up to the hang instead')
@@ -452,9 +496,49 @@ class Run:
                     self.errors.append(text)
         if recorder is not None:
             self.node_exit['recorder'] = 0
-        self._read_reports(workdir / 'reports')
         self.sim_stats = {}
+        self._read_reports(workdir / 'reports')
         return self._conclude()
+
+    def _judge_real_time(self, stats: dict, metrics: dict) -> None:
+        """In real time a sample without its own command gets the last one again (zero-order
+        hold): a few are the price of real time, a stall is a failure."""
+        applied = max(1, stats.get('commands_applied', 0))
+        late, stall = stats.get('late_commands', 0), stats.get('longest_stall_s', 0.0)
+        metrics['real_time'] = {'late_commands': late, 'late_share': late / applied,
+                                'longest_stall_s': stall}
+        if stall > self.args.max_stall:
+            self.errors.append(f'real time: the vehicle went {stall:.2f} s without a fresh '
+                               f'command (--max-stall {self.args.max_stall} s)')
+        if late / applied > self.args.max_late_share:
+            self.errors.append(f'real time: {late} of {applied} samples got no command of their '
+                               f'own ({late / applied:.1%} > --max-late-share '
+                               f'{self.args.max_late_share:.0%})')
+
+    def _survive(self, dead: list[str], procs: dict, recorder: Any) -> bool:
+        """Whether the drive goes on without the ``dead`` nodes: in a supervised lockstep drive
+        a dead controller is what the supervisor's watchdog is for (it falls back and brings the
+        vehicle to a controlled stop), so the drive goes on, and its consumers stop waiting for
+        the dead node's topics.  Anything else dead ends the drive."""
+        if not (self.args.supervisor and self.args.mode == 'lockstep'
+                and all(n in CONTROLLERS for n in dead)):
+            return False
+        for name in dead:
+            if name in self.dead:
+                continue
+            progress = recorder.progress if recorder is not None else getattr(
+                self.monitor, 'progress', None)
+            at_s = max(progress.newest_ns, 0) * 1e-9 if progress is not None else float('nan')
+            self.dead[name] = {'exit_code': procs[name].returncode, 'at_sim_s': at_s}
+            self.injected.append({'node': name, 'action': 'died', 'at_s': at_s,
+                                  'injected_at_sim_s': at_s})
+            outputs = self._outputs([name])
+            for follower in (recorder, self.monitor):
+                if follower is not None and getattr(follower, 'progress', None) is not None:
+                    follower.progress.unfollow(sorted(outputs))
+            print(f'acc-run: {name} died (exit code {procs[name].returncode}) at {at_s:.2f} s '
+                  'sim; the supervisor answers for it, the drive goes on', flush=True)
+        return True
 
     def _note_sim_end(self, collision: dict | None, stats: dict) -> None:
         """The simulator's word on how the drive ended: a collision ends it early, so fewer
@@ -497,12 +581,13 @@ class Run:
         """Publication counts each node wrote at shutdown (and the recorder's counts)."""
         reports = dict(self._reports(folder))
         for spec in self.specs:
-            if spec.name not in reports and spec.name not in self.killed:
+            if spec.name not in reports and spec.name not in self.silenced:
                 text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
                 (self.warnings if spec.name in self.hung else self.errors).append(text)
         sim = reports.get('vehicle_sim')
         if sim is not None:
             self._note_sim_end(sim.get('collision'), sim.get('stats', {}))
+            self.sim_stats = dict(sim.get('stats', {}))
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
             self._count_published(name, report['published'])
@@ -619,6 +704,8 @@ class Run:
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
             metrics['safety'] = safety_metrics(series)
+        if self.args.mode == 'realtime' and self.sim_stats:
+            self._judge_real_time(self.sim_stats, metrics)
         monitor = getattr(self, 'monitor', None)
         if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
             self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
@@ -665,7 +752,7 @@ class Run:
         recorded = self.recorded or {}
         path = self.out / f'{self.out.name}_0.mcap'
         # counts at the source unknown for these (every node publishes /diagnostics)
-        unknown = self._outputs(self.killed) | ({DIAGNOSTICS} if self.killed else set())
+        unknown = self._outputs(self.silenced) | ({DIAGNOSTICS} if self.silenced else set())
         # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
         topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
                    for t in sorted(set(recorded) | {t for t in self.published
@@ -701,7 +788,7 @@ class Run:
         reporting = {n: c[DIAGNOSTICS] for n, c in self.published_by.items() if DIAGNOSTICS in c}
         return {'published': sum(reporting.values()),
                 'recorded': sum(found.get(n, 0) for n in reporting),
-                'recorded_from_killed': {n: found.get(n, 0) for n in self.killed}}
+                'recorded_from_killed': {n: found.get(n, 0) for n in self.silenced}}
 
     def _gaps_before_hang(self, path: Path, topics_: Sequence[str]) -> dict[str, int]:
         """Samples missing from each of ``topics_`` (of a node killed after its hang): every
@@ -716,7 +803,8 @@ class Run:
         channels = read_recording(path, {*topics_, CLOCK}, columns=dict.fromkeys(
             (*topics_, CLOCK), ()))
         samples = channels[CLOCK].publish_ns if CLOCK in channels else none
-        hang_s = min(f['injected_at_sim_s'] for f in self.injected if f['action'] == 'hang')
+        hang_s = min(f['injected_at_sim_s'] for f in self.injected
+                     if f['action'] in SILENCING)
         before = samples < round(hang_s * 1e9)
         gaps = {}
         for topic in topics_:
@@ -755,6 +843,11 @@ class Run:
             lines.append('  preventable             ' + (
                 f'yes: the reference (AEB model) stops with {margin:.2f} m to spare'
                 if m['preventable'] else 'no: the reference (AEB model) collides too'))
+        rt = m.get('real_time')
+        if rt:
+            lines.append(f'  real time               {rt["late_commands"]} samples held the last '
+                         f'command ({rt["late_share"]:.1%}), longest stall '
+                         f'{rt["longest_stall_s"]:.2f} s')
         for fault in m['injected_faults']:
             lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
                          f'{fault["injected_at_sim_s"]:.2f} s sim')

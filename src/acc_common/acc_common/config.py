@@ -97,3 +97,30 @@ def as_dict(obj: Any) -> dict[str, Any]:
     """Declared fields and values, vectors as lists (for YAML/JSON output)."""
     return {f.name: (list(getattr(obj, f.name)) if isinstance(getattr(obj, f.name), tuple)
                      else getattr(obj, f.name)) for f in field_specs(obj)}
+
+
+#: Largest scenario or parameters file read [bytes]: a real one is a few kB; a huge one is an
+#: accident (or an attack) that would otherwise parse for minutes.
+YAML_SIZE_MAX = 1_000_000
+
+
+def read_yaml(path: Any, what: str) -> Any:
+    """A YAML file's content, or :class:`ConfigError` in one line: missing, unreadable, larger
+    than :data:`YAML_SIZE_MAX` (refused before parsing), or not YAML."""
+    import os
+
+    import yaml
+    try:
+        size = os.path.getsize(path)
+        if size > YAML_SIZE_MAX:
+            raise ConfigError(f'{what} {path}: {size} bytes, more than {YAML_SIZE_MAX} '
+                              '(refused before parsing)')
+        with open(path, encoding='utf-8') as handle:
+            return yaml.safe_load(handle)
+    except OSError as err:
+        raise ConfigError(f'{what} {path}: {err.strerror or err}') from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f'{what} {path}: not text ({err.reason})') from err
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f'{what} {path}: not valid YAML: {first}') from err

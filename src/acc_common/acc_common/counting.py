@@ -201,24 +201,57 @@ def writers_of(node: Node, topic: str):
 def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, callback: Any,
                          qos: Any, on_reject: Any, **kwargs: Any) -> Any:
     """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
-    whose writer ``check`` (a :class:`~acc_common.writers.WriterCheck`) accepts, and calls
+    whose writer ``check`` (a :class:`~acc_common.writers.WriterCheck`) trusts, and calls
     ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
     ``create_subscription`` (e.g. ``raw``).
 
-    The writer is the GID DDS delivers with each message (rclpy's message info).  rclpy 9.1's
-    EventsExecutor calls a with-info callback with one ``(msg, info)`` tuple where the other
-    executors pass two arguments, so the callback takes both forms.
+    The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
+    deliver a writer's first messages before the ROS graph knows the node that made it; those
+    are held, in order, and judged once it does (asked again on every message and every 20 ms),
+    or rejected after ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
+    callback with one ``(msg, info)`` tuple where the other executors pass two arguments, so
+    the callback takes both forms.
     """
+    import time
+    from collections import deque
+
+    from rclpy.clock import Clock, ClockType
     from rclpy.subscription import Subscription
+
+    from acc_common.writers import IDENTIFY_TIMEOUT_S
+    held: deque = deque()  # (gid, msg, wall time) of unidentified writers, in arrival order
+
+    def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
+        verdict, who = check.verdict(topic, gid)
+        if verdict == 'unknown' and now - since < IDENTIFY_TIMEOUT_S:
+            return False
+        if verdict == 'trusted':
+            callback(msg)
+        else:
+            check.rejected[(topic, who)] += 1
+            on_reject(topic, who, msg)
+        return True
+
+    def release() -> None:
+        now = time.monotonic()
+        while held and dispatch(*held[0], now):
+            held.popleft()
 
     def receive(*args: Any) -> None:
         msg, info = args if len(args) == 2 else args[0]
-        gid = info.get('publisher_gid') if info else None
-        accepted, who = check.accepts(topic, bytes(gid['data']) if gid else b'')
-        if accepted:
-            callback(msg)
-        else:
-            on_reject(topic, who, msg)
+        gid_info = info.get('publisher_gid') if info else None
+        gid = bytes(gid_info['data']) if gid_info else b''
+        now = time.monotonic()
+        if held:
+            held.append((gid, msg, now))
+            release()
+        elif not dispatch(gid, msg, now, now):
+            held.append((gid, msg, now))
     sub = node.create_subscription(msg_type, topic, receive, qos, **kwargs)
     sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
+    timers = getattr(node, '_acc_identify_timers', None)
+    if timers is None:
+        timers = node._acc_identify_timers = []
+    timers.append(node.create_timer(0.02, release,
+                                    clock=Clock(clock_type=ClockType.STEADY_TIME)))
     return sub

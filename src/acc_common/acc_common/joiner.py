@@ -18,6 +18,8 @@ does not fit, so that the node can count and log it:
   stale);
 * ``missing``: a sample that stayed incomplete while a newer one completed, or for longer than
   the wall-clock timeout (``expire``).  Its partial inputs are reported with it.
+
+A message stamped ``t = 0`` after later samples is a new drive (``on_restart``), not stale.
 """
 
 from __future__ import annotations
@@ -63,15 +65,22 @@ class StampJoiner:
     max_ahead_ns
         Stamps further than this ahead of the last sample handed over are ``future``
         (None: no bound).
+    on_restart
+        Called with the last stamp when a message of ``t = 0`` comes after later samples: the
+        simulator started a new drive (its samples always start at 0).  The joiner then
+        forgets the old drive and takes the new one; the node resets its own state.
     """
 
     def __init__(self, topics: Sequence[str], on_complete: Callable[[int, dict], None],
                  on_missing: Callable[[int, dict], None],
                  clock: Callable[[], float] = time.monotonic,
-                 max_ahead_ns: int | None = None) -> None:
+                 max_ahead_ns: int | None = None,
+                 on_restart: Callable[[int], None] | None = None) -> None:
         self.topics = tuple(topics)
         self._on_complete = on_complete
         self._on_missing = on_missing
+        self._on_restart = on_restart
+        self.restarts = 0
         self._clock = clock
         self.max_ahead_ns = max_ahead_ns
         self._pending: dict[int, _Pending] = {}
@@ -83,6 +92,12 @@ class StampJoiner:
         """Add one message; returns ``'ok'``, ``'stale'``, ``'duplicate'``, ``'conflict'`` or
         ``'future'``."""
         last = self.last_stamp_ns
+        if stamp_ns == 0 and last is not None and last > 0 and self._on_restart is not None:
+            self.restarts += 1
+            self._pending.clear()
+            self._last_parts = {}
+            self.last_stamp_ns = last = None
+            self._on_restart(stamp_ns)
         if last is not None and stamp_ns <= last:
             if stamp_ns == last and topic in self._last_parts:
                 return self._copy(self._last_parts[topic], msg, None)

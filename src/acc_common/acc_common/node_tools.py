@@ -61,13 +61,16 @@ class GuardedInputs:
     def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],
                  on_sample: Callable[[int, dict], None],
                  on_missing: Callable[[int, dict], None], qos: Any,
-                 timeout_s: float, max_ahead_s: float = 10.0) -> None:
+                 timeout_s: float, max_ahead_s: float = 10.0,
+                 on_restart: Callable[[], None] | None = None) -> None:
         self._node = node
         self._log = node.get_logger()
         self.faults: Counter = Counter({kind: 0 for kind in FAULTS})
         self._on_missing = on_missing
+        self._on_restart = on_restart
         self.joiner = StampJoiner([t for t, _, _ in inputs], on_sample, self._missing,
-                                  max_ahead_ns=round(max_ahead_s * 1e9))
+                                  max_ahead_ns=round(max_ahead_s * 1e9),
+                                  on_restart=self._restart)
         self.timeout_s = timeout_s
         self._labels: dict[str, str] = {}
         self._foreign_seen: set = set()
@@ -103,6 +106,12 @@ class GuardedInputs:
                 self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
                            f'last sample {self.joiner.last_stamp_ns} ns): dropped')
         return receive
+
+    def _restart(self, stamp_ns: int) -> None:
+        self._log.warning('the simulator started a new drive (a sample at t = 0 after '
+                          f'{self.joiner.restarts} drive(s)): state reset, following it')
+        if self._on_restart is not None:
+            self._on_restart()
 
     def foreign(self, topic: str, writer: str, msg: Any = None) -> None:
         """A message from a writer this node does not trust: dropped, counted, logged (an
@@ -244,6 +253,17 @@ class ProgressReporter:
     def stamp_ns(self) -> int:
         return min(self._latest.values()) if self._latest else -1
 
+    @property
+    def newest_ns(self) -> int:
+        """The newest sample stamp taken in on any followed topic (-1: none yet)."""
+        return max(self._latest.values()) if self._latest else -1
+
+    def unfollow(self, topics_: Sequence[str]) -> None:
+        """Stop following ``topics_`` (their publisher died): the progress no longer waits for
+        them, so the simulator does not either."""
+        for topic in topics_:
+            self._latest.pop(topic, None)
+
     def publish(self) -> None:
         """Publish if anything changed; nothing at all until every input is matched, so that
         the simulator (``start_ready_topics``) does not start the drive before this consumer can
@@ -251,7 +271,10 @@ class ProgressReporter:
         if not self._matched():
             return
         state = (self.stamp_ns, sum(self.received.values()))
-        if state != self._last:
+        # Until the first sample, say it again on every tick: this message is the consumer's
+        # "ready" (the simulator's start_ready_topics), and a volatile message that went out
+        # before the simulator's reader matched would otherwise never reach it.
+        if state != self._last or state[0] < 0:
             self._last = state
             self._pub.publish(self._fill(self._msg, state[0],
                                          (self.received[t] for t in self._names)))

@@ -119,7 +119,33 @@ class ConfigParameters:
 
 def declare_plain(node: Node, name: str, default: Any, description: str,
                   lo: float | None = None, hi: float | None = None) -> Any:
-    """Declare one node-level parameter (not part of a core config) and return its value."""
+    """Declare one node-level parameter (not part of a core config) and return its value.
+
+    Node-level parameters are read once, at start-up (wiring, timeouts, the scenario), so they
+    are read-only: ``ros2 param set`` on one is refused instead of saying "successful" and
+    changing nothing.
+    """
     meta = {'description': description, 'lo': lo, 'hi': hi, 'size': None}
-    value = node.declare_parameter(name, default, descriptor_for(name, default, meta)).value
+    descriptor = descriptor_for(name, default, meta)
+    descriptor.read_only = True
+    descriptor.description = f'{descriptor.description} (read at start-up only)'
+    value = node.declare_parameter(name, default, descriptor).value
     return _value(value, default)
+
+
+def refuse_unknown_parameters(node: Node) -> None:
+    """Raise :class:`ConfigError` when the node was given a parameter it does not declare
+    (a typo in a parameters file, ``time_headway`` for ``time_headway_s``), naming the nearest
+    declared one: rclpy ignores such overrides, so the drive would run on defaults."""
+    import difflib
+    declared = set(node._parameters)
+    unknown = sorted(set(node._parameter_overrides) - declared)
+    if not unknown:
+        return
+    hints = []
+    for name in unknown:
+        near = difflib.get_close_matches(name, declared, n=1, cutoff=0.5)
+        hints.append(f'{name!r}' + (f' (did you mean {near[0]!r}?)' if near else ''))
+    raise ConfigError(f'{node.get_name()}: unknown parameter{"s" if len(unknown) > 1 else ""} '
+                      f'{", ".join(hints)}')
+

@@ -196,6 +196,8 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
     try:
         try:
             node = factory()
+            from acc_common.params import refuse_unknown_parameters
+            refuse_unknown_parameters(node)
         except (ConfigError, ParameterException) as err:
             print(f'[FATAL] refused configuration: {err}', file=sys.stderr)
             return 2

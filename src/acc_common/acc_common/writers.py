@@ -38,6 +38,10 @@ DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
     topics.SUPERVISOR_STATE: ('safety_supervisor',),
 }
 
+#: The node name the ROS graph gives a writer whose node it does not know yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: How long a message of an unidentified writer is held for its node to become known [s].
+IDENTIFY_TIMEOUT_S = 2.0
 #: ``trusted_writers`` value that turns the check off.
 ANYONE = '*'
 #: The recorder keeps what untrusted writers sent, apart: on this prefix + the topic.
@@ -89,23 +93,32 @@ class WriterCheck:
         self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
 
     def writer(self, topic: str, gid: bytes) -> tuple[str, str] | None:
-        """``(node_name, fully_qualified_name)`` of the writer with ``gid``, if known."""
+        """``(node_name, fully_qualified_name)`` of the writer with ``gid``, if the graph knows
+        its node yet (DDS may announce a writer before the node that made it: such an entry is
+        asked again next time, never kept)."""
         key = (topic, gid)
         if key not in self._names:
             for name, fqn, endpoint in self._lookup(topic):
-                self._names[(topic, endpoint)] = (name, fqn)
+                if name and name != UNKNOWN_NODE:
+                    self._names[(topic, endpoint)] = (name, fqn)
         return self._names.get(key)
 
-    def accepts(self, topic: str, gid: bytes) -> tuple[bool, str]:
-        """``(accepted, writer)``; the writer's name for the log, 'an unknown writer' when the
-        graph does not know the GID (it is dropped: a writer whose message arrived was
-        discovered, so the graph knows every writer of the wiring)."""
+    def verdict(self, topic: str, gid: bytes) -> tuple[str, str]:
+        """``('trusted' | 'foreign' | 'unknown', writer)``: ``unknown`` while the graph does not
+        know the writer's node yet (the caller holds the message a little and asks again)."""
         allowed = None if self.allowed is None else self.allowed.get(topic)
         if allowed is None:
-            return True, ''
+            return 'trusted', ''
         found = self.writer(topic, gid)
-        if found is not None and (found[0] in allowed or found[1] in allowed):
-            return True, found[1]
-        who = found[1] if found is not None else f'an unknown writer (GID {gid.hex()})'
-        self.rejected[(topic, who)] += 1
-        return False, who
+        if found is None:
+            return 'unknown', f'an unidentified writer (GID {gid.hex()})'
+        if found[0] in allowed or found[1] in allowed:
+            return 'trusted', found[1]
+        return 'foreign', found[1]
+
+    def accepts(self, topic: str, gid: bytes) -> tuple[bool, str]:
+        """``(accepted, writer)`` now: an unidentified writer is not accepted."""
+        verdict, who = self.verdict(topic, gid)
+        if verdict != 'trusted':
+            self.rejected[(topic, who)] += 1
+        return verdict == 'trusted', who

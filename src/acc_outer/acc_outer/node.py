@@ -50,7 +50,8 @@ class AccOuterNode(CountedNode):
                    (topics.LEAD_TWIST, TwistStamped, header_ns),
                    (topics.EGO_POSE, PoseStamped, header_ns),
                    (topics.EGO_TWIST, TwistStamped, header_ns)],
-            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout)
+            self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout,
+            on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
         self.get_logger().info(
@@ -83,6 +84,10 @@ class AccOuterNode(CountedNode):
         self._last_a_ref = a_ref
         self._publish(ns, a_ref, (s, out.desired_gap, out.gap_error, out.relative_speed,
                                   out.a_gap, out.a_speed, a_ref, out.mode, out.saturated, 1.0))
+
+    def _restart(self) -> None:
+        """A new drive (the simulator back at t = 0): start from rest, as at start-up."""
+        self._last_a_ref = 0.0
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._publish_safe(ns)

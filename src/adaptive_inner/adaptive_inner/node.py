@@ -82,7 +82,7 @@ class AdaptiveInnerNode(CountedNode):
             inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
             self._status = FieldPicker(('gear', 'torque_applied_nm'))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
-                                    topics.SAMPLE_QOS, timeout)
+                                    topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
         self.get_logger().info(
@@ -130,6 +130,12 @@ class AdaptiveInnerNode(CountedNode):
                                    float(out.in_dead_zone), float(out.overridden),
                                    float(out.rate_limited), float(out.gear),
                                    float(out.holding)))
+
+    def _restart(self) -> None:
+        """A new drive (the simulator back at t = 0): theta_hat and the command speed start
+        again from the configuration, as at start-up."""
+        self.loop = None
+        self._last_torque = 0.0
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._publish_safe(ns)

@@ -77,7 +77,7 @@ class RlsMonitorNode(CountedNode):
             inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
             self._gear = FieldPicker(('gear',))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
-                                    topics.SAMPLE_QOS, timeout)
+                                    topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
         cfg = self.params.config
         mass = (f'eta_g={cfg.driveline_efficiency}, i_g={list(cfg.gear_ratios)}, '
@@ -127,6 +127,13 @@ class RlsMonitorNode(CountedNode):
                 self._updates += 1
         self._previous = (torque, grade, gear)
         self._publish(ns, updated)
+
+    def _restart(self) -> None:
+        """A new drive (the simulator back at t = 0): the estimate starts again from its prior
+        (the vehicle may not be the same)."""
+        self.estimator = GearRls(self.params.config)
+        self._previous = None
+        self._trace, self._cond = covariance_health(self.estimator.covariance)
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._previous = None  # the interval that follows has no known torque: skip it

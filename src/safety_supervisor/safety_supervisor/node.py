@@ -86,7 +86,8 @@ class SafetySupervisorNode(CountedNode):
                    (topics.EGO_TWIST, TwistStamped, header_ns),
                    (topics.EGO_ACCEL, AccelStamped, header_ns),
                    (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
-            self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s)
+            self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s,
+            on_restart=self._restart)
         self._gear = FieldPicker(('gear',))
         self._request_sub = self.create_trusted_subscription(
             WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
@@ -151,9 +152,25 @@ class SafetySupervisorNode(CountedNode):
         self._pending = (ns, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
         self._decide(self._requests.pop(ns, None))
 
+    def _restart(self) -> None:
+        """A new drive (the simulator back at t = 0): the supervisor starts afresh (once, whether
+        the new drive's first state or its first request comes first)."""
+        if self._last_answered_ns < 0 and self._last_ns is None:
+            return
+        self.core.reset()
+        self._pending = None
+        self._requests.clear()
+        self._waiting_since = None
+        self._last_answered_ns = -1
+        self._last_ns = None
+        self._controller_silent = False
+
     def _on_request(self, msg: WrenchStamped) -> None:
         ns = header_ns(msg)
         torque = msg.wrench.torque.y
+        if ns == 0 and self._last_answered_ns > 0:  # a new drive's first request
+            self.get_logger().warning('request at t = 0 after a drive: a new drive, state reset')
+            self._restart()
         self._last_request_wall = time.monotonic()
         if ns <= self._last_answered_ns:
             self.stats['late_requests'] += 1

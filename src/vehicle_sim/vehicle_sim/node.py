@@ -124,7 +124,8 @@ class VehicleSimNode(CountedNode):
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
-                      'malformed_sync': 0}
+                      'malformed_sync': 0, 'longest_stall_s': 0.0}
+        self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
         self._torque = 0.0            # command being applied (zero-order hold)
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
@@ -368,7 +369,12 @@ class VehicleSimNode(CountedNode):
             self._finish()
             return
         if getattr(self, '_rt_command_ns', None) != self.world.observe().stamp_ns:
-            self.stats['late_commands'] += 1
+            self.stats['late_commands'] += 1  # the last command is held (zero-order hold)
+            self._late_run += 1
+            self.stats['longest_stall_s'] = max(self.stats['longest_stall_s'],
+                                                self._late_run * self.scenario.dt_s)
+        else:
+            self._late_run = 0
         self.world.advance(self._torque)
         self.stats['commands_applied'] += 1
         self._publish_state()

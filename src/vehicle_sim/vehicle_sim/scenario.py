@@ -14,14 +14,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
-from acc_common.config import ConfigError
+from acc_common.config import ConfigError, read_yaml
 from vehicle_sim.gearbox import Gearbox
 from vehicle_sim.profiles import Constant, Profile, profile_from_spec
 
 #: What a scenario's ``faults`` may do to a node of the graph (the harness, acc-run, does it).
-FAULT_ACTIONS = ('hang',)
+FAULT_ACTIONS = ('hang', 'kill')
 
 
 @dataclass(frozen=True)
@@ -29,7 +27,8 @@ class Fault:
     """A fault injected into the running graph at sim time ``at_s``.
 
     ``hang``: the node stops being executed (a controller that hangs or died without its
-    process ending: it publishes nothing more).
+    process ending: it publishes nothing more).  ``kill``: its process is killed (SIGKILL;
+    with a process per node, else the same as ``hang``).
     """
 
     at_s: float
@@ -271,9 +270,4 @@ def scenario_path(name_or_file: str) -> str:
 def load_scenario(name_or_file: str) -> Scenario:
     """Load a shipped scenario by name, or a scenario file by path."""
     path = scenario_path(name_or_file)
-    try:
-        with open(path, encoding='utf-8') as handle:
-            data = yaml.safe_load(handle)
-    except yaml.YAMLError as err:
-        raise ConfigError(f'scenario {path}: not valid YAML: {err}') from err
-    return scenario_from_dict(data, path)
+    return scenario_from_dict(read_yaml(path, 'scenario'), path)
