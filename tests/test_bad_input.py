@@ -423,7 +423,8 @@ def test_start_only_parameters_are_read_only_and_a_typo_is_refused_by_name():
         assert not result.successful and 'read-only' in result.reason.lower()
         assert node.set_parameters([Parameter('kv_inner', value=2.0)])[0].successful
         node.destroy_node()
-        typo = AccOuterNode(context=ctx, parameter_overrides=[Parameter('time_headway', value=2.0)])
+        typo = AccOuterNode(context=ctx,
+                            parameter_overrides=[Parameter('time_headway', value=2.0)])
         with pytest.raises(ConfigError, match="unknown parameter 'time_headway' "
                                               r"\(did you mean 'time_headway_s'\?\)"):
             refuse_unknown_parameters(typo)

@@ -102,11 +102,15 @@ class Attacker:
 def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_path, mode):
     attacker = Attacker()
     out = tmp_path / 'attacked'
+    # the graph waits 2 s once connected, so the attacker's own discovery is done by t_0 (a
+    # loaded machine once matched it only at the end of the drive)
+    settle = tmp_path / 'settle.yaml'
+    settle.write_text('vehicle_sim:\n  ros__parameters:\n    start_settle_s: 2.0\n')
     try:
         proc = subprocess.run(
             [sys.executable, '-m', 'acc_bringup.run', '--scenario', 'lead_brake_stop',
-             '--supervisor', '--params', 'supervised', '--out', str(out), '--quiet', *mode],
-            capture_output=True, text=True, timeout=300)
+             '--supervisor', '--params', 'supervised', '--params', str(settle), '--out',
+             str(out), '--quiet', *mode], capture_output=True, text=True, timeout=300)
     finally:
         attacker.close()
     metrics = json.loads((out / 'metrics.json').read_text())

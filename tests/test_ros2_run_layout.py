@@ -89,7 +89,8 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     env = sourced_env(workspace)
     executables = resolve(env)['executables']
     wiring = start_condition()
-    sim_args = [arg for key, value in wiring.items() if value
+    # duration_s is the simulator's (a node refuses a parameter it does not have)
+    sim_args = [arg for key, value in {**wiring, 'duration_s': 3.0}.items() if value
                 for arg in ('-p', f'{key}:={value}')]
     procs = {}
     try:
@@ -97,8 +98,8 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
             log = open(tmp_path / f'{pkg}.log', 'w')
             extra = sim_args if pkg == 'vehicle_sim' else []
             procs[pkg] = subprocess.Popen(
-                [executables[pkg], '--ros-args', '-p', 'duration_s:=3.0', '-p',
-                 f'report_path:={tmp_path / pkg}.json', *extra],
+                [executables[pkg], '--ros-args', '-p', f'report_path:={tmp_path / pkg}.json',
+                 *extra],
                 env=env, stdout=log, stderr=subprocess.STDOUT)
         procs['vehicle_sim'].wait(timeout=120)
     finally:

@@ -35,12 +35,13 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_THRESHOLD = 0, 1, 2, 3
 SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (section 14)
 
 
-def load_series(path: str | Path) -> dict[str, np.ndarray]:
-    """The drive's per-sample series from a recording."""
+def load_series(path: str | Path, problems: list[str] | None = None) -> dict[str, np.ndarray]:
+    """The drive's per-sample series from a recording (what could not be read is said in
+    ``problems``, see :func:`acc_bringup.recording.read_recording`)."""
     from acc_bringup.monitor import SERIES_SPEC
     columns = {topic: list(fields.values()) for topic, fields in SERIES_SPEC.items()}
     return series_from_recording(read_recording(path, topics=set(SERIES_SPEC),
-                                                columns=columns))
+                                                columns=columns, problems=problems))
 
 
 def _rms(x: np.ndarray) -> float:
@@ -361,12 +362,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         name = Path(source).name or f'run{i}'
         if name in runs:
             name = f'{name}#{i}'
+        problems: list[str] = []
         try:
-            runs[name] = load_series(source)
-        except RecordingReadError as err:
+            runs[name] = load_series(source, problems)
+        except (RecordingReadError, OSError) as err:
             print(f'acc-analyze: {err}', file=sys.stderr)
             return EXIT_USAGE
+        for problem in problems:
+            print(f'acc-analyze: WARNING: {problem}', file=sys.stderr)
+        if len(runs[name]['t']) < 2:
+            print(f'acc-analyze: {source}: no drive in it (fewer than 2 samples)',
+                  file=sys.stderr)
+            return EXIT_USAGE
         metrics[name] = validation_metrics(runs[name])
+        metrics[name]['recording_problems'] = problems
         metrics[name].update(drive_verdict(runs[name], source))
     out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else
                        Path(sources[0]).parent) / ('comparison' if args.compare else 'analysis')

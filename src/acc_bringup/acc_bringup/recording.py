@@ -11,6 +11,7 @@ length (e.g. /diagnostics) is skipped by the fast path (see :func:`read_recordin
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -55,8 +56,13 @@ def mcap_path(path: str | Path) -> Path:
         meta = path / 'metadata.yaml'
         if meta.is_file():
             import yaml
-            info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
-            return path / info['relative_file_paths'][0]
+            try:
+                info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+                return path / info['relative_file_paths'][0]
+            except (yaml.YAMLError, KeyError, IndexError, TypeError, UnicodeDecodeError) as err:
+                first = (str(err).splitlines() or [''])[0]
+                raise RecordingReadError(f'{meta}: not a rosbag2 metadata file '
+                                         f'({type(err).__name__}: {first})') from err
         files = sorted(path.glob('*.mcap'))
         if not files:
             raise RecordingReadError(f'{path} holds no .mcap file')
@@ -125,17 +131,31 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise RecordingReadError(f'unsupported chunk compression {compression!r}')
 
 
+class CorruptChunk(RecordingReadError):
+    """One chunk of a recording does not decompress or fails its CRC."""
+
+
 def _read_chunk_records(handle, index) -> bytes:
+    """The uncompressed records of a chunk, checked against the chunk's CRC."""
     handle.seek(index.chunk_start_offset)
     raw = handle.read(index.chunk_length)
     # Chunk record: opcode u8, length u64, start u64, end u64, uncompressed size u64, crc u32,
     # compression string (u32 length + bytes), records (u64 length + bytes).
-    offset = 1 + 8 + 8 + 8 + 8 + 4
-    (clen,) = struct.unpack_from('<I', raw, offset)
-    offset += 4 + clen
-    (rlen,) = struct.unpack_from('<Q', raw, offset)
-    offset += 8
-    return _decompress(index.compression, raw[offset:offset + rlen], index.uncompressed_size)
+    try:
+        offset = 1 + 8 + 8 + 8 + 8
+        (crc,) = struct.unpack_from('<I', raw, offset)
+        offset += 4
+        (clen,) = struct.unpack_from('<I', raw, offset)
+        offset += 4 + clen
+        (rlen,) = struct.unpack_from('<Q', raw, offset)
+        offset += 8
+        records = _decompress(index.compression, raw[offset:offset + rlen],
+                              index.uncompressed_size)
+    except (struct.error, ValueError, RuntimeError, zstandard.ZstdError) as err:  # lz4: Runtime
+        raise CorruptChunk(f'chunk at byte {index.chunk_start_offset}: {err}') from err
+    if len(records) != index.uncompressed_size or (crc and zlib.crc32(records) != crc):
+        raise CorruptChunk(f'chunk at byte {index.chunk_start_offset}: CRC or size mismatch')
+    return records
 
 
 def _message_offsets(handle, index) -> dict[int, np.ndarray]:
@@ -150,14 +170,19 @@ def _message_offsets(handle, index) -> dict[int, np.ndarray]:
 
 
 def read_recording(path: str | Path, topics: set[str] | None = None,
-                   columns: dict[str, Sequence[str]] | None = None) -> dict[str, Channel]:
+                   columns: dict[str, Sequence[str]] | None = None,
+                   problems: list[str] | None = None) -> dict[str, Channel]:
     """All (or ``topics``) channels of a recording, fixed-layout ones with numpy columns.
 
     ``columns`` limits, per topic, which fields are extracted (all by default): only those
     8-byte windows are gathered, so a long recording reads at the speed of its decompression.
-    Channels whose message lengths vary are returned with times only (no columns).
+    A message whose length differs from its channel's first one (another layout: a wrong label,
+    another length) is skipped, and a chunk that does not decompress or fails its CRC is
+    skipped whole; each is said in ``problems`` (when given), and the rest is read.
     """
     file = mcap_path(path)
+    if file.is_file() and file.stat().st_size == 0:
+        raise RecordingReadError(f'{file} is empty')
     with open(file, 'rb') as handle:
         try:
             summary = make_reader(handle).get_summary()
@@ -174,13 +199,29 @@ def read_recording(path: str | Path, topics: set[str] | None = None,
         fields: dict[int, dict[str, int] | None] = {}
         lengths: dict[int, int] = {}
         values: dict[int, dict[str, list[np.ndarray]]] = {cid: {} for cid in channels}
+        skipped: dict[str, int] = {}
+        corrupt = 0
         for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             if not any(cid in channels for cid in index.message_index_offsets):
                 continue
-            records = np.frombuffer(_read_chunk_records(handle, index), dtype=np.uint8)
-            for cid, offsets in _message_offsets(handle, index).items():
+            try:
+                records = np.frombuffer(_read_chunk_records(handle, index), dtype=np.uint8)
+                message_offsets = _message_offsets(handle, index)
+            except (CorruptChunk, struct.error, ValueError) as err:
+                corrupt += 1
+                if problems is not None:
+                    problems.append(f'{file}: {err}; its messages skipped')
+                continue
+            for cid, offsets in message_offsets.items():
                 if cid not in channels or len(offsets) == 0:
                     continue
+                if cid in lengths:  # only messages of the channel's layout
+                    sizes = _gather(records, offsets + 1, 8).view('<u8')[:, 0]
+                    good = sizes == lengths[cid]
+                    if not good.all():
+                        topic = channels[cid].topic
+                        skipped[topic] = skipped.get(topic, 0) + int(np.count_nonzero(~good))
+                        offsets = offsets[good]
                 times[cid].append(_gather(records, offsets + 15, 16))  # log, publish
                 if cid not in fields:  # layout from the channel's first message
                     length = int(_gather(records, offsets[:1] + 1, 8).view('<u8')[0, 0])
@@ -193,13 +234,14 @@ def read_recording(path: str | Path, topics: set[str] | None = None,
                     lengths[cid] = length
                 if fields[cid] is None:
                     continue
-                sizes = _gather(records, offsets + 1, 8).view('<u8')[:, 0]
-                if np.any(sizes != lengths[cid]):
-                    fields[cid] = None  # variable layout: times only
-                    continue
                 for name, off in fields[cid].items():
                     values[cid].setdefault(name, []).append(
                         _gather(records, offsets + _MESSAGE_HEADER + off, 8).view('<f8')[:, 0])
+    if problems is not None:
+        problems += [f'{file}: {topic}: {n} messages of another layout than the first skipped'
+                     for topic, n in sorted(skipped.items())]
+    if corrupt and corrupt == len(summary.chunk_indexes):
+        raise RecordingReadError(f'{file}: every chunk is corrupt')
     out: dict[str, Channel] = {}
     for cid, ch in channels.items():
         if not times[cid]:
@@ -256,3 +298,21 @@ def diagnostics_by_node(path: str | Path, topic: str = '/diagnostics') -> dict[s
         for _, _, _, msg in reader.iter_decoded_messages(topics=[topic]):
             counts.update({status.name for status in msg.status})
     return dict(counts)
+
+
+def check_mcap(path: str | Path) -> Path:
+    """The .mcap file of ``path`` if it is a finalized MCAP recording; else
+    :class:`RecordingReadError` saying why, in one line."""
+    file = mcap_path(path)
+    if file.stat().st_size == 0:
+        raise RecordingReadError(f'{file} is empty')
+    with open(file, 'rb') as handle:
+        try:
+            summary = make_reader(handle).get_summary()
+        except Exception as err:  # noqa: BLE001 - the mcap library raises several kinds
+            why = str(err) or type(err).__name__
+            raise RecordingReadError(f'{file}: not a readable MCAP recording ({why}); a file '
+                                     'from a killed recorder needs acc-bag-recover') from err
+    if summary is None:
+        raise RecordingReadError(f'{file} is not finalized (recover it with acc-bag-recover)')
+    return file

@@ -11,6 +11,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -19,7 +20,7 @@ from typing import Sequence
 
 from mcap.reader import make_reader
 
-from acc_bringup.recording import RecordingReadError, mcap_path
+from acc_bringup.recording import RecordingReadError, check_mcap
 
 
 def parse_remaps(items: Sequence[str]) -> dict[str, str]:
@@ -40,10 +41,12 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from acc_bringup.recorder import message_class
-    if rate <= 0:
-        raise ValueError(f'--rate must be positive, got {rate}')
+    if not rate > 0 or not math.isfinite(rate):
+        raise ValueError(f'--rate must be positive and finite, got {rate}')
+    if not math.isfinite(start_s) or start_s < 0:
+        raise ValueError(f'--start must be finite and >= 0, got {start_s}')
     remap = remap or {}
-    file = mcap_path(path)
+    file = check_mcap(path)  # before any ROS: a bad file is one line
     own_context = context is None
     if own_context:
         rclpy.init()
@@ -61,9 +64,7 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
                 first = summary.statistics.message_start_time
                 begin = first + int(start_s * 1e9)
                 wall0 = time.monotonic()
-                for schema, channel, message in reader.iter_messages(
-                        topics=list(topics) if topics else None, start_time=begin,
-                        log_time_order=True):
+                for schema, channel, message in _messages(reader, file, topics, begin):
                     if should_stop():
                         return counts
                     out_topic = remap.get(channel.topic, channel.topic)
@@ -83,6 +84,19 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
         node.destroy_node()
         if own_context:
             rclpy.try_shutdown()
+
+
+def _messages(reader, file, topics, begin):
+    """The recording's messages in log-time order; a corrupt part ends it with
+    :class:`RecordingReadError` (after everything before it was published)."""
+    try:
+        yield from reader.iter_messages(topics=list(topics) if topics else None,
+                                        start_time=begin, log_time_order=True)
+    except RecordingReadError:
+        raise
+    except Exception as err:  # noqa: BLE001 - mcap, zstd and struct errors of a bad file
+        raise RecordingReadError(f'{file}: unreadable from here on ({type(err).__name__}: '
+                                 f'{err})') from err
 
 
 def main(argv: Sequence[str] | None = None) -> int:

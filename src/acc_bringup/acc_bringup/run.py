@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--params', action='append', default=[], metavar='FILE',
                         help='ROS parameters YAML (node_name: ros__parameters: ...), or the '
                              'name of a shipped one (supervised); repeatable')
-    parser.add_argument('--duration', type=float, default=0.0, metavar='S',
+    parser.add_argument('--duration', type=seconds, default=0.0, metavar='S',
                         help='drive length in sim seconds; 0 = the scenario\'s')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
                         help='output and recording directory; default runs/<scenario>-<time>')
@@ -60,15 +60,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help='rclpy executor of every node')
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
                         help='time mode of the simulator')
-    parser.add_argument('--max-stall', type=float, default=1.0, metavar='S',
+    parser.add_argument('--max-stall', type=seconds, default=1.0, metavar='S',
                         help='real time: fail the drive when the vehicle went longer than this '
                              'without a fresh command (held commands in a row)')
     parser.add_argument('--max-late-share', type=float, default=0.25, metavar='F',
                         help='real time: fail the drive when more than this share of samples '
                              'got no command of their own')
-    parser.add_argument('--command-timeout', type=float, default=5.0, metavar='S',
+    parser.add_argument('--command-timeout', type=seconds, default=5.0, metavar='S',
                         help='lockstep: wall time to wait for a command before failing')
-    parser.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
+    parser.add_argument('--startup-timeout', type=seconds, default=60.0, metavar='S',
                         help='wall time to wait for the graph to connect')
     parser.add_argument('--startup-retries', type=int, default=1, metavar='N',
                         help='when the graph does not connect (before t_0), start it again '
@@ -80,6 +80,18 @@ def build_parser() -> argparse.ArgumentParser:
                         help='controllers do not subscribe to /clock (use_sim_time false)')
     parser.add_argument('--quiet', action='store_true', help='print only the summary')
     return parser
+
+
+def seconds(text: str) -> float:
+    """A finite, non-negative number of seconds (argparse refuses anything else in a line)."""
+    import math
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number of seconds') from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: give a finite number of seconds >= 0')
+    return value
 
 
 def die_with_parent() -> None:
@@ -121,9 +133,10 @@ class Run:
             stamp = time.strftime('%Y%m%d-%H%M%S')
             args.out = Path('runs') / f'{self.scenario.name}-{stamp}'
         self.out = Path(args.out)
-        if self.record:
-            from acc_bringup.bag import check_writable
-            check_writable(self.out)  # before anything starts: fail now, naming the path
+        from acc_bringup.bag import check_writable
+        # before anything starts: fail now, naming the path (logs, reports and the summary go
+        # there even without a recording)
+        check_writable(self.out, min_free_bytes=64 * 2**20 if self.record else 2**20)
         from acc_bringup.graph import RECORDER, SUPERVISED_WIRING, graph_nodes, merged_parameters
         self.graph = graph_nodes(args.supervisor)
         self.specs = self.graph + ((RECORDER,) if self.record else ())
@@ -726,10 +739,14 @@ class Run:
         metrics['ok'] = not self.errors
         self.metrics, self.series_data = metrics, series
         out = self.out
-        out.mkdir(parents=True, exist_ok=True)
-        (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
-        if len(series['t']) >= 2:
-            write_trajectory(series, out / 'trajectory.csv')
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+            if len(series['t']) >= 2:
+                write_trajectory(series, out / 'trajectory.csv')
+        except OSError as err:  # a full disk or a vanished directory: say so, never a traceback
+            self.errors.append(f'could not write the summary to {out}: {err.strerror or err}')
+            metrics['ok'] = False
         self._print_summary(metrics)
         if self.interrupted:
             return EXIT_INTERRUPTED

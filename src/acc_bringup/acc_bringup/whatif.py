@@ -32,7 +32,8 @@ import yaml
 from mcap.reader import make_reader
 
 from acc_bringup.bag import BagWriter, RecordingError, stamp_reader
-from acc_bringup.recording import RecordingReadError, mcap_path, recorded_parameters
+from acc_bringup.recording import (RecordingReadError, check_mcap, mcap_path,
+                                   recorded_parameters)
 
 NODES = {'rls_monitor': ('rls_monitor.node', 'RlsMonitorNode'),
          'adaptive_inner': ('adaptive_inner.node', 'AdaptiveInnerNode'),
@@ -206,10 +207,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         overrides = parse_overrides(args.param)
+        check_mcap(args.recording)  # a bad file is one line, before anything starts
         if args.closed_loop:
             return run_closed_loop(args.recording, args.node, overrides, args.out)
         result = run_whatif(args.recording, args.node, overrides, args.out)
-    except (ValueError, RecordingError, RecordingReadError, RuntimeError) as err:
+    except (ValueError, RecordingError, RecordingReadError, RuntimeError, yaml.YAMLError,
+            OSError) as err:
         print(f'acc-whatif: {err}', file=sys.stderr)
         return 2
     print(f'acc-whatif: {args.node} re-run on {result["samples"]} samples in '

@@ -41,9 +41,14 @@ def write_report(path: str, node_name: str, published: Counter, extra: dict | No
     """Write ``{"node", "published": {topic: count}, ...}`` as JSON (for acc-run's summary)."""
     if not path:
         return
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({'node': node_name, 'published': dict(published),
-                                      **(extra or {})}, indent=1))
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps({'node': node_name, 'published': dict(published),
+                                          **(extra or {})}, indent=1))
+    except OSError as err:  # a full disk: the node still shuts down cleanly; acc-run says so
+        import sys
+        print(f'[ERROR] {node_name}: could not write its report to {path}: '
+              f'{err.strerror or err}', file=sys.stderr)
 
 
 #: How often a node looks at its writers' matched readers [s, wall time].

@@ -54,8 +54,9 @@ class GuardedInputs:
     max_ahead_s
         Stamps further ahead of the last sample are refused (``future``).
 
-    A node with a writer check (``CountedNode.create_trusted_subscription``) takes only the messages of the writers
-    it trusts; labelled arrays must keep the labels of the first one on their topic.
+    A node with a writer check (``CountedNode.create_trusted_subscription``) takes only the
+    messages of the writers it trusts; labelled arrays must keep the labels of the first one
+    on their topic.
     """
 
     def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],

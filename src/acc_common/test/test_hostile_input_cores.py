@@ -60,11 +60,18 @@ def test_the_writer_check_accepts_only_the_wiring_s_writers():
     check = WriterCheck(trusted_writers('', ['/powertrain/torque_cmd', '/other']), lookup)
     assert check.accepts('/powertrain/torque_cmd', b'\x01') == (True, '/adaptive_inner')
     assert check.accepts('/powertrain/torque_cmd', b'\x02') == (False, '/intruder')
+    assert check.verdict('/powertrain/torque_cmd', b'\x03')[0] == 'unknown'
     ok, who = check.accepts('/powertrain/torque_cmd', b'\x03')
-    assert not ok and 'unknown writer' in who
+    assert not ok and 'unidentified writer' in who
     assert check.accepts('/other', b'\x09') == (True, ''), 'a topic outside the wiring'
     assert check.rejected[('/powertrain/torque_cmd', '/intruder')] == 1
-    assert asked.count('/powertrain/torque_cmd') == 2, 'the graph is asked once per new GID'
+    assert asked.count('/powertrain/torque_cmd') == 3, 'asked again while a GID is unknown'
+    # DDS may announce a writer before the graph knows its node: never cached as unknown
+    graph['/powertrain/torque_cmd'].append(('_NODE_NAME_UNKNOWN_', '/_NODE_NAME_UNKNOWN_',
+                                            b'\x04'))
+    assert check.verdict('/powertrain/torque_cmd', b'\x04')[0] == 'unknown'
+    graph['/powertrain/torque_cmd'][-1] = ('adaptive_inner', '/adaptive_inner', b'\x04')
+    assert check.verdict('/powertrain/torque_cmd', b'\x04') == ('trusted', '/adaptive_inner')
     supervised = WriterCheck(trusted_writers('/powertrain/torque_cmd=safety_supervisor',
                                              ['/powertrain/torque_cmd']), lookup)
     assert not supervised.accepts('/powertrain/torque_cmd', b'\x01')[0]
