@@ -3,8 +3,9 @@
 A graph runs with acc-run (its own processes); this test is the attacker, an rclpy node in
 another process on the same domain (loopback only), that answers every sample the simulator
 publishes with forged messages stamped like it: a +1e9 N m torque command, a lead pose 20
-samples ahead and 500 m further, a lead speed of 1e308, a torque request, an acceleration
-reference, and malformed powertrain status arrays.  The graph must not be moved by any of it
+samples ahead and 500 m further, a lead speed of 1e308, lead speeds stamped 1000 s ahead and
+with the wall clock, a torque request, an acceleration reference, and malformed powertrain
+status arrays.  The graph must not be moved by any of it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
 (a drive under attack is never ok).
@@ -14,6 +15,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
@@ -87,6 +89,11 @@ class Attacker:
         empty.layout.dim = [MultiArrayDimension(label='stamp_s,gear,torque_applied_nm', size=3)]
         self.pubs[topics.POWERTRAIN_STATUS].publish(wrong)
         self.pubs[topics.POWERTRAIN_STATUS].publish(empty)
+        for stamp in (ns + 1000 * 10**9, time.time_ns()):  # t + 1000 s, and a wall clock
+            future = TwistStamped()
+            future.header.stamp = to_time(stamp)
+            future.twist.linear.x = 0.0
+            self.pubs[topics.LEAD_TWIST].publish(future)
         self.sent += 1
 
     def close(self) -> None:

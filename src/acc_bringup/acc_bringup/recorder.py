@@ -111,6 +111,7 @@ class RecorderNode(CountedNode):
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
         self.untrusted: dict[str, int] = {}  # topic -> messages of untrusted writers kept
+        self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
         self._subs = [self.create_trusted_subscription(
             message_class(GRAPH_TOPICS[t]), t, self._callback(t), topics.SAMPLE_QOS,
@@ -197,8 +198,12 @@ class RecorderNode(CountedNode):
                 return
             try:
                 record = self._record_for(topic)
-                stamp = record.stamp_of(data) if record.stamp_of else log_ns
-                self.writer.write(record, log_ns, stamp, data)
+                try:
+                    stamp = record.stamp_of(data) if record.stamp_of else log_ns
+                except Exception:  # noqa: BLE001 - bytes that do not parse: kept, not raised
+                    self.malformed[topic] = self.malformed.get(topic, 0) + 1
+                    stamp = None
+                self.writer.write(record, log_ns, log_ns if stamp is None else stamp, data)
             except RecordingError as err:
                 self._fail(str(err))
                 seen(topic, None)
@@ -233,7 +238,8 @@ class RecorderNode(CountedNode):
         recorded = {name: t.count for name, t in self.writer.topics.items()}
         return {**super().report_extra(), 'received': self.received, 'recorded': recorded,
                 'untrusted': dict(self.untrusted),
-                'faults': {'foreign_writer': sum(self.untrusted.values())},
+                'faults': {'foreign_writer': sum(self.untrusted.values()),
+                           'malformed': sum(self.malformed.values())},
                 'error': self.error, 'path': str(self.writer.path)}
 
     def destroy_node(self) -> None:
