@@ -95,7 +95,7 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
     """
     configs = configs or LoopConfigs()
     world = WorldSim(scenario, batch_shape)
-    inner = AdaptiveInnerLoop(configs.inner, scenario.ego_v0_mps, batch_shape)
+    inner = None  # made at the first sample from the measured speed, as the node does
     single = batch_shape == ()
     rls = GearRls(configs.rls) if single else RlsEstimator(configs.rls, batch_shape)
     if not single and (configs.supervisor is not None or configs.rls.gear_mode != 'single'):
@@ -109,12 +109,15 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
     last_request_t = 0.0
     out = None
     while True:
-        obs = world.observe()
-        s = gap(obs.x_lead, obs.x_ego, configs.outer.vehicle_length_m)
-        outer = accel_reference(configs.outer, s, obs.v_ego, obs.v_lead)
+        obs = world.observe()     # the truth (series of the truth topic)
+        m = world.measure()       # what the sensors report: all the controllers see
+        s = gap(m.x_lead, m.x_ego, configs.outer.vehicle_length_m)
+        outer = accel_reference(configs.outer, s, m.v_ego, m.v_lead)
         silent = hang_at_s is not None and obs.t >= hang_at_s
+        if inner is None:
+            inner = AdaptiveInnerLoop(configs.inner, m.v_ego, batch_shape)
         if not silent:
-            out = inner.update(outer.a_ref, obs.v_ego, obs.grade_rad,
+            out = inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
                                obs.gear if uses_status else None,
                                obs.torque_applied if uses_status and obs.k > 0 else None)
             last_request_t = obs.t
@@ -123,22 +126,22 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
         command = out.torque
         sup = None
         if supervisor is not None:
-            s_sup = gap(obs.x_lead, obs.x_ego, configs.supervisor_vehicle_length_m)
+            s_sup = gap(m.x_lead, m.x_ego, configs.supervisor_vehicle_length_m)
             age = 0.0 if not silent else max(obs.t - last_request_t,
                                              configs.supervisor.watchdog_timeout_s + 1e-9)
             sup = supervisor.command(scenario.dt_s if obs.k else 0.0, float(s_sup),
-                                     float(obs.v_ego), float(obs.v_lead),
+                                     float(m.v_ego), float(m.v_lead),
                                      None if silent else float(out.torque), age,
-                                     float(obs.gear), float(obs.accel_ego),
+                                     float(obs.gear), float(m.accel_ego),
                                      float(obs.grade_rad))
             command = sup.torque_nm
         if prev is not None:
             if single:
-                rls.update(prev[0], obs.v_ego, obs.accel_ego, prev[1], int(prev[2]))
+                rls.update(prev[0], m.v_ego, m.accel_ego, prev[1], int(prev[2]))
             else:
-                rls.update(prev[0], obs.v_ego, obs.accel_ego, prev[1])
+                rls.update(prev[0], m.v_ego, m.accel_ego, prev[1])
         physical = rls.physical
-        values = (obs.t, obs.x_lead, obs.v_lead, obs.x_ego, obs.v_ego, obs.accel_ego,
+        values = (obs.t, m.x_lead, m.v_lead, m.x_ego, m.v_ego, m.accel_ego,
                   obs.grade_rad, obs.gain, s, outer.desired_gap, outer.a_ref,
                   *((out.v_c, out.a_c, out.e, out.torque, out.torque_raw, out.theta)
                     if not silent else (nan, nan, nan, nan, nan,

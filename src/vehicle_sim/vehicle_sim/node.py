@@ -195,6 +195,7 @@ class VehicleSimNode(CountedNode):
 
     def _publish_state(self) -> int:
         obs = self.world.observe()
+        meas = self.world.measure()  # what the sensors report (the truth goes on TRUTH)
         ns = obs.stamp_ns
         sc = self.scenario
         set_time(self._clock_msg.clock, ns)
@@ -202,13 +203,13 @@ class VehicleSimNode(CountedNode):
         for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
                     self._ego_accel):
             set_time(msg.header.stamp, ns)
-        self._lead_pose.pose.position.x = float(obs.x_lead)
-        self._lead_twist.twist.linear.x = float(obs.v_lead)
-        self._ego_pose.pose.position.x = float(obs.x_ego)
+        self._lead_pose.pose.position.x = float(meas.x_lead)
+        self._lead_twist.twist.linear.x = float(meas.v_lead)
+        self._ego_pose.pose.position.x = float(meas.x_ego)
         o = self._ego_pose.pose.orientation
         o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(obs.grade_rad)))
-        self._ego_twist.twist.linear.x = float(obs.v_ego)
-        self._ego_accel.accel.linear.x = float(obs.accel_ego)
+        self._ego_twist.twist.linear.x = float(meas.v_ego)
+        self._ego_accel.accel.linear.x = float(meas.accel_ego)
         self._lead_pose_pub.publish(self._lead_pose)
         self._lead_twist_pub.publish(self._lead_twist)
         self._ego_pose_pub.publish(self._ego_pose)

@@ -24,6 +24,7 @@ import numpy as np
 
 from vehicle_sim.dynamics import ego_acceleration, ego_step, lead_step
 from vehicle_sim.scenario import Scenario
+from vehicle_sim.sensors import Actuator, Measurement, Sensors
 
 
 class Observation(NamedTuple):
@@ -79,6 +80,9 @@ class WorldSim:
         self.lead_length = full(sc.lead_length_m)
         self.collision_t = full(np.nan)       #: time of contact [s] (NaN: none)
         self.collision_speed = full(np.nan)   #: v_ego - v_lead at contact [m/s]
+        self.sensors = Sensors(sc.fault_models, sc.dt_s, self.batch_shape)
+        self.actuator = Actuator(sc.fault_models.actuator, sc.dt_s, self.batch_shape)
+        self._measured: tuple[int, Measurement] | None = None
         box = sc.gearbox
         self.gear = (box.initial_gear(self.v_ego) if box is not None
                      else np.ones(self.batch_shape, dtype=int))
@@ -140,6 +144,17 @@ class WorldSim:
                            here.a1, here.a2, self.x_lead - self.x_ego - self.lead_length,
                            self.collision_speed)
 
+    def measure(self) -> Measurement:
+        """What the sensors report at the current sample (the scenario's sensor faults on the
+        true state; the truth without them).  The sensors advance once per sample: asked
+        again for the same sample, the same measurement."""
+        if self._measured is None or self._measured[0] != self.k:
+            obs = self.observe()
+            self._measured = (self.k, self.sensors.measure(obs.t, obs.x_lead, obs.v_lead,
+                                                           obs.x_ego, obs.v_ego,
+                                                           obs.accel_ego))
+        return self._measured[1]
+
     def holding_torque(self) -> np.ndarray:
         """The torque that keeps the ego's speed over the next interval: it cancels the true
         road load, grade and disturbance of the current sample [N m] (an oracle: it knows the
@@ -158,7 +173,8 @@ class WorldSim:
                                f'({self.scenario.sample_count} samples applied)')
         sc = self.scenario
         here = self._here
-        torque = np.clip(torque, sc.torque_min_nm, sc.torque_max_nm)  # the actuator's range
+        # the actuator: its dynamics (scenario faults), then its range
+        torque = np.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
         accel = ego_acceleration(here.gain, torque, self.v_ego, here.grade_rad, here.a0, here.a1,
                                  here.a2, sc.gravity_mps2, sc.disturbance(self.t))
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)

@@ -17,6 +17,7 @@ from typing import Any, Mapping
 from acc_common.config import ConfigError, read_yaml
 from vehicle_sim.gearbox import Gearbox
 from vehicle_sim.profiles import Constant, Profile, profile_from_spec
+from vehicle_sim.sensors import FaultModels, fault_models_from_spec
 
 #: What a scenario's ``faults`` may do to a node of the graph (the harness, acc-run, does it).
 FAULT_ACTIONS = ('hang', 'kill')
@@ -77,6 +78,7 @@ class Scenario:
     faults: tuple = ()               #: :class:`Fault` events, by time
     cut_in: CutIn | None = None      #: a vehicle cutting in (it becomes the lead)
     lead_length_m: float = 4.8       #: the lead's length: contact at x_lead - x_ego - L <= 0
+    fault_models: FaultModels = FaultModels()  #: sensor and actuator faults (none by default)
 
     @property
     def sample_count(self) -> int:
@@ -90,7 +92,7 @@ class Scenario:
 
 
 _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
-        'powertrain', 'disturbance_mps2', 'faults'}
+        'powertrain', 'disturbance_mps2', 'faults', 'sensors', 'actuator'}
 _LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'length_m'}
 _EGO = {'x0_m', 'v0_mps'}
 _ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
@@ -108,6 +110,13 @@ def _section(data: Mapping, key: str, allowed: set, where: str) -> Mapping:
         raise ConfigError(f'{where}: unknown keys in "{key}": {sorted(unknown)} '
                           f'(allowed: {sorted(allowed)})')
     return section
+
+
+def _mapping(data: Mapping, key: str, where: str) -> dict:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'{where}: "{key}" must be a mapping, got {type(value).__name__}')
+    return dict(value)
 
 
 def _num(section: Mapping, key: str, where: str, lo: float, hi: float,
@@ -236,6 +245,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
         faults=_faults(data, source),
         cut_in=_cut_in(lead, source),
         lead_length_m=_num(lead, 'length_m', f'{source}: lead', 0.0, 30.0, 4.8),
+        fault_models=fault_models_from_spec(_mapping(data, 'sensors', source),
+                                            _mapping(data, 'actuator', source), source, _num),
     )
     if scenario.lead_x0_m - scenario.lead_length_m <= scenario.ego_x0_m:
         raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}, length_m='

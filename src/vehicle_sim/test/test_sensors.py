@@ -1,0 +1,99 @@
+"""Sensor and actuator fault models (pure cores): each fault does what it says, seeded."""
+
+import math
+
+import numpy as np
+import pytest
+
+from acc_common.config import ConfigError
+from vehicle_sim.scenario import load_scenario, scenario_from_dict
+from vehicle_sim.sensors import Actuator, ActuatorFaults, Sensor, SensorFaults
+
+DT = 0.01
+
+
+def run(faults, values, seed=0, batch_shape=()):
+    sensor = Sensor(faults, DT, np.random.default_rng(seed), batch_shape)
+    return np.array([sensor.measure(k * DT, np.full(batch_shape, v)) for k, v in
+                     enumerate(values)])
+
+
+def test_no_fault_is_the_identity_bit_for_bit():
+    values = np.linspace(0.0, 30.0, 50)
+    assert np.array_equal(run(SensorFaults(), values), values)
+    actuator = Actuator(ActuatorFaults(), DT)
+    assert all(actuator.apply(v) is v for v in (1.5, -3.0))
+
+
+def test_bias_and_scale():
+    out = run(SensorFaults(bias=0.5, scale=1.1), [10.0, 20.0])
+    assert out == pytest.approx([11.5, 22.5])
+
+
+def test_delay_in_samples():
+    values = np.arange(20.0)
+    out = run(SensorFaults(delay_samples=3), values)
+    assert np.array_equal(out[3:], values[:-3]) and np.all(out[:3] == 0.0)
+
+
+def test_white_noise_has_its_standard_deviation_and_is_reproducible():
+    values = np.zeros(20000)
+    out = run(SensorFaults(noise_std=0.3), values, seed=4)
+    assert np.std(out) == pytest.approx(0.3, rel=0.03) and abs(np.mean(out)) < 0.01
+    assert abs(np.corrcoef(out[1:], out[:-1])[0, 1]) < 0.03, 'white'
+    assert np.array_equal(out, run(SensorFaults(noise_std=0.3), values, seed=4))
+    assert not np.array_equal(out, run(SensorFaults(noise_std=0.3), values, seed=5))
+
+
+def test_band_limited_noise_keeps_its_deviation_and_is_correlated():
+    out = run(SensorFaults(noise_std=0.3, bandwidth_hz=2.0), np.zeros(40000), seed=1)
+    rho = math.exp(-2 * math.pi * 2.0 * DT)
+    assert np.std(out[1000:]) == pytest.approx(0.3, rel=0.1)
+    assert np.corrcoef(out[1:], out[:-1])[0, 1] == pytest.approx(rho, abs=0.02)
+
+
+def test_dropout_repeats_the_last_output():
+    values = np.arange(100.0)
+    out = run(SensorFaults(dropouts=((0.2, 0.5),)), values)
+    assert np.all(out[20:50] == 19.0) and out[50] == 50.0 and np.array_equal(out[:20],
+                                                                               values[:20])
+
+
+def test_batch_members_draw_their_own_noise():
+    out = run(SensorFaults(noise_std=1.0), np.zeros(500), batch_shape=(3,))
+    assert out.shape == (500, 3)
+    assert abs(np.corrcoef(out[:, 0], out[:, 1])[0, 1]) < 0.15
+
+
+def test_actuator_quantisation_dead_time_and_lag():
+    quant = Actuator(ActuatorFaults(quantum_nm=50.0), DT)
+    assert quant.apply(np.asarray(124.0)) == 100.0 and quant.apply(np.asarray(126.0)) == 150.0
+    dead = Actuator(ActuatorFaults(dead_time_s=0.05), DT)
+    assert [float(dead.apply(np.asarray(float(k)))) for k in range(8)] == [0, 0, 0, 0, 0, 0,
+                                                                          1, 2]
+    lag = Actuator(ActuatorFaults(lag_s=0.5), DT)
+    step = [float(lag.apply(np.asarray(1000.0))) for _ in range(50)]
+    assert step[-1] == pytest.approx(1000.0 * (1 - math.exp(-0.5 / 0.5)), rel=0.02)
+    assert all(b > a for a, b in zip(step, step[1:])), 'first order: no overshoot'
+
+
+def _scenario(**extra):
+    return {'name': 'faults', 'dt_s': DT, 'duration_s': 1.0,
+            'lead': {'x0_m': 50.0, 'v0_mps': 20.0}, 'ego': {'v0_mps': 20.0},
+            'road': {'a0_mps2': 0.0, 'a1_per_s': 0.0, 'a2_per_m': 0.0},
+            'powertrain': {'gain': 1e-3}, **extra}
+
+
+def test_scenario_sections_are_validated():
+    sc = scenario_from_dict(_scenario(sensors={'seed': 3, 'ego_speed': {'noise_std': 0.1}},
+                                      actuator={'lag_s': 0.2}))
+    assert sc.fault_models.seed == 3 and sc.fault_models.active
+    assert sc.fault_models.sensors['ego_speed'].noise_std == 0.1
+    for bad, match in (({'sensors': {'radar': {}}}, 'unknown signals'),
+                       ({'sensors': {'ego_speed': {'noise': 1}}}, 'expected a mapping'),
+                       ({'sensors': {'ego_speed': {'dropouts': [[2, 1]]}}}, 't_start < t_end'),
+                       ({'actuator': {'lag': 0.1}}, 'expected lag_s'),
+                       ({'sensors': {'ego_speed': {'noise_std': -1.0}}}, 'outside')):
+        with pytest.raises(ConfigError, match=match):
+            scenario_from_dict(_scenario(**bad))
+    assert not load_scenario('reference').fault_models.active
