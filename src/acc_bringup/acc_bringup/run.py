@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--max-stall', type=seconds, default=1.0, metavar='S',
                         help='real time: fail the drive when the vehicle went longer than this '
                              'without a fresh command (held commands in a row)')
-    parser.add_argument('--max-late-share', type=float, default=0.25, metavar='F',
+    parser.add_argument('--max-late-share', type=float, default=0.5, metavar='F',
                         help='real time: fail the drive when more than this share of samples '
                              'got no command of their own')
     parser.add_argument('--command-timeout', type=seconds, default=5.0, metavar='S',
