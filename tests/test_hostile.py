@@ -308,7 +308,7 @@ def test_a_stall_in_real_time_fails_the_drive(tmp_path):
     simulator's log).  Unsupervised, nothing answers for the hung controller: the vehicle holds
     its last command, and the drive fails on the stall."""
     params = tmp_path / 'fast.yaml'
-    params.write_text('vehicle_sim:\n  ros__parameters:\n    real_time_factor: 4.0\n')
+    params.write_text('vehicle_sim:\n  ros__parameters:\n    real_time_factor: 2.0\n')
     out = tmp_path / 'stall'
     proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario',
                            'controller_stops', '--params', 'supervised', '--params', str(params),
@@ -316,6 +316,7 @@ def test_a_stall_in_real_time_fails_the_drive(tmp_path):
                            str(out), '--quiet'], capture_output=True, text=True, timeout=300)
     metrics = json.loads((out / 'metrics.json').read_text())
     assert proc.returncode == 1 and metrics['ok'] is False, proc.stdout
-    assert metrics['real_time']['longest_stall_s'] > 2.5
+    assert metrics['real_time']['longest_stall_s'] > 2.5  # from 15 s to the end, 18 s
+    assert metrics['real_time']['longest_stall_wall_s'] > 1.25  # at twice real time
     assert any(e.startswith('real time: the vehicle went') for e in metrics['errors'])
     assert 'longest stall' in proc.stdout

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='time mode of the simulator')
     parser.add_argument('--max-stall', type=seconds, default=1.0, metavar='S',
                         help='real time: fail the drive when the vehicle went longer than this '
-                             'without a fresh command (held commands in a row)')
+                             '(wall time) without a fresh command (held commands in a row)')
     parser.add_argument('--max-late-share', type=float, default=0.5, metavar='F',
                         help='real time: fail the drive when more than this share of samples '
                              'got no command of their own')
@@ -518,11 +518,13 @@ class Run:
         hold): a few are the price of real time, a stall is a failure."""
         applied = max(1, stats.get('commands_applied', 0))
         late, stall = stats.get('late_commands', 0), stats.get('longest_stall_s', 0.0)
+        wall = stats.get('longest_stall_wall_s', stall)
         metrics['real_time'] = {'late_commands': late, 'late_share': late / applied,
-                                'longest_stall_s': stall}
-        if stall > self.args.max_stall:
-            self.errors.append(f'real time: the vehicle went {stall:.2f} s without a fresh '
-                               f'command (--max-stall {self.args.max_stall} s)')
+                                'longest_stall_s': stall, 'longest_stall_wall_s': wall}
+        if wall > self.args.max_stall:
+            self.errors.append(f'real time: the vehicle went {wall:.2f} s ({stall:.2f} s of sim '
+                               f'time) without a fresh command (--max-stall {self.args.max_stall} '
+                               's of wall time)')
         if late / applied > self.args.max_late_share:
             self.errors.append(f'real time: {late} of {applied} samples got no command of their '
                                f'own ({late / applied:.1%} > --max-late-share '
@@ -864,7 +866,8 @@ class Run:
         if rt:
             lines.append(f'  real time               {rt["late_commands"]} samples held the last '
                          f'command ({rt["late_share"]:.1%}), longest stall '
-                         f'{rt["longest_stall_s"]:.2f} s')
+                         f'{rt["longest_stall_wall_s"]:.2f} s wall ({rt["longest_stall_s"]:.2f} s '
+                         'sim)')
         for fault in m['injected_faults']:
             lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
                          f'{fault["injected_at_sim_s"]:.2f} s sim')

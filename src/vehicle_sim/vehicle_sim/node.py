@@ -124,7 +124,8 @@ class VehicleSimNode(CountedNode):
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
-                      'malformed_sync': 0, 'longest_stall_s': 0.0}
+                      'malformed_sync': 0, 'longest_stall_s': 0.0,
+                      'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
         self._torque = 0.0            # command being applied (zero-order hold)
@@ -374,6 +375,8 @@ class VehicleSimNode(CountedNode):
             self._late_run += 1
             self.stats['longest_stall_s'] = max(self.stats['longest_stall_s'],
                                                 self._late_run * self.scenario.dt_s)
+            self.stats['longest_stall_wall_s'] = (self.stats['longest_stall_s']
+                                                  / self.real_time_factor)
         else:
             self._late_run = 0
         self.world.advance(self._torque)
