@@ -387,7 +387,6 @@ class Run:
                 self.node_exit[spec.name] = 0
             self.node_exit['vehicle_sim'] = sim.exit_code
             self.sim_stats = dict(sim.stats)
-            self._note_sim_end(sim.collision, sim.stats)
             executor.shutdown()
             for spec, node in zip(self.specs, nodes):
                 if spec.name == 'recorder':

@@ -8,6 +8,7 @@ integer-nanosecond stamp exactly for any drive shorter than 104 days.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Iterable, Sequence
 
@@ -71,6 +72,14 @@ class MalformedMessage(ValueError):
     """A received message that cannot be read as what its topic carries."""
 
 
+@functools.lru_cache(maxsize=64)
+def _label_shape(label: str) -> tuple[str, int]:
+    """The first name and the number of names of a label (a topic keeps its label, so this is
+    split once, not per message)."""
+    names = label.split(',')
+    return names[0], len(names)
+
+
 def check_labelled(msg: Float64MultiArray) -> str:
     """The label of a well-formed labelled array (one dimension, ``stamp_s`` first, as many
     values as labels, a finite stamp); raises :class:`MalformedMessage` otherwise."""
@@ -78,11 +87,11 @@ def check_labelled(msg: Float64MultiArray) -> str:
     if len(dims) != 1:
         raise MalformedMessage(f'{len(dims)} layout dimensions, not 1')
     label = dims[0].label
-    names = label.split(',')
-    if names[0] != 'stamp_s':
-        raise MalformedMessage(f'first label {names[0]!r}, not stamp_s')
-    if len(msg.data) != len(names):
-        raise MalformedMessage(f'{len(msg.data)} values for {len(names)} labels')
+    first, count = _label_shape(label)
+    if first != 'stamp_s':
+        raise MalformedMessage(f'first label {first!r}, not stamp_s')
+    if len(msg.data) != count:
+        raise MalformedMessage(f'{len(msg.data)} values for {count} labels')
     if not math.isfinite(msg.data[0]) or not -1.0 <= msg.data[0] < 1e7:  # -1 ns: 'none yet'
         raise MalformedMessage(f'stamp {msg.data[0]!r} s is not a sample time')
     return label

@@ -212,15 +212,15 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
 
     The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
     deliver a writer's first messages before the ROS graph knows the node that made it; those
-    are held, in order, and judged once it does (asked again on every message and every 20 ms),
-    or rejected after ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
+    are held, in order, and judged once it does (asked again on every message, and every 20 ms
+    by one timer of the node that runs only while something is held), or rejected after
+    ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
     callback with one ``(msg, info)`` tuple where the other executors pass two arguments, so
     the callback takes both forms.
     """
     import time
     from collections import deque
 
-    from rclpy.clock import Clock, ClockType
     from rclpy.subscription import Subscription
 
     from acc_common.writers import IDENTIFY_TIMEOUT_S
@@ -237,10 +237,15 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
             on_reject(topic, who, msg)
         return True
 
-    def release() -> None:
+    def release() -> bool:
+        """Judge what is held, in order; True while something is still held."""
         now = time.monotonic()
         while held and dispatch(*held[0], now):
             held.popleft()
+        return bool(held)
+
+    retry = _held_retry(node)
+    retry.releases.append(release)
 
     def receive(*args: Any) -> None:
         msg, info = args if len(args) == 2 else args[0]
@@ -252,11 +257,35 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
             release()
         elif not dispatch(gid, msg, now, now):
             held.append((gid, msg, now))
+            retry.wake()
     sub = node.create_subscription(msg_type, topic, receive, qos, **kwargs)
     sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
-    timers = getattr(node, '_acc_identify_timers', None)
-    if timers is None:
-        timers = node._acc_identify_timers = []
-    timers.append(node.create_timer(0.02, release,
-                                    clock=Clock(clock_type=ClockType.STEADY_TIME)))
     return sub
+
+
+class _HeldRetry:
+    """One 20 ms timer per node that judges the held messages of all its trusted
+    subscriptions again; cancelled while nothing is held (no wake-ups in a normal drive)."""
+
+    def __init__(self, node: Node) -> None:
+        from rclpy.clock import Clock, ClockType
+        self.releases: list = []
+        self.timer = node.create_timer(0.02, self._tick,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.timer.cancel()
+
+    def wake(self) -> None:
+        if self.timer.is_canceled():
+            self.timer.reset()
+
+    def _tick(self) -> None:
+        still = [release() for release in self.releases]  # every queue, in its order
+        if not any(still):
+            self.timer.cancel()
+
+
+def _held_retry(node: Node) -> _HeldRetry:
+    retry = getattr(node, '_acc_held_retry', None)
+    if retry is None:
+        retry = node._acc_held_retry = _HeldRetry(node)
+    return retry

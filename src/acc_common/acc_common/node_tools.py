@@ -78,7 +78,7 @@ class GuardedInputs:
         trusted = getattr(node, 'create_trusted_subscription', None)
         self.subscriptions = []
         for topic, msg_type, stamp_of in inputs:
-            callback = self._callback(topic, stamp_of)
+            callback = self._callback(topic, stamp_of, hasattr(msg_type, 'layout'))
             self.subscriptions.append(
                 trusted(msg_type, topic, callback, qos, self.foreign) if trusted is not None
                 else node.create_subscription(msg_type, topic, callback, qos))
@@ -87,14 +87,14 @@ class GuardedInputs:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self._timer = node.create_timer(min(0.1, timeout_s / 2), self._expire, clock=steady)
 
-    def _callback(self, topic: str, stamp_of: Callable[[Any], int]) -> Callable[[Any], None]:
+    def _callback(self, topic: str, stamp_of: Callable[[Any], int],
+                  labelled: bool) -> Callable[[Any], None]:
         add = self.joiner.add
         labels = self._labels
 
         def receive(msg: Any) -> None:
             try:
-                layout = getattr(msg, 'layout', None)
-                if layout is not None:  # a labelled array: the first one sets the labels
+                if labelled:  # a labelled array: the first one sets the labels
                     label = check_labelled(msg)
                     if labels.setdefault(topic, label) != label:
                         raise MalformedMessage(f'labels {label!r}, not {labels[topic]!r}')
