@@ -173,44 +173,49 @@ def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
     return cfg.standstill_gap_m + cfg.time_headway_s * v + closing
 
 
-def kinematics_valid(cfg: SupervisorConfig, gap: float, v: float, v_lead: float) -> bool:
-    """Finite and physically plausible gap and speeds: what the margin needs.
+def kinematics_valid(cfg: SupervisorConfig, gap: np.ndarray, v: np.ndarray,
+                     v_lead: np.ndarray) -> np.ndarray:
+    """Finite and physically plausible gap and speeds: what the margin needs (per element).
 
     A negative gap is valid: it is a collision (or one about to be measured), answered by
     emergency braking, not a sensor fault.
     """
-    return (all(math.isfinite(x) for x in (gap, v, v_lead)) and abs(gap) <= cfg.gap_max_m
-            and 0.0 <= v <= cfg.speed_max_mps and 0.0 <= v_lead <= cfg.speed_max_mps)
+    gap, v, v_lead = np.asarray(gap), np.asarray(v), np.asarray(v_lead)
+    with np.errstate(invalid='ignore'):
+        return (np.isfinite(gap) & np.isfinite(v) & np.isfinite(v_lead)
+                & (np.abs(gap) <= cfg.gap_max_m) & (0.0 <= v) & (v <= cfg.speed_max_mps)
+                & (0.0 <= v_lead) & (v_lead <= cfg.speed_max_mps))
 
 
-def inputs_valid(cfg: SupervisorConfig, gap: float, v: float, v_lead: float,
-                 grade_rad: float = 0.0) -> bool:
+def inputs_valid(cfg: SupervisorConfig, gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray,
+                 grade_rad: np.ndarray = 0.0) -> np.ndarray:
     """Every input plausible: the kinematics and the grade."""
-    return (kinematics_valid(cfg, gap, v, v_lead) and math.isfinite(grade_rad)
-            and abs(grade_rad) <= cfg.grade_max_rad)
+    grade_rad = np.asarray(grade_rad)
+    with np.errstate(invalid='ignore'):
+        return (kinematics_valid(cfg, gap, v, v_lead) & np.isfinite(grade_rad)
+                & (np.abs(grade_rad) <= cfg.grade_max_rad))
 
 
-def next_mode(mode: Mode, valid: bool, command_age_s: float, violated: bool,
-              released_for_s: float, cfg: SupervisorConfig) -> Mode:
-    """The supervisor's mode transition.
+def next_mode(mode: np.ndarray, valid: np.ndarray, command_age_s: np.ndarray,
+              violated: np.ndarray, released_for_s: np.ndarray,
+              cfg: SupervisorConfig) -> np.ndarray:
+    """The supervisor's mode transition (per element; a :class:`Mode` for scalars).
 
     Priority: emergency (the margin is violated, judged on the kinematic inputs whenever they
     are valid, whatever else is wrong), the override's hysteresis, fault, watchdog, nominal.
     """
-    if violated:
-        return Mode.OVERRIDE
-    if mode == Mode.OVERRIDE and released_for_s < cfg.release_time_s:
-        return Mode.OVERRIDE  # hysteresis: hold until clear for long enough
-    if not valid:
-        return Mode.FAULT
-    if command_age_s > cfg.watchdog_timeout_s:
-        return Mode.FALLBACK
-    return Mode.NOMINAL
+    out = np.where(np.asarray(command_age_s) > cfg.watchdog_timeout_s, int(Mode.FALLBACK),
+                   int(Mode.NOMINAL))
+    out = np.where(np.asarray(valid), out, int(Mode.FAULT))
+    held = (np.asarray(mode) == Mode.OVERRIDE) & (np.asarray(released_for_s)
+                                                  < cfg.release_time_s)
+    out = np.where(held | np.asarray(violated), int(Mode.OVERRIDE), out)
+    return Mode(int(out)) if out.ndim == 0 else out
 
 
-def limit_rate(previous: float, target: float, max_step: float) -> float:
+def limit_rate(previous: np.ndarray, target: np.ndarray, max_step: float) -> np.ndarray:
     """Move from ``previous`` toward ``target`` by at most ``max_step``."""
-    return previous + min(max(target - previous, -max_step), max_step)
+    return previous + np.clip(target - previous, -max_step, max_step)
 
 
 def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mps2: np.ndarray,
@@ -251,91 +256,120 @@ class TorqueDecision(NamedTuple):
     loop_correction_mps2: float = 0.0   #: the deceleration loop's correction
 
 
-def nominal_gain(cfg: SupervisorConfig, gear: float) -> float:
+def nominal_gain(cfg: SupervisorConfig, gear: np.ndarray) -> np.ndarray:
     """The calibrated gain of ``gear``; NaN for a gear the calibration does not know."""
-    gains = cfg.gear_gains_nominal
+    gains = np.asarray(cfg.gear_gains_nominal, dtype=float)
+    gear = np.asarray(gear, dtype=float)
     if len(gains) == 1:
-        return gains[0]
-    if not math.isfinite(gear) or gear != int(gear) or not 1 <= gear <= len(gains):
-        return math.nan
-    return gains[int(gear) - 1]
+        return np.full(gear.shape, gains[0])
+    with np.errstate(invalid='ignore'):
+        known = np.isfinite(gear) & (gear == np.round(gear)) & (1 <= gear) & (
+            gear <= len(gains))
+    index = np.where(known, gear, 1).astype(int) - 1
+    return np.where(known, gains[index], np.nan)
 
 
 class Supervisor:
     """Stateful supervisor: call :meth:`step` (acceleration domain) or :meth:`command` (torque
-    domain, the command path) once per sample with the elapsed time ``dt``."""
+    domain, the command path) once per sample with the elapsed time ``dt``.
 
-    def __init__(self, cfg: SupervisorConfig) -> None:
+    ``batch_shape`` is ``()`` for one vehicle (the node: decisions in floats and a
+    :class:`Mode`) or ``(n,)`` for n vehicles at once (the batch loop: every input and output
+    an array, decided element by element with the same arithmetic).
+    """
+
+    def __init__(self, cfg: SupervisorConfig, batch_shape: tuple = ()) -> None:
         self.cfg = cfg
+        self.batch_shape = tuple(batch_shape)
         self.reset()
 
     def reset(self) -> None:
-        self.mode = Mode.NOMINAL
-        self.accel = 0.0
-        self._clear_for = 0.0
-        self._v_lead_prev = math.nan
-        self.correction = 0.0          # deceleration loop's integral correction [m/s^2]
-        self._loop_target = math.nan   # what the loop asked over the interval now measured
-        self._held = False             # the last command could not follow the loop
-        self._propulsive = 0.0         # the last command, as b_g T of the calibration [m/s^2]
-        self.response = 1.0            # measured braking response over the calibration's
+        full = lambda value: np.full(self.batch_shape, value, dtype=float)  # noqa: E731
+        self._mode = np.full(self.batch_shape, int(Mode.NOMINAL))
+        self.accel = full(0.0)
+        self._clear_for = full(0.0)
+        self._v_lead_prev = full(math.nan)
+        self.correction = full(0.0)          # deceleration loop's integral correction [m/s^2]
+        self._loop_target = full(math.nan)   # what the loop asked over the interval now measured
+        self._held = np.zeros(self.batch_shape, dtype=bool)  # the last command could not follow
+        self._propulsive = full(0.0)         # the last command, as b_g T of the calibration
+        self.response = full(1.0)            # measured braking response over the calibration's
 
-    def _lead_decel(self, dt: float, v_lead: float) -> float:
+    @property
+    def mode(self):
+        """The mode now: a :class:`Mode` for one vehicle, an int array for a batch."""
+        return Mode(int(self._mode)) if self.batch_shape == () else self._mode
+
+    @mode.setter
+    def mode(self, value) -> None:
+        self._mode = np.broadcast_to(np.asarray(value, dtype=int), self.batch_shape).copy()
+
+    def _out(self, value):
+        """A float for one vehicle, the array for a batch."""
+        return float(value) if self.batch_shape == () else value
+
+    def _lead_decel(self, dt: float, v_lead: np.ndarray) -> np.ndarray:
         """The lead's deceleration over the last interval, from its measured speeds."""
-        previous, self._v_lead_prev = self._v_lead_prev, v_lead
-        if not dt > 0.0 or not math.isfinite(previous) or not math.isfinite(v_lead):
-            return 0.0
-        return min(max((previous - v_lead) / dt, 0.0), self.cfg.lead_decel_max_mps2)
+        previous, self._v_lead_prev = self._v_lead_prev, np.asarray(v_lead, dtype=float)
+        if not dt > 0.0:
+            return np.zeros(self.batch_shape)
+        with np.errstate(invalid='ignore'):
+            decel = np.clip((previous - v_lead) / dt, 0.0, self.cfg.lead_decel_max_mps2)
+        return np.where(np.isfinite(decel), decel, 0.0)
 
-    def step(self, dt: float, gap: float, v: float, v_lead: float, requested_mps2: float,
-             command_age_s: float, ego_decel_mps2: float | None = None,
-             grade_rad: float = 0.0, accel_meas_mps2: float = math.nan) -> Decision:
+    def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
+             ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan) -> Decision:
         """Decide the acceleration passed to the vehicle for this sample.
 
         ``ego_decel_mps2`` is the deceleration the margin may count on (default
         ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`).
         """
         cfg = self.cfg
+        gap, v, v_lead = (np.asarray(x, dtype=float) for x in (gap, v, v_lead))
+        requested_mps2 = np.asarray(requested_mps2, dtype=float)
+        accel_meas_mps2 = np.asarray(accel_meas_mps2, dtype=float)
         kinematic = kinematics_valid(cfg, gap, v, v_lead)
-        valid = (kinematic and inputs_valid(cfg, gap, v, v_lead, grade_rad)
-                 and math.isfinite(requested_mps2))
+        valid = (kinematic & inputs_valid(cfg, gap, v, v_lead, grade_rad)
+                 & np.isfinite(requested_mps2))
         lead_decel = self._lead_decel(dt, v_lead)
-        if kinematic:
-            a_e = cfg.brake_decel_mps2 if ego_decel_mps2 is None else ego_decel_mps2
-            a_lead = max(a_e, lead_decel)
-            s_safe = float(safe_gap(cfg, v, v_lead, a_e, a_lead))
+        a_e = cfg.brake_decel_mps2 if ego_decel_mps2 is None else np.asarray(ego_decel_mps2)
+        with np.errstate(invalid='ignore', over='ignore'):
+            s_safe = np.where(kinematic, safe_gap(cfg, v, v_lead, a_e,
+                                                  np.maximum(a_e, lead_decel)), np.nan)
             # released, the vehicle brakes at most at the comfort limit: clear only if that
             # suffices against a lead braking as hard (or harder, as measured)
-            a_comfort = min(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
-            s_release = float(safe_gap(cfg, v, v_lead, a_comfort, max(a_comfort, lead_decel)))
-        else:
-            s_safe = s_release = math.nan
-        violated = kinematic and gap <= s_safe
-        clear = valid and gap > max(s_safe, s_release) + cfg.release_margin_m
-        self._clear_for = self._clear_for + dt if clear else 0.0
-        previous = self.mode
-        mode = next_mode(previous, valid, command_age_s, violated, self._clear_for, cfg)
+            a_comfort = np.minimum(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
+            s_release = np.where(kinematic, safe_gap(cfg, v, v_lead, a_comfort, np.maximum(
+                a_comfort, lead_decel)), np.nan)
+            violated = kinematic & (gap <= s_safe)
+            clear = valid & (gap > np.maximum(s_safe, s_release) + cfg.release_margin_m)
+        self._clear_for = np.where(clear, self._clear_for + dt, 0.0)
+        previous = self._mode
+        mode = np.asarray(next_mode(previous, valid, command_age_s, violated, self._clear_for,
+                                    cfg))
         transition = mode != previous
-        self.mode = mode
+        self._mode = np.broadcast_to(mode, self.batch_shape).copy()
         jerk_step = cfg.jerk_max_mps3 * dt
-        if previous == Mode.OVERRIDE and mode != Mode.OVERRIDE:
-            # leave emergency braking from what the vehicle does now, within the comfort limits
-            start = accel_meas_mps2 if math.isfinite(accel_meas_mps2) else -cfg.decel_max_mps2
-            self.accel = min(max(start, -cfg.decel_max_mps2), cfg.accel_max_mps2)
-        if mode == Mode.OVERRIDE:
-            self.accel = -cfg.emergency_decel_mps2  # emergency braking: no jerk limit
-        elif mode in (Mode.FAULT, Mode.FALLBACK):
-            self.accel = limit_rate(self.accel, -cfg.fallback_decel_mps2, jerk_step)
-        else:
-            target = min(max(requested_mps2, -cfg.decel_max_mps2), cfg.accel_max_mps2)
-            self.accel = limit_rate(self.accel, target, jerk_step)
-        ttc = float(time_to_collision(gap, v, v_lead)) if kinematic else math.nan
+        # leave emergency braking from what the vehicle does now, within the comfort limits
+        start = np.where(np.isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
+        accel = np.where((previous == Mode.OVERRIDE) & (mode != Mode.OVERRIDE),
+                         np.clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2), self.accel)
+        with np.errstate(invalid='ignore'):
+            target = np.clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
+            self.accel = np.where(
+                mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
+                np.where((mode == Mode.FAULT) | (mode == Mode.FALLBACK),
+                         limit_rate(accel, -cfg.fallback_decel_mps2, jerk_step),
+                         limit_rate(accel, target, jerk_step)))
+            ttc = np.where(kinematic, time_to_collision(gap, v, v_lead), np.nan)
+        if self.batch_shape == ():
+            self.accel = float(self.accel)
+            return Decision(Mode(int(mode)), self.accel, float(s_safe), float(ttc),
+                            bool(transition))
         return Decision(mode, self.accel, s_safe, ttc, transition)
 
-    def command(self, dt: float, gap: float, v: float, v_lead: float,
-                torque_request: float | None, command_age_s: float,
-                gear: float = 1.0, accel_meas_mps2: float = math.nan,
-                grade_rad: float = 0.0) -> TorqueDecision:
+    def command(self, dt: float, gap, v, v_lead, torque_request, command_age_s,
+                gear=1.0, accel_meas_mps2=math.nan, grade_rad=0.0) -> TorqueDecision:
         """Decide the torque passed to the vehicle for this sample (see the module notes).
 
         ``torque_request`` is None when the controller's request for this sample is missing
@@ -344,70 +378,85 @@ class Supervisor:
         the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive).
         """
         cfg = self.cfg
-        if not abs(accel_meas_mps2) <= ACCEL_PLAUSIBLE_MPS2:  # NaN too: the loop holds
-            accel_meas_mps2 = math.nan
-        gain = nominal_gain(cfg, gear)
-        model_gain = gain if math.isfinite(gain) else min(cfg.gear_gains_nominal)
-        grade_ok = math.isfinite(grade_rad) and abs(grade_rad) <= cfg.grade_max_rad
-        a_e = float(achievable_decel(cfg, model_gain, grade_rad if grade_ok
-                                     else -cfg.grade_max_rad))
-        # what the loop learns from the interval just measured (taken if it goes on)
-        learned = (float(decel_loop_step(self.correction, self._loop_target, accel_meas_mps2,
-                                         v, dt, cfg, self._held))
-                   if math.isfinite(self._loop_target) else 0.0)
-        grade_term = cfg.gravity_mps2 * math.sin(grade_rad) if grade_ok else 0.0
-        previous = self.mode
-        if previous == Mode.OVERRIDE and self._propulsive < 0.0 and math.isfinite(
-                accel_meas_mps2) and v > STANDSTILL_SPEED_MPS:
+        gap, v, v_lead = (np.asarray(x, dtype=float) for x in (gap, v, v_lead))
+        grade_rad = np.asarray(grade_rad, dtype=float)
+        accel_meas_mps2 = np.asarray(accel_meas_mps2, dtype=float)
+        with np.errstate(invalid='ignore'):  # NaN too: the loop holds
+            accel_meas_mps2 = np.where(np.abs(accel_meas_mps2) <= ACCEL_PLAUSIBLE_MPS2,
+                                       accel_meas_mps2, np.nan)
+            gain = nominal_gain(cfg, gear)
+            model_gain = np.where(np.isfinite(gain), gain, min(cfg.gear_gains_nominal))
+            grade_ok = np.isfinite(grade_rad) & (np.abs(grade_rad) <= cfg.grade_max_rad)
+            a_e = achievable_decel(cfg, model_gain, np.where(grade_ok, grade_rad,
+                                                             -cfg.grade_max_rad))
+            # what the loop learns from the interval just measured (taken if it goes on)
+            loop_on = np.isfinite(self._loop_target)
+            learned = np.where(loop_on, decel_loop_step(self.correction, self._loop_target,
+                                                        accel_meas_mps2, v, dt, cfg,
+                                                        self._held), 0.0)
+            grade_term = np.where(grade_ok, cfg.gravity_mps2 * np.sin(grade_rad), 0.0)
+            previous = self._mode
+            answered = ((previous == Mode.OVERRIDE) & (self._propulsive < 0.0)
+                        & np.isfinite(accel_meas_mps2) & (v > STANDSTILL_SPEED_MPS))
             # how the vehicle answered full braking: its gain over the calibration's
-            self.response = min(max((accel_meas_mps2 + grade_term) / self._propulsive,
-                                    1.0 / cfg.mass_ratio_max), 1.0)
-        requested = self.accel if torque_request is None else gain * torque_request
-        d = self.step(dt, gap, v, v_lead, requested if math.isfinite(gain) else math.nan,
+            self.response = np.where(answered, np.clip(
+                (accel_meas_mps2 + grade_term) / np.where(answered, self._propulsive, -1.0),
+                1.0 / cfg.mass_ratio_max, 1.0), self.response)
+            requested = (np.asarray(self.accel) if torque_request is None
+                         else gain * np.asarray(torque_request, dtype=float))
+        d = self.step(dt, gap, v, v_lead, np.where(np.isfinite(gain), requested, np.nan),
                       command_age_s, a_e, grade_rad, accel_meas_mps2)
+        mode = np.asarray(d.mode)
+        accel = np.asarray(self.accel)  # what step() decided, in the acceleration domain
+        with np.errstate(invalid='ignore', divide='ignore'):
+            looped = cfg.decel_loop_gain_per_s > 0.0 and True
+            looped = looped & ((mode == Mode.FAULT) | (mode == Mode.FALLBACK) | (
+                (mode == Mode.NOMINAL) & np.isfinite(requested)
+                & (requested < -cfg.decel_max_mps2)))
+            jerk_step = cfg.jerk_max_mps3 * dt
+            override = mode == Mode.OVERRIDE
+            released = ~override & (previous == Mode.OVERRIDE)
+            loop = ~override & ~released & looped
+            handed = ~override & ~released & ~looped
+            # released: go on from what the vehicle does now (within the comfort limits), with
+            # the command the measured braking response says that takes
+            start = accel
+            from_release = (start + grade_term) / self.response
+            # the loop: target plus its correction, jerk-limited too
+            correction_loop = np.where(loop_on, learned, 0.0)
+            target = accel + correction_loop
+            loop_cmd = limit_rate(self._propulsive, target, jerk_step)
+            # handed over: the loop hands over what it sent, bumpless
+            bumpless = limit_rate(self._propulsive, np.clip(
+                requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), jerk_step)
+            handed_accel = np.where(loop_on, bumpless, accel)
+            propulsive = np.select([override, released, loop],
+                                   [model_gain * cfg.torque_min_nm, from_release, loop_cmd],
+                                   handed_accel)
+            self.accel = np.select([released & looped, released, handed], [
+                start, from_release, handed_accel], accel)
+            self.correction = np.select([override, released & looped, released, loop], [
+                0.0, from_release - start, 0.0, correction_loop], 0.0)
+            self._loop_target = np.select([released & looped, loop], [start, accel], np.nan)
+            held = loop & (loop_cmd != target)
+            torque = np.clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
+        self._held = held | (torque <= cfg.torque_min_nm)
+        self._propulsive = model_gain * torque
+        if self.batch_shape != ():
+            return TorqueDecision(mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
+                                  d.transition, '', a_e, self.correction)
+        self.accel, self.correction = float(self.accel), float(self.correction)
+        self._propulsive = float(self._propulsive)
         if d.mode == Mode.OVERRIDE:
-            reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
-                      f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
+            reason = (f'gap {float(gap):.2f} m within the safe gap {d.safe_gap_m:.2f} m '
+                      f'(achievable deceleration {float(a_e):.2f} m/s^2): full braking')
         elif d.mode == Mode.FAULT:
-            reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
-                      f'torque_request={torque_request}, gear={gear}, grade={grade_rad}')
+            reason = (f'invalid input: gap={float(gap)}, v={float(v)}, v_lead={float(v_lead)}, '
+                      f'torque_request={torque_request}, gear={gear}, '
+                      f'grade={float(grade_rad)}')
         elif d.mode == Mode.FALLBACK:
-            reason = f'no command for {command_age_s:.3f} s'
+            reason = f'no command for {float(command_age_s):.3f} s'
         else:
             reason = 'nominal'
-        looped = cfg.decel_loop_gain_per_s > 0.0 and (
-            d.mode in (Mode.FAULT, Mode.FALLBACK) or (
-                d.mode == Mode.NOMINAL and math.isfinite(requested)
-                and requested < -cfg.decel_max_mps2))
-        jerk_step = cfg.jerk_max_mps3 * dt
-        self._held = False
-        if d.mode == Mode.OVERRIDE:
-            self.correction = 0.0
-            propulsive = model_gain * cfg.torque_min_nm  # full braking authority, at once
-            self._loop_target = math.nan
-        elif previous == Mode.OVERRIDE:
-            # released: go on from what the vehicle does now (within the comfort limits),
-            # with the command the measured braking response says that takes
-            start = d.accel_cmd_mps2
-            propulsive = (start + grade_term) / self.response
-            self.accel = start if looped else propulsive
-            self.correction = propulsive - start if looped else 0.0
-            self._loop_target = start if looped else math.nan
-        elif looped:
-            self.correction = learned if math.isfinite(self._loop_target) else 0.0
-            target = self.accel + self.correction
-            propulsive = limit_rate(self._propulsive, target, jerk_step)  # jerk-limited too
-            self._held = propulsive != target
-            self._loop_target = self.accel
-        else:
-            if math.isfinite(self._loop_target):  # the loop hands over what it sent, bumpless
-                self.accel = limit_rate(self._propulsive, min(max(
-                    requested, -cfg.decel_max_mps2), cfg.accel_max_mps2), jerk_step)
-            self.correction = 0.0
-            propulsive = self.accel
-            self._loop_target = math.nan
-        torque = min(max(propulsive / model_gain, cfg.torque_min_nm), cfg.torque_max_nm)
-        self._held = self._held or torque <= cfg.torque_min_nm
-        self._propulsive = model_gain * torque
-        return TorqueDecision(d.mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
-                              d.transition, reason, a_e, self.correction)
+        return TorqueDecision(d.mode, float(torque), self._propulsive, d.safe_gap_m, d.ttc_s,
+                              d.transition, reason, float(a_e), self.correction)

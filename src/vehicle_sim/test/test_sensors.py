@@ -7,13 +7,14 @@ import pytest
 
 from acc_common.config import ConfigError
 from vehicle_sim.scenario import load_scenario, scenario_from_dict
-from vehicle_sim.sensors import Actuator, ActuatorFaults, Sensor, SensorFaults
+from vehicle_sim.sensors import Actuator, ActuatorFaults, Sensor, SensorFaults, WhiteNoise
 
 DT = 0.01
 
 
 def run(faults, values, seed=0, batch_shape=()):
-    sensor = Sensor(faults, DT, np.random.default_rng(seed), batch_shape)
+    sensor = Sensor(faults, DT, WhiteNoise(np.random.SeedSequence(seed), batch_shape),
+                    batch_shape)
     return np.array([sensor.measure(k * DT, np.full(batch_shape, v)) for k, v in
                      enumerate(values)])
 

@@ -7,8 +7,10 @@ integrated ``k + 1`` times from the scenario's ``x0``, ``v0``); the controller's
 ``t_k``.  :meth:`WorldSim.observe` gives what the sensors see at ``t_k``, including the
 acceleration realised over the previous interval.
 
-The state is held in arrays of ``batch_shape``, so one object can simulate many scenarios that
-share ``dt`` (pass arrays as initial states); the nodes use ``batch_shape=()``.
+The state is held in arrays of ``batch_shape``, so one object can simulate many copies of a
+scenario, or the members of a batch scenario (:mod:`vehicle_sim.families`: one world per
+member, each with its own lead motion, road, load, lead change and faults; ``dt`` and the
+duration shared); the nodes use ``batch_shape=()``.
 
 Collisions: after every step the bumper gap ``x_lead - x_ego - L`` (``L`` the lead's length) is
 checked; at contact (gap <= 0) the time and the relative speed ``v_ego - v_lead`` are kept, the
@@ -64,9 +66,18 @@ class _Conditions(NamedTuple):
 class WorldSim:
     """Lead and ego of one scenario, advanced one sample per :meth:`advance`."""
 
-    def __init__(self, scenario: Scenario, batch_shape: tuple = ()) -> None:
+    def __init__(self, scenario: Scenario, batch_shape: tuple | None = None) -> None:
+        """``batch_shape``: copies of the scenario (default: one per member of a batch
+        scenario, else one world); it must hold the scenario's own batch shape."""
         self.scenario = scenario
-        self.batch_shape = batch_shape
+        if batch_shape is None:
+            batch_shape = scenario.batch_shape
+        if np.broadcast_shapes(batch_shape, scenario.batch_shape) != tuple(batch_shape):
+            raise ValueError(f'batch_shape {batch_shape} does not hold the scenario\'s '
+                             f'{scenario.batch_shape} members')
+        self.batch_shape = tuple(batch_shape)
+        cut = scenario.cut_in
+        self._cut_k = None if cut is None else np.rint(np.asarray(cut.at_s) / scenario.dt_s)
         self.reset()
 
     def reset(self) -> None:
@@ -108,11 +119,13 @@ class WorldSim:
     def _advance_lead(self) -> None:
         sc = self.scenario
         cut = sc.cut_in
-        if cut is not None and self.k == round(cut.at_s / sc.dt_s):  # a new lead, closer
+        if cut is not None and np.any(self.k == self._cut_k):  # a new lead (per member)
+            now = np.broadcast_to(self.k == self._cut_k, self.batch_shape)
             bumper_gap = self.x_lead - self.x_ego - cut.vehicle_length_m
-            self.x_lead = self.x_ego + cut.vehicle_length_m + cut.gap_fraction * bumper_gap
-            self.v_lead = np.full(self.batch_shape, cut.v_mps)
-            self.lead_length = np.full(self.batch_shape, cut.vehicle_length_m)
+            self.x_lead = np.where(now, self.x_ego + cut.vehicle_length_m
+                                   + cut.gap_fraction * bumper_gap, self.x_lead)
+            self.v_lead = np.where(now, cut.v_mps, self.v_lead)
+            self.lead_length = np.where(now, cut.vehicle_length_m, self.lead_length)
         self.lead_accel = sc.lead_accel(self.t)
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)

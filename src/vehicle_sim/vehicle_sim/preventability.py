@@ -90,7 +90,7 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
     and may be arrays: the reference then runs once per element (broadcast together).
     """
     driver = driver or ReferenceDriver()
-    if not math.isfinite(scenario.torque_min_nm):
+    if not np.all(np.isfinite(scenario.torque_min_nm)):
         raise NotJudgeable(f'scenario {scenario.name!r} has no actuator range '
                            '(powertrain.torque_min_nm): full braking is not defined')
     reaction = np.asarray(driver.reaction_time_s if reaction_time_s is None
@@ -100,10 +100,10 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
     for name, value in (('reaction_time_s', reaction), ('brake_rise_time_s', rise)):
         if not np.all(np.isfinite(value)) or np.any(value < 0.0):
             raise ValueError(f'{name} must be finite and >= 0, got {value}')
-    shape = np.broadcast_shapes(reaction.shape, rise.shape)
+    shape = np.broadcast_shapes(reaction.shape, rise.shape, scenario.batch_shape)
     world = WorldSim(scenario, shape)
-    cut_k = (round(scenario.cut_in.at_s / scenario.dt_s) if scenario.cut_in is not None
-             else None)
+    cut_k = (np.rint(np.asarray(scenario.cut_in.at_s) / scenario.dt_s)
+             if scenario.cut_in is not None else None)
     nan = np.full(shape, np.nan)
     hazard, brake, margin = nan.copy(), nan.copy(), np.full(shape, np.inf)
     while True:

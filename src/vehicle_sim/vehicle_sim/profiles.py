@@ -15,6 +15,12 @@ plain dictionaries (the YAML of a scenario file) by :func:`profile_from_spec`:
     ``A sin(W t + P) + C``.
 ``{type: sum, terms: [spec, ...]}``
     The sum of the terms.
+
+Batches of scenarios (:mod:`vehicle_sim.families`): the numbers of a ``constant``, ``piecewise``,
+``steps`` or ``sine`` profile may be arrays of shape ``(n,)``, one value per member; the profile
+then gives one value per member at each time.  Member ``i`` of such a profile equals, bit for
+bit, the profile built from the ``i``-th numbers (the evaluation selects values, it computes
+nothing more from them).  ``linear`` takes scalars only.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ class Constant:
     value: float
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
-        return np.full(np.shape(t), self.value)
+        return np.full(np.broadcast_shapes(np.shape(t), np.shape(self.value)), self.value)
 
 
 @dataclass(frozen=True)
@@ -61,11 +67,19 @@ class Steps:
     steps: tuple  # ((t, value), ...), sorted by t
 
     def __post_init__(self) -> None:
-        _columns(self, self.steps, (self.initial,))
+        batched = any(np.ndim(x) for row in self.steps for x in row) or np.ndim(self.initial)
+        object.__setattr__(self, '_batched', bool(batched))
+        if not batched:
+            _columns(self, self.steps, (self.initial,))
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        return self._values[np.searchsorted(self._times, t, side='right')]
+        if not self._batched:
+            return self._values[np.searchsorted(self._times, t, side='right')]
+        value = np.asarray(self.initial, dtype=float)
+        for time, step in self.steps:  # the last step whose time <= t, per member
+            value = np.where(t >= time, step, value)
+        return value
 
 
 @dataclass(frozen=True)
@@ -108,6 +122,11 @@ def _number(spec: Mapping, key: str, where: str, default: Any = None) -> float:
             raise ConfigError(f'{where}: missing "{key}"')
         return default
     value = spec[key]
+    if isinstance(value, np.ndarray):  # one value per member of a batch
+        if (value.ndim != 1 or value.dtype.kind not in 'iuf'
+                or not np.all(np.isfinite(value))):
+            raise ConfigError(f'{where}: "{key}" must be finite numbers, one per member')
+        return value.astype(float)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
         raise ConfigError(f'{where}: "{key}" must be a finite number, got {value!r}')
     return float(value)
@@ -138,16 +157,18 @@ def profile_from_spec(spec: Any, where: str = 'profile') -> Profile:
     if kind == 'piecewise':
         segments = _rows(spec, 'segments', 3, where)
         for i, (t0, t1, _) in enumerate(segments):
-            if t1 <= t0:
+            if np.any(np.asarray(t1) <= t0):
                 raise ConfigError(f'{where}: segments[{i}] ends at {t1} before it starts at {t0}')
         return Piecewise(_number(spec, 'default', where, 0.0), segments)
     if kind == 'steps':
         steps = _rows(spec, 'steps', 2, where)
-        if any(b[0] < a[0] for a, b in zip(steps, steps[1:])):
+        if any(np.any(np.asarray(b[0]) < a[0]) for a, b in zip(steps, steps[1:])):
             raise ConfigError(f'{where}: step times must be ascending')
         return Steps(_number(spec, 'initial', where), steps)
     if kind == 'linear':
         points = _rows(spec, 'points', 2, where)
+        if any(np.ndim(x) for row in points for x in row):
+            raise ConfigError(f'{where}: "linear" takes one value per point, not one per member')
         if not points:
             raise ConfigError(f'{where}: "linear" needs at least one point')
         if any(b[0] <= a[0] for a, b in zip(points, points[1:])):

@@ -4,15 +4,24 @@ A scenario is a YAML file; the shipped ones live in ``vehicle_sim/scenarios/`` a
 name (``reference`` is the lesson's drive, every number equal to the section 9 listing).  Any
 other path ending in ``.yaml``/``.yml`` is read as a file.  Unknown keys are refused, so a typo
 cannot silently fall back to a default.
+
+A *batch* scenario is the same mapping with arrays of shape ``(n,)`` in place of numbers, one
+value per member (:mod:`vehicle_sim.families` builds them): every member is validated (an
+error names the first bad member), and the plant, the sensors and the profiles then simulate
+``n`` different worlds at once.  What shapes the simulation itself is shared and stays a number:
+``dt_s``, ``duration_s``, ``gravity_mps2`` and the gearbox's ratios and shift speeds.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
+
+import numpy as np
 
 from acc_common.config import ConfigError, read_yaml
 from vehicle_sim.gearbox import Gearbox
@@ -39,8 +48,10 @@ class Fault:
 
 @dataclass(frozen=True)
 class CutIn:
-    """Another vehicle cuts in at ``at_s``: it becomes the lead, ``gap_fraction`` of the
-    bumper-to-bumper gap ahead of the ego, at ``v_mps``."""
+    """The lead changes at ``at_s``: the new lead is ``gap_fraction`` of the bumper-to-bumper
+    gap ahead of the ego, at ``v_mps``.  A cut-in (``lead.cut_in``) puts a vehicle into the gap
+    (fraction <= 1); a cut-out (``lead.cut_out``) is the lead changing lanes, which reveals the
+    vehicle ahead of it (fraction >= 1), often slower or stopped."""
 
     at_s: float
     gap_fraction: float
@@ -79,6 +90,8 @@ class Scenario:
     cut_in: CutIn | None = None      #: a vehicle cutting in (it becomes the lead)
     lead_length_m: float = 4.8       #: the lead's length: contact at x_lead - x_ego - L <= 0
     fault_models: FaultModels = FaultModels()  #: sensor and actuator faults (none by default)
+    #: ``()`` for one world; ``(n,)`` for a batch scenario of n members (set on validation)
+    batch_shape: tuple = ()
 
     @property
     def sample_count(self) -> int:
@@ -93,7 +106,7 @@ class Scenario:
 
 _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
         'powertrain', 'disturbance_mps2', 'faults', 'sensors', 'actuator'}
-_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'length_m'}
+_LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'cut_out', 'length_m'}
 _EGO = {'x0_m', 'v0_mps'}
 _ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
 _POWERTRAIN = {'gain', 'mass_kg', 'payload_kg', 'wheel_radius_m', 'efficiency', 'gear_ratios',
@@ -120,12 +133,26 @@ def _mapping(data: Mapping, key: str, where: str) -> dict:
 
 
 def _num(section: Mapping, key: str, where: str, lo: float, hi: float,
-         default: float | None = None) -> float:
+         default: float | None = None, shared: bool = False) -> float:
+    """A number in ``[lo, hi]``; in a batch scenario an array of them, one per member, unless
+    the value is ``shared`` by every member (then an array is refused)."""
     if key not in section:
         if default is None:
             raise ConfigError(f'{where}: missing "{key}"')
         return default
     value = section[key]
+    if isinstance(value, np.ndarray):
+        if shared:
+            raise ConfigError(f'{where}: "{key}" is shared by every member of a batch: '
+                              'one number, not an array')
+        if value.ndim != 1 or value.dtype.kind not in 'iuf':
+            raise ConfigError(f'{where}: "{key}" must be numbers, one per member')
+        bad = ~np.isfinite(value) | (value < lo) | (value > hi)
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ConfigError(f'{where}: "{key}"={value[i]} of member {i} is outside '
+                              f'[{lo}, {hi}]')
+        return value.astype(float)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(f'{where}: "{key}" must be a finite number, got {value!r}')
     if not lo <= value <= hi:
@@ -137,7 +164,7 @@ def _speeds(section: Mapping, key: str, where: str) -> tuple:
     values = section.get(key, [])
     if not isinstance(values, (list, tuple)):
         raise ConfigError(f'{where}: "{key}" must be a list of numbers')
-    return tuple(_num(dict(enumerate(values)), i, f'{where}: {key}', 0.0, 1e3)
+    return tuple(_num(dict(enumerate(values)), i, f'{where}: {key}', 0.0, 1e3, shared=True)
                  for i in range(len(values)))
 
 
@@ -158,12 +185,14 @@ def _gearbox(powertrain: Mapping, where: str) -> tuple[Gearbox | None, float, Pr
     if not isinstance(ratios, (list, tuple)) or not ratios:
         raise ConfigError(f'{where}: "gear_ratios" must be a non-empty list')
     gearbox = Gearbox(
-        ratios=tuple(_num(dict(enumerate(ratios)), i, f'{where}: gear_ratios', 1e-3, 1e3)
-                     for i in range(len(ratios))),
+        ratios=tuple(_num(dict(enumerate(ratios)), i, f'{where}: gear_ratios', 1e-3, 1e3,
+                          shared=True) for i in range(len(ratios))),
         upshift_mps=_speeds(powertrain, 'upshift_mps', where),
         downshift_mps=_speeds(powertrain, 'downshift_mps', where),
-        efficiency=_num(powertrain, 'efficiency', f'{where}: powertrain', 1e-3, 1.0),
-        wheel_radius_m=_num(powertrain, 'wheel_radius_m', f'{where}: powertrain', 0.05, 3.0))
+        efficiency=_num(powertrain, 'efficiency', f'{where}: powertrain', 1e-3, 1.0,
+                        shared=True),
+        wheel_radius_m=_num(powertrain, 'wheel_radius_m', f'{where}: powertrain', 0.05, 3.0,
+                            shared=True))
     mass = _num(powertrain, 'mass_kg', f'{where}: powertrain', 1.0, 1e6)
     payload = profile_from_spec(powertrain.get('payload_kg', 0.0),
                                 f'{where}: powertrain.payload_kg')
@@ -171,16 +200,20 @@ def _gearbox(powertrain: Mapping, where: str) -> tuple[Gearbox | None, float, Pr
 
 
 def _cut_in(lead: Mapping, where: str) -> CutIn | None:
-    spec = lead.get('cut_in')
+    if 'cut_in' in lead and 'cut_out' in lead:
+        raise ConfigError(f'{where}: "lead" has both cut_in and cut_out: one lead change')
+    key = 'cut_out' if 'cut_out' in lead else 'cut_in'
+    spec = lead.get(key)
     if spec is None:
         return None
-    at = f'{where}: lead.cut_in'
+    at = f'{where}: lead.{key}'
+    lo, hi = (1.0, 50.0) if key == 'cut_out' else (0.01, 1.0)
     keys = {'at_s', 'gap_fraction', 'v_mps', 'vehicle_length_m'}
     if not isinstance(spec, Mapping) or set(spec) - keys or not {'at_s', 'gap_fraction',
                                                                   'v_mps'} <= set(spec):
         raise ConfigError(f'{at}: expected {sorted(keys)} (vehicle_length_m optional), '
                           f'got {spec!r}')
-    return CutIn(_num(spec, 'at_s', at, 0.0, 1e6), _num(spec, 'gap_fraction', at, 0.01, 1.0),
+    return CutIn(_num(spec, 'at_s', at, 0.0, 1e6), _num(spec, 'gap_fraction', at, lo, hi),
                  _num(spec, 'v_mps', at, 0.0, 100.0),
                  _num(spec, 'vehicle_length_m', at, 0.0, 30.0, 4.8))
 
@@ -211,15 +244,15 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
     ego = _section(data, 'ego', _EGO, source)
     road = _section(data, 'road', _ROAD, source)
     powertrain = _section(data, 'powertrain', _POWERTRAIN, source)
-    dt = _num(data, 'dt_s', source, 1e-4, 1.0)
-    duration = _num(data, 'duration_s', source, dt, 1e6)
+    dt = _num(data, 'dt_s', source, 1e-4, 1.0, shared=True)
+    duration = _num(data, 'duration_s', source, dt, 1e6, shared=True)
     gearbox, mass, payload = _gearbox(powertrain, source)
     scenario = Scenario(
         name=str(data.get('name', Path(source).stem)),
         description=str(data.get('description', '')),
         dt_s=dt,
         duration_s=duration,
-        gravity_mps2=_num(data, 'gravity_mps2', source, 9.0, 10.5, 9.81),
+        gravity_mps2=_num(data, 'gravity_mps2', source, 9.0, 10.5, 9.81, shared=True),
         lead_x0_m=_num(lead, 'x0_m', f'{source}: lead', -1e6, 1e6),
         lead_v0_mps=_num(lead, 'v0_mps', f'{source}: lead', 0.0, 100.0),
         lead_v_min_mps=_num(lead, 'v_min_mps', f'{source}: lead', 0.0, 100.0, 0.0),
@@ -248,13 +281,59 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
         fault_models=fault_models_from_spec(_mapping(data, 'sensors', source),
                                             _mapping(data, 'actuator', source), source, _num),
     )
-    if scenario.lead_x0_m - scenario.lead_length_m <= scenario.ego_x0_m:
-        raise ConfigError(f'{source}: the lead (x0_m={scenario.lead_x0_m}, length_m='
-                          f'{scenario.lead_length_m}) must start ahead of the ego (x0_m='
-                          f'{scenario.ego_x0_m}) with a positive gap')
+    behind = np.asarray(scenario.lead_x0_m - scenario.lead_length_m <= scenario.ego_x0_m)
+    if np.any(behind):
+        i = int(np.flatnonzero(behind.ravel())[0])
+        member = (lambda x: np.ravel(x)[i] if np.ndim(x) else x)  # noqa: E731
+        raise ConfigError(f'{source}: the lead (x0_m={member(scenario.lead_x0_m)}, length_m='
+                          f'{member(scenario.lead_length_m)}) must start ahead of the ego '
+                          f'(x0_m={member(scenario.ego_x0_m)}) with a positive gap'
+                          + (f' (member {i})' if behind.ndim else ''))
+    scenario = dataclasses.replace(scenario, batch_shape=_members(scenario, source))
     if abs(scenario.dt_ns - scenario.dt_s * 1e9) > 1e-3:
         raise ConfigError(f'{source}: dt_s={dt} is not a whole number of nanoseconds')
     return scenario
+
+
+def _arrays(obj: Any) -> list:
+    """Every array held by a scenario's values (profiles, lead change, fault models)."""
+    if isinstance(obj, np.ndarray):
+        return [obj]
+    if isinstance(obj, (tuple, list)):
+        return [a for item in obj for a in _arrays(item)]
+    if isinstance(obj, dict):
+        return [a for item in obj.values() for a in _arrays(item)]
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return [a for f in dataclasses.fields(obj) if f.name != 'batch_shape'
+                for a in _arrays(getattr(obj, f.name))]
+    return []
+
+
+def _members(scenario: Scenario, source: str) -> tuple:
+    """The batch shape of a scenario: ``()``, or ``(n,)`` when its values are arrays of n."""
+    sizes = sorted({a.shape for a in _arrays(scenario)})
+    if len(sizes) > 1:
+        raise ConfigError(f'{source}: per-member values of different lengths {sizes}')
+    return sizes[0] if sizes else ()
+
+
+def member(scenario: Scenario, i: int) -> Scenario:
+    """Member ``i`` of a batch scenario, as a scenario of one world."""
+    def pick(obj: Any) -> Any:
+        if isinstance(obj, np.ndarray):
+            value = obj[i]
+            return int(value) if obj.dtype.kind in 'iu' else float(value)
+        if isinstance(obj, tuple):
+            return tuple(pick(x) for x in obj)
+        if isinstance(obj, dict):
+            return {k: pick(v) for k, v in obj.items()}
+        if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+            return type(obj)(**{f.name: pick(getattr(obj, f.name))
+                                for f in dataclasses.fields(obj) if f.init})
+        return obj
+    if scenario.batch_shape == ():
+        return scenario
+    return dataclasses.replace(pick(scenario), batch_shape=())
 
 
 def available_scenarios() -> list[str]:

@@ -5,8 +5,11 @@ What the nodes see is not the truth: each measured signal goes through a :class:
 intervals in which the sensor repeats its last output), and each torque command through an
 :class:`Actuator` (quantisation, dead time, first-order lag).  Both are stateful and advance
 once per sample, so a drive is reproducible from (scenario, seed); the truth stays on
-``/vehicle_sim/truth``.  Everything broadcasts over the plant's batch shape.  With the defaults
-(no fault) both are the identity, bit for bit, so the lesson's drive is unchanged.
+``/vehicle_sim/truth``.  Everything broadcasts over the plant's batch shape, and every fault
+magnitude may be an array of one value per member (a batch scenario): member ``i`` of a batch
+then measures exactly what a drive of its own scenario measures, its noise drawn from its own
+seed's streams (drawn a block of samples at a time; the same numbers as one at a time).  With
+the defaults (no fault) both are the identity, bit for bit, so the lesson's drive is unchanged.
 
 Noise: white ``N(0, std)``, or with ``bandwidth_hz > 0`` a first-order (AR(1)) process of the same
 stationary standard deviation, ``n_k = rho n_k-1 + sqrt(1 - rho^2) std w_k``,
@@ -39,8 +42,9 @@ class SensorFaults:
 
     @property
     def active(self) -> bool:
-        return (self.noise_std > 0.0 or self.bias != 0.0 or self.scale != 1.0
-                or self.delay_samples > 0 or bool(self.dropouts))
+        return bool(np.any(self.noise_std > 0.0) or np.any(self.bias != 0.0)
+                    or np.any(self.scale != 1.0) or np.any(self.delay_samples > 0)
+                    or bool(self.dropouts))
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,8 @@ class ActuatorFaults:
 
     @property
     def active(self) -> bool:
-        return self.lag_s > 0.0 or self.dead_time_s > 0.0 or self.quantum_nm > 0.0
+        return bool(np.any(self.lag_s > 0.0) or np.any(self.dead_time_s > 0.0)
+                    or np.any(self.quantum_nm > 0.0))
 
 
 @dataclass(frozen=True)
@@ -69,41 +74,84 @@ class FaultModels:
         return self.actuator.active or any(f.active for f in self.sensors.values())
 
 
+class WhiteNoise:
+    """Standard normal numbers, one per member and sample: from one generator for the whole
+    batch (one seed), or from a generator per member (an array of seeds), drawn ``BLOCK``
+    samples at a time."""
+
+    BLOCK = 256
+
+    def __init__(self, seeds: np.random.SeedSequence | list, batch_shape: tuple = ()) -> None:
+        self.batch_shape = batch_shape
+        if isinstance(seeds, list):
+            self._generators = [np.random.default_rng(seq) for seq in seeds]
+            self._block = np.zeros((0,) + batch_shape)
+            self._next = 0
+        else:
+            self._generator = np.random.default_rng(seeds)
+            self._generators = None
+
+    def draw(self) -> np.ndarray:
+        if self._generators is None:
+            return self._generator.standard_normal(self.batch_shape)
+        if self._next >= len(self._block):
+            self._block = np.stack([g.standard_normal(self.BLOCK) for g in self._generators],
+                                   axis=-1)
+            self._next = 0
+        self._next += 1
+        return self._block[self._next - 1]
+
+
+def _delayed(history: deque, delay: np.ndarray) -> np.ndarray:
+    """The value ``delay`` samples ago (the oldest kept when fewer have been seen), per
+    member when ``delay`` is an array."""
+    newest = len(history) - 1
+    if np.ndim(delay) == 0:
+        return history[max(newest - int(delay), 0)]
+    index = np.maximum(newest - np.asarray(delay, dtype=int), 0)
+    stacked = np.stack(list(history))
+    return np.take_along_axis(stacked, index[None, ...], axis=0)[0]
+
+
 class Sensor:
     """One measured signal: call :meth:`measure` once per sample with the true value."""
 
-    def __init__(self, faults: SensorFaults, dt_s: float, rng: np.random.Generator,
+    def __init__(self, faults: SensorFaults, dt_s: float, noise: WhiteNoise,
                  batch_shape: tuple = ()) -> None:
         self.faults = faults
         self.dt_s = dt_s
-        self.rng = rng
+        self.noise = noise
         self.batch_shape = batch_shape
+        self.active = faults.active
+        self._noisy = bool(np.any(np.asarray(faults.noise_std) > 0.0))
         self._noise = np.zeros(batch_shape)
-        self._rho = (math.exp(-2.0 * math.pi * faults.bandwidth_hz * dt_s)
-                     if faults.bandwidth_hz > 0.0 else 0.0)
-        self._history: deque = deque(maxlen=faults.delay_samples + 1)
+        bandwidth = np.asarray(faults.bandwidth_hz, dtype=float)
+        self._rho = np.where(bandwidth > 0.0, np.exp(-2.0 * np.pi * bandwidth * dt_s), 0.0)
+        self._history: deque = deque(maxlen=int(np.max(faults.delay_samples)) + 1)
         self._last: np.ndarray | None = None
 
-    def _in_dropout(self, t: float) -> bool:
-        return any(start <= t < end for start, end in self.faults.dropouts)
+    def _in_dropout(self, t: float) -> np.ndarray:
+        inside = np.zeros(self.batch_shape, dtype=bool)
+        for start, end in self.faults.dropouts:
+            inside = inside | ((start <= t) & (t < end))
+        return inside
 
     def measure(self, t: float, value: np.ndarray) -> np.ndarray:
         """The measurement at sim time ``t`` of the true ``value``."""
         f = self.faults
-        if not f.active:
+        if not self.active:
             return value
         self._history.append(np.asarray(value, dtype=float))
-        delayed = self._history[0]  # the oldest kept: delay_samples ago (or the first)
-        if f.noise_std > 0.0:
-            white = self.rng.standard_normal(self.batch_shape)
-            if self._rho > 0.0:
-                self._noise = (self._rho * self._noise
-                               + math.sqrt(1.0 - self._rho ** 2) * f.noise_std * white)
-            else:
-                self._noise = f.noise_std * white
+        delayed = _delayed(self._history, f.delay_samples)
+        if self._noisy:
+            white = self.noise.draw()
+            rho = self._rho
+            self._noise = np.where(rho > 0.0, rho * self._noise
+                                   + np.sqrt(1.0 - rho * rho) * f.noise_std * white,
+                                   f.noise_std * white)
         out = f.scale * delayed + f.bias + self._noise
-        if self._last is not None and self._in_dropout(t):
-            return self._last  # a dropout: the sensor repeats its last output
+        if self._last is not None and f.dropouts:
+            out = np.where(self._in_dropout(t), self._last, out)  # the last output repeats
         self._last = out
         return out
 
@@ -114,23 +162,30 @@ class Actuator:
     def __init__(self, faults: ActuatorFaults, dt_s: float, batch_shape: tuple = ()) -> None:
         self.faults = faults
         self.dt_s = dt_s
+        self.active = faults.active
         self._state = np.zeros(batch_shape)
-        self._queue: deque = deque(maxlen=round(faults.dead_time_s / dt_s) + 1)
+        self._dead = np.rint(np.asarray(faults.dead_time_s, dtype=float) / dt_s).astype(int)
+        self._queue: deque = deque(maxlen=int(np.max(self._dead)) + 1)
+        self._quantised = bool(np.any(np.asarray(faults.quantum_nm) > 0.0))
+        self._lagged = bool(np.any(np.asarray(faults.lag_s) > 0.0))
 
     def apply(self, command: np.ndarray) -> np.ndarray:
         """The torque the actuator applies over the next interval for ``command``."""
         f = self.faults
-        if not f.active:
+        if not self.active:
             return command
         torque = np.asarray(command, dtype=float)
-        if f.quantum_nm > 0.0:
-            torque = np.round(torque / f.quantum_nm) * f.quantum_nm
+        if self._quantised:
+            q = np.asarray(f.quantum_nm, dtype=float)
+            step = np.where(q > 0.0, q, 1.0)
+            torque = np.where(q > 0.0, np.round(torque / step) * step, torque)
         self._queue.append(torque)
-        torque = self._queue[0]  # dead time: the command of dead_time_s ago
-        if f.lag_s > 0.0:  # backward Euler of tau dT/dt = T_cmd - T
-            self._state = self._state + self.dt_s / (f.lag_s + self.dt_s) * (torque
-                                                                              - self._state)
-            torque = self._state
+        torque = _delayed(self._queue, self._dead)  # dead time: the command of then
+        if self._lagged:  # backward Euler of tau dT/dt = T_cmd - T
+            lag = np.asarray(f.lag_s, dtype=float)
+            self._state = np.where(lag > 0.0, self._state + self.dt_s / (lag + self.dt_s) * (
+                torque - self._state), self._state)
+            torque = np.where(lag > 0.0, self._state, torque)
         return torque
 
 
@@ -149,10 +204,18 @@ class Sensors:
 
     def __init__(self, models: FaultModels, dt_s: float, batch_shape: tuple = ()) -> None:
         self.models = models
-        seeds = np.random.SeedSequence(models.seed).spawn(len(SIGNALS))
-        self.sensors = {name: Sensor(models.sensors.get(name, SensorFaults()), dt_s,
-                                     np.random.default_rng(seq), batch_shape)
-                        for name, seq in zip(SIGNALS, seeds)}
+        if np.ndim(models.seed) == 0:
+            streams = np.random.SeedSequence(int(models.seed)).spawn(len(SIGNALS))
+        else:  # a seed per member: each member's signals draw from the streams of its seed
+            per_member = [np.random.SeedSequence(int(seed)).spawn(len(SIGNALS))
+                          for seed in np.ravel(models.seed)]
+            streams = [[member[j] for member in per_member] for j in range(len(SIGNALS))]
+        self.sensors = {}
+        for name, seq in zip(SIGNALS, streams):
+            faults = models.sensors.get(name, SensorFaults())
+            noise = (WhiteNoise(seq, batch_shape) if np.any(np.asarray(faults.noise_std) > 0)
+                     else None)
+            self.sensors[name] = Sensor(faults, dt_s, noise, batch_shape)
 
     def measure(self, t: float, x_lead, v_lead, x_ego, v_ego, accel_ego) -> Measurement:
         """The measurement of one sample; the lead's position carries the range error, so the
@@ -169,7 +232,7 @@ def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: s
     value: ``number(section, key, where, lo, hi, default)``)."""
     from acc_common.config import ConfigError
     sensors = dict(sensors or {})
-    seed = int(number(sensors, 'seed', f'{where}: sensors', 0, 2**31 - 1, 0))
+    seed = _integer(number(sensors, 'seed', f'{where}: sensors', 0, 2**31 - 1, 0))
     sensors.pop('seed', None)
     unknown = set(sensors) - set(SIGNALS)
     if unknown:
@@ -186,7 +249,7 @@ def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: s
             bandwidth_hz=number(spec, 'bandwidth_hz', at, 0.0, 1e3, 0.0),
             bias=number(spec, 'bias', at, -1e3, 1e3, 0.0),
             scale=number(spec, 'scale', at, 0.0, 10.0, 1.0),
-            delay_samples=int(number(spec, 'delay_samples', at, 0, 10_000, 0)),
+            delay_samples=_integer(number(spec, 'delay_samples', at, 0, 10_000, 0)),
             dropouts=_intervals(spec.get('dropouts', []), at))
     actuator = dict(actuator or {})
     at = f'{where}: actuator'
@@ -199,14 +262,25 @@ def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: s
                        seed)
 
 
+def _integer(value):
+    """An integer, or integers per member (a batch scenario)."""
+    return np.rint(value).astype(int) if isinstance(value, np.ndarray) else int(value)
+
+
 def _intervals(items: Sequence, where: str) -> tuple:
     from acc_common.config import ConfigError
+
+    def number(v) -> bool:
+        if isinstance(v, np.ndarray):
+            return v.ndim == 1 and v.dtype.kind in 'iuf' and bool(np.all(np.isfinite(v)))
+        return isinstance(v, (int, float)) and math.isfinite(v)
     out = []
     for item in items or []:
         if (not isinstance(item, (list, tuple)) or len(item) != 2
-                or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in item)
-                or not item[0] < item[1]):
+                or not all(number(v) for v in item)
+                or not np.all(np.asarray(item[0]) < item[1])):
             raise ConfigError(f'{where}: dropouts: expected [t_start, t_end] with '
                               f't_start < t_end, got {item!r}')
-        out.append((float(item[0]), float(item[1])))
+        out.append(tuple(np.asarray(v, dtype=float) if isinstance(v, np.ndarray) else float(v)
+                         for v in item))
     return tuple(out)
