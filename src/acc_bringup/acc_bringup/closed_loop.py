@@ -34,7 +34,7 @@ import numpy as np
 
 from acc_outer.policy import OuterConfig, accel_reference, gap
 from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
-from rls_monitor.rls import GearRls, RlsConfig, RlsEstimator
+from rls_monitor.rls import GearRls, RlsConfig
 from safety_supervisor.supervisor import Supervisor, SupervisorConfig
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import Scenario
@@ -47,7 +47,7 @@ class LoopConfigs:
     outer: OuterConfig = field(default_factory=OuterConfig)
     inner: AdaptiveConfig = field(default_factory=AdaptiveConfig)
     rls: RlsConfig = field(default_factory=RlsConfig)
-    #: The safety supervisor on the command path (one vehicle only); None = the lesson's graph.
+    #: The safety supervisor on the command path; None = the lesson's graph.
     supervisor: SupervisorConfig | None = None
     #: The inner loop joins the powertrain status (gear, applied torque); the supervised
     #: graph always does.
@@ -86,82 +86,121 @@ SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain
           'collision_speed', 'sup_brake_decel')
 
 
-def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
-             batch_shape: tuple = (), hang_at_s: float | None = None) -> dict[str, np.ndarray]:
-    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples (fewer
-    when it ends in a collision).
+class Loop:
+    """The controllers of the graph around one world, advanced one sample per :meth:`step`.
 
-    Series that do not apply (the supervisor's without one) are NaN.
+    One vehicle (``batch_shape=()``, what :func:`simulate` and the tests' oracle use) or a
+    batch: copies of a scenario, or the members of a batch scenario, each with its own world
+    and its own controllers' state (supervisor, per-gear banks and all), through the same
+    calls.  A member that collided stays where it touched the lead until the batch ends.
     """
-    configs = configs or LoopConfigs()
-    world = WorldSim(scenario, batch_shape)
-    inner = None  # made at the first sample from the measured speed, as the node does
-    single = batch_shape == ()
-    rls = GearRls(configs.rls) if single else RlsEstimator(configs.rls, batch_shape)
-    if not single and (configs.supervisor is not None or configs.rls.gear_mode != 'single'):
-        raise ValueError('the supervisor and per-gear RLS banks simulate one vehicle at a time')
-    supervisor = Supervisor(configs.supervisor) if configs.supervisor is not None else None
-    uses_status = configs.inner_uses_status or supervisor is not None
-    n = scenario.sample_count + 1
-    nan = np.full(batch_shape, np.nan)
-    log: dict[str, list] = {name: [] for name in SERIES}
-    prev = None  # (command, grade, gear) of t_k-1
-    last_request_t = 0.0
-    out = None
-    while True:
+
+    def __init__(self, scenario: Scenario, configs: LoopConfigs | None = None,
+                 batch_shape: tuple | None = None, hang_at_s: float | None = None) -> None:
+        self.configs = configs = configs or LoopConfigs()
+        self.scenario = scenario
+        self.world = WorldSim(scenario, batch_shape)
+        self.batch_shape = shape = self.world.batch_shape
+        self.hang_at_s = hang_at_s
+        self.inner = None  # made at the first sample from the measured speed, as the node does
+        self.rls = GearRls(configs.rls, shape)
+        self.supervisor = (Supervisor(configs.supervisor, shape)
+                           if configs.supervisor is not None else None)
+        self.uses_status = configs.inner_uses_status or self.supervisor is not None
+        self._nan = np.full(shape, np.nan)
+        self._prev = None  # (command, grade, gear) of t_k-1
+        self._last_request_t = 0.0
+        self._out = None
+
+    def step(self) -> dict:
+        """Observe, decide and log sample ``k`` (the values of :data:`SERIES`, by name), then
+        apply the command unless the drive is over (:attr:`finished`)."""
+        configs, world, nan = self.configs, self.world, self._nan
         obs = world.observe()     # the truth (series of the truth topic)
         m = world.measure()       # what the sensors report: all the controllers see
         s = gap(m.x_lead, m.x_ego, configs.outer.vehicle_length_m)
         outer = accel_reference(configs.outer, s, m.v_ego, m.v_lead)
-        silent = hang_at_s is not None and obs.t >= hang_at_s
-        if inner is None:
-            inner = AdaptiveInnerLoop(configs.inner, m.v_ego, batch_shape)
+        silent = self.hang_at_s is not None and obs.t >= self.hang_at_s
+        if self.inner is None:
+            self.inner = AdaptiveInnerLoop(configs.inner, m.v_ego, self.batch_shape)
         if not silent:
-            out = inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
-                               obs.gear if uses_status else None,
-                               obs.torque_applied if uses_status and obs.k > 0 else None)
-            last_request_t = obs.t
+            self._out = self.inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
+                                          obs.gear if self.uses_status else None,
+                                          obs.torque_applied if self.uses_status and obs.k > 0
+                                          else None)
+            self._last_request_t = obs.t
+        out = self._out
         if out is None:
-            raise ValueError(f'hang_at_s={hang_at_s}: the controller must run at least once')
+            raise ValueError(f'hang_at_s={self.hang_at_s}: the controller must run at least '
+                             'once')
         command = out.torque
         sup = None
-        if supervisor is not None:
+        if self.supervisor is not None:
+            cfg = configs.supervisor
             s_sup = gap(m.x_lead, m.x_ego, configs.supervisor_vehicle_length_m)
-            age = 0.0 if not silent else max(obs.t - last_request_t,
-                                             configs.supervisor.watchdog_timeout_s + 1e-9)
-            sup = supervisor.command(scenario.dt_s if obs.k else 0.0, float(s_sup),
-                                     float(m.v_ego), float(m.v_lead),
-                                     None if silent else float(out.torque), age,
-                                     float(obs.gear), float(m.accel_ego),
-                                     float(obs.grade_rad))
+            age = 0.0 if not silent else max(obs.t - self._last_request_t,
+                                             cfg.watchdog_timeout_s + 1e-9)
+            sup = self.supervisor.command(self.scenario.dt_s if obs.k else 0.0, s_sup,
+                                          m.v_ego, m.v_lead, None if silent else out.torque,
+                                          age, obs.gear, m.accel_ego, obs.grade_rad)
             command = sup.torque_nm
-        if prev is not None:
-            if single:
-                rls.update(prev[0], m.v_ego, m.accel_ego, prev[1], int(prev[2]))
-            else:
-                rls.update(prev[0], m.v_ego, m.accel_ego, prev[1])
+        rls = self.rls
+        if self._prev is not None:
+            rls.update(self._prev[0], m.v_ego, m.accel_ego, self._prev[1], self._prev[2])
         physical = rls.physical
-        values = (obs.t, m.x_lead, m.v_lead, m.x_ego, m.v_ego, m.accel_ego,
-                  obs.grade_rad, obs.gain, s, outer.desired_gap, outer.a_ref,
-                  *((out.v_c, out.a_c, out.e, out.torque, out.torque_raw, out.theta)
-                    if not silent else (nan, nan, nan, nan, nan,
-                                        np.full(batch_shape + (5,), np.nan))),
-                  physical[..., 0], physical[..., 1], physical[..., 2], physical[..., 3],
-                  rls.residual, obs.gear, obs.mass_kg,
-                  out.gated if not silent else nan, out.overridden if not silent else nan,
-                  rls.mass_kg(), rls.frozen if single else nan, rls.gear if single else nan,
-                  command, *((float(sup.mode), sup.safe_gap_m, sup.ttc_s, sup.accel_cmd_mps2)
-                             if sup is not None else (nan, nan, nan, nan)),
-                  obs.gap_m, obs.collision_speed_mps,
-                  sup.brake_decel_mps2 if sup is not None else nan)
-        for name, value in zip(SERIES, values):
-            log[name].append(np.array(value, dtype=float))
-        prev = (command, obs.grade_rad, obs.gear)
-        if world.finished:
-            break
-        world.advance(command)
+        values = {'t': obs.t, 'x_lead': m.x_lead, 'v_lead': m.v_lead, 'x_ego': m.x_ego,
+                  'v_ego': m.v_ego, 'accel_ego': m.accel_ego, 'grade': obs.grade_rad,
+                  'gain_true': obs.gain, 'gap': s, 'desired_gap': outer.desired_gap,
+                  'a_ref': outer.a_ref}
+        if silent:
+            values.update(v_c=nan, a_c=nan, e=nan, torque=nan, torque_raw=nan,
+                          theta=np.full(self.batch_shape + (5,), np.nan), inner_gated=nan,
+                          inner_overridden=nan)
+        else:
+            values.update(v_c=out.v_c, a_c=out.a_c, e=out.e, torque=out.torque,
+                          torque_raw=out.torque_raw, theta=out.theta, inner_gated=out.gated,
+                          inner_overridden=out.overridden)
+        values.update(b_hat=physical[..., 0], a0_hat=physical[..., 1],
+                      a1_hat=physical[..., 2], a2_hat=physical[..., 3], residual=rls.residual,
+                      gear=obs.gear, mass_true=obs.mass_kg, mass_hat=rls.mass_kg(),
+                      rls_frozen=rls.frozen, rls_gear=rls.gear, torque_cmd=command,
+                      gap_true=obs.gap_m, collision_speed=obs.collision_speed_mps)
+        if sup is not None:
+            values.update(sup_mode=sup.mode, safe_gap=sup.safe_gap_m, ttc=sup.ttc_s,
+                          accel_cmd=sup.accel_cmd_mps2, sup_brake_decel=sup.brake_decel_mps2)
+        else:
+            values.update(sup_mode=nan, safe_gap=nan, ttc=nan, accel_cmd=nan,
+                          sup_brake_decel=nan)
+        # the truth the metrics of a batch need (not series of the graph)
+        values['truth'] = obs
+        self._prev = (command, obs.grade_rad, obs.gear)
+        if not world.finished:
+            world.advance(command)
+            self.finished = False
+        else:
+            self.finished = True
+        return values
+
+    finished = False
+
+
+def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
+             batch_shape: tuple | None = None,
+             hang_at_s: float | None = None) -> dict[str, np.ndarray]:
+    """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples (fewer
+    when it ends in a collision), every series whole (for long batches use
+    :func:`simulate_batch`, which keeps figures per member, not series).
+
+    Series that do not apply (the supervisor's without one) are NaN.
+    """
+    loop = Loop(scenario, configs, batch_shape, hang_at_s)
+    log: dict[str, list] = {name: [] for name in SERIES}
+    while not loop.finished:
+        values = loop.step()
+        for name in SERIES:
+            log[name].append(np.array(values[name], dtype=float))
     result = {name: np.array(values) for name, values in log.items()}
-    assert len(result['t']) == n or np.all(world.collided)
+    assert len(result['t']) == scenario.sample_count + 1 or np.all(loop.world.collided)
     return result
 
 

@@ -13,6 +13,7 @@ Lesson sections 2.1, 5 and 5.1; Vahidi, Stefanopoulou & Peng (2005).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -110,7 +111,10 @@ def scaled_regressor(torque: np.ndarray, v: np.ndarray, torque_scale: float,
     """``[T/T_s, -1, -v/v_s, -(v/v_s)^2]`` stacked on the last axis (problem 5)."""
     torque, v = np.broadcast_arrays(np.asarray(torque, float), np.asarray(v, float))
     vn = v / speed_scale
-    return np.stack([torque / torque_scale, -np.ones_like(v), -vn, -vn ** 2], axis=-1)
+    # float_power is libm pow for a number and an array alike: the listing squares a number
+    # with ** (pow), and numpy squares an array as x * x, which differs in the last bit
+    return np.stack([torque / torque_scale, -np.ones_like(v), -vn, -np.float_power(vn, 2)],
+                    axis=-1)
 
 
 def measured_output(accel: np.ndarray, grade_rad: np.ndarray, g: float) -> np.ndarray:
@@ -126,12 +130,14 @@ def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: np.
     ``P = (P - K phi^T P) / lambda``; evaluated in the lesson listing's order.
     """
     y = np.asarray(y, dtype=float)
-    denominator = lam + dot(vecmat(phi, covariance), phi)
-    gain = matvec(covariance, phi) / np.asarray(denominator)[..., None]
-    residual = y - dot(phi, beta)
-    beta_next = beta + gain * residual[..., None]
-    outer = gain[..., :, None] * phi[..., None, :]
-    covariance_next = (covariance - outer @ covariance) / lam
+    lam = np.asarray(lam, dtype=float)  # a number, or one per element of the batch
+    with np.errstate(over='ignore', invalid='ignore'):  # a broken step is refused by the caller
+        denominator = lam + dot(vecmat(phi, covariance), phi)
+        gain = matvec(covariance, phi) / np.asarray(denominator)[..., None]
+        residual = y - dot(phi, beta)
+        beta_next = beta + gain * residual[..., None]
+        outer = gain[..., :, None] * phi[..., None, :]
+        covariance_next = (covariance - outer @ covariance) / lam[..., None, None]
     return RlsStep(beta_next, covariance_next, residual, gain)
 
 
@@ -166,79 +172,126 @@ class ExcitationWindow:
     Kept recursively (add the newest outer product, subtract the one leaving the window), with a
     full recomputation every ``size`` samples so rounding cannot accumulate.  Rank and condition
     number say how many parameter directions the recent data constrain (problem 6: constant
-    cruise on a flat road is rank one).
+    cruise on a flat road is rank one).  One window per element of ``batch_shape``; each counts
+    its own samples (:meth:`add` may add to some of them only).
     """
 
-    def __init__(self, size: int, n: int = N_BETA) -> None:
+    def __init__(self, size: int, n: int = N_BETA, batch_shape: tuple = ()) -> None:
         self.size = size
-        self._buffer = np.zeros((size, n))
-        self._count = 0
-        self.information = np.zeros((n, n))
+        self.batch_shape = batch_shape
+        self._buffer = np.zeros(batch_shape + (size, n))
+        self._count = np.zeros(batch_shape, dtype=int)
+        self.information = np.zeros(batch_shape + (n, n))
 
-    def add(self, phi: np.ndarray) -> None:
-        slot = self._count % self.size
-        old = self._buffer[slot]
-        self._buffer[slot] = phi
-        self._count += 1
-        if self._count % self.size == 0:
-            self.information = self._buffer.T @ self._buffer
-        else:
-            self.information = self.information + np.outer(phi, phi) - np.outer(old, old)
+    def add(self, phi: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Add ``phi`` to the windows of ``rows`` (indices into the flattened batch; ``phi`` of
+        shape ``(len(rows), n)``), or of every element (``phi`` of the batch shape)."""
+        n = self._buffer.shape[-1]
+        buffer = self._buffer.reshape(-1, self.size, n)
+        count = self._count.reshape(-1)
+        information = self.information.reshape(-1, n, n)
+        phi = np.asarray(phi, dtype=float).reshape(-1, n)
+        if rows is None:
+            rows = np.arange(len(count))
+        slot = count[rows] % self.size
+        old = buffer[rows, slot]
+        buffer[rows, slot] = phi
+        count[rows] += 1
+        updated = (information[rows] + phi[:, :, None] * phi[:, None, :]
+                   - old[:, :, None] * old[:, None, :])
+        renew = count[rows] % self.size == 0
+        if np.any(renew):
+            full = buffer[rows[renew]]
+            updated[renew] = np.swapaxes(full, -1, -2) @ full
+        information[rows] = updated
 
     @property
-    def full(self) -> bool:
-        return self._count >= self.size
+    def full(self):
+        full = self._count >= self.size
+        return bool(full) if self.batch_shape == () else full
 
-    def health(self, rel_tol: float = 1e-9) -> tuple[int, float]:
-        """``(rank, condition number)`` of the windowed information matrix."""
-        eig = np.linalg.eigvalsh(0.5 * (self.information + self.information.T))
-        largest = eig[-1]
-        if largest <= 0 or not np.isfinite(largest):
-            return 0, np.inf
-        rank = int(np.count_nonzero(eig > rel_tol * largest))
-        return rank, (largest / eig[0]) if eig[0] > 0 else np.inf
+    def health(self, rel_tol: float = 1e-9, rows: np.ndarray | None = None):
+        """``(rank, condition number)`` of the windowed information matrix: ints and floats for
+        one window, arrays for a batch (or for ``rows`` of it)."""
+        info = self.information
+        if rows is not None:
+            info = info.reshape((-1,) + info.shape[-2:])[rows]
+        eig = np.linalg.eigvalsh(0.5 * (info + np.swapaxes(info, -1, -2)))
+        largest, smallest = eig[..., -1], eig[..., 0]
+        usable = (largest > 0) & np.isfinite(largest)
+        rank = np.where(usable, np.count_nonzero(eig > rel_tol * largest[..., None], axis=-1),
+                        0)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            cond = np.where(usable & (smallest > 0), largest / smallest, np.inf)
+        if rows is None and self.batch_shape == ():
+            return int(rank), float(cond)
+        return rank, cond
 
 
 class RlsEstimator:
-    """State (scaled estimate and covariance) of one normalized RLS estimator."""
+    """State (scaled estimate and covariance) of normalized RLS estimators, one per element of
+    ``batch_shape`` (``()``: one)."""
 
     def __init__(self, cfg: RlsConfig, batch_shape: tuple = ()) -> None:
         self.cfg = cfg
-        self.batch_shape = batch_shape
+        self.batch_shape = tuple(batch_shape)
         self.reset()
 
     def reset(self) -> None:
         """Back to the prior ``beta_init`` and ``P = p0 I``."""
-        self.beta = np.broadcast_to(np.array(self.cfg.beta_init),
-                                    self.batch_shape + (N_BETA,)).copy()
+        shape = self.batch_shape
+        self.beta = np.broadcast_to(np.array(self.cfg.beta_init), shape + (N_BETA,)).copy()
         self.covariance = np.broadcast_to(self.cfg.covariance_init * np.eye(N_BETA),
-                                          self.batch_shape + (N_BETA, N_BETA)).copy()
-        self.residual = np.zeros(self.batch_shape)
-        self.rejected = np.zeros(self.batch_shape, dtype=int)
-        self.frozen = False
-        self.excitation = (ExcitationWindow(self.cfg.excitation_window_samples)
-                           if self.batch_shape == () else None)
+                                          shape + (N_BETA, N_BETA)).copy()
+        self.residual = np.zeros(shape)
+        self.rejected = np.zeros(shape, dtype=int)
+        self._frozen = np.zeros(shape, dtype=bool)
+        # the window is kept for one estimator (its health is reported) and for a batch that
+        # gates on it
+        self.excitation = (ExcitationWindow(self.cfg.excitation_window_samples,
+                                            batch_shape=shape)
+                           if shape == () or self.cfg.excitation_gating else None)
+
+    @property
+    def frozen(self):
+        """The last update was gated off (not exciting): a bool for one estimator."""
+        return bool(self._frozen) if self.batch_shape == () else self._frozen
 
     def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
-               grade_rad: np.ndarray) -> RlsStep:
+               grade_rad: np.ndarray, where: np.ndarray | None = None) -> RlsStep | None:
         """Fold in one sample: torque applied, speed, measured acceleration and grade.
 
-        An update whose estimate or covariance is not finite is refused (the state keeps its
-        last finite value) and counted in ``rejected``.
+        ``where`` (bool, of the batch shape) selects the estimators that take the sample; the
+        others keep their state whole.  An update whose estimate or covariance is not finite is
+        refused (the state keeps its last finite value) and counted in ``rejected``.  Returns
+        the step of the updated estimators (of the batch shape, or of the selected ones in
+        order; None when none was selected).
         """
         cfg = self.cfg
-        phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
-        y = measured_output(accel, grade_rad, cfg.gravity_mps2)
+        shape = self.batch_shape
+        size = int(np.prod(shape, dtype=int))
+        rows = (np.arange(size) if where is None
+                else np.flatnonzero(np.broadcast_to(where, shape).reshape(-1)))
+        if len(rows) == 0:
+            return None
+
+        def take(x):
+            return np.broadcast_to(np.asarray(x, dtype=float), shape).reshape(-1)[rows]
+        beta = self.beta.reshape(-1, N_BETA)
+        covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
+        residual = self.residual.reshape(-1)
+        beta_now, cov_now = beta[rows], covariance[rows]
+        phi = scaled_regressor(take(torque), take(v), cfg.torque_scale_nm, cfg.speed_scale_mps)
+        y = measured_output(take(accel), take(grade_rad), cfg.gravity_mps2)
+        frozen = np.zeros(len(rows), dtype=bool)
         if self.excitation is not None:
-            self.excitation.add(phi)
-            if cfg.excitation_gating:
-                rank, _ = self.excitation.health(cfg.excitation_rank_tol)
-                self.frozen = bool(self.excitation.full and rank < cfg.excitation_min_rank)
-                if self.frozen:  # not exciting: keep estimate and covariance (no wind-up)
-                    self.residual = y - dot(phi, self.beta)
-                    return RlsStep(self.beta, self.covariance, self.residual,
-                                   np.zeros_like(self.beta))
-        step = rls_update(self.beta, self.covariance, phi, y, cfg.forgetting_factor)
+            self.excitation.add(phi, rows)
+            if cfg.excitation_gating:  # not exciting: keep estimate and covariance (no wind-up)
+                rank, _ = self.excitation.health(cfg.excitation_rank_tol, rows)
+                full = self.excitation._count.reshape(-1)[rows] >= self.excitation.size
+                frozen = full & (rank < cfg.excitation_min_rank)
+        self._frozen.reshape(-1)[rows] = frozen
+        step = rls_update(beta_now, cov_now, phi, y, cfg.forgetting_factor)
         if cfg.covariance_trace_max > 0 and cfg.forgetting_factor < 1.0:
             trace = np.trace(step.covariance, axis1=-2, axis2=-1)
             over = trace > cfg.covariance_trace_max
@@ -248,14 +301,18 @@ class RlsEstimator:
                                                          step.covariance))
         finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(
             axis=(-2, -1))
-        if np.all(finite):
-            self.beta, self.covariance, self.residual = step.beta, step.covariance, step.residual
-        else:  # numerical breakdown (e.g. covariance wind-up): keep the last finite state
-            self.rejected = self.rejected + np.logical_not(finite)
-            keep = finite[..., None]
-            self.beta = np.where(keep, step.beta, self.beta)
-            self.covariance = np.where(keep[..., None], step.covariance, self.covariance)
-            self.residual = np.where(finite, step.residual, np.nan)
+        take_step = finite & ~frozen
+        beta[rows] = np.where(take_step[:, None], step.beta, beta_now)
+        covariance[rows] = np.where(take_step[:, None, None], step.covariance, cov_now)
+        residual[rows] = np.where(frozen, y - dot(phi, beta_now),
+                                  np.where(finite, step.residual, np.nan))
+        self.rejected.reshape(-1)[rows] += ~finite & ~frozen
+        if frozen.any():
+            step = RlsStep(np.where(frozen[:, None], beta_now, step.beta),
+                           np.where(frozen[:, None, None], cov_now, step.covariance),
+                           residual[rows], np.where(frozen[:, None], 0.0, step.gain))
+        if where is None:
+            step = RlsStep(*(x.reshape(shape + x.shape[1:]) for x in step))
         return step
 
     @property
@@ -273,110 +330,228 @@ class RlsEstimator:
                               cfg.wheel_radius_m)
 
 
-class GearRls:
-    """The estimator of section 6.1 for piecewise-constant powertrain modes (one vehicle).
+class _Active(NamedTuple):
+    """The engaged bank's estimate and covariance (a snapshot)."""
 
-    ``gear_mode`` 'single' is one :class:`RlsEstimator` that ignores the gear (the lesson);
-    'banks' keeps one estimator per gear and switches at a validated shift, so that returning
-    to a gear resumes its estimate; 'reset' keeps one estimator and resets its covariance at a
-    validated shift.  A shift is validated once the new gear has held ``gear_validation_samples``
-    samples; until then no update is made.  Intervals ending at rest (``standstill_speed_mps``)
-    are not used either.
+    beta: np.ndarray
+    covariance: np.ndarray
+
+
+class _WindowView:
+    """The excitation window of one bank of one estimator, as :class:`ExcitationWindow`."""
+
+    def __init__(self, window: ExcitationWindow, row: int) -> None:
+        self._window, self._row = window, row
+
+    @property
+    def information(self) -> np.ndarray:
+        return self._window.information.reshape(-1, N_BETA, N_BETA)[self._row]
+
+    @property
+    def full(self) -> bool:
+        return bool(self._window._count.reshape(-1)[self._row] >= self._window.size)
+
+    def health(self, rel_tol: float = 1e-9) -> tuple[int, float]:
+        rank, cond = self._window.health(rel_tol, np.array([self._row]))
+        return int(rank[0]), float(cond[0])
+
+
+class GearRls:
+    """The estimator of section 6.1 for piecewise-constant powertrain modes.
+
+    ``gear_mode`` 'single' is one estimator that ignores the gear (the lesson); 'banks' keeps
+    one estimator per gear and switches at a validated shift, so that returning to a gear
+    resumes its estimate (a bank first used starts from the road load of the one before, its
+    gain rescaled by the ratios when they are known); 'reset' keeps one estimator and resets
+    its covariance at a validated shift.  A shift is validated once the new gear has held
+    ``gear_validation_samples`` samples; until then no update is made.  Intervals ending at rest
+    (``standstill_speed_mps``) are not used either.
+
+    ``batch_shape`` ``()`` is one vehicle (the node: gear, counters and flags as ints and
+    bools); ``(n,)`` runs n vehicles, each with its own gear, banks and counters, through the
+    same code.  The banks are one :class:`RlsEstimator` over ``batch_shape + (gears,)`` of which
+    each sample updates the engaged bank of each vehicle only.
     """
 
-    def __init__(self, cfg: RlsConfig) -> None:
+    def __init__(self, cfg: RlsConfig, batch_shape: tuple = ()) -> None:
         self.cfg = cfg
+        self.batch_shape = tuple(batch_shape)
         self.reset()
 
     def reset(self) -> None:
-        self.banks: dict[int, RlsEstimator] = {}
-        self.gear = 1            # gear of the active estimator
+        shape = self.batch_shape
+        gears = len(self.cfg.gear_ratios) if self.cfg.gear_mode == 'banks' else 1
+        self.bank = RlsEstimator(self.cfg, shape + (gears,))
+        self._has = np.zeros(shape + (gears,), dtype=bool)   # a bank in use (created)
+        self._gear = np.ones(shape, dtype=int)     # gear of the active estimator
+        self._first_gear = np.ones(shape, dtype=int)
         self._started = False    # the first interval's gear is adopted, not a shift
-        self._candidate: int | None = None
-        self._held = 0
-        self.switches = 0        # validated shifts acted on
-        self.skipped = 0         # updates not made (shift being validated, or at rest)
-        self.validating = False
-        self.active = self._bank(1)
+        self._candidate = np.ones(shape, dtype=int)
+        self._held = np.zeros(shape, dtype=int)
+        self._switches = np.zeros(shape, dtype=int)   # validated shifts acted on
+        self._skipped = np.zeros(shape, dtype=int)    # updates not made (validating, at rest)
+        self._validating = np.zeros(shape, dtype=bool)
+        self._has[..., 0] = True
 
-    def _bank(self, gear: int) -> RlsEstimator:
-        if gear not in self.banks:
-            self.banks[gear] = RlsEstimator(self.cfg)
-        return self.banks[gear]
+    def _scalar(self, value, kind):
+        return kind(value) if self.batch_shape == () else value
+
+    gear = property(lambda self: self._scalar(self._gear, int),
+                    doc='Gear of the active estimator')
+    switches = property(lambda self: self._scalar(self._switches, int))
+    skipped = property(lambda self: self._scalar(self._skipped, int))
+    validating = property(lambda self: self._scalar(self._validating, bool))
 
     def set_config(self, cfg: RlsConfig) -> None:
         self.cfg = cfg
-        for bank in self.banks.values():
-            bank.cfg = cfg
+        self.bank.cfg = cfg
 
-    def update(self, torque: float, v: float, accel: float, grade_rad: float,
-               gear: int = 1) -> RlsStep | None:
-        """Fold in an interval driven in ``gear``; None when no update was made."""
+    def _grow(self, gears: int) -> None:
+        """Room for banks up to ``gears`` (a gear beyond the configured ratios)."""
+        old, have = self.bank, self._has
+        extra = gears - have.shape[-1]
+        self.bank = RlsEstimator(self.cfg, self.batch_shape + (gears,))
+        for name in ('beta', 'covariance', 'residual', 'rejected', '_frozen'):
+            getattr(self.bank, name)[..., :have.shape[-1], ...] = getattr(old, name)
+        if old.excitation is not None:
+            for name in ('_buffer', '_count', 'information'):
+                getattr(self.bank.excitation, name)[..., :have.shape[-1], ...] = getattr(
+                    old.excitation, name)
+        self._has = np.concatenate([have, np.zeros(have.shape[:-1] + (extra,), bool)], -1)
+
+    def _index(self, gear: np.ndarray) -> np.ndarray:
+        """The bank of ``gear`` (0-based; one bank unless 'banks')."""
+        return gear - 1 if self.cfg.gear_mode == 'banks' else np.zeros_like(gear)
+
+    def update(self, torque, v, accel, grade_rad, gear=1) -> RlsStep | None:
+        """Fold in an interval driven in ``gear``.  One vehicle: the step, or None when no
+        update was made; a batch: None (the state tells)."""
         cfg = self.cfg
-        if cfg.gear_mode != 'single' and not self._started:
-            self.banks = {gear: self.active}
-            self.gear = self._candidate = gear
-        self._started = True
+        shape = self.batch_shape
+        gear = np.broadcast_to(np.asarray(gear, dtype=int), shape).copy()
+        if cfg.gear_mode == 'banks' and int(np.max(gear)) > self._has.shape[-1]:
+            self._grow(int(np.max(gear)))
+        validating = np.zeros(shape, dtype=bool)
         if cfg.gear_mode != 'single':
-            if gear != self._candidate:
-                self._candidate, self._held = gear, 0
-            self._held += 1
-            if gear != self.gear:
-                self.validating = self._held < cfg.gear_validation_samples
-                if self.validating:
-                    self.skipped += 1
-                    return None
-                self._switch(gear)
-            self.validating = False
-        if v <= cfg.standstill_speed_mps:
-            self.skipped += 1
+            if not self._started:  # the first gear's bank is the one made at reset
+                index = self._index(gear)
+                self._move_bank(0, index)
+                self._gear, self._candidate = gear.copy(), gear.copy()
+                self._first_gear = gear.copy()
+            changed = gear != self._candidate
+            self._candidate = np.where(changed, gear, self._candidate)
+            self._held = np.where(changed, 0, self._held) + 1
+            shifting = gear != self._gear
+            validating = shifting & (self._held < cfg.gear_validation_samples)
+            switch = shifting & ~validating
+            if np.any(switch):
+                self._switch(switch, gear)
+            self._validating = validating
+        self._started = True
+        still = np.broadcast_to(np.asarray(v, dtype=float) <= cfg.standstill_speed_mps, shape)
+        skip = validating | still
+        self._skipped = self._skipped + skip
+        if np.all(skip):
             return None
-        return self.active.update(torque, v, accel, grade_rad)
+        index = self._index(self._gear)
+        where = (np.arange(self._has.shape[-1]) == index[..., None]) & ~skip[..., None]
 
-    def _switch(self, gear: int) -> None:
-        self.switches += 1
-        if self.cfg.gear_mode == 'banks':
-            first = gear not in self.banks
-            old = self.active
-            self.active = self._bank(gear)
-            if first:  # start from the old bank's road load; b rescaled by i_g when known
-                self.active.beta = old.beta.copy()
-                if self.cfg.mass_known:
-                    self.active.beta[..., 0] *= (self.cfg.gear_ratio(gear)
-                                                 / self.cfg.gear_ratio(self.gear))
+        def each(x):
+            return np.asarray(x, dtype=float)[..., None]
+        step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad), where)
+        if shape == ():
+            return RlsStep(*(x[0] for x in step))
+        return None
+
+    def _move_bank(self, source: int, index: np.ndarray) -> None:
+        """Adopt the (untouched) first bank as the bank of ``index`` at the first interval."""
+        if self.cfg.gear_mode != 'banks' or np.all(index == source):
+            return
+        self._has[...] = False
+        np.put_along_axis(self._has, index[..., None], True, axis=-1)
+
+    def _pick(self, array: np.ndarray, index: np.ndarray, tail: int) -> np.ndarray:
+        """Bank ``index`` of each vehicle from an array of shape batch + (gears,) + tail."""
+        expand = index.reshape(index.shape + (1,) * (tail + 1))
+        return np.take_along_axis(array, expand, axis=index.ndim)[(Ellipsis, 0)
+                                                                 + (slice(None),) * tail]
+
+    def _switch(self, switch: np.ndarray, gear: np.ndarray) -> None:
+        cfg = self.cfg
+        self._switches = self._switches + switch
+        if cfg.gear_mode == 'banks':
+            new, old = gear - 1, self._gear - 1
+            first = switch & ~np.take_along_axis(self._has, new[..., None], -1)[..., 0]
+            if np.any(first):  # start from the old bank's road load; b rescaled by i_g
+                beta = self._pick(self.bank.beta, old, 1).copy()
+                if cfg.mass_known:
+                    ratios = np.asarray(cfg.gear_ratios, dtype=float)
+                    beta[..., 0] *= (ratios[np.clip(gear, 1, len(ratios)) - 1]
+                                     / ratios[np.clip(self._gear, 1, len(ratios)) - 1])
+                target = (np.arange(self._has.shape[-1]) == new[..., None]) & first[..., None]
+                self.bank.beta = np.where(target[..., None], beta[..., None, :],
+                                          self.bank.beta)
+                self._has = self._has | target
         else:  # 'reset': same estimate, fresh covariance for the new mode
-            self.active.covariance = self.cfg.covariance_init * np.eye(N_BETA)
-        self.gear = gear
+            self.bank.covariance = np.where(switch[..., None, None, None],
+                                            cfg.covariance_init * np.eye(N_BETA),
+                                            self.bank.covariance)
+        self._gear = np.where(switch, gear, self._gear)
 
     # the active estimator's view, as RlsEstimator has it
+    def _active(self, array: np.ndarray, tail: int) -> np.ndarray:
+        return self._pick(array, self._index(self._gear), tail)
+
+    @property
+    def active(self) -> _Active:
+        return _Active(self._active(self.bank.beta, 1), self._active(self.bank.covariance, 2))
+
     @property
     def physical(self) -> np.ndarray:
-        return self.active.physical
+        return unscale(self._active(self.bank.beta, 1), self.cfg.torque_scale_nm,
+                       self.cfg.speed_scale_mps)
 
     @property
     def covariance(self) -> np.ndarray:
-        return self.active.covariance
+        return self._active(self.bank.covariance, 2)
 
     @property
     def residual(self) -> np.ndarray:
-        return self.active.residual
+        return self._active(self.bank.residual, 0)
 
     @property
-    def frozen(self) -> bool:
-        return self.active.frozen
+    def frozen(self):
+        return self._scalar(self._active(self.bank._frozen, 0), bool)
 
     @property
-    def excitation(self) -> ExcitationWindow | None:
-        return self.active.excitation
+    def excitation(self) -> _WindowView | None:
+        """The active bank's window (one vehicle)."""
+        if self.bank.excitation is None or self.batch_shape != ():
+            return None
+        return _WindowView(self.bank.excitation, int(self._index(self._gear)))
 
     @property
-    def rejected(self) -> int:
-        return int(sum(int(b.rejected) for b in self.banks.values()))
+    def rejected(self):
+        return self._scalar(self.bank.rejected.sum(axis=-1), int)
 
-    def mass_kg(self) -> float:
-        return float(self.active.mass_kg(self.gear))
+    def mass_kg(self):
+        cfg = self.cfg
+        b = self.physical[..., 0]
+        if not cfg.mass_known:
+            return self._scalar(np.full(np.shape(b), np.nan), float)
+        ratios = np.asarray(cfg.gear_ratios, dtype=float)
+        ratio = ratios[np.clip(self._gear, 1, len(ratios)) - 1]
+        return self._scalar(mass_from_gain(b, cfg.driveline_efficiency, ratio,
+                                           cfg.wheel_radius_m), float)
 
     def bank_estimates(self) -> dict[int, dict[str, float]]:
-        """Per gear: ``b_hat`` and the mass estimate of its bank."""
-        return {g: {'b_hat': float(bank.physical[0]), 'mass_hat_kg': float(bank.mass_kg(g))}
-                for g, bank in sorted(self.banks.items())}
+        """Per gear: ``b_hat`` and the mass estimate of its bank (one vehicle)."""
+        cfg = self.cfg
+        out = {}
+        for index in np.flatnonzero(self._has):
+            gear = int(index) + 1 if cfg.gear_mode == 'banks' else int(self._first_gear)
+            b = float(self.bank.beta[index, 0] / cfg.torque_scale_nm)
+            mass = (float(mass_from_gain(b, cfg.driveline_efficiency, cfg.gear_ratio(gear),
+                                         cfg.wheel_radius_m)) if cfg.mass_known else math.nan)
+            out[gear] = {'b_hat': b, 'mass_hat_kg': mass}
+        return out

@@ -1,0 +1,164 @@
+"""Many different drives at once: the closed loop over a batch scenario, reduced as it runs.
+
+:class:`~acc_bringup.closed_loop.Loop` advances every member of a batch scenario (its own lead
+motion, road, load, faults, seeds) through the same core calls as one vehicle; this module
+keeps, per member, the figures a verification campaign asks for instead of the series (a
+series of every member would take 2 MB per 80 s drive):
+
+* ``min_gap_m`` (true bumper gap), ``min_ttc_s`` (true), ``collision``, ``collision_t_s``,
+  ``collision_speed_mps`` (from the plant's contact detection);
+* ``peak_jerk_mps3`` of the true acceleration, outside emergency braking and stops (the
+  definition of :func:`acc_bringup.monitor.safety_metrics`);
+* ``max_tracking_error_mps`` of the inner loop, ``rls_settled_s`` (the time from which the
+  gain estimate stays within ``RLS_SETTLED_REL`` of the true gain to the end; NaN when it is
+  not there at the end), time in each supervisor mode, mode changes;
+* ``preventable`` and ``reference_margin_m`` of :mod:`vehicle_sim.preventability`, for the
+  same batch.
+
+A member that collided is masked from then on (its figures stop; the batch goes on for the
+others).  Optionally every ``keep_every``-th sample of a few series is kept, for plots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from acc_bringup.closed_loop import Loop, LoopConfigs
+from acc_common.kinematics import time_to_collision
+from safety_supervisor.supervisor import Mode
+from vehicle_sim.preventability import NotJudgeable, reference_drive
+from vehicle_sim.scenario import Scenario
+
+#: The gain estimate counts as settled within this relative error of the true gain.
+RLS_SETTLED_REL = 0.10
+
+#: Figures per member, in the order of the sweep's table.
+FIGURES = ('min_gap_m', 't_min_gap_s', 'min_ttc_s', 'peak_jerk_mps3', 'max_tracking_error_mps',
+           'rls_settled_s', 'nominal_s', 'override_s', 'fault_s', 'fallback_s', 'transitions',
+           'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
+           'preventable', 'reference_margin_m')
+
+#: Series kept (decimated) when asked for.
+KEPT_SERIES = ('t', 'gap_true', 'v_ego_true', 'v_lead_true', 'accel_true', 'sup_mode',
+               'torque_cmd', 'b_hat', 'gain_true')
+
+
+class RunningFigures:
+    """The figures of :data:`FIGURES`, folded in one sample at a time (arrays per member)."""
+
+    def __init__(self, batch_shape: tuple, dt_s: float) -> None:
+        full = lambda value: np.full(batch_shape, value, dtype=float)  # noqa: E731
+        self.dt = dt_s
+        self.min_gap = full(np.inf)
+        self.t_min_gap = full(np.nan)
+        self.min_ttc = full(np.inf)
+        self.peak_jerk = full(0.0)
+        self.max_error = full(0.0)
+        self.last_unsettled = full(-np.inf)
+        self.settled_now = np.zeros(batch_shape, dtype=bool)
+        self.in_mode = {mode: full(0.0) for mode in Mode}
+        self.transitions = full(0.0)
+        self._mode = [full(np.nan), full(np.nan)]   # modes of the last two samples
+        self._accel = full(np.nan)
+        self._v = full(np.nan)
+        self.k = 0
+        self.final_speed = full(np.nan)
+
+    def add(self, values: dict) -> None:
+        obs = values['truth']
+        t = obs.t
+        collided = np.isfinite(obs.collision_speed_mps)
+        live = ~collided  # members still driving
+        gap = np.where(collided, 0.0, obs.gap_m)  # at rest against the lead from contact on
+        closer = gap < self.min_gap
+        self.t_min_gap = np.where(closer, t, self.t_min_gap)
+        self.min_gap = np.where(closer, gap, self.min_gap)
+        ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
+        self.min_ttc = np.where(live, np.minimum(self.min_ttc, ttc), self.min_ttc)
+        mode = np.broadcast_to(np.asarray(values['sup_mode'], dtype=float), live.shape)
+        accel, v = obs.accel_ego, obs.v_ego
+        if self.k >= 2:  # nothing was applied before t_0
+            jerk = np.abs(accel - self._accel) / self.dt
+            excluded = ((self._mode[0] == float(Mode.OVERRIDE))
+                        | (self._mode[1] == float(Mode.OVERRIDE)) | (v <= 0.0)
+                        | (self._v <= 0.0) | ~live)
+            self.peak_jerk = np.where(excluded, self.peak_jerk,
+                                      np.fmax(self.peak_jerk, jerk))
+        e = np.abs(np.asarray(values['e'], dtype=float))
+        self.max_error = np.where(live, np.fmax(self.max_error, e), self.max_error)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            error = np.abs(np.asarray(values['b_hat']) / obs.gain - 1.0)
+        self.settled_now = error <= RLS_SETTLED_REL
+        self.last_unsettled = np.where(live & ~self.settled_now, t, self.last_unsettled)
+        for m, total in self.in_mode.items():
+            total += np.where(live & (mode == float(m)), self.dt, 0.0)
+        changed = live & np.isfinite(self._mode[0]) & (mode != self._mode[0])
+        self.transitions += changed
+        self._mode = [mode.copy(), self._mode[0]]
+        self._accel, self._v = np.asarray(accel, dtype=float), np.asarray(v, dtype=float)
+        self.final_speed = np.asarray(v, dtype=float)
+        self.k += 1
+
+    def result(self, world) -> dict[str, np.ndarray]:
+        settled = np.where(self.settled_now, np.where(np.isfinite(self.last_unsettled),
+                                                      self.last_unsettled + self.dt, 0.0),
+                           np.nan)
+        collided = world.collided
+        return {'min_gap_m': self.min_gap, 't_min_gap_s': self.t_min_gap,
+                'min_ttc_s': self.min_ttc, 'peak_jerk_mps3': self.peak_jerk,
+                'max_tracking_error_mps': self.max_error, 'rls_settled_s': settled,
+                'nominal_s': self.in_mode[Mode.NOMINAL],
+                'override_s': self.in_mode[Mode.OVERRIDE], 'fault_s': self.in_mode[Mode.FAULT],
+                'fallback_s': self.in_mode[Mode.FALLBACK], 'transitions': self.transitions,
+                'collision': collided.copy(), 'collision_t_s': world.collision_t.copy(),
+                'collision_speed_mps': world.collision_speed.copy(),
+                'final_speed_mps': self.final_speed}
+
+
+def simulate_batch(scenario: Scenario, configs: LoopConfigs | None = None,
+                   keep_every: int | None = None, judge: bool = True,
+                   progress=None) -> dict[str, np.ndarray]:
+    """Drive every member of ``scenario`` (a batch scenario, or one world) with the stack of
+    ``configs``; returns the figures of :data:`FIGURES` per member (arrays of the batch
+    shape) and, with ``keep_every``, the series of :data:`KEPT_SERIES` at every
+    ``keep_every``-th sample (``series/<name>``, shape ``(samples, members)``).
+
+    ``judge`` runs the preventability reference on the same batch; ``progress(samples)`` is
+    called now and then with the samples done since the last call.
+    """
+    loop = Loop(scenario, configs)
+    figures = RunningFigures(loop.batch_shape, scenario.dt_s)
+    kept: dict[str, list] = {name: [] for name in KEPT_SERIES} if keep_every else {}
+    done = 0
+    while not loop.finished:
+        values = loop.step()
+        figures.add(values)
+        if keep_every and (figures.k - 1) % keep_every == 0:
+            obs = values['truth']
+            row = {'t': np.full(loop.batch_shape, obs.t), 'gap_true': obs.gap_m,
+                   'v_ego_true': obs.v_ego, 'v_lead_true': obs.v_lead,
+                   'accel_true': obs.accel_ego, 'sup_mode': values['sup_mode'],
+                   'torque_cmd': values['torque_cmd'], 'b_hat': values['b_hat'],
+                   'gain_true': obs.gain}
+            for name in KEPT_SERIES:
+                kept[name].append(np.broadcast_to(np.asarray(row[name], dtype=float),
+                                                  loop.batch_shape).copy())
+        done += 1
+        if progress is not None and done % 200 == 0:
+            progress(200)
+    if progress is not None and done % 200:
+        progress(done % 200)
+    result = figures.result(loop.world)
+    if judge:
+        try:
+            reference = reference_drive(scenario)
+            result['preventable'] = np.broadcast_to(reference.preventable,
+                                                    loop.batch_shape).copy()
+            result['reference_margin_m'] = np.broadcast_to(reference.margin_m,
+                                                           loop.batch_shape).copy()
+        except NotJudgeable:
+            result['preventable'] = np.full(loop.batch_shape, np.nan)
+            result['reference_margin_m'] = np.full(loop.batch_shape, np.nan)
+    for name, rows in kept.items():
+        result[f'series/{name}'] = np.array(rows)
+    return result
