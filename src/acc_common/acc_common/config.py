@@ -59,12 +59,35 @@ def _check_scalar(name: str, value: Any, lo: float | None, hi: float | None) -> 
         raise ConfigError(f'{name}={value!r} is above its maximum {hi}')
 
 
+def _check_members(name: str, value: Any, lo: float | None, hi: float | None) -> None:
+    """Per-member values of a batch (an array): every one numeric, finite and in range."""
+    import numpy as np
+    array = np.asarray(value)
+    if array.dtype.kind not in 'iuf':
+        raise ConfigError(f'{name} must be numbers, got {array.dtype} values')
+    flat = array.reshape(-1)
+    for i in np.flatnonzero(~np.isfinite(flat) | ((flat < lo) if lo is not None else False)
+                            | ((flat > hi) if hi is not None else False))[:1]:
+        where = np.unravel_index(i, array.shape)
+        _check_scalar(f'{name}{list(map(int, where))}', float(flat[i]), lo, hi)
+
+
 def check_ranges(obj: Any) -> None:
-    """Raise :class:`ConfigError` if any declared field of ``obj`` is outside its range."""
+    """Raise :class:`ConfigError` if any declared field of ``obj`` is outside its range.
+
+    A field may hold one value per member of a batch (a list or an array, of shape ``(n,)``
+    for a number, ``(n, size)`` for a vector): each is checked, the error names the member.
+    """
+    import numpy as np
     for f in field_specs(obj):
         value = getattr(obj, f.name)
         lo, hi, size = f.metadata['lo'], f.metadata['hi'], f.metadata['size']
-        if isinstance(value, (tuple, list)):
+        if isinstance(value, np.ndarray) or (size is None and isinstance(value, (tuple, list))):
+            if size is not None and np.shape(value)[-1:] != (size,):
+                raise ConfigError(f'{f.name} needs {size} elements per member, got shape '
+                                  f'{np.shape(value)}')
+            _check_members(f.name, value, lo, hi)
+        elif isinstance(value, (tuple, list)):
             if size is not None and len(value) != size:
                 raise ConfigError(f'{f.name} needs {size} elements, got {len(value)}')
             for i, v in enumerate(value):
@@ -75,15 +98,17 @@ def check_ranges(obj: Any) -> None:
 
 def require(condition: bool, message: str) -> None:
     """Raise :class:`ConfigError` with ``message`` unless ``condition`` holds."""
-    if not condition:
+    import numpy as np
+    if not np.all(condition):  # per-member values: every member must satisfy it
         raise ConfigError(message)
 
 
 def check_ordered(lower_name: str, lower: Sequence[float], upper_name: str,
                   upper: Sequence[float]) -> None:
     """Require ``lower[i] <= upper[i]`` element-wise, naming the first violation."""
+    import numpy as np
     for i, (lo, hi) in enumerate(zip(lower, upper)):
-        if lo > hi:
+        if np.any(np.asarray(lo) > hi):
             raise ConfigError(f'{lower_name}[{i}]={lo} is above {upper_name}[{i}]={hi}')
 
 

@@ -291,12 +291,16 @@ class RlsEstimator:
                 full = self.excitation._count.reshape(-1)[rows] >= self.excitation.size
                 frozen = full & (rank < cfg.excitation_min_rank)
         self._frozen.reshape(-1)[rows] = frozen
-        step = rls_update(beta_now, cov_now, phi, y, cfg.forgetting_factor)
-        if cfg.covariance_trace_max > 0 and cfg.forgetting_factor < 1.0:
+        lam = np.asarray(cfg.forgetting_factor, dtype=float)
+        if lam.ndim:  # one per vehicle of a batch (the leading axes of the batch shape)
+            lam = np.broadcast_to(lam.reshape(lam.shape + (1,) * (len(shape) - lam.ndim)),
+                                  shape).reshape(-1)[rows]
+        step = rls_update(beta_now, cov_now, phi, y, lam)
+        if cfg.covariance_trace_max > 0 and np.any(lam < 1.0):
             trace = np.trace(step.covariance, axis1=-2, axis2=-1)
             over = trace > cfg.covariance_trace_max
             if np.any(over):  # this step without forgetting: P * lambda undoes the 1/lambda
-                bounded = step.covariance * cfg.forgetting_factor
+                bounded = step.covariance * np.asarray(lam)[..., None, None]
                 step = step._replace(covariance=np.where(over[..., None, None], bounded,
                                                          step.covariance))
         finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(

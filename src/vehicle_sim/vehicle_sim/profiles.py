@@ -149,6 +149,8 @@ def profile_from_spec(spec: Any, where: str = 'profile') -> Profile:
     """Build a profile from its dictionary form; a bare number is a constant."""
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return Constant(float(spec))
+    if isinstance(spec, np.ndarray):  # a constant per member of a batch
+        return Constant(_number({'value': spec}, 'value', where))
     if not isinstance(spec, Mapping) or 'type' not in spec:
         raise ConfigError(f'{where}: expected a number or a mapping with "type", got {spec!r}')
     kind = spec['type']

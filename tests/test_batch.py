@@ -1,0 +1,110 @@
+"""The batch closed loop: n different drives at once through the whole supervised stack.
+
+Members are drawn from a Sobol sample of the lead-braking family on the truck with sensor and
+actuator faults (each member its own seed); member i of the batch must equal the drive of its
+own scenario at every sample.  Tolerance: none, the series are compared for equality (the
+products are the same stacked operations, see acc_common.linalg); a member that collides is
+compared up to its contact, where the single drive ends.
+"""
+
+import numpy as np
+import pytest
+import yaml
+from scipy.stats import qmc
+
+from acc_bringup.batch import FIGURES, simulate_batch
+from acc_bringup.closed_loop import SERIES, LoopConfigs, simulate
+from acc_bringup.monitor import safety_metrics
+from acc_common.config import replace
+from adaptive_inner.law import AdaptiveConfig
+from rls_monitor.rls import RlsConfig
+from test_scenarios import CONFIGS
+from vehicle_sim.families import batch_scenario, member_dict
+from vehicle_sim.preventability import judge
+from vehicle_sim.scenario import load_scenario, scenario_from_dict, scenario_path
+
+with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as _handle:
+    BASE = yaml.safe_load(_handle)
+DURATION_S = 14.0
+
+
+def sweep_values(n: int = 8) -> dict:
+    unit = qmc.Sobol(d=7, seed=4).random(n)
+    lo = np.array([12.0, 0.4, 2.0, -0.05, 0.0, 0.0, 0.0])
+    hi = np.array([30.0, 2.0, 9.5, 0.05, 12500.0, 0.3, 0.15])
+    x = qmc.scale(unit, lo, hi)
+    # and one that physics cannot save: laden, downhill, 7 m behind a lead braking at 10 m/s^2
+    # at once
+    x[-1, :5] = [35.0, 0.2, 10.0, -0.05, 12500.0]
+    return {'speed_mps': x[:, 0], 'headway_s': x[:, 1], 'decel_mps2': x[:, 2],
+            'brake_at_s': np.where(np.arange(n) == n - 1, 0.0, 3.0), 'road.grade_rad': x[:, 3], 'powertrain.payload_kg': x[:, 4],
+            'sensors.lead_position.noise_std': x[:, 5],
+            'sensors.ego_speed.noise_std': x[:, 5] / 10, 'sensors.ego_speed.bandwidth_hz': 2.0,
+            'sensors.lead_speed.delay_samples': np.arange(n) % 3,
+            'actuator.lag_s': x[:, 6], 'actuator.quantum_nm': 10.0,
+            'sensors.seed': 100 + np.arange(n)}
+
+
+@pytest.fixture(scope='module')
+def swept():
+    values = sweep_values()
+    batch = batch_scenario('lead_braking', BASE, values, DURATION_S)
+    return values, batch, simulate(batch, CONFIGS)
+
+
+def test_member_i_of_a_batch_equals_its_own_drive_at_every_sample(swept):
+    values, batch, series = swept
+    collided = 0
+    for i in range(batch.batch_shape[0]):
+        own = simulate(scenario_from_dict(member_dict('lead_braking', BASE, values, i,
+                                                      DURATION_S)), CONFIGS)
+        n = len(own['t'])
+        collided += n < len(series['t'])
+        for name in SERIES:
+            mine = series[name][:n] if series[name].ndim == 1 else series[name][:n, i]
+            assert np.array_equal(mine, own[name], equal_nan=True), (i, name)
+    assert 0 < collided < batch.batch_shape[0], 'the sample holds drives that collide and not'
+
+
+def test_batch_figures_are_the_drives_figures():
+    """Without sensor faults the measured gap is the true one: the running figures of a batch
+    equal safety_metrics of each drive and the preventability judgement of each scenario."""
+    values = {k: v for k, v in sweep_values(4).items() if not k.startswith(('sensors',
+                                                                          'actuator'))}
+    figures = simulate_batch(batch_scenario('lead_braking', BASE, values, DURATION_S), CONFIGS)
+    assert set(FIGURES) <= set(figures)
+    for i in range(4):
+        scenario = scenario_from_dict(member_dict('lead_braking', BASE, values, i, DURATION_S))
+        own = simulate(scenario, CONFIGS)
+        metrics = safety_metrics(own)
+        hit = np.isfinite(own['collision_speed']).any()
+        assert bool(figures['collision'][i]) == hit
+        if not hit:
+            assert figures['min_gap_m'][i] == pytest.approx(metrics['min_gap_m'], abs=1e-12)
+            assert figures['min_ttc_s'][i] == pytest.approx(metrics['min_ttc_s'], abs=1e-12)
+            assert figures['peak_jerk_mps3'][i] == pytest.approx(metrics['peak_jerk_mps3'],
+                                                                 rel=1e-9)
+            assert figures['override_s'][i] == pytest.approx(metrics['override_s'], abs=1e-9)
+        else:
+            assert figures['min_gap_m'][i] == 0.0
+        assert bool(figures['preventable'][i]) == judge(scenario)['preventable']
+        assert figures['max_tracking_error_mps'][i] == pytest.approx(
+            np.nanmax(np.abs(own['e'][:len(own['t']) - hit])), rel=1e-12)
+
+
+def test_per_member_gains_and_forgetting_are_each_members_own():
+    """Controller parameters may differ per member too (checked per member)."""
+    short = replace(load_scenario('reference'), duration_s=6.0)
+    gamma = np.array([[50.0, 5.0, 0.2, 0.002, 50.0], [10.0, 1.0, 0.1, 0.001, 10.0],
+                      [80.0, 8.0, 0.3, 0.003, 80.0]])
+    lam = np.array([0.997, 0.99, 1.0])
+    batch = simulate(short, LoopConfigs(inner=AdaptiveConfig(gamma=gamma),
+                                        rls=RlsConfig(forgetting_factor=lam)),
+                     batch_shape=(3,))
+    for i in range(3):
+        own = simulate(short, LoopConfigs(inner=AdaptiveConfig(gamma=tuple(gamma[i])),
+                                          rls=RlsConfig(forgetting_factor=float(lam[i]))))
+        for name in ('theta', 'b_hat', 'a0_hat', 'torque', 'v_ego'):
+            assert np.array_equal(batch[name][:, i], own[name], equal_nan=True), (i, name)
+    with pytest.raises(ValueError, match=r'forgetting_factor\[1\]=1.5'):
+        RlsConfig(forgetting_factor=np.array([0.99, 1.5]))
