@@ -12,9 +12,10 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')),
+        ('share/' + package_name + '/sweeps', glob(package_name + '/sweeps/*.yaml')),
         ('share/' + package_name + '/scenarios', glob(package_name + '/scenarios/*.yaml')),
     ],
-    package_data={package_name: ['scenarios/*.yaml', 'config/*.yaml']},
+    package_data={package_name: ['scenarios/*.yaml', 'config/*.yaml', 'sweeps/*.yaml']},
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='ACC stack maintainers',
@@ -28,7 +29,8 @@ setup(
             'acc-bag-recover = acc_bringup.recover:main',
             'acc-analyze = acc_bringup.analyze:main',
             'acc-whatif = acc_bringup.whatif:main',
-            'acc-replay = acc_bringup.replay:main'
+            'acc-replay = acc_bringup.replay:main',
+            'acc-sweep = acc_bringup.sweep:main'
         ],
     },
 )

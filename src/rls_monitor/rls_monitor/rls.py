@@ -166,6 +166,10 @@ def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return trace, cond
 
 
+#: Index pairs (i, j) of an n x n outer product, row-major.
+_OUTER = {n: (np.repeat(np.arange(n), n), np.tile(np.arange(n), n)) for n in range(1, 9)}
+
+
 class ExcitationWindow:
     """Information matrix ``S = sum phi phi^T`` over the last ``size`` scaled regressors.
 
@@ -179,7 +183,8 @@ class ExcitationWindow:
     def __init__(self, size: int, n: int = N_BETA, batch_shape: tuple = ()) -> None:
         self.size = size
         self.batch_shape = batch_shape
-        self._buffer = np.zeros(batch_shape + (size, n))
+        # slot-major: the windows of a batch fill the same slot together, side by side
+        self._buffer = np.zeros((size,) + batch_shape + (n,))
         self._count = np.zeros(batch_shape, dtype=int)
         self.information = np.zeros(batch_shape + (n, n))
 
@@ -187,28 +192,63 @@ class ExcitationWindow:
         """Add ``phi`` to the windows of ``rows`` (indices into the flattened batch; ``phi`` of
         shape ``(len(rows), n)``), or of every element (``phi`` of the batch shape)."""
         n = self._buffer.shape[-1]
-        buffer = self._buffer.reshape(-1, self.size, n)
+        # flat views and row indices: numpy's fastest gathers and scatters
+        samples = self._buffer.reshape(-1, n)
         count = self._count.reshape(-1)
-        information = self.information.reshape(-1, n, n)
+        information = self.information.reshape(-1, n * n)
         phi = np.asarray(phi, dtype=float).reshape(-1, n)
         if rows is None:
             rows = np.arange(len(count))
-        slot = count[rows] % self.size
-        old = buffer[rows, slot]
-        buffer[rows, slot] = phi
-        count[rows] += 1
-        updated = (information[rows] + phi[:, :, None] * phi[:, None, :]
-                   - old[:, :, None] * old[:, None, :])
-        renew = count[rows] % self.size == 0
+        seen = count[rows]
+        slot = (seen % self.size) * len(count) + rows
+        old = samples.take(slot, axis=0)
+        samples[slot] = phi
+        count[rows] = seen + 1
+        # outer products as rows of n*n (the same products as phi phi^T, faster than 3-d
+        # broadcasting with inner loops of n)
+        first, second = _OUTER[n]
+        updated = (information.take(rows, axis=0) + phi[:, first] * phi[:, second]
+                   - old[:, first] * old[:, second])
+        renew = (seen + 1) % self.size == 0
         if np.any(renew):
-            full = buffer[rows[renew]]
-            updated[renew] = np.swapaxes(full, -1, -2) @ full
+            full = np.moveaxis(self._buffer.reshape(self.size, -1, n)[:, rows[renew]], 0, 1)
+            updated[renew] = (np.swapaxes(full, -1, -2) @ full).reshape(-1, n * n)
         information[rows] = updated
 
     @property
     def full(self):
         full = self._count >= self.size
         return bool(full) if self.batch_shape == () else full
+
+    def rank_below(self, min_rank: int, rel_tol: float, rows: np.ndarray) -> np.ndarray:
+        """Whether the windows of ``rows`` have fewer than ``min_rank`` significant directions
+        (eigenvalues above ``rel_tol`` times the largest): the decision of :meth:`health`'s
+        rank, with the eigenvalues computed only where a cheap bound does not settle it.
+
+        The bound, for ``min_rank`` 2: by Cauchy interlacing the smaller eigenvalue of a 2x2
+        principal submatrix is at most the second eigenvalue of S, and the largest eigenvalue
+        is at most the trace; so a submatrix whose smaller eigenvalue exceeds twice
+        ``rel_tol * trace`` proves rank >= 2 (the factor 2 covers rounding, which is ~1e-16 of
+        the trace against a tolerance of ~1e-7).  Torque against the constant column, and speed
+        against it, are the two submatrices tried: any varied drive excites one of them.
+        """
+        info = self.information.reshape((-1,) + self.information.shape[-2:])[rows]
+        below = np.zeros(len(rows), dtype=bool)
+        undecided = np.ones(len(rows), dtype=bool)
+        if min_rank == 2:
+            trace = np.trace(info, axis1=-2, axis2=-1)
+            proven = np.zeros(len(rows), dtype=bool)
+            for i, j in ((0, 1), (1, 2)):
+                a, b, c = info[:, i, i], info[:, j, j], info[:, i, j]
+                half = 0.5 * (a - b)
+                smaller = 0.5 * (a + b) - np.sqrt(half * half + c * c)
+                proven |= smaller > 2.0 * rel_tol * trace
+            undecided = ~proven & np.isfinite(trace)
+            below = ~proven & ~np.isfinite(trace)
+        if np.any(undecided):
+            rank, _ = self.health(rel_tol, rows[undecided])
+            below[undecided] = rank < min_rank
+        return below
 
     def health(self, rel_tol: float = 1e-9, rows: np.ndarray | None = None):
         """``(rank, condition number)`` of the windowed information matrix: ints and floats for
@@ -258,7 +298,8 @@ class RlsEstimator:
         return bool(self._frozen) if self.batch_shape == () else self._frozen
 
     def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
-               grade_rad: np.ndarray, where: np.ndarray | None = None) -> RlsStep | None:
+               grade_rad: np.ndarray, where: np.ndarray | None = None,
+               rows: np.ndarray | None = None) -> RlsStep | None:
         """Fold in one sample: torque applied, speed, measured acceleration and grade.
 
         ``where`` (bool, of the batch shape) selects the estimators that take the sample; the
@@ -270,12 +311,16 @@ class RlsEstimator:
         cfg = self.cfg
         shape = self.batch_shape
         size = int(np.prod(shape, dtype=int))
-        rows = (np.arange(size) if where is None
-                else np.flatnonzero(np.broadcast_to(where, shape).reshape(-1)))
+        given = rows is not None  # the inputs are those of the rows, in order
+        if not given:
+            rows = (np.arange(size) if where is None
+                    else np.flatnonzero(np.broadcast_to(where, shape).reshape(-1)))
         if len(rows) == 0:
             return None
 
         def take(x):
+            if given:
+                return np.broadcast_to(np.asarray(x, dtype=float), rows.shape)
             return np.broadcast_to(np.asarray(x, dtype=float), shape).reshape(-1)[rows]
         beta = self.beta.reshape(-1, N_BETA)
         covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
@@ -287,9 +332,11 @@ class RlsEstimator:
         if self.excitation is not None:
             self.excitation.add(phi, rows)
             if cfg.excitation_gating:  # not exciting: keep estimate and covariance (no wind-up)
-                rank, _ = self.excitation.health(cfg.excitation_rank_tol, rows)
                 full = self.excitation._count.reshape(-1)[rows] >= self.excitation.size
-                frozen = full & (rank < cfg.excitation_min_rank)
+                frozen = np.zeros(len(rows), dtype=bool)
+                if np.any(full):
+                    frozen[full] = self.excitation.rank_below(
+                        cfg.excitation_min_rank, cfg.excitation_rank_tol, rows[full])
         self._frozen.reshape(-1)[rows] = frozen
         lam = np.asarray(cfg.forgetting_factor, dtype=float)
         if lam.ndim:  # one per vehicle of a batch (the leading axes of the batch shape)
@@ -315,7 +362,7 @@ class RlsEstimator:
             step = RlsStep(np.where(frozen[:, None], beta_now, step.beta),
                            np.where(frozen[:, None, None], cov_now, step.covariance),
                            residual[rows], np.where(frozen[:, None], 0.0, step.gain))
-        if where is None:
+        if where is None and not given:
             step = RlsStep(*(x.reshape(shape + x.shape[1:]) for x in step))
         return step
 
@@ -415,12 +462,14 @@ class GearRls:
         old, have = self.bank, self._has
         extra = gears - have.shape[-1]
         self.bank = RlsEstimator(self.cfg, self.batch_shape + (gears,))
+        axis = len(self.batch_shape)  # the gear axis
+        kept = (slice(None),) * axis + (slice(0, have.shape[-1]),)
         for name in ('beta', 'covariance', 'residual', 'rejected', '_frozen'):
-            getattr(self.bank, name)[..., :have.shape[-1], ...] = getattr(old, name)
+            getattr(self.bank, name)[kept] = getattr(old, name)
         if old.excitation is not None:
-            for name in ('_buffer', '_count', 'information'):
-                getattr(self.bank.excitation, name)[..., :have.shape[-1], ...] = getattr(
-                    old.excitation, name)
+            for name in ('_count', 'information'):
+                getattr(self.bank.excitation, name)[kept] = getattr(old.excitation, name)
+            self.bank.excitation._buffer[(slice(None),) + kept] = old.excitation._buffer
         self._has = np.concatenate([have, np.zeros(have.shape[:-1] + (extra,), bool)], -1)
 
     def _index(self, gear: np.ndarray) -> np.ndarray:
@@ -457,15 +506,21 @@ class GearRls:
         self._skipped = self._skipped + skip
         if np.all(skip):
             return None
-        index = self._index(self._gear)
-        where = (np.arange(self._has.shape[-1]) == index[..., None]) & ~skip[..., None]
+        members = np.flatnonzero(~skip.reshape(-1))
+        rows = self._rows(self._index(self._gear)).reshape(-1)[members]
 
         def each(x):
-            return np.asarray(x, dtype=float)[..., None]
-        step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad), where)
+            return np.broadcast_to(np.asarray(x, dtype=float), shape).reshape(-1)[members]
+        step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad),
+                                rows=rows)
         if shape == ():
             return RlsStep(*(x[0] for x in step))
         return None
+
+    def _rows(self, index: np.ndarray) -> np.ndarray:
+        """Flat rows of the banks' arrays: bank ``index`` of each vehicle."""
+        gears = self._has.shape[-1]
+        return np.arange(index.size).reshape(index.shape) * gears + index
 
     def _move_bank(self, source: int, index: np.ndarray) -> None:
         """Adopt the (untouched) first bank as the bank of ``index`` at the first interval."""
@@ -476,9 +531,9 @@ class GearRls:
 
     def _pick(self, array: np.ndarray, index: np.ndarray, tail: int) -> np.ndarray:
         """Bank ``index`` of each vehicle from an array of shape batch + (gears,) + tail."""
-        expand = index.reshape(index.shape + (1,) * (tail + 1))
-        return np.take_along_axis(array, expand, axis=index.ndim)[(Ellipsis, 0)
-                                                                 + (slice(None),) * tail]
+        rest = array.shape[array.ndim - tail:]
+        flat = array.reshape((-1,) + rest).take(self._rows(index).reshape(-1), axis=0)
+        return flat.reshape(index.shape + rest)
 
     def _switch(self, switch: np.ndarray, gear: np.ndarray) -> None:
         cfg = self.cfg

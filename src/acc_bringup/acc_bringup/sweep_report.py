@@ -1,0 +1,192 @@
+"""The report of a sweep: figures a person reads (``report.md``) and plots they look at.
+
+* ``pass_fail.png``: every drive over the two parameters of the spec's ``plot``: passes,
+  failures (preventable, without the margin) and unavoidable collisions;
+* ``histograms.png``: the smallest gap and the smallest time to collision of the drives;
+* ``worst.png``: the worst preventable drives again, as series (gap, speeds, supervisor mode).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _columns(table) -> dict[str, np.ndarray]:
+    data = table.to_pydict() if hasattr(table, 'to_pydict') else table
+    return {k: np.asarray(v) for k, v in data.items()}
+
+
+def summarise(spec, table) -> dict:
+    c = _columns(table)
+    verdict = c['verdict']
+    preventable = c['preventable'] == 1.0
+    collided = c['collision'].astype(bool)
+    order = np.argsort(np.where(preventable, c['min_gap_m'], np.inf), kind='stable')
+    worst = int(order[0]) if len(order) else None
+    out = {'drives': int(len(verdict)), 'preventable': int(np.count_nonzero(preventable)),
+           'not_preventable': int(np.count_nonzero(~preventable)),
+           'collisions': int(np.count_nonzero(collided)),
+           'preventable_collisions': int(np.count_nonzero(collided & preventable)),
+           'fail': int(np.count_nonzero(verdict == 'fail')),
+           'unavoidable': int(np.count_nonzero(verdict == 'unavoidable')),
+           'worst_drive': int(c['drive'][worst]) if worst is not None else None,
+           'worst_min_gap_m': float(c['min_gap_m'][worst]) if worst is not None else math.nan,
+           'worst_parameters': ({d.name: float(c[d.name][worst]) for d in spec.dimensions}
+                                if worst is not None else {}),
+           'min_gap_quantiles_m': {f'p{q}': float(np.nanpercentile(
+               c['min_gap_m'][preventable], q)) for q in (0, 1, 5, 50)}
+           if np.any(preventable) else {},
+           'min_ttc_s': float(np.nanmin(c['min_ttc_s'])) if len(verdict) else math.nan,
+           'peak_jerk_mps3': float(np.nanmax(c['peak_jerk_mps3'])) if len(verdict) else 0.0,
+           'override_share': float(np.mean(c['override_s'] > 0)) if len(verdict) else 0.0}
+    return out
+
+
+def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bool = True
+                 ) -> dict:
+    summary = summarise(spec, table)
+    figures = []
+    if plots and summary['drives']:
+        figures = [_pass_fail(spec, table, out), _histograms(table, out),
+                   _worst(spec, table, out)]
+    lines = [f'# Sweep `{spec.name}`', '',
+             f'Family `{spec.family}` on `{spec.base_name}`, '
+             f'{summary["drives"]} drives ({spec.method} sampling, seed {spec.seed}), stack '
+             f'{" ".join("--params " + p for p in spec.params) or "(defaults)"}'
+             f'{" --supervisor" if spec.supervisor else ""}; a drive fails when the reference '
+             f'driver avoids a collision and the stack does not keep {spec.min_gap_m} m.', '',
+             '| figure | value |', '|---|---|',
+             f'| drives | {summary["drives"]} |',
+             f'| preventable (the reference stops in time) | {summary["preventable"]} |',
+             f'| collisions among the preventable (target 0) | '
+             f'{summary["preventable_collisions"]} |',
+             f'| failures (preventable, gap below {spec.min_gap_m} m) | {summary["fail"]} |',
+             f'| unavoidable collisions (the reference collides too) | '
+             f'{summary["unavoidable"]} |',
+             f'| worst preventable drive | {summary["worst_drive"]}: min gap '
+             f'{summary["worst_min_gap_m"]:.2f} m |',
+             '| its parameters | ' + ', '.join(f'{k} = {v:.4g}' for k, v in
+                                               summary['worst_parameters'].items()) + ' |',
+             '| min gap of the preventable, p0/p1/p5/p50 [m] | '
+             + ' / '.join(f'{v:.2f}' for v in summary['min_gap_quantiles_m'].values()) + ' |',
+             f'| smallest TTC [s] | {summary["min_ttc_s"]:.2f} |',
+             f'| drives with emergency braking | {100 * summary["override_share"]:.1f} % |',
+             f'| wall time | {counts.get("wall_s", math.nan):.1f} s for {counts.get("run", 0)} '
+             f'drives run ({counts.get("resumed", 0)} resumed) |', '']
+    ranges = ', '.join(f'`{d.name}` ' + (f'[{d.lo:g}, {d.hi:g}]' if d.kind in ('range',
+                                                                             'integers')
+                                         else f'{list(d.values)}' if d.kind == 'values'
+                                         else f'N({d.mean:g}, {d.std:g})')
+                       for d in spec.dimensions)
+    lines += [f'Swept: {ranges}.' + (f' Fixed: {spec.fixed}.' if spec.fixed else ''), '']
+    for path in figures:
+        lines += [f'![{path.stem}]({path.name})', '']
+    if failures:
+        lines += ['## Failures (worst first)', '']
+        lines += [f'- `{p}`: `acc-run --scenario {p} '
+                  + ' '.join(f'--params {q}' for q in spec.params)
+                  + (' --supervisor' if spec.supervisor else '') + '`' for p in failures[:20]]
+        if len(failures) > 20:
+            lines.append(f'- ... {len(failures) - 20} more in `failures/`')
+        lines.append('')
+    (out / 'report.md').write_text('\n'.join(lines), encoding='utf-8')
+    return {'summary': summary, 'figures': figures}
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _pass_fail(spec, table, out: Path) -> Path:
+    plt = _pyplot()
+    c = _columns(table)
+    x, y = (c[name] for name in spec.plot)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for verdict, style in (('pass', dict(c='tab:green', s=8, alpha=0.5, label='pass')),
+                           ('unavoidable', dict(c='0.4', s=22, marker='x',
+                                                label='unavoidable collision')),
+                           ('fail', dict(c='tab:red', s=40, marker='o', edgecolors='k',
+                                         label='FAIL (preventable)'))):
+        mask = c['verdict'] == verdict
+        if np.any(mask):
+            ax.scatter(x[mask], y[mask], **style)
+    ax.set_xlabel(spec.plot[0])
+    ax.set_ylabel(spec.plot[1])
+    ax.set_title(f'{spec.name}: {len(x)} drives')
+    ax.legend(loc='best', fontsize=8)
+    ax.grid(alpha=0.3)
+    path = out / 'pass_fail.png'
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _histograms(table, out: Path) -> Path:
+    plt = _pyplot()
+    c = _columns(table)
+    preventable = c['preventable'] == 1.0
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.hist([c['min_gap_m'][preventable], c['min_gap_m'][~preventable]], bins=40,
+           stacked=True, label=['preventable', 'not preventable'],
+           color=['tab:blue', '0.6'])
+    a.set_xlabel('smallest true gap [m]')
+    a.set_ylabel('drives')
+    a.legend(fontsize=8)
+    ttc = np.clip(c['min_ttc_s'], 0.0, 20.0)
+    b.hist(ttc[np.isfinite(ttc)], bins=40, color='tab:orange')
+    b.set_xlabel('smallest time to collision [s] (clipped at 20)')
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    path = out / 'histograms.png'
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _worst(spec, table, out: Path, count: int = 3) -> Path:
+    """The worst preventable drives again, single, whole series (the same core loop)."""
+    from acc_bringup.closed_loop import simulate
+    from acc_bringup.sweep import stack_configs
+    from safety_supervisor.supervisor import Mode
+    from vehicle_sim.families import member_dict
+    from vehicle_sim.scenario import scenario_from_dict
+    plt = _pyplot()
+    c = _columns(table)
+    score = np.where(c['preventable'] == 1.0, c['min_gap_m'], np.inf)
+    rows = [int(i) for i in np.argsort(score, kind='stable')[:count] if np.isfinite(score[i])]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    configs = stack_configs(spec)
+    for i in rows:
+        values = dict(spec.fixed)
+        values.update({d.name: float(c[d.name][i]) for d in spec.dimensions})
+        values.setdefault('sensors.seed', int(c['seed'][i]))
+        scenario = scenario_from_dict(member_dict(spec.family, spec.base, values, 0,
+                                                  spec.duration_s))
+        s = simulate(scenario, configs)
+        label = f'drive {int(c["drive"][i])}: min gap {c["min_gap_m"][i]:.2f} m'
+        axes[0].plot(s['t'], s['gap_true'], label=label)
+        line, = axes[1].plot(s['t'], s['v_ego'], label=f'ego ({int(c["drive"][i])})')
+        axes[1].plot(s['t'], s['v_lead'], '--', color=line.get_color(), alpha=0.6)
+        axes[2].plot(s['t'], s['sup_mode'], color=line.get_color())
+    axes[0].set_ylabel('true gap [m]')
+    axes[0].legend(fontsize=8)
+    axes[1].set_ylabel('speed [m/s] (lead dashed)')
+    axes[2].set_yticks([int(m) for m in Mode], [m.name for m in Mode])
+    axes[2].set_ylabel('supervisor')
+    axes[2].set_xlabel('t [s]')
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f'{spec.name}: the {len(rows)} worst preventable drives')
+    path = out / 'worst.png'
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

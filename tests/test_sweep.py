@@ -1,0 +1,174 @@
+"""acc-sweep: a sweep of a scenario family through the whole supervised stack, its table,
+report and failure files; resumable; the same table on local processes and on Dask; the
+falsification; and one-line errors for bad specs."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from acc_bringup.batch import FIGURES
+from acc_bringup.sweep import Sweep, falsify, load_spec, main
+
+SPEC = {
+    'name': 'small', 'family': 'lead_braking', 'base': 'truck_brake_laden_flat',
+    'duration_s': 12.0, 'stack': {'params': ['supervised'], 'supervisor': True},
+    'parameters': {'speed_mps': {'range': [10.0, 30.0]}, 'headway_s': {'range': [0.4, 2.0]},
+                   'decel_mps2': {'range': [3.0, 9.0]},
+                   'sensors.lead_position.noise_std': {'values': [0.0, 0.2]}},
+    'fixed': {'brake_at_s': 2.0}, 'sampling': {'method': 'lhs', 'drives': 24, 'seed': 5},
+    'chunk': 8,
+    # a margin the stack does not keep everywhere: failures to write and replay
+    'pass': {'min_gap_m': 10.0},
+}
+
+
+def write_spec(folder, **changes):
+    spec = {**SPEC, **changes}
+    path = folder / f'{spec["name"]}.yaml'
+    path.write_text(yaml.safe_dump(spec), encoding='utf-8')
+    return path
+
+
+def table_of(out):
+    return pq.read_table(out / 'results.parquet').to_pydict()
+
+
+def same_table(a, b) -> bool:
+    """Column for column equal, NaN equal to NaN (no collision is NaN)."""
+    if set(a) != set(b):
+        return False
+    for name in a:
+        x, y = np.asarray(a[name]), np.asarray(b[name])
+        same = np.array_equal(x, y, equal_nan=True) if x.dtype.kind == 'f' else np.array_equal(
+            x, y)
+        if not same:
+            return False
+    return True
+
+
+@pytest.fixture(scope='module')
+def swept(tmp_path_factory):
+    folder = tmp_path_factory.mktemp('sweep')
+    spec = write_spec(folder)
+    out = folder / 'out'
+    code = main([str(spec), '--out', str(out), '--no-progress'])
+    return spec, out, code
+
+
+def test_a_sweep_writes_a_row_per_drive_a_report_and_a_scenario_per_failure(swept):
+    spec, out, code = swept
+    table = table_of(out)
+    assert sorted(table['drive']) == list(range(24)), 'every drive once'
+    assert set(FIGURES) | {'drive', 'seed', 'verdict', 'speed_mps'} <= set(table)
+    verdict = np.array(table['verdict'])
+    fails = np.count_nonzero(verdict == 'fail')
+    assert 0 < fails < 24 and code == 1, 'failures are found and fail the command'
+    assert len(list((out / 'failures').glob('drive-*.yaml'))) == fails
+    report = (out / 'report.md').read_text()
+    assert 'collisions among the preventable' in report and 'drive-' in report
+    for png in ('pass_fail.png', 'histograms.png', 'worst.png'):
+        assert (out / png).stat().st_size > 10_000
+    # the sampled values are the spec's
+    assert min(table['speed_mps']) >= 10.0 and max(table['speed_mps']) <= 30.0
+    assert set(table['sensors.lead_position.noise_std']) == {0.0, 0.2}
+
+
+def test_a_failure_replays_through_the_graph_recorded(swept, tmp_path):
+    """acc-run of a failure's scenario file drives the graph (a process per node, recorded)
+    to the same smallest gap as the sweep's batch."""
+    spec, out, _ = swept
+    table = table_of(out)
+    worst = int(np.argmin(np.where(np.array(table['verdict']) == 'fail', table['min_gap_m'],
+                                   np.inf)))
+    drive = table['drive'][worst]
+    scenario = out / 'failures' / f'drive-{drive}.yaml'
+    run = tmp_path / 'replay'
+    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario', str(scenario),
+                           '--params', 'supervised', '--supervisor', '--out', str(run)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # no collision: the graph is ok
+    metrics = json.loads((run / 'metrics.json').read_text())
+    assert metrics['safety']['min_true_gap_m'] == pytest.approx(table['min_gap_m'][worst],
+                                                                abs=1e-9)
+    assert metrics['preventable'] and metrics['recording'] and list(run.glob('*.mcap'))
+
+
+def test_a_killed_sweep_resumes_without_running_a_drive_twice(tmp_path, swept):
+    _, reference_out, _ = swept
+    spec = write_spec(tmp_path)
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.sweep', str(spec), '--out',
+                             str(out), '--no-progress', '--no-plots'],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list((out / 'chunks').glob('chunk-*.parquet')):
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    done_before = {p.name: p.stat().st_mtime_ns for p in (out / 'chunks').glob('*.parquet')}
+    assert 1 <= len(done_before) < 3
+    sweep = Sweep(str(spec), out)
+    counts = sweep.run(progress=False)
+    assert counts['resumed'] == 8 * len(done_before) and counts['run'] == 24 - counts['resumed']
+    for name, stamp in done_before.items():  # the chunks done were not run again
+        assert (out / 'chunks' / name).stat().st_mtime_ns == stamp
+    sweep.merge()
+    assert same_table(table_of(out), table_of(reference_out)), 'as without the kill'
+    with pytest.raises(Exception, match='another sweep'):
+        Sweep(str(write_spec(tmp_path, sampling={'method': 'lhs', 'drives': 24, 'seed': 6})),
+              out).run(progress=False)
+
+
+def test_local_processes_and_dask_give_the_same_table(tmp_path, swept):
+    from distributed import Client, LocalCluster
+    _, reference_out, _ = swept
+    spec = write_spec(tmp_path)
+    local = Sweep(str(spec), tmp_path / 'processes')
+    local.run(workers=2, progress=False)
+    local.merge()
+    assert same_table(table_of(tmp_path / 'processes'), table_of(reference_out))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host='127.0.0.1',
+                      dashboard_address=None) as cluster, Client(cluster):
+        dask = Sweep(str(spec), tmp_path / 'dask')
+        dask.run(scheduler=cluster.scheduler_address, progress=False)
+    dask.merge()
+    assert same_table(table_of(tmp_path / 'dask'), table_of(reference_out))
+
+
+def test_falsification_reports_the_worst_case_it_found(tmp_path):
+    spec = load_spec(str(write_spec(tmp_path)))
+    result = falsify(spec, budget=32, population=16, progress=False)
+    history, worst = result['history'], result['worst']
+    assert result['drives'] == 32 == len(history['robustness'])
+    assert worst['robustness'] == min(history['robustness'])
+    assert 1 <= worst['found_after_drives'] <= 32
+    k = history['drive'].index(worst['drive'])
+    assert history['min_gap_m'][k] == worst['min_gap_m']
+
+
+@pytest.mark.parametrize('change, message', [
+    ({'family': 'nope'}, "family 'nope' is not one of"),
+    ({'parameters': {'speed_mps': {'range': [30.0, 10.0]}}}, 'is empty'),
+    ({'parameters': {'speed': {'range': [1.0, 2.0]}}}, 'unknown parameter'),
+    ({'parameters': {'decel_mps2': {'range': [3.0, 20.0]}}}, 'outside'),
+    ({'sampling': {'method': 'magic', 'drives': 3}}, "method 'magic'"),
+    ({'colour': 'red'}, 'unknown keys'),
+    ({'parameters': {'speed_mps': [1, 2]}}, 'expected one of'),
+])
+def test_bad_specs_are_refused_in_one_line(tmp_path, capsys, change, message):
+    spec = write_spec(tmp_path, **change)
+    assert main([str(spec), '--out', str(tmp_path / 'o'), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and 'Traceback' not in err
