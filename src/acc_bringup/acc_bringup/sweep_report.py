@@ -40,9 +40,23 @@ def summarise(spec, table) -> dict:
                c['min_gap_m'][preventable], q)) for q in (0, 1, 5, 50)}
            if np.any(preventable) else {},
            'min_ttc_s': float(np.nanmin(c['min_ttc_s'])) if len(verdict) else math.nan,
+           **_tightest(c, preventable),
            'peak_jerk_mps3': float(np.nanmax(c['peak_jerk_mps3'])) if len(verdict) else 0.0,
            'override_share': float(np.mean(c['override_s'] > 0)) if len(verdict) else 0.0}
     return out
+
+
+def _tightest(c: dict, preventable: np.ndarray, share: float = 0.01) -> dict:
+    """The preventable drives physics barely allowed (the smallest reference margins, the
+    tightest ``share`` of them): how close the stack came there."""
+    margin = np.where(preventable, c['reference_margin_m'], np.inf)
+    count = max(1, int(round(share * np.count_nonzero(preventable))))
+    if not np.any(preventable):
+        return {'tight_drives': 0}
+    rows = np.argsort(margin, kind='stable')[:count]
+    return {'tight_drives': int(count),
+            'tight_reference_margin_max_m': float(np.max(c['reference_margin_m'][rows])),
+            'tight_min_gap_m': float(np.min(c['min_gap_m'][rows]))}
 
 
 def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bool = True
@@ -72,6 +86,10 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
                                                summary['worst_parameters'].items()) + ' |',
              '| min gap of the preventable, p0/p1/p5/p50 [m] | '
              + ' / '.join(f'{v:.2f}' for v in summary['min_gap_quantiles_m'].values()) + ' |',
+             f'| the tightest preventable drives (reference margin <= '
+             f'{summary.get("tight_reference_margin_max_m", math.nan):.2f} m, '
+             f'{summary["tight_drives"]} drives): the stack\'s smallest gap | '
+             f'{summary.get("tight_min_gap_m", math.nan):.2f} m |',
              f'| smallest TTC [s] | {summary["min_ttc_s"]:.2f} |',
              f'| drives with emergency braking | {100 * summary["override_share"]:.1f} % |',
              f'| wall time | {counts.get("wall_s", math.nan):.1f} s for {counts.get("run", 0)} '
@@ -108,8 +126,12 @@ def _pass_fail(spec, table, out: Path) -> Path:
     c = _columns(table)
     x, y = (c[name] for name in spec.plot)
     fig, ax = plt.subplots(figsize=(7, 5))
-    for verdict, style in (('pass', dict(c='tab:green', s=8, alpha=0.5, label='pass')),
-                           ('unavoidable', dict(c='0.4', s=22, marker='x',
+    passed = c['verdict'] == 'pass'
+    if np.any(passed):
+        dots = ax.scatter(x[passed], y[passed], c=c['min_gap_m'][passed], s=10,
+                          cmap='viridis', label='pass (colour: smallest gap)')
+        fig.colorbar(dots, ax=ax, label='smallest true gap [m]')
+    for verdict, style in (('unavoidable', dict(c='0.4', s=22, marker='x',
                                                 label='unavoidable collision')),
                            ('fail', dict(c='tab:red', s=40, marker='o', edgecolors='k',
                                          label='FAIL (preventable)'))):

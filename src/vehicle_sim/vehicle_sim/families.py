@@ -79,7 +79,8 @@ def _lead_braking(data: dict, p: dict) -> None:
     data['lead']['x0_m'] = _gap_ahead(data, np.maximum(p['headway_s'] * v, 2.0))
     data['lead']['v_min_mps'] = 0.0
     data['lead']['accel_mps2'] = {'type': 'piecewise', 'default': 0.0, 'segments': [
-        [p['brake_at_s'], data['duration_s'] + 1.0, -p['decel_mps2']]]}
+        [p['brake_at_s'], np.maximum(p['brake_at_s'], data['duration_s']) + 1.0,
+         -p['decel_mps2']]]}
 
 
 def _approach(data: dict, p: dict) -> None:
