@@ -166,6 +166,14 @@ def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return trace, cond
 
 
+_ALL_OF_ONE = np.zeros(1, dtype=int)
+
+
+def _flat(x: np.ndarray, shape: tuple) -> np.ndarray:
+    """``x`` broadcast to ``shape``, flattened (a view when it has the shape already)."""
+    return (x if x.shape == shape else np.broadcast_to(x, shape)).reshape(-1)
+
+
 #: Index pairs (i, j) of an n x n outer product, row-major.
 _OUTER = {n: (np.repeat(np.arange(n), n), np.tile(np.arange(n), n)) for n in range(1, 9)}
 
@@ -319,9 +327,10 @@ class RlsEstimator:
             return None
 
         def take(x):
+            x = np.asarray(x, dtype=float)
             if given:
-                return np.broadcast_to(np.asarray(x, dtype=float), rows.shape)
-            return np.broadcast_to(np.asarray(x, dtype=float), shape).reshape(-1)[rows]
+                return x if x.shape == rows.shape else np.broadcast_to(x, rows.shape)
+            return _flat(x, shape)[rows]
         beta = self.beta.reshape(-1, N_BETA)
         covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
         residual = self.residual.reshape(-1)
@@ -501,16 +510,16 @@ class GearRls:
                 self._switch(switch, gear)
             self._validating = validating
         self._started = True
-        still = np.broadcast_to(np.asarray(v, dtype=float) <= cfg.standstill_speed_mps, shape)
+        still = np.asarray(v, dtype=float) <= cfg.standstill_speed_mps
         skip = validating | still
         self._skipped = self._skipped + skip
         if np.all(skip):
             return None
-        members = np.flatnonzero(~skip.reshape(-1))
+        members = (_ALL_OF_ONE if shape == () else np.flatnonzero(~skip.reshape(-1)))
         rows = self._rows(self._index(self._gear)).reshape(-1)[members]
 
         def each(x):
-            return np.broadcast_to(np.asarray(x, dtype=float), shape).reshape(-1)[members]
+            return _flat(np.asarray(x, dtype=float), shape)[members]
         step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad),
                                 rows=rows)
         if shape == ():
@@ -520,6 +529,8 @@ class GearRls:
     def _rows(self, index: np.ndarray) -> np.ndarray:
         """Flat rows of the banks' arrays: bank ``index`` of each vehicle."""
         gears = self._has.shape[-1]
+        if self.batch_shape == ():
+            return np.asarray(index).reshape(())
         return np.arange(index.size).reshape(index.shape) * gears + index
 
     def _move_bank(self, source: int, index: np.ndarray) -> None:

@@ -48,6 +48,19 @@ from acc_common.config import check_ranges, param, require
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
 
+def _clip(x, lo, hi):
+    """``np.clip`` as two ufuncs (the same values, NaN kept; much cheaper on one vehicle)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _select(conditions, choices, default):
+    """``np.select`` as nested ``np.where`` (the first condition that holds wins)."""
+    out = default
+    for condition, choice in zip(reversed(conditions), reversed(choices)):
+        out = np.where(condition, choice, out)
+    return out
+
+
 class Mode(IntEnum):
     """What the supervisor does with the command."""
 
@@ -147,7 +160,7 @@ def achievable_decel(cfg: SupervisorConfig, gain: np.ndarray,
     """
     full = np.asarray(gain) * -cfg.torque_min_nm / cfg.mass_ratio_max
     decel = full + cfg.gravity_mps2 * np.sin(grade_rad)
-    return np.clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
+    return _clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
 def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
@@ -215,7 +228,7 @@ def next_mode(mode: np.ndarray, valid: np.ndarray, command_age_s: np.ndarray,
 
 def limit_rate(previous: np.ndarray, target: np.ndarray, max_step: float) -> np.ndarray:
     """Move from ``previous`` toward ``target`` by at most ``max_step``."""
-    return previous + np.clip(target - previous, -max_step, max_step)
+    return previous + _clip(target - previous, -max_step, max_step)
 
 
 def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mps2: np.ndarray,
@@ -233,7 +246,7 @@ def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mp
     hold = (~np.isfinite(error)) | (np.asarray(v) <= STANDSTILL_SPEED_MPS) | np.asarray(held)
     step = np.where(hold, 0.0, cfg.decel_loop_gain_per_s * dt * np.where(hold, 0.0, error))
     limit = cfg.decel_loop_authority_mps2
-    return np.clip(correction + step, -limit, limit)
+    return _clip(correction + step, -limit, limit)
 
 
 class Decision(NamedTuple):
@@ -314,7 +327,7 @@ class Supervisor:
         if not dt > 0.0:
             return np.zeros(self.batch_shape)
         with np.errstate(invalid='ignore'):
-            decel = np.clip((previous - v_lead) / dt, 0.0, self.cfg.lead_decel_max_mps2)
+            decel = _clip((previous - v_lead) / dt, 0.0, self.cfg.lead_decel_max_mps2)
         return np.where(np.isfinite(decel), decel, 0.0)
 
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
@@ -353,9 +366,9 @@ class Supervisor:
         # leave emergency braking from what the vehicle does now, within the comfort limits
         start = np.where(np.isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
         accel = np.where((previous == Mode.OVERRIDE) & (mode != Mode.OVERRIDE),
-                         np.clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2), self.accel)
+                         _clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2), self.accel)
         with np.errstate(invalid='ignore'):
-            target = np.clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
+            target = _clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
             self.accel = np.where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
                 np.where((mode == Mode.FAULT) | (mode == Mode.FALLBACK),
@@ -399,7 +412,7 @@ class Supervisor:
             answered = ((previous == Mode.OVERRIDE) & (self._propulsive < 0.0)
                         & np.isfinite(accel_meas_mps2) & (v > STANDSTILL_SPEED_MPS))
             # how the vehicle answered full braking: its gain over the calibration's
-            self.response = np.where(answered, np.clip(
+            self.response = np.where(answered, _clip(
                 (accel_meas_mps2 + grade_term) / np.where(answered, self._propulsive, -1.0),
                 1.0 / cfg.mass_ratio_max, 1.0), self.response)
             requested = (np.asarray(self.accel) if torque_request is None
@@ -427,19 +440,19 @@ class Supervisor:
             target = accel + correction_loop
             loop_cmd = limit_rate(self._propulsive, target, jerk_step)
             # handed over: the loop hands over what it sent, bumpless
-            bumpless = limit_rate(self._propulsive, np.clip(
+            bumpless = limit_rate(self._propulsive, _clip(
                 requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), jerk_step)
             handed_accel = np.where(loop_on, bumpless, accel)
-            propulsive = np.select([override, released, loop],
+            propulsive = _select([override, released, loop],
                                    [model_gain * cfg.torque_min_nm, from_release, loop_cmd],
                                    handed_accel)
-            self.accel = np.select([released & looped, released, handed], [
+            self.accel = _select([released & looped, released, handed], [
                 start, from_release, handed_accel], accel)
-            self.correction = np.select([override, released & looped, released, loop], [
+            self.correction = _select([override, released & looped, released, loop], [
                 0.0, from_release - start, 0.0, correction_loop], 0.0)
-            self._loop_target = np.select([released & looped, loop], [start, accel], np.nan)
+            self._loop_target = _select([released & looped, loop], [start, accel], np.nan)
             held = loop & (loop_cmd != target)
-            torque = np.clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
+            torque = _clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
         self._held = held | (torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
         if self.batch_shape != ():
