@@ -7,6 +7,10 @@ import numpy as np
 
 def time_to_collision(gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
     """``s / (v - v_L)`` while closing, inf otherwise [s]."""
-    closing = np.asarray(v - v_lead, dtype=float)
+    closing = v - v_lead
+    if np.ndim(closing) == 0 and np.ndim(gap) == 0:  # one vehicle: plain floats
+        closing = float(closing)
+        return float(gap) / closing if closing > 1e-9 else np.inf
+    closing = np.asarray(closing, dtype=float)
     with np.errstate(divide='ignore', invalid='ignore'):
         return np.where(closing > 1e-9, gap / closing, np.inf)

@@ -218,7 +218,7 @@ class ExcitationWindow:
         updated = (information.take(rows, axis=0) + phi[:, first] * phi[:, second]
                    - old[:, first] * old[:, second])
         renew = (seen + 1) % self.size == 0
-        if np.any(renew):
+        if renew.any():
             full = np.moveaxis(self._buffer.reshape(self.size, -1, n)[:, rows[renew]], 0, 1)
             updated[renew] = (np.swapaxes(full, -1, -2) @ full).reshape(-1, n * n)
         information[rows] = updated
@@ -253,7 +253,7 @@ class ExcitationWindow:
                 proven |= smaller > 2.0 * rel_tol * trace
             undecided = ~proven & np.isfinite(trace)
             below = ~proven & ~np.isfinite(trace)
-        if np.any(undecided):
+        if undecided.any():
             rank, _ = self.health(rel_tol, rows[undecided])
             below[undecided] = rank < min_rank
         return below
@@ -343,7 +343,7 @@ class RlsEstimator:
             if cfg.excitation_gating:  # not exciting: keep estimate and covariance (no wind-up)
                 full = self.excitation._count.reshape(-1)[rows] >= self.excitation.size
                 frozen = np.zeros(len(rows), dtype=bool)
-                if np.any(full):
+                if full.any():
                     frozen[full] = self.excitation.rank_below(
                         cfg.excitation_min_rank, cfg.excitation_rank_tol, rows[full])
         self._frozen.reshape(-1)[rows] = frozen
@@ -352,10 +352,10 @@ class RlsEstimator:
             lam = np.broadcast_to(lam.reshape(lam.shape + (1,) * (len(shape) - lam.ndim)),
                                   shape).reshape(-1)[rows]
         step = rls_update(beta_now, cov_now, phi, y, lam)
-        if cfg.covariance_trace_max > 0 and np.any(lam < 1.0):
+        if cfg.covariance_trace_max > 0 and (lam < 1.0).any():
             trace = np.trace(step.covariance, axis1=-2, axis2=-1)
             over = trace > cfg.covariance_trace_max
-            if np.any(over):  # this step without forgetting: P * lambda undoes the 1/lambda
+            if over.any():  # this step without forgetting: P * lambda undoes the 1/lambda
                 bounded = step.covariance * np.asarray(lam)[..., None, None]
                 step = step._replace(covariance=np.where(over[..., None, None], bounded,
                                                          step.covariance))
@@ -491,8 +491,8 @@ class GearRls:
         cfg = self.cfg
         shape = self.batch_shape
         gear = np.broadcast_to(np.asarray(gear, dtype=int), shape).copy()
-        if cfg.gear_mode == 'banks' and int(np.max(gear)) > self._has.shape[-1]:
-            self._grow(int(np.max(gear)))
+        if cfg.gear_mode == 'banks' and int(gear.max()) > self._has.shape[-1]:
+            self._grow(int(gear.max()))
         validating = np.zeros(shape, dtype=bool)
         if cfg.gear_mode != 'single':
             if not self._started:  # the first gear's bank is the one made at reset
@@ -506,14 +506,14 @@ class GearRls:
             shifting = gear != self._gear
             validating = shifting & (self._held < cfg.gear_validation_samples)
             switch = shifting & ~validating
-            if np.any(switch):
+            if switch.any():
                 self._switch(switch, gear)
             self._validating = validating
         self._started = True
         still = np.asarray(v, dtype=float) <= cfg.standstill_speed_mps
         skip = validating | still
         self._skipped = self._skipped + skip
-        if np.all(skip):
+        if np.asarray(skip).all():
             return None
         members = (_ALL_OF_ONE if shape == () else np.flatnonzero(~skip.reshape(-1)))
         rows = self._rows(self._index(self._gear)).reshape(-1)[members]
@@ -552,7 +552,7 @@ class GearRls:
         if cfg.gear_mode == 'banks':
             new, old = gear - 1, self._gear - 1
             first = switch & ~np.take_along_axis(self._has, new[..., None], -1)[..., 0]
-            if np.any(first):  # start from the old bank's road load; b rescaled by i_g
+            if first.any():  # start from the old bank's road load; b rescaled by i_g
                 beta = self._pick(self.bank.beta, old, 1).copy()
                 if cfg.mass_known:
                     ratios = np.asarray(cfg.gear_ratios, dtype=float)

@@ -45,20 +45,9 @@ from typing import NamedTuple
 import numpy as np
 
 from acc_common.config import check_ranges, param, require
+from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
+                                    maximum, minimum, select, sin, where)
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
-
-
-def _clip(x, lo, hi):
-    """``np.clip`` as two ufuncs (the same values, NaN kept; much cheaper on one vehicle)."""
-    return np.minimum(np.maximum(x, lo), hi)
-
-
-def _select(conditions, choices, default):
-    """``np.select`` as nested ``np.where`` (the first condition that holds wins)."""
-    out = default
-    for condition, choice in zip(reversed(conditions), reversed(choices)):
-        out = np.where(condition, choice, out)
-    return out
 
 
 class Mode(IntEnum):
@@ -158,9 +147,9 @@ def achievable_decel(cfg: SupervisorConfig, gain: np.ndarray,
     Gears only shift down while braking, and a lower gear has the larger gain, so the bound of
     the engaged gear holds for the rest of the stop.
     """
-    full = np.asarray(gain) * -cfg.torque_min_nm / cfg.mass_ratio_max
-    decel = full + cfg.gravity_mps2 * np.sin(grade_rad)
-    return _clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
+    full = gain * -cfg.torque_min_nm / cfg.mass_ratio_max
+    decel = full + cfg.gravity_mps2 * sin(grade_rad)
+    return clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
 def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
@@ -182,58 +171,47 @@ def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
     tau, a_up = cfg.reaction_time_s, cfg.accel_max_mps2
     v_brake = v + a_up * tau
     d_ego = v * tau + 0.5 * a_up * tau * tau + v_brake * v_brake / (2.0 * a_e)
-    closing = np.maximum(0.0, d_ego - v_lead * v_lead / (2.0 * a_lead))
+    closing = maximum(0.0, d_ego - v_lead * v_lead / (2.0 * a_lead))
     return cfg.standstill_gap_m + cfg.time_headway_s * v + closing
 
 
-def kinematics_valid(cfg: SupervisorConfig, gap: np.ndarray, v: np.ndarray,
-                     v_lead: np.ndarray) -> np.ndarray:
+def kinematics_valid(cfg: SupervisorConfig, gap, v, v_lead):
     """Finite and physically plausible gap and speeds: what the margin needs (per element).
 
     A negative gap is valid: it is a collision (or one about to be measured), answered by
     emergency braking, not a sensor fault.
     """
-    gap, v, v_lead = np.asarray(gap), np.asarray(v), np.asarray(v_lead)
-    with np.errstate(invalid='ignore'):
-        return (np.isfinite(gap) & np.isfinite(v) & np.isfinite(v_lead)
-                & (np.abs(gap) <= cfg.gap_max_m) & (0.0 <= v) & (v <= cfg.speed_max_mps)
-                & (0.0 <= v_lead) & (v_lead <= cfg.speed_max_mps))
+    return logical_and(isfinite(gap), isfinite(v), isfinite(v_lead),
+                       abs(gap) <= cfg.gap_max_m, 0.0 <= v, v <= cfg.speed_max_mps,
+                       0.0 <= v_lead, v_lead <= cfg.speed_max_mps)
 
 
-def inputs_valid(cfg: SupervisorConfig, gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray,
-                 grade_rad: np.ndarray = 0.0) -> np.ndarray:
+def inputs_valid(cfg: SupervisorConfig, gap, v, v_lead, grade_rad=0.0):
     """Every input plausible: the kinematics and the grade."""
-    grade_rad = np.asarray(grade_rad)
-    with np.errstate(invalid='ignore'):
-        return (kinematics_valid(cfg, gap, v, v_lead) & np.isfinite(grade_rad)
-                & (np.abs(grade_rad) <= cfg.grade_max_rad))
+    return logical_and(kinematics_valid(cfg, gap, v, v_lead), isfinite(grade_rad),
+                       abs(grade_rad) <= cfg.grade_max_rad)
 
 
-def next_mode(mode: np.ndarray, valid: np.ndarray, command_age_s: np.ndarray,
-              violated: np.ndarray, released_for_s: np.ndarray,
-              cfg: SupervisorConfig) -> np.ndarray:
+def next_mode(mode, valid, command_age_s, violated, released_for_s, cfg: SupervisorConfig):
     """The supervisor's mode transition (per element; a :class:`Mode` for scalars).
 
     Priority: emergency (the margin is violated, judged on the kinematic inputs whenever they
     are valid, whatever else is wrong), the override's hysteresis, fault, watchdog, nominal.
     """
-    out = np.where(np.asarray(command_age_s) > cfg.watchdog_timeout_s, int(Mode.FALLBACK),
-                   int(Mode.NOMINAL))
-    out = np.where(np.asarray(valid), out, int(Mode.FAULT))
-    held = (np.asarray(mode) == Mode.OVERRIDE) & (np.asarray(released_for_s)
-                                                  < cfg.release_time_s)
-    out = np.where(held | np.asarray(violated), int(Mode.OVERRIDE), out)
-    return Mode(int(out)) if out.ndim == 0 else out
+    out = where(command_age_s > cfg.watchdog_timeout_s, int(Mode.FALLBACK), int(Mode.NOMINAL))
+    out = where(valid, out, int(Mode.FAULT))
+    held = logical_and(mode == Mode.OVERRIDE, released_for_s < cfg.release_time_s)
+    out = where(logical_or(held, violated), int(Mode.OVERRIDE), out)
+    return Mode(int(out)) if np.ndim(out) == 0 else out
 
 
-def limit_rate(previous: np.ndarray, target: np.ndarray, max_step: float) -> np.ndarray:
+def limit_rate(previous, target, max_step: float):
     """Move from ``previous`` toward ``target`` by at most ``max_step``."""
-    return previous + _clip(target - previous, -max_step, max_step)
+    return previous + clip(target - previous, -max_step, max_step)
 
 
-def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mps2: np.ndarray,
-                    v: np.ndarray, dt: float, cfg: SupervisorConfig,
-                    held: np.ndarray = False) -> np.ndarray:
+def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
+                    cfg: SupervisorConfig, held=False):
     """One step of the deceleration loop's integral correction [m/s^2].
 
     ``correction += k_i dt (target - measured)``, bounded by ``decel_loop_authority_mps2``;
@@ -242,11 +220,11 @@ def decel_loop_step(correction: np.ndarray, target_mps2: np.ndarray, measured_mp
     non-finite measurement, or while the command was ``held`` from following it (the
     actuator's braking authority or the jerk limit: anti-windup).
     """
-    error = np.asarray(target_mps2) - measured_mps2
-    hold = (~np.isfinite(error)) | (np.asarray(v) <= STANDSTILL_SPEED_MPS) | np.asarray(held)
-    step = np.where(hold, 0.0, cfg.decel_loop_gain_per_s * dt * np.where(hold, 0.0, error))
+    error = target_mps2 - measured_mps2
+    hold = logical_or(logical_not(isfinite(error)), v <= STANDSTILL_SPEED_MPS, held)
+    step = where(hold, 0.0, cfg.decel_loop_gain_per_s * dt * where(hold, 0.0, error))
     limit = cfg.decel_loop_authority_mps2
-    return _clip(correction + step, -limit, limit)
+    return clip(correction + step, -limit, limit)
 
 
 class Decision(NamedTuple):
@@ -269,26 +247,35 @@ class TorqueDecision(NamedTuple):
     loop_correction_mps2: float = 0.0   #: the deceleration loop's correction
 
 
-def nominal_gain(cfg: SupervisorConfig, gear: np.ndarray) -> np.ndarray:
+def nominal_gain(cfg: SupervisorConfig, gear):
     """The calibrated gain of ``gear``; NaN for a gear the calibration does not know."""
-    gains = np.asarray(cfg.gear_gains_nominal, dtype=float)
+    gains = cfg.gear_gains_nominal
+    if np.ndim(gear) == 0:
+        gear = float(gear)
+        if len(gains) == 1:
+            return gains[0]
+        if not math.isfinite(gear) or gear != int(gear) or not 1 <= gear <= len(gains):
+            return math.nan
+        return gains[int(gear) - 1]
+    table = np.asarray(gains, dtype=float)
     gear = np.asarray(gear, dtype=float)
-    if len(gains) == 1:
-        return np.full(gear.shape, gains[0])
+    if len(table) == 1:
+        return np.full(gear.shape, table[0])
     with np.errstate(invalid='ignore'):
         known = np.isfinite(gear) & (gear == np.round(gear)) & (1 <= gear) & (
-            gear <= len(gains))
+            gear <= len(table))
     index = np.where(known, gear, 1).astype(int) - 1
-    return np.where(known, gains[index], np.nan)
+    return np.where(known, table[index], np.nan)
 
 
 class Supervisor:
     """Stateful supervisor: call :meth:`step` (acceleration domain) or :meth:`command` (torque
     domain, the command path) once per sample with the elapsed time ``dt``.
 
-    ``batch_shape`` is ``()`` for one vehicle (the node: decisions in floats and a
-    :class:`Mode`) or ``(n,)`` for n vehicles at once (the batch loop: every input and output
-    an array, decided element by element with the same arithmetic).
+    ``batch_shape`` is ``()`` for one vehicle (the node: plain floats and a :class:`Mode`, no
+    numpy call per operation) or ``(n,)`` for n vehicles at once (the batch loop: arrays).  The
+    decisions are written once, with :mod:`acc_common.elementwise`, so both give the same
+    numbers.
     """
 
     def __init__(self, cfg: SupervisorConfig, batch_shape: tuple = ()) -> None:
@@ -296,17 +283,27 @@ class Supervisor:
         self.batch_shape = tuple(batch_shape)
         self.reset()
 
+    def _full(self, value):
+        if self.batch_shape == ():
+            return value
+        return np.full(self.batch_shape, value)
+
+    def _input(self, value):
+        """A float for one vehicle; an array of the batch shape for a batch."""
+        if self.batch_shape == ():
+            return float(value)
+        return np.broadcast_to(np.asarray(value, dtype=float), self.batch_shape)
+
     def reset(self) -> None:
-        full = lambda value: np.full(self.batch_shape, value, dtype=float)  # noqa: E731
-        self._mode = np.full(self.batch_shape, int(Mode.NOMINAL))
-        self.accel = full(0.0)
-        self._clear_for = full(0.0)
-        self._v_lead_prev = full(math.nan)
-        self.correction = full(0.0)          # deceleration loop's integral correction [m/s^2]
-        self._loop_target = full(math.nan)   # what the loop asked over the interval now measured
-        self._held = np.zeros(self.batch_shape, dtype=bool)  # the last command could not follow
-        self._propulsive = full(0.0)         # the last command, as b_g T of the calibration
-        self.response = full(1.0)            # measured braking response over the calibration's
+        self._mode = self._full(int(Mode.NOMINAL))
+        self.accel = self._full(0.0)
+        self._clear_for = self._full(0.0)
+        self._v_lead_prev = self._full(math.nan)
+        self.correction = self._full(0.0)        # deceleration loop's integral correction
+        self._loop_target = self._full(math.nan)  # what the loop asked over the interval
+        self._held = self._full(False)           # the last command could not follow the loop
+        self._propulsive = self._full(0.0)       # the last command, as b_g T [m/s^2]
+        self.response = self._full(1.0)          # measured braking response over the model's
 
     @property
     def mode(self):
@@ -315,20 +312,16 @@ class Supervisor:
 
     @mode.setter
     def mode(self, value) -> None:
-        self._mode = np.broadcast_to(np.asarray(value, dtype=int), self.batch_shape).copy()
+        self._mode = (int(value) if self.batch_shape == () else
+                      np.broadcast_to(np.asarray(value, dtype=int), self.batch_shape).copy())
 
-    def _out(self, value):
-        """A float for one vehicle, the array for a batch."""
-        return float(value) if self.batch_shape == () else value
-
-    def _lead_decel(self, dt: float, v_lead: np.ndarray) -> np.ndarray:
+    def _lead_decel(self, dt: float, v_lead):
         """The lead's deceleration over the last interval, from its measured speeds."""
-        previous, self._v_lead_prev = self._v_lead_prev, np.asarray(v_lead, dtype=float)
+        previous, self._v_lead_prev = self._v_lead_prev, v_lead
         if not dt > 0.0:
-            return np.zeros(self.batch_shape)
-        with np.errstate(invalid='ignore'):
-            decel = _clip((previous - v_lead) / dt, 0.0, self.cfg.lead_decel_max_mps2)
-        return np.where(np.isfinite(decel), decel, 0.0)
+            return self._full(0.0)
+        decel = clip((previous - v_lead) / dt, 0.0, self.cfg.lead_decel_max_mps2)
+        return where(isfinite(decel), decel, 0.0)
 
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
              ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan) -> Decision:
@@ -338,47 +331,47 @@ class Supervisor:
         ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`).
         """
         cfg = self.cfg
-        gap, v, v_lead = (np.asarray(x, dtype=float) for x in (gap, v, v_lead))
-        requested_mps2 = np.asarray(requested_mps2, dtype=float)
-        accel_meas_mps2 = np.asarray(accel_meas_mps2, dtype=float)
-        kinematic = kinematics_valid(cfg, gap, v, v_lead)
-        valid = (kinematic & inputs_valid(cfg, gap, v, v_lead, grade_rad)
-                 & np.isfinite(requested_mps2))
-        lead_decel = self._lead_decel(dt, v_lead)
-        a_e = cfg.brake_decel_mps2 if ego_decel_mps2 is None else np.asarray(ego_decel_mps2)
-        with np.errstate(invalid='ignore', over='ignore'):
-            s_safe = np.where(kinematic, safe_gap(cfg, v, v_lead, a_e,
-                                                  np.maximum(a_e, lead_decel)), np.nan)
+        gap, v, v_lead, requested_mps2, accel_meas_mps2, grade_rad = (
+            self._input(x) for x in (gap, v, v_lead, requested_mps2, accel_meas_mps2,
+                                     grade_rad))
+        command_age_s = self._input(command_age_s)
+        with np.errstate(invalid='ignore', over='ignore'):  # arrays only; floats never warn
+            kinematic = kinematics_valid(cfg, gap, v, v_lead)
+            valid = logical_and(kinematic, inputs_valid(cfg, gap, v, v_lead, grade_rad),
+                                isfinite(requested_mps2))
+            lead_decel = self._lead_decel(dt, v_lead)
+            a_e = (cfg.brake_decel_mps2 if ego_decel_mps2 is None
+                   else self._input(ego_decel_mps2))
+            s_safe = where(kinematic, safe_gap(cfg, v, v_lead, a_e, maximum(a_e, lead_decel)),
+                           math.nan)
             # released, the vehicle brakes at most at the comfort limit: clear only if that
             # suffices against a lead braking as hard (or harder, as measured)
-            a_comfort = np.minimum(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
-            s_release = np.where(kinematic, safe_gap(cfg, v, v_lead, a_comfort, np.maximum(
-                a_comfort, lead_decel)), np.nan)
-            violated = kinematic & (gap <= s_safe)
-            clear = valid & (gap > np.maximum(s_safe, s_release) + cfg.release_margin_m)
-        self._clear_for = np.where(clear, self._clear_for + dt, 0.0)
-        previous = self._mode
-        mode = np.asarray(next_mode(previous, valid, command_age_s, violated, self._clear_for,
-                                    cfg))
-        transition = mode != previous
-        self._mode = np.broadcast_to(mode, self.batch_shape).copy()
-        jerk_step = cfg.jerk_max_mps3 * dt
-        # leave emergency braking from what the vehicle does now, within the comfort limits
-        start = np.where(np.isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
-        accel = np.where((previous == Mode.OVERRIDE) & (mode != Mode.OVERRIDE),
-                         _clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2), self.accel)
-        with np.errstate(invalid='ignore'):
-            target = _clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
-            self.accel = np.where(
+            a_comfort = minimum(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
+            s_release = where(kinematic, safe_gap(cfg, v, v_lead, a_comfort, maximum(
+                a_comfort, lead_decel)), math.nan)
+            violated = logical_and(kinematic, gap <= s_safe)
+            clear = logical_and(valid, gap > maximum(s_safe, s_release) + cfg.release_margin_m)
+            self._clear_for = where(clear, self._clear_for + dt, 0.0)
+            previous = self._mode
+            mode = next_mode(previous, valid, command_age_s, violated, self._clear_for, cfg)
+            mode = int(mode) if self.batch_shape == () else mode
+            transition = mode != previous
+            self._mode = mode
+            jerk_step = cfg.jerk_max_mps3 * dt
+            # leave emergency braking from what the vehicle does now, within comfort limits
+            start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
+            leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
+            accel = where(leaving, clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2),
+                          self.accel)
+            target = clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
+            controlled = logical_or(mode == Mode.FAULT, mode == Mode.FALLBACK)
+            self.accel = where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
-                np.where((mode == Mode.FAULT) | (mode == Mode.FALLBACK),
-                         limit_rate(accel, -cfg.fallback_decel_mps2, jerk_step),
-                         limit_rate(accel, target, jerk_step)))
-            ttc = np.where(kinematic, time_to_collision(gap, v, v_lead), np.nan)
+                where(controlled, limit_rate(accel, -cfg.fallback_decel_mps2, jerk_step),
+                      limit_rate(accel, target, jerk_step)))
+            ttc = where(kinematic, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
-            self.accel = float(self.accel)
-            return Decision(Mode(int(mode)), self.accel, float(s_safe), float(ttc),
-                            bool(transition))
+            return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition))
         return Decision(mode, self.accel, s_safe, ttc, transition)
 
     def command(self, dt: float, gap, v, v_lead, torque_request, command_age_s,
@@ -391,85 +384,87 @@ class Supervisor:
         the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive).
         """
         cfg = self.cfg
-        gap, v, v_lead = (np.asarray(x, dtype=float) for x in (gap, v, v_lead))
-        grade_rad = np.asarray(grade_rad, dtype=float)
-        accel_meas_mps2 = np.asarray(accel_meas_mps2, dtype=float)
-        with np.errstate(invalid='ignore'):  # NaN too: the loop holds
-            accel_meas_mps2 = np.where(np.abs(accel_meas_mps2) <= ACCEL_PLAUSIBLE_MPS2,
-                                       accel_meas_mps2, np.nan)
+        gap, v, v_lead, grade_rad, accel_meas_mps2 = (
+            self._input(x) for x in (gap, v, v_lead, grade_rad, accel_meas_mps2))
+        if self.batch_shape == ():
+            gear = float(gear)
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):  # arrays only
+            # NaN too: the loop holds
+            accel_meas_mps2 = where(abs(accel_meas_mps2) <= ACCEL_PLAUSIBLE_MPS2,
+                                    accel_meas_mps2, math.nan)
             gain = nominal_gain(cfg, gear)
-            model_gain = np.where(np.isfinite(gain), gain, min(cfg.gear_gains_nominal))
-            grade_ok = np.isfinite(grade_rad) & (np.abs(grade_rad) <= cfg.grade_max_rad)
-            a_e = achievable_decel(cfg, model_gain, np.where(grade_ok, grade_rad,
-                                                             -cfg.grade_max_rad))
+            model_gain = where(isfinite(gain), gain, min(cfg.gear_gains_nominal))
+            grade_ok = logical_and(isfinite(grade_rad), abs(grade_rad) <= cfg.grade_max_rad)
+            a_e = achievable_decel(cfg, model_gain, where(grade_ok, grade_rad,
+                                                          -cfg.grade_max_rad))
             # what the loop learns from the interval just measured (taken if it goes on)
-            loop_on = np.isfinite(self._loop_target)
-            learned = np.where(loop_on, decel_loop_step(self.correction, self._loop_target,
-                                                        accel_meas_mps2, v, dt, cfg,
-                                                        self._held), 0.0)
-            grade_term = np.where(grade_ok, cfg.gravity_mps2 * np.sin(grade_rad), 0.0)
+            loop_on = isfinite(self._loop_target)
+            learned = where(loop_on, decel_loop_step(self.correction, self._loop_target,
+                                                     accel_meas_mps2, v, dt, cfg, self._held),
+                            0.0)
+            grade_term = where(grade_ok, cfg.gravity_mps2 * sin(where(grade_ok, grade_rad,
+                                                                      0.0)), 0.0)
             previous = self._mode
-            answered = ((previous == Mode.OVERRIDE) & (self._propulsive < 0.0)
-                        & np.isfinite(accel_meas_mps2) & (v > STANDSTILL_SPEED_MPS))
+            answered = logical_and(previous == Mode.OVERRIDE, self._propulsive < 0.0,
+                                   isfinite(accel_meas_mps2), v > STANDSTILL_SPEED_MPS)
             # how the vehicle answered full braking: its gain over the calibration's
-            self.response = np.where(answered, _clip(
-                (accel_meas_mps2 + grade_term) / np.where(answered, self._propulsive, -1.0),
+            self.response = where(answered, clip(
+                (accel_meas_mps2 + grade_term) / where(answered, self._propulsive, -1.0),
                 1.0 / cfg.mass_ratio_max, 1.0), self.response)
-            requested = (np.asarray(self.accel) if torque_request is None
-                         else gain * np.asarray(torque_request, dtype=float))
-        d = self.step(dt, gap, v, v_lead, np.where(np.isfinite(gain), requested, np.nan),
+            requested = (self.accel if torque_request is None
+                         else gain * self._input(torque_request))
+        d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),
                       command_age_s, a_e, grade_rad, accel_meas_mps2)
-        mode = np.asarray(d.mode)
-        accel = np.asarray(self.accel)  # what step() decided, in the acceleration domain
-        with np.errstate(invalid='ignore', divide='ignore'):
-            looped = cfg.decel_loop_gain_per_s > 0.0 and True
-            looped = looped & ((mode == Mode.FAULT) | (mode == Mode.FALLBACK) | (
-                (mode == Mode.NOMINAL) & np.isfinite(requested)
-                & (requested < -cfg.decel_max_mps2)))
+        mode = int(d.mode) if self.batch_shape == () else d.mode
+        accel = self.accel  # what step() decided, in the acceleration domain
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            looped = logical_and(cfg.decel_loop_gain_per_s > 0.0, logical_or(
+                mode == Mode.FAULT, mode == Mode.FALLBACK, logical_and(
+                    mode == Mode.NOMINAL, isfinite(requested),
+                    requested < -cfg.decel_max_mps2)))
             jerk_step = cfg.jerk_max_mps3 * dt
             override = mode == Mode.OVERRIDE
-            released = ~override & (previous == Mode.OVERRIDE)
-            loop = ~override & ~released & looped
-            handed = ~override & ~released & ~looped
+            released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
+            free = logical_and(logical_not(override), logical_not(released))
+            loop = logical_and(free, looped)
+            handed = logical_and(free, logical_not(looped))
             # released: go on from what the vehicle does now (within the comfort limits), with
             # the command the measured braking response says that takes
             start = accel
             from_release = (start + grade_term) / self.response
             # the loop: target plus its correction, jerk-limited too
-            correction_loop = np.where(loop_on, learned, 0.0)
+            correction_loop = where(loop_on, learned, 0.0)
             target = accel + correction_loop
             loop_cmd = limit_rate(self._propulsive, target, jerk_step)
             # handed over: the loop hands over what it sent, bumpless
-            bumpless = limit_rate(self._propulsive, _clip(
+            bumpless = limit_rate(self._propulsive, clip(
                 requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), jerk_step)
-            handed_accel = np.where(loop_on, bumpless, accel)
-            propulsive = _select([override, released, loop],
-                                   [model_gain * cfg.torque_min_nm, from_release, loop_cmd],
-                                   handed_accel)
-            self.accel = _select([released & looped, released, handed], [
-                start, from_release, handed_accel], accel)
-            self.correction = _select([override, released & looped, released, loop], [
-                0.0, from_release - start, 0.0, correction_loop], 0.0)
-            self._loop_target = _select([released & looped, loop], [start, accel], np.nan)
-            held = loop & (loop_cmd != target)
-            torque = _clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
-        self._held = held | (torque <= cfg.torque_min_nm)
+            handed_accel = where(loop_on, bumpless, accel)
+            propulsive = select([override, released, loop],
+                                [model_gain * cfg.torque_min_nm, from_release, loop_cmd],
+                                handed_accel)
+            released_looped = logical_and(released, looped)
+            self.accel = select([released_looped, released, handed],
+                                [start, from_release, handed_accel], accel)
+            self.correction = select([override, released_looped, released, loop],
+                                     [0.0, from_release - start, 0.0, correction_loop], 0.0)
+            self._loop_target = select([released_looped, loop], [start, accel], math.nan)
+            held = logical_and(loop, loop_cmd != target)
+            torque = clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
+        self._held = logical_or(held, torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
         if self.batch_shape != ():
             return TorqueDecision(mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
                                   d.transition, '', a_e, self.correction)
-        self.accel, self.correction = float(self.accel), float(self.correction)
-        self._propulsive = float(self._propulsive)
         if d.mode == Mode.OVERRIDE:
-            reason = (f'gap {float(gap):.2f} m within the safe gap {d.safe_gap_m:.2f} m '
-                      f'(achievable deceleration {float(a_e):.2f} m/s^2): full braking')
+            reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
+                      f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
         elif d.mode == Mode.FAULT:
-            reason = (f'invalid input: gap={float(gap)}, v={float(v)}, v_lead={float(v_lead)}, '
-                      f'torque_request={torque_request}, gear={gear}, '
-                      f'grade={float(grade_rad)}')
+            reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
+                      f'torque_request={torque_request}, gear={gear}, grade={grade_rad}')
         elif d.mode == Mode.FALLBACK:
             reason = f'no command for {float(command_age_s):.3f} s'
         else:
             reason = 'nominal'
-        return TorqueDecision(d.mode, float(torque), self._propulsive, d.safe_gap_m, d.ttc_s,
-                              d.transition, reason, float(a_e), self.correction)
+        return TorqueDecision(d.mode, float(torque), float(self._propulsive), d.safe_gap_m,
+                              d.ttc_s, d.transition, reason, float(a_e), float(self.correction))
