@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Print the Markdown parameter tables of the README from the cores' config dataclasses.
+"""Print the Markdown parameter tables of docs/parameters.md from the cores' config dataclasses.
 
-The descriptions and ranges are the ones the nodes declare (acc_common.params), so the README
+The descriptions and ranges are the ones the nodes declare (acc_common.params), so the docs
 cannot drift from the code: regenerate and paste after changing a config.
 """
 
