@@ -3,7 +3,8 @@
 
 Baseline: the offline closed loop (the same cores, no ROS) run in this process.  Measured:
 the node graph in one process with each executor, and (optionally) acc-run with a process per
-node, without recording (bench/bench_recording.py measures what the recorder adds).  For the graph, the drive time is the simulator's own measurement from publishing t_0 to
+node, without recording (bench/bench_recording.py measures what the recorder adds).  For the
+graph, the drive time is the simulator's own measurement from publishing t_0 to
 the last sample (start-up and discovery excluded; reported separately).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]

@@ -37,7 +37,8 @@ def sweep_values(n: int = 8) -> dict:
     # at once
     x[-1, :5] = [35.0, 0.2, 10.0, -0.05, 12500.0]
     return {'speed_mps': x[:, 0], 'headway_s': x[:, 1], 'decel_mps2': x[:, 2],
-            'brake_at_s': np.where(np.arange(n) == n - 1, 0.0, 3.0), 'road.grade_rad': x[:, 3], 'powertrain.payload_kg': x[:, 4],
+            'brake_at_s': np.where(np.arange(n) == n - 1, 0.0, 3.0), 'road.grade_rad': x[:, 3],
+            'powertrain.payload_kg': x[:, 4],
             'sensors.lead_position.noise_std': x[:, 5],
             'sensors.ego_speed.noise_std': x[:, 5] / 10, 'sensors.ego_speed.bandwidth_hz': 2.0,
             'sensors.lead_speed.delay_samples': np.arange(n) % 3,

@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='ACC stack maintainers',
     maintainer_email='acc-maintainers@example.com',
-    description='Shared helpers of the ACC stack: parameter declaration from core configs, stamp joining, message conversion, QoS.',
+    description=('Shared helpers of the ACC stack: parameter declaration from core configs, stamp '
+                 'joining, message conversion, QoS.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

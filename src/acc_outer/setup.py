@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='ACC stack maintainers',
     maintainer_email='acc-maintainers@example.com',
-    description='Constant-time-headway ACC outer loop: gap and speed into an acceleration reference.',
+    description=('Constant-time-headway ACC outer loop: gap and speed into an acceleration '
+                 'reference.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='ACC stack maintainers',
     maintainer_email='acc-maintainers@example.com',
-    description='Normalized exponentially weighted RLS estimator of powertrain gain, road load and mass.',
+    description=('Normalized exponentially weighted RLS estimator of powertrain gain, road load '
+                 'and mass.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='ACC stack maintainers',
     maintainer_email='acc-maintainers@example.com',
-    description='Independent safety supervisor of the ACC command path: kinematic margin, limits, watchdog.',
+    description=('Independent safety supervisor of the ACC command path: kinematic margin, '
+                 'limits, watchdog.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='ACC stack maintainers',
     maintainer_email='acc-maintainers@example.com',
-    description='Lead and ego longitudinal vehicle simulation driven by scenario files; owns the sim clock.',
+    description=('Lead and ego longitudinal vehicle simulation driven by scenario files; owns the '
+                 'sim clock.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

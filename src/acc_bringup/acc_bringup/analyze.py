@@ -39,7 +39,8 @@ def load_series(path: str | Path, problems: list[str] | None = None) -> dict[str
     """The drive's per-sample series from a recording (what could not be read is said in
     ``problems``, see :func:`acc_bringup.recording.read_recording`)."""
     from acc_bringup.monitor import SERIES_SPEC
-    columns = {topic: list(fields.values()) for topic, fields in SERIES_SPEC.items()}
+    columns: dict[str, Sequence[str]] = {topic: list(fields.values())
+                                         for topic, fields in SERIES_SPEC.items()}
     return series_from_recording(read_recording(path, topics=set(SERIES_SPEC),
                                                 columns=columns, problems=problems))
 
@@ -291,7 +292,7 @@ def write_report(out: Path, metrics: dict[str, dict[str, Any]], plots: list[Path
     lines = ['# ACC drive analysis', '']
     for name in names:
         m = metrics[name]
-        verdict = m.get('collision_line') if m.get('collision') else 'no collision'
+        verdict = str(m.get('collision_line') if m.get('collision') else 'no collision')
         if m.get('preventable') is not None:
             verdict += '; preventable' if m['preventable'] else '; not preventable'
         lines.append(f'- **{name}**: `{sources[name]}`, {m["samples"]} samples, '

@@ -185,6 +185,7 @@ class TopicRecord:
     count: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
+    stamp_of: Callable[[bytes], int] | None = None  #: reads a message's stamp (recorder)
 
 
 def check_writable(bag_dir: Path, min_free_bytes: int = 64 * 1024 * 1024) -> None:

@@ -29,6 +29,7 @@ series has ``N + 1`` samples; a drive that ends in a collision ends at the sampl
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -102,15 +103,16 @@ class Loop:
         self.world = WorldSim(scenario, batch_shape)
         self.batch_shape = shape = self.world.batch_shape
         self.hang_at_s = hang_at_s
-        self.inner = None  # made at the first sample from the measured speed, as the node does
+        # made at the first sample from the measured speed, as the node does
+        self.inner: AdaptiveInnerLoop | None = None
         self.rls = GearRls(configs.rls, shape)
         self.supervisor = (Supervisor(configs.supervisor, shape)
                            if configs.supervisor is not None else None)
         self.uses_status = configs.inner_uses_status or self.supervisor is not None
         self._nan = np.full(shape, np.nan)
-        self._prev = None  # (command, grade, gear) of t_k-1
+        self._prev: Any = None  # (command, grade, gear) of t_k-1
         self._last_request_t = 0.0
-        self._out = None
+        self._out: Any = None  # the inner loop's last output (InnerOutput)
 
     def step(self) -> dict:
         """Observe, decide and log sample ``k`` (the values of :data:`SERIES`, by name), then
@@ -123,8 +125,9 @@ class Loop:
         silent = self.hang_at_s is not None and obs.t >= self.hang_at_s
         if self.inner is None:
             self.inner = AdaptiveInnerLoop(configs.inner, m.v_ego, self.batch_shape)
+        inner = self.inner
         if not silent:
-            self._out = self.inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
+            self._out = inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
                                           obs.gear if self.uses_status else None,
                                           obs.torque_applied if self.uses_status and obs.k > 0
                                           else None)
@@ -136,7 +139,7 @@ class Loop:
         command = out.torque
         sup = None
         if self.supervisor is not None:
-            cfg = configs.supervisor
+            cfg = self.supervisor.cfg
             s_sup = gap(m.x_lead, m.x_ego, configs.supervisor_vehicle_length_m)
             age = 0.0 if not silent else max(obs.t - self._last_request_t,
                                              cfg.watchdog_timeout_s + 1e-9)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 from collections import Counter
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 from acc_common import topics
 
@@ -19,7 +19,7 @@ class NodeSpec:
     class_name: str
 
     @property
-    def cls(self) -> type:
+    def cls(self) -> Any:  # a node class: io(params), INPUTS, OUTPUTS
         return getattr(importlib.import_module(self.module), self.class_name)
 
 

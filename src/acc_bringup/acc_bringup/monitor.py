@@ -197,7 +197,7 @@ def summary_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
     }
 
 
-def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
+def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     """What the scenarios must show (section 6.2): gap, TTC, jerk, supervisor modes.
 
     The jerk is the vehicle's, ``d accel / dt`` between samples, leaving out emergency braking

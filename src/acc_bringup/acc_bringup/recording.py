@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 try:
     import zstandard
 except ImportError:  # pragma: no cover - pinned in requirements.lock
-    zstandard = None
+    zstandard = None  # type: ignore[assignment]
 try:
     import lz4.frame as lz4_frame
 except ImportError:  # pragma: no cover
@@ -110,11 +110,11 @@ def field_offsets(type_name: str, body: bytes) -> dict[str, int] | None:
                      'geometry_msgs/msg/AccelStamped', 'geometry_msgs/msg/WrenchStamped'):
         a = _align(_after_header(body), 8)
         if type_name == 'geometry_msgs/msg/PoseStamped':
-            names = ('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw')
+            names = ['x', 'y', 'z', 'qx', 'qy', 'qz', 'qw']
         elif type_name == 'geometry_msgs/msg/WrenchStamped':
-            names = ('force_x', 'force_y', 'force_z', 'torque_x', 'torque_y', 'torque_z')
+            names = ['force_x', 'force_y', 'force_z', 'torque_x', 'torque_y', 'torque_z']
         else:
-            names = ('linear_x', 'linear_y', 'linear_z', 'angular_x', 'angular_y', 'angular_z')
+            names = ['linear_x', 'linear_y', 'linear_z', 'angular_x', 'angular_y', 'angular_z']
         return {name: a + 8 * i for i, name in enumerate(names)}
     if type_name == 'rosgraph_msgs/msg/Clock':
         return {}
@@ -232,9 +232,10 @@ def read_recording(path: str | Path, topics: set[str] | None = None,
                     fields[cid] = {k: v for k, v in found.items()
                                    if wanted is None or k in wanted}
                     lengths[cid] = length
-                if fields[cid] is None:
+                chosen = fields[cid]
+                if chosen is None:
                     continue
-                for name, off in fields[cid].items():
+                for name, off in chosen.items():
                     values[cid].setdefault(name, []).append(
                         _gather(records, offsets + _MESSAGE_HEADER + off, 8).view('<f8')[:, 0])
     if problems is not None:

@@ -77,7 +77,7 @@ def recover(broken: Path, out_dir: Path) -> dict[str, int]:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     writer = BagWriter(out_dir)
-    topics = {}
+    topics: dict = {}
     corrupt = 0
     end = ''
     for opcode, record in _records(data):

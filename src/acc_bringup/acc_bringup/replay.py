@@ -52,14 +52,14 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
         rclpy.init()
     node = rclpy.create_node('acc_replay', context=context)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    publishers = {}
+    publishers: dict = {}
     counts: dict[str, int] = {}
     try:
         while True:
             with open(file, 'rb') as handle:
                 reader = make_reader(handle)
                 summary = reader.get_summary()
-                if summary is None:
+                if summary is None or summary.statistics is None:
                     raise RecordingReadError(f'{file} is not finalized (acc-bag-recover)')
                 first = summary.statistics.message_start_time
                 begin = first + int(start_s * 1e9)

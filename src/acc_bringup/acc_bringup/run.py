@@ -370,7 +370,7 @@ class Run:
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
             if self.record and not self.interrupted:
-                published = Counter()
+                published: Counter = Counter()
                 for node in nodes:
                     published.update(node.published)
                 recorder = nodes[-1]
@@ -418,7 +418,7 @@ class Run:
         if self.record:
             recorder = self.specs[-1].cls()
             executor.add_node(recorder)
-        never = Future()
+        never: Future = Future()
 
         def spin(seconds: float) -> None:
             executor.spin_until_future_complete(never, timeout_sec=seconds)
@@ -787,8 +787,9 @@ class Run:
                     entry['gaps_before_hang'] = gaps[topic]
                     if gaps[topic]:
                         lost[topic] = gaps[topic]
-            if entry['published'] is not None and entry['published'] != entry['recorded']:
-                lost[topic] = entry['published'] - entry['recorded']
+            sent, kept = entry['published'], entry['recorded']
+            if sent is not None and kept is not None and sent != kept:
+                lost[topic] = sent - kept
         if lost and not self.interrupted:
             self.errors.append(f'recording lost messages: {lost}')
         return {'path': str(path), 'topics': topics_,

@@ -87,7 +87,7 @@ class Dimension:
         k = self.points or points
         return np.linspace(0.0, 1.0, k) if k > 1 else np.array([0.5])
 
-    def value(self, unit: np.ndarray) -> np.ndarray:
+    def value(self, unit: Any) -> np.ndarray:
         u = np.clip(np.asarray(unit, dtype=float), 0.0, 1.0)
         if self.kind == 'range':
             return self.lo + u * (self.hi - self.lo)
@@ -233,7 +233,7 @@ def load_spec(path: str) -> SweepSpec:
         raise ConfigError(f'sweep spec {path}: "plot" must name two swept parameters (or '
                           f'figures of the table), got {plot!r}')
     spec = SweepSpec(
-        name=str(data.get('name', Path(path).stem)), family=family, base=base,
+        name=str(data.get('name', Path(path).stem)), family=str(family), base=base,
         base_name=base_name,
         duration_s=_number(data, 'duration_s', f'sweep spec {path}', 0.0, 0.0, 1e5) or None,
         params=tuple(params), supervisor=bool(stack.get('supervisor', False)),

@@ -93,6 +93,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     samples: dict[int, list] = {}
     for topic in inputs:
         read = stamp_reader(GRAPH_TOPICS[topic])
+        assert read is not None, f'{topic}: a graph topic has a stamp'
         for message in raw[topic]:
             samples.setdefault(read(message.data), []).append((topic, message.data))
     stamps = sorted(samples)
@@ -148,6 +149,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                                   definition=schema.data.decode('utf-8'))
         if topic in outputs:
             read = readers[topic]
+            assert read is not None, f'{topic}: a graph topic has a stamp'
             for data in answers[topic]:
                 stamp = read(data)
                 writer.write(record, stamp, stamp, data)

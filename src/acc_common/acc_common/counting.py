@@ -224,7 +224,7 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
     from rclpy.subscription import Subscription
 
     from acc_common.writers import IDENTIFY_TIMEOUT_S
-    held: deque = deque()  # (gid, msg, wall time) of unidentified writers, in arrival order
+    held: deque[tuple[bytes, Any, float]] = deque()  # (gid, msg, wall time) held, in order
 
     def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
         verdict, who = check.verdict(topic, gid)
@@ -240,7 +240,7 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
     def release() -> bool:
         """Judge what is held, in order; True while something is still held."""
         now = time.monotonic()
-        while held and dispatch(*held[0], now):
+        while held and dispatch(held[0][0], held[0][1], held[0][2], now):
             held.popleft()
         return bool(held)
 
@@ -287,5 +287,6 @@ class _HeldRetry:
 def _held_retry(node: Node) -> _HeldRetry:
     retry = getattr(node, '_acc_held_retry', None)
     if retry is None:
-        retry = node._acc_held_retry = _HeldRetry(node)
+        retry = _HeldRetry(node)
+        setattr(node, '_acc_held_retry', retry)
     return retry

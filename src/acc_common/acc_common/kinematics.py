@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from acc_common.types import Real
 
-def time_to_collision(gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
+
+def time_to_collision(gap: Real, v: Real, v_lead: Real) -> Real:
     """``s / (v - v_L)`` while closing, inf otherwise [s]."""
     closing = v - v_lead
     if np.ndim(closing) == 0 and np.ndim(gap) == 0:  # one vehicle: plain floats

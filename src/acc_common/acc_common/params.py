@@ -10,7 +10,7 @@ range is in the description and checked by the config.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Type, TypeVar
+from typing import Any, Callable, Generic, Mapping, Type, TypeVar
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
@@ -28,7 +28,7 @@ def comma_list(text: str) -> list[str]:
     return [part.strip() for part in text.split(',') if part.strip()]
 
 
-def descriptor_for(name: str, default: Any, meta: dict) -> ParameterDescriptor:
+def descriptor_for(name: str, default: Any, meta: Mapping) -> ParameterDescriptor:
     """The ParameterDescriptor of one config field."""
     lo, hi = meta.get('lo'), meta.get('hi')
     desc = ParameterDescriptor(name=name, description=meta['description'])
@@ -64,7 +64,7 @@ def _value(parameter_value: Any, default: Any) -> Any:
     return parameter_value
 
 
-class ConfigParameters:
+class ConfigParameters(Generic[C]):
     """The parameters of one config class on a node, and the current validated config.
 
     Parameters

@@ -23,12 +23,12 @@ LIMITS: dict[str, tuple[float, float]] = {
 }
 
 
-def implausible(**values: tuple[str, float]) -> list[str]:
+def implausible(**values: tuple[str, float | None]) -> list[str]:
     """The names of ``values`` (``name=(kind, value)``) outside the range of their kind, as
     ``'name=value'`` (non-finite ones are left to the finiteness check)."""
     out = []
     for name, (kind, value) in values.items():
         lo, hi = LIMITS[kind]
-        if math.isfinite(value) and not lo <= value <= hi:
+        if value is not None and math.isfinite(value) and not lo <= value <= hi:
             out.append(f'{name}={value:g}')
     return out

@@ -190,7 +190,7 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
     configuration.
     """
     ensure_loopback()
-    rclpy.init(args=args)
+    rclpy.init(args=list(args) if args is not None else None)
     node = None
     code = 0
     try:

@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import check_ranges, param, require
 
 #: Modes reported in :class:`OuterOutput.mode`.
@@ -67,13 +69,13 @@ class OuterOutput(NamedTuple):
     stopping: np.ndarray     #: bool: the stop-and-go stop completes a stop
 
 
-def gap(x_lead: np.ndarray, x_ego: np.ndarray, vehicle_length_m: float) -> np.ndarray:
+def gap(x_lead: Real, x_ego: Real, vehicle_length_m: float) -> Real:
     """Bumper-to-bumper gap ``s = x_L - x - L`` [m]."""
     return x_lead - x_ego - vehicle_length_m
 
 
-def accel_reference(cfg: OuterConfig, s: np.ndarray, v: np.ndarray,
-                    v_lead: np.ndarray) -> OuterOutput:
+def accel_reference(cfg: OuterConfig, s: Real, v: Real,
+                    v_lead: Real) -> OuterOutput:
     """CTH policy ``a_ref = sat[a_min, a_max](min(a_g, a_v))``.
 
     Parameters
@@ -110,13 +112,13 @@ def accel_reference(cfg: OuterConfig, s: np.ndarray, v: np.ndarray,
                        saturated, stopping)
 
 
-def gap_mode_matrix(cfg: OuterConfig) -> np.ndarray:
+def gap_mode_matrix(cfg: OuterConfig) -> Real:
     """State matrix of ``z = [e_s, dv]`` under ideal tracking and constant lead speed (3.1)."""
     h, kp, kd = cfg.time_headway_s, cfg.kp_gap, cfg.kd_relative_speed
     return np.array([[-h * kp, 1.0 - h * kd], [-kp, -kd]])
 
 
-def characteristic_polynomial(cfg: OuterConfig) -> np.ndarray:
+def characteristic_polynomial(cfg: OuterConfig) -> Real:
     """Coefficients of ``p(lambda) = lambda^2 + (h k_p + k_d) lambda + k_p`` (3.1)."""
     return np.array([1.0, cfg.time_headway_s * cfg.kp_gap + cfg.kd_relative_speed, cfg.kp_gap])
 
@@ -127,7 +129,7 @@ def string_stability_margin(cfg: OuterConfig) -> float:
     return h * h * cfg.kp_gap + 2.0 * h * cfg.kd_relative_speed
 
 
-def string_gain(cfg: OuterConfig, omega: np.ndarray) -> np.ndarray:
+def string_gain(cfg: OuterConfig, omega: Real) -> Real:
     """``|G(j omega)|`` of the lead-to-ego speed transfer function (3.2)."""
     s = 1j * np.asarray(omega, dtype=float)
     kp, kd, h = cfg.kp_gap, cfg.kd_relative_speed, cfg.time_headway_s

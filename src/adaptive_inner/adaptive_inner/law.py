@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import check_ordered, check_ranges, param, require
 from acc_common.linalg import dot
 
@@ -121,36 +123,36 @@ class InnerOutput(NamedTuple):
     holding: np.ndarray      #: bool: the standstill hold brakes the car
 
 
-def command_speed_step(v_c: np.ndarray, a_ref: np.ndarray, ts: float,
+def command_speed_step(v_c: Real, a_ref: Real, ts: float,
                        v_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Saturated integration of ``a_ref`` (section 7); returns ``(v_c_next, a_c)``."""
     v_next = np.clip(v_c + ts * a_ref, 0.0, v_max)
     return v_next, (v_next - v_c) / ts
 
 
-def regressor(a_c: np.ndarray, e: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
-              kv: float, g: float) -> np.ndarray:
+def regressor(a_c: Real, e: Real, v: Real, grade_rad: Real,
+              kv: float, g: float) -> Real:
     """``phi = [a_c - k_e e, 1, v, v^2, g sin(alpha)]``, stacked on the last axis."""
     a_c, e, v, grade_rad = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                  for x in (a_c, e, v, grade_rad)))
     return np.stack([a_c - kv * e, np.ones_like(v), v, v * v, g * np.sin(grade_rad)], axis=-1)
 
 
-def saturate_torque(torque_raw: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray,
+def saturate_torque(torque_raw: Real, lo: float, hi: float) -> tuple[np.ndarray,
                                                                            np.ndarray]:
     """Clip to ``[lo, hi]``; returns ``(torque, flag)`` with flag -1/0/+1."""
     flag = np.where(torque_raw < lo, -1.0, np.where(torque_raw > hi, 1.0, 0.0))
     return np.clip(torque_raw, lo, hi), flag
 
 
-def adaptation_rate(phi: np.ndarray, e: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+def adaptation_rate(phi: Real, e: Real, gamma: Real) -> Real:
     """Continuous-time law ``d theta_hat / dt = -Gamma phi e`` (section 4)."""
     return -(np.asarray(gamma) * phi * np.asarray(e)[..., None])
 
 
-def projected_gradient_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray,
-                            gamma: np.ndarray, ts: float, lower: np.ndarray,
-                            upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def projected_gradient_step(theta: Real, phi: Real, e: Real,
+                            gamma: Real, ts: float, lower: Real,
+                            upper: Real) -> tuple[np.ndarray, np.ndarray]:
     """Euler step of :func:`adaptation_rate` projected on the box (section 7).
 
     Returns ``(theta_next, at_bound)`` where ``at_bound`` marks components the box held.
@@ -160,9 +162,9 @@ def projected_gradient_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray,
     return theta_next, theta_next != unconstrained
 
 
-def robust_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray, gamma: np.ndarray,
-                ts: float, lower: np.ndarray, upper: np.ndarray, chi: np.ndarray,
-                sigma: float, theta_leak: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def robust_step(theta: Real, phi: Real, e: Real, gamma: Real,
+                ts: float, lower: Real, upper: Real, chi: Real,
+                sigma: float, theta_leak: Real) -> tuple[np.ndarray, np.ndarray]:
     """Euler step of the robust law of section 6, projected on the box.
 
     ``theta_next = Proj[theta - Ts (chi Gamma phi e + sigma (theta - theta_0))]``; ``chi`` is 1
@@ -177,27 +179,27 @@ def robust_step(theta: np.ndarray, phi: np.ndarray, e: np.ndarray, gamma: np.nda
     return theta_next, theta_next != unconstrained
 
 
-def error_dynamics(e: np.ndarray, theta_tilde: np.ndarray, phi: np.ndarray, b: np.ndarray,
-                   kv: float) -> np.ndarray:
+def error_dynamics(e: Real, theta_tilde: Real, phi: Real, b: Real,
+                   kv: float) -> Real:
     """``de/dt = -k_e e + b theta_tilde^T phi`` (section 4.1)."""
     return -kv * e + b * dot(theta_tilde, phi)
 
 
-def lyapunov(e: np.ndarray, theta_tilde: np.ndarray, b: np.ndarray,
-             gamma: np.ndarray) -> np.ndarray:
+def lyapunov(e: Real, theta_tilde: Real, b: Real,
+             gamma: Real) -> Real:
     """``V = e^2 / 2 + (b / 2) theta_tilde^T Gamma^-1 theta_tilde`` (section 4.1)."""
     return 0.5 * e * e + 0.5 * b * dot(theta_tilde, theta_tilde / np.asarray(gamma))
 
 
-def lyapunov_derivative(e: np.ndarray, theta_tilde: np.ndarray, phi: np.ndarray, b: np.ndarray,
-                        kv: float, gamma: np.ndarray) -> np.ndarray:
+def lyapunov_derivative(e: Real, theta_tilde: Real, phi: Real, b: Real,
+                        kv: float, gamma: Real) -> Real:
     """``dV/dt`` along the closed loop with the implemented :func:`adaptation_rate`."""
     theta_dot = adaptation_rate(phi, e, gamma)
     return e * error_dynamics(e, theta_tilde, phi, b, kv) + b * dot(
         theta_tilde, theta_dot / np.asarray(gamma))
 
 
-def ideal_theta(b: float, a0: float, a1: float, a2: float) -> np.ndarray:
+def ideal_theta(b: float, a0: float, a1: float, a2: float) -> Real:
     """``theta* = [1/b, a0/b, a1/b, a2/b, 1/b]`` for a known plant (section 4)."""
     return np.array([1.0 / b, a0 / b, a1 / b, a2 / b, 1.0 / b])
 
@@ -224,22 +226,22 @@ class AdaptiveInnerLoop:
 
     def reset(self, v0: np.ndarray | float) -> None:
         """Restart from ``theta_init`` with the command speed at the current speed ``v0``."""
-        self.v_c = np.broadcast_to(np.asarray(v0, dtype=float), self.batch_shape).copy()
+        self.v_c: Real = np.broadcast_to(np.asarray(v0, dtype=float), self.batch_shape).copy()
         if self.batch_shape == ():
             self.v_c = float(self.v_c)
         self.theta_hat = np.broadcast_to(np.array(self.cfg.theta_init),
                                          self.batch_shape + (N_THETA,)).copy()
-        self.torque_prev: np.ndarray | None = None  # last command (None before the first)
-        self.gear: np.ndarray | None = None          # gear of the schedule (None: not yet)
+        self.torque_prev: Real | None = None  # last command (None before the first)
+        self.gear: Real | None = None          # gear of the schedule (None: not yet)
         self._scale = np.ones(self.batch_shape)      # b_1 / b_gear of the box and theta_leak
 
-    def gear_scale(self, gear: np.ndarray) -> np.ndarray:
+    def gear_scale(self, gear: Real) -> Real:
         """``b_1 / b_g``: how theta* of gear ``g`` relates to gear 1's (section 6.1)."""
         gains = np.asarray(self.cfg.gear_gains_nominal, float)
         index = np.clip(np.asarray(gear, int), 1, len(gains)) - 1
         return gains[0] / gains[index]
 
-    def _schedule(self, gear: np.ndarray) -> None:
+    def _schedule(self, gear: Real) -> None:
         """Carry theta_hat across a shift: the residual relative to the nominal is kept."""
         scale = self.gear_scale(gear)
         if self.gear is None:  # first sample: start from the engaged gear's nominal
@@ -255,9 +257,9 @@ class AdaptiveInnerLoop:
         scale = self._scale[..., None]  # the box of the engaged gear (gear scheduling)
         self.theta_hat = np.clip(self.theta_hat, self._lower * scale, self._upper * scale)
 
-    def update(self, a_ref: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
-               gear: np.ndarray | None = None,
-               torque_applied: np.ndarray | None = None) -> InnerOutput:
+    def update(self, a_ref: Real, v: Real, grade_rad: Real,
+               gear: Real | None = None,
+               torque_applied: Real | None = None) -> InnerOutput:
         """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat.
 
         ``gear`` is the engaged gear (used with ``gear_scheduling``); ``torque_applied`` what
@@ -273,7 +275,7 @@ class AdaptiveInnerLoop:
         if torque_applied is not None and self.torque_prev is not None:
             overridden = np.abs(np.asarray(torque_applied) - self.torque_prev) > (
                 cfg.override_tolerance_nm)
-        base = self.torque_prev
+        base: Real | None = self.torque_prev
         if cfg.bumpless_transfer and np.any(overridden):  # the controller was not in charge
             self.v_c = np.where(overridden, v, self.v_c)
             base = np.where(overridden, torque_applied, self.torque_prev)

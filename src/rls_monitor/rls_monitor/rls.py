@@ -19,6 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import check_ranges, param, require
 from acc_common.linalg import dot, matvec, vecmat
 
@@ -106,8 +108,8 @@ class RlsStep(NamedTuple):
     gain: np.ndarray       #: K, shape (..., 4)
 
 
-def scaled_regressor(torque: np.ndarray, v: np.ndarray, torque_scale: float,
-                     speed_scale: float) -> np.ndarray:
+def scaled_regressor(torque: Real, v: Real, torque_scale: float,
+                     speed_scale: float) -> Real:
     """``[T/T_s, -1, -v/v_s, -(v/v_s)^2]`` stacked on the last axis (problem 5)."""
     torque, v = np.broadcast_arrays(np.asarray(torque, float), np.asarray(v, float))
     vn = v / speed_scale
@@ -117,44 +119,44 @@ def scaled_regressor(torque: np.ndarray, v: np.ndarray, torque_scale: float,
                     axis=-1)
 
 
-def measured_output(accel: np.ndarray, grade_rad: np.ndarray, g: float) -> np.ndarray:
+def measured_output(accel: Real, grade_rad: Real, g: float) -> Real:
     """``y = dv/dt + g sin(alpha)`` [m/s^2] (section 5)."""
     return accel + g * np.sin(grade_rad)
 
 
-def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: np.ndarray,
-               lam: float) -> RlsStep:
+def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: Real,
+               lam: Real) -> RlsStep:
     """One exponentially weighted RLS step (section 5).
 
     ``K = P phi / (lambda + phi^T P phi)``, ``beta += K (y - phi^T beta)``,
     ``P = (P - K phi^T P) / lambda``; evaluated in the lesson listing's order.
     """
     y = np.asarray(y, dtype=float)
-    lam = np.asarray(lam, dtype=float)  # a number, or one per element of the batch
+    lam_ = np.asarray(lam, dtype=float)  # a number, or one per element of the batch
     with np.errstate(over='ignore', invalid='ignore'):  # a broken step is refused by the caller
-        denominator = lam + dot(vecmat(phi, covariance), phi)
+        denominator = lam_ + dot(vecmat(phi, covariance), phi)
         gain = matvec(covariance, phi) / np.asarray(denominator)[..., None]
         residual = y - dot(phi, beta)
         beta_next = beta + gain * residual[..., None]
         outer = gain[..., :, None] * phi[..., None, :]
-        covariance_next = (covariance - outer @ covariance) / lam[..., None, None]
+        covariance_next = (covariance - outer @ covariance) / lam_[..., None, None]
     return RlsStep(beta_next, covariance_next, residual, gain)
 
 
-def unscale(beta: np.ndarray, torque_scale: float, speed_scale: float) -> np.ndarray:
+def unscale(beta: Real, torque_scale: float, speed_scale: float) -> Real:
     """``[b, a0, a1, a2]`` from the scaled estimate (problem 5)."""
     beta = np.asarray(beta, dtype=float)
     return np.stack([beta[..., 0] / torque_scale, beta[..., 1], beta[..., 2] / speed_scale,
                      beta[..., 3] / (speed_scale * speed_scale)], axis=-1)
 
 
-def mass_from_gain(b: np.ndarray, efficiency: float, gear_ratio: float,
-                   wheel_radius_m: float) -> np.ndarray:
+def mass_from_gain(b: Real, efficiency: float, gear_ratio: float,
+                   wheel_radius_m: float) -> Real:
     """``m = eta_g i_g / (R_w b)`` [kg] (section 2.1, problem 4)."""
     return efficiency * gear_ratio / (wheel_radius_m * np.asarray(b, dtype=float))
 
 
-def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def covariance_health(covariance: Real) -> tuple[np.ndarray, np.ndarray]:
     """``(trace P, condition number of P)``; inf if P is singular or not finite."""
     trace = np.trace(covariance, axis1=-2, axis2=-1)
     if not np.all(np.isfinite(covariance)):
@@ -169,7 +171,7 @@ def covariance_health(covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _ALL_OF_ONE = np.zeros(1, dtype=int)
 
 
-def _flat(x: np.ndarray, shape: tuple) -> np.ndarray:
+def _flat(x: Real, shape: tuple) -> Real:
     """``x`` broadcast to ``shape``, flattened (a view when it has the shape already)."""
     return (x if x.shape == shape else np.broadcast_to(x, shape)).reshape(-1)
 
@@ -192,7 +194,7 @@ class ExcitationWindow:
         self.size = size
         self.batch_shape = batch_shape
         # slot-major: the windows of a batch fill the same slot together, side by side
-        self._buffer = np.zeros((size,) + batch_shape + (n,))
+        self._buffer: np.ndarray = np.zeros((size,) + batch_shape + (n,))
         self._count = np.zeros(batch_shape, dtype=int)
         self.information = np.zeros(batch_shape + (n, n))
 
@@ -228,7 +230,7 @@ class ExcitationWindow:
         full = self._count >= self.size
         return bool(full) if self.batch_shape == () else full
 
-    def rank_below(self, min_rank: int, rel_tol: float, rows: np.ndarray) -> np.ndarray:
+    def rank_below(self, min_rank: int, rel_tol: float, rows: Real) -> Real:
         """Whether the windows of ``rows`` have fewer than ``min_rank`` significant directions
         (eigenvalues above ``rel_tol`` times the largest): the decision of :meth:`health`'s
         rank, with the eigenvalues computed only where a cheap bound does not settle it.
@@ -258,7 +260,7 @@ class ExcitationWindow:
             below[undecided] = rank < min_rank
         return below
 
-    def health(self, rel_tol: float = 1e-9, rows: np.ndarray | None = None):
+    def health(self, rel_tol: float = 1e-9, rows: Real | None = None):
         """``(rank, condition number)`` of the windowed information matrix: ints and floats for
         one window, arrays for a batch (or for ``rows`` of it)."""
         info = self.information
@@ -305,8 +307,8 @@ class RlsEstimator:
         """The last update was gated off (not exciting): a bool for one estimator."""
         return bool(self._frozen) if self.batch_shape == () else self._frozen
 
-    def update(self, torque: np.ndarray, v: np.ndarray, accel: np.ndarray,
-               grade_rad: np.ndarray, where: np.ndarray | None = None,
+    def update(self, torque: Real, v: Real, accel: Real,
+               grade_rad: Real, where: np.ndarray | None = None,
                rows: np.ndarray | None = None) -> RlsStep | None:
         """Fold in one sample: torque applied, speed, measured acceleration and grade.
 
@@ -320,37 +322,38 @@ class RlsEstimator:
         shape = self.batch_shape
         size = int(np.prod(shape, dtype=int))
         given = rows is not None  # the inputs are those of the rows, in order
-        if not given:
+        if rows is None:
             rows = (np.arange(size) if where is None
                     else np.flatnonzero(np.broadcast_to(where, shape).reshape(-1)))
         if len(rows) == 0:
             return None
+        picked: np.ndarray = rows
 
         def take(x):
             x = np.asarray(x, dtype=float)
             if given:
-                return x if x.shape == rows.shape else np.broadcast_to(x, rows.shape)
-            return _flat(x, shape)[rows]
+                return x if x.shape == picked.shape else np.broadcast_to(x, picked.shape)
+            return _flat(x, shape)[picked]
         beta = self.beta.reshape(-1, N_BETA)
         covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
         residual = self.residual.reshape(-1)
-        beta_now, cov_now = beta[rows], covariance[rows]
+        beta_now, cov_now = beta[picked], covariance[picked]
         phi = scaled_regressor(take(torque), take(v), cfg.torque_scale_nm, cfg.speed_scale_mps)
         y = measured_output(take(accel), take(grade_rad), cfg.gravity_mps2)
-        frozen = np.zeros(len(rows), dtype=bool)
+        frozen = np.zeros(len(picked), dtype=np.bool_)
         if self.excitation is not None:
-            self.excitation.add(phi, rows)
+            self.excitation.add(phi, picked)
             if cfg.excitation_gating:  # not exciting: keep estimate and covariance (no wind-up)
-                full = self.excitation._count.reshape(-1)[rows] >= self.excitation.size
-                frozen = np.zeros(len(rows), dtype=bool)
+                full = self.excitation._count.reshape(-1)[picked] >= self.excitation.size
+                frozen = np.zeros(len(picked), dtype=np.bool_)
                 if full.any():
                     frozen[full] = self.excitation.rank_below(
-                        cfg.excitation_min_rank, cfg.excitation_rank_tol, rows[full])
-        self._frozen.reshape(-1)[rows] = frozen
+                        cfg.excitation_min_rank, cfg.excitation_rank_tol, picked[full])
+        self._frozen.reshape(-1)[picked] = frozen
         lam = np.asarray(cfg.forgetting_factor, dtype=float)
         if lam.ndim:  # one per vehicle of a batch (the leading axes of the batch shape)
             lam = np.broadcast_to(lam.reshape(lam.shape + (1,) * (len(shape) - lam.ndim)),
-                                  shape).reshape(-1)[rows]
+                                  shape).reshape(-1)[picked]
         step = rls_update(beta_now, cov_now, phi, y, lam)
         if cfg.covariance_trace_max > 0 and (lam < 1.0).any():
             trace = np.trace(step.covariance, axis1=-2, axis2=-1)
@@ -361,26 +364,26 @@ class RlsEstimator:
                                                          step.covariance))
         finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(
             axis=(-2, -1))
-        take_step = finite & ~frozen
-        beta[rows] = np.where(take_step[:, None], step.beta, beta_now)
-        covariance[rows] = np.where(take_step[:, None, None], step.covariance, cov_now)
-        residual[rows] = np.where(frozen, y - dot(phi, beta_now),
+        take_step = finite & np.logical_not(frozen)
+        beta[picked] = np.where(take_step[:, None], step.beta, beta_now)
+        covariance[picked] = np.where(take_step[:, None, None], step.covariance, cov_now)
+        residual[picked] = np.where(frozen, y - dot(phi, beta_now),
                                   np.where(finite, step.residual, np.nan))
-        self.rejected.reshape(-1)[rows] += ~finite & ~frozen
+        self.rejected.reshape(-1)[picked] += np.logical_not(finite) & np.logical_not(frozen)
         if frozen.any():
             step = RlsStep(np.where(frozen[:, None], beta_now, step.beta),
                            np.where(frozen[:, None, None], cov_now, step.covariance),
-                           residual[rows], np.where(frozen[:, None], 0.0, step.gain))
+                           residual[picked], np.where(frozen[:, None], 0.0, step.gain))
         if where is None and not given:
             step = RlsStep(*(x.reshape(shape + x.shape[1:]) for x in step))
         return step
 
     @property
-    def physical(self) -> np.ndarray:
+    def physical(self) -> Real:
         """Current ``[b, a0, a1, a2]``."""
         return unscale(self.beta, self.cfg.torque_scale_nm, self.cfg.speed_scale_mps)
 
-    def mass_kg(self, gear: int = 1) -> np.ndarray:
+    def mass_kg(self, gear: int = 1) -> Real:
         """Mass estimate (section 2.1) in ``gear``, NaN when eta_g, i_g, R_w are not given."""
         cfg = self.cfg
         b = self.physical[..., 0]
@@ -404,7 +407,7 @@ class _WindowView:
         self._window, self._row = window, row
 
     @property
-    def information(self) -> np.ndarray:
+    def information(self) -> Real:
         return self._window.information.reshape(-1, N_BETA, N_BETA)[self._row]
 
     @property
@@ -478,10 +481,11 @@ class GearRls:
         if old.excitation is not None:
             for name in ('_count', 'information'):
                 getattr(self.bank.excitation, name)[kept] = getattr(old.excitation, name)
+            assert self.bank.excitation is not None  # the same config as the old bank
             self.bank.excitation._buffer[(slice(None),) + kept] = old.excitation._buffer
         self._has = np.concatenate([have, np.zeros(have.shape[:-1] + (extra,), bool)], -1)
 
-    def _index(self, gear: np.ndarray) -> np.ndarray:
+    def _index(self, gear: Real) -> Real:
         """The bank of ``gear`` (0-based; one bank unless 'banks')."""
         return gear - 1 if self.cfg.gear_mode == 'banks' else np.zeros_like(gear)
 
@@ -522,31 +526,31 @@ class GearRls:
             return _flat(np.asarray(x, dtype=float), shape)[members]
         step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad),
                                 rows=rows)
-        if shape == ():
+        if shape == () and step is not None:
             return RlsStep(*(x[0] for x in step))
         return None
 
-    def _rows(self, index: np.ndarray) -> np.ndarray:
+    def _rows(self, index: Real) -> Real:
         """Flat rows of the banks' arrays: bank ``index`` of each vehicle."""
         gears = self._has.shape[-1]
         if self.batch_shape == ():
             return np.asarray(index).reshape(())
         return np.arange(index.size).reshape(index.shape) * gears + index
 
-    def _move_bank(self, source: int, index: np.ndarray) -> None:
+    def _move_bank(self, source: int, index: Real) -> None:
         """Adopt the (untouched) first bank as the bank of ``index`` at the first interval."""
         if self.cfg.gear_mode != 'banks' or np.all(index == source):
             return
         self._has[...] = False
         np.put_along_axis(self._has, index[..., None], True, axis=-1)
 
-    def _pick(self, array: np.ndarray, index: np.ndarray, tail: int) -> np.ndarray:
+    def _pick(self, array: Real, index: Real, tail: int) -> Real:
         """Bank ``index`` of each vehicle from an array of shape batch + (gears,) + tail."""
         rest = array.shape[array.ndim - tail:]
         flat = array.reshape((-1,) + rest).take(self._rows(index).reshape(-1), axis=0)
         return flat.reshape(index.shape + rest)
 
-    def _switch(self, switch: np.ndarray, gear: np.ndarray) -> None:
+    def _switch(self, switch: Real, gear: Real) -> None:
         cfg = self.cfg
         self._switches = self._switches + switch
         if cfg.gear_mode == 'banks':
@@ -569,7 +573,7 @@ class GearRls:
         self._gear = np.where(switch, gear, self._gear)
 
     # the active estimator's view, as RlsEstimator has it
-    def _active(self, array: np.ndarray, tail: int) -> np.ndarray:
+    def _active(self, array: Real, tail: int) -> Real:
         return self._pick(array, self._index(self._gear), tail)
 
     @property
@@ -577,16 +581,16 @@ class GearRls:
         return _Active(self._active(self.bank.beta, 1), self._active(self.bank.covariance, 2))
 
     @property
-    def physical(self) -> np.ndarray:
+    def physical(self) -> Real:
         return unscale(self._active(self.bank.beta, 1), self.cfg.torque_scale_nm,
                        self.cfg.speed_scale_mps)
 
     @property
-    def covariance(self) -> np.ndarray:
+    def covariance(self) -> Real:
         return self._active(self.bank.covariance, 2)
 
     @property
-    def residual(self) -> np.ndarray:
+    def residual(self) -> Real:
         return self._active(self.bank.residual, 0)
 
     @property

@@ -13,11 +13,11 @@ is in but the controller's request is not within the wait (``watchdog_timeout_s`
 command held, then the controlled deceleration of FALLBACK).  In lockstep the simulator does not
 advance while the supervisor waits, so the fallback still comes at the first sample without a
 command whatever the wait; a longer wait there only keeps a loaded machine from a FALLBACK the
-controller did not earn (acc-run waits 2 s in lockstep).  While the controller is silent every later sample is answered at
-once; a request that arrives late marks it alive again, and the supervisor waits for it from the
-next sample on.  In real time a sample still waiting when the next one comes is answered then,
-holding the last command, so that every sample has its command.  A sample whose own inputs
-stay incomplete for the same wait is answered as a FAULT.
+controller did not earn (acc-run waits 2 s in lockstep).  While the controller is silent every
+later sample is answered at once; a request that arrives late marks it alive again, and the
+supervisor waits for it from the next sample on.  In real time a sample still waiting when the
+next one comes is answered then, holding the last command, so that every sample has its command.
+A sample whose own inputs stay incomplete for the same wait is answered as a FAULT.
 
 Every mode transition is logged once, published on /diagnostics at once (and recorded), and
 counted; /safety_supervisor/state carries the decision of every sample.
@@ -26,6 +26,7 @@ counted; /safety_supervisor/state carries the decision of every sample.
 from __future__ import annotations
 
 import math
+from typing import Any
 import time
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
@@ -99,7 +100,7 @@ class SafetySupervisorNode(CountedNode):
         self._last_request_wall: float | None = None
         self._last_ns: int | None = None
         self._controller_silent = False
-        self.decision = None
+        self.decision: Any = None  # the last TorqueDecision
         self.stats = {'samples': 0, 'transitions': 0, 'late_requests': 0,
                       'missing_requests': 0, 'nonfinite_requests': 0}
         self.time_in_mode_s = {mode.name: 0.0 for mode in Mode}
@@ -203,6 +204,8 @@ class SafetySupervisorNode(CountedNode):
 
     # -- decision -----------------------------------------------------------------------------
     def _decide(self, request: float | None) -> None:
+        if self._pending is None:  # nothing waits for a decision
+            return
         ns, gap_m, v, v_lead, gear, accel, grade = self._pending
         self._pending = None
         now = time.monotonic()

@@ -40,9 +40,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+
+from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
 from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
@@ -136,8 +138,8 @@ class SupervisorConfig:
                 f'fallback_decel_mps2={self.fallback_decel_mps2}')
 
 
-def achievable_decel(cfg: SupervisorConfig, gain: np.ndarray,
-                     grade_rad: np.ndarray) -> np.ndarray:
+def achievable_decel(cfg: SupervisorConfig, gain: Real,
+                     grade_rad: Real) -> Real:
     """Deceleration that full braking achieves at least now, capped at ``brake_decel_mps2``.
 
     ``b_g |T_min| / mass_ratio_max + g sin(alpha)`` [m/s^2]: the engaged gear's calibrated gain
@@ -152,9 +154,9 @@ def achievable_decel(cfg: SupervisorConfig, gain: np.ndarray,
     return clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
-def safe_gap(cfg: SupervisorConfig, v: np.ndarray, v_lead: np.ndarray,
-             ego_decel_mps2: np.ndarray | None = None,
-             lead_decel_mps2: np.ndarray | None = None) -> np.ndarray:
+def safe_gap(cfg: SupervisorConfig, v: Real, v_lead: Real,
+             ego_decel_mps2: Real | None = None,
+             lead_decel_mps2: Real | None = None) -> Real:
     """The margin ``s_safe`` [m] (section 6.2, with the delay and decelerations it asks for).
 
     ``s_safe = s0 + h v + max(0, d_ego - v_L^2 / (2 a_L))`` with the ego's stopping distance
@@ -228,23 +230,23 @@ def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
 
 
 class Decision(NamedTuple):
-    mode: Mode
-    accel_cmd_mps2: float   #: acceleration that reaches the vehicle
-    safe_gap_m: float
-    ttc_s: float
-    transition: bool        #: the mode changed at this sample
+    mode: Any               #: a Mode (one vehicle) or an int array of modes (a batch)
+    accel_cmd_mps2: Real   #: acceleration that reaches the vehicle
+    safe_gap_m: Real
+    ttc_s: Real
+    transition: Any        #: the mode changed at this sample
 
 
 class TorqueDecision(NamedTuple):
-    mode: Mode
-    torque_nm: float        #: torque that reaches the vehicle
-    accel_cmd_mps2: float   #: its propulsive acceleration b_g T in the supervisor's model
-    safe_gap_m: float
-    ttc_s: float
-    transition: bool
+    mode: Any               #: a Mode (one vehicle) or an int array of modes (a batch)
+    torque_nm: Real        #: torque that reaches the vehicle
+    accel_cmd_mps2: Real   #: its propulsive acceleration b_g T in the supervisor's model
+    safe_gap_m: Real
+    ttc_s: Real
+    transition: Any
     reason: str             #: why the mode is what it is (for the log and /diagnostics)
-    brake_decel_mps2: float = math.nan  #: the achievable deceleration the margin assumed
-    loop_correction_mps2: float = 0.0   #: the deceleration loop's correction
+    brake_decel_mps2: Real = math.nan  #: the achievable deceleration the margin assumed
+    loop_correction_mps2: Real = 0.0   #: the deceleration loop's correction
 
 
 def nominal_gain(cfg: SupervisorConfig, gear):

@@ -11,10 +11,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
 
-def ego_acceleration(b: np.ndarray, torque: np.ndarray, v: np.ndarray, grade_rad: np.ndarray,
+
+def ego_acceleration(b: Real, torque: Real, v: Real, grade_rad: Real,
                      a0: float, a1: float, a2: float, g: float,
-                     disturbance: np.ndarray = 0.0) -> np.ndarray:
+                     disturbance: Real = 0.0) -> Real:
     """Model acceleration ``b T - a0 - a1 v - a2 v^2 - g sin(alpha) + d`` [m/s^2]."""
     return b * torque - a0 - a1 * v - a2 * v * v - g * np.sin(grade_rad) + disturbance
 
@@ -25,7 +27,7 @@ class EgoStep(NamedTuple):
     accel: np.ndarray  #: acceleration actually realised over the step [m/s^2]
 
 
-def ego_step(x: np.ndarray, v: np.ndarray, accel: np.ndarray, dt: float) -> EgoStep:
+def ego_step(x: Real, v: Real, accel: Real, dt: float) -> EgoStep:
     """Semi-implicit Euler step with the vehicle held at rest rather than rolling backwards.
 
     The realised acceleration equals the model acceleration unless the stop clamp acted, in
@@ -37,18 +39,18 @@ def ego_step(x: np.ndarray, v: np.ndarray, accel: np.ndarray, dt: float) -> EgoS
     return EgoStep(x + dt * v_next, v_next, realised)
 
 
-def lead_step(x: np.ndarray, v: np.ndarray, accel: np.ndarray, dt: float,
+def lead_step(x: Real, v: Real, accel: Real, dt: float,
               v_min: float) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic lead vehicle: ``v = max(v_min, v + dt a)``, then ``x += dt v``."""
     v_next = np.maximum(v_min, v + dt * accel)
     return x + dt * v_next, v_next
 
 
-def pitch_from_grade(grade_rad: np.ndarray) -> np.ndarray:
+def pitch_from_grade(grade_rad: Real) -> Real:
     """REP 103 pitch of a vehicle on grade alpha (uphill positive): ``pitch = -alpha``."""
     return -np.asarray(grade_rad)
 
 
-def grade_from_pitch(pitch_rad: np.ndarray) -> np.ndarray:
+def grade_from_pitch(pitch_rad: Real) -> Real:
     """Inverse of :func:`pitch_from_grade`."""
     return -np.asarray(pitch_rad)

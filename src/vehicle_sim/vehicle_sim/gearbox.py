@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import ConfigError
 
 
@@ -52,12 +54,12 @@ class Gearbox:
     def gear_count(self) -> int:
         return len(self.ratios)
 
-    def initial_gear(self, v: np.ndarray) -> np.ndarray:
+    def initial_gear(self, v: Real) -> Real:
         """Gear engaged at speed ``v`` from rest: one above every upshift speed passed."""
         return 1 + np.searchsorted(np.asarray(self.upshift_mps, float), np.asarray(v, float),
                                    side='left')
 
-    def shift(self, gear: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def shift(self, gear: Real, v: Real) -> Real:
         """The gear after one step of the schedule at speed ``v``."""
         up = np.append(np.asarray(self.upshift_mps, float), np.inf)
         down = np.insert(np.asarray(self.downshift_mps, float), 0, -np.inf)
@@ -65,10 +67,10 @@ class Gearbox:
         v = np.asarray(v, float)
         return np.where(v > up[index], gear + 1, np.where(v < down[index], gear - 1, gear))
 
-    def ratio(self, gear: np.ndarray) -> np.ndarray:
+    def ratio(self, gear: Real) -> Real:
         return np.asarray(self.ratios, float)[np.asarray(gear) - 1]
 
-    def gain(self, gear: np.ndarray, mass_kg: np.ndarray) -> np.ndarray:
+    def gain(self, gear: Real, mass_kg: Real) -> Real:
         """``b_g = eta_g i_g / (m R_w)`` [m/s^2 per N m]."""
         return self.efficiency * self.ratio(gear) / (np.asarray(mass_kg, float)
                                                      * self.wheel_radius_m)

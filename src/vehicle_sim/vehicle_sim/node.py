@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
@@ -117,7 +118,7 @@ class VehicleSimNode(CountedNode):
             self.scenario = type(self.scenario)(**{**self.scenario.__dict__,
                                                    'duration_s': duration})
         self.world = WorldSim(self.scenario)
-        self.done = Future()
+        self.done: Future = Future()
         self.exit_code = 0
         self.error: str | None = None
         self.collision: dict | None = None  # {'t_s', 'relative_speed_mps'} of the contact
@@ -159,7 +160,7 @@ class VehicleSimNode(CountedNode):
                 topics.MATCHED_READER_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
-        self._step_timer = None
+        self._step_timer: Any = None
         self.diagnostics = DiagnosticsTimer(self, 1.0, self._report)
         sc = self.scenario
         self.get_logger().info(
@@ -355,6 +356,8 @@ class VehicleSimNode(CountedNode):
 
     def _maybe_step(self) -> None:
         ns = self._awaiting_ns
+        if ns is None:  # nothing published yet: no sample to wait for
+            return
         if self.world.finished:
             if self._sync_ok(ns, 0):
                 self._finish()

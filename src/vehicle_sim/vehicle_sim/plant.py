@@ -24,6 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
+
 from vehicle_sim.dynamics import ego_acceleration, ego_step, lead_step
 from vehicle_sim.scenario import Scenario
 from vehicle_sim.sensors import Actuator, Measurement, Sensors
@@ -55,12 +57,12 @@ class Observation(NamedTuple):
 class _Conditions(NamedTuple):
     """What the road and the powertrain are at one sample (evaluated once per sample)."""
 
-    grade_rad: np.ndarray
-    gain: np.ndarray
-    mass_kg: np.ndarray
-    a0: float
-    a1: np.ndarray
-    a2: np.ndarray
+    grade_rad: Real
+    gain: Real
+    mass_kg: Real
+    a0: Real
+    a1: Real
+    a2: Real
 
 
 class WorldSim:
@@ -106,7 +108,7 @@ class WorldSim:
         return self.k * self.scenario.dt_s
 
     @property
-    def collided(self) -> np.ndarray:
+    def collided(self) -> Real:
         """Which vehicles have touched their lead."""
         return np.isfinite(self.collision_t)
 
@@ -141,6 +143,7 @@ class WorldSim:
         sc = self.scenario
         t = self.t
         if sc.gearbox is None:
+            assert sc.gain is not None  # a powertrain without a gearbox has a gain profile
             return _Conditions(sc.grade(t), sc.gain(t), np.nan, sc.a0_mps2, sc.a1_per_s,
                                sc.a2_per_m)
         mass = sc.mass_kg + sc.payload_kg(t)
@@ -168,7 +171,7 @@ class WorldSim:
                                                            obs.accel_ego))
         return self._measured[1]
 
-    def holding_torque(self) -> np.ndarray:
+    def holding_torque(self) -> Real:
         """The torque that keeps the ego's speed over the next interval: it cancels the true
         road load, grade and disturbance of the current sample [N m] (an oracle: it knows the
         true gain and mass)."""
@@ -179,7 +182,7 @@ class WorldSim:
                 + sc.gravity_mps2 * np.sin(here.grade_rad) - sc.disturbance(self.t))
         return load / here.gain
 
-    def advance(self, torque: np.ndarray) -> None:
+    def advance(self, torque: Real) -> None:
         """Apply ``torque`` [N m] over ``[t_k, t_k+1]`` and move to sample ``k + 1``."""
         if self.finished:
             raise RuntimeError(f'scenario {self.scenario.name!r} is over '

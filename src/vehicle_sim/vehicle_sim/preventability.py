@@ -33,6 +33,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import check_ranges, param
 from acc_common.kinematics import time_to_collision
 from vehicle_sim.plant import WorldSim
@@ -68,7 +70,7 @@ class Preventability(NamedTuple):
 
     def as_dict(self) -> dict:
         """JSON-ready figures of a scalar reference (NaN as None)."""
-        def number(x: np.ndarray) -> float | None:
+        def number(x: Real) -> float | None:
             value = float(x)
             return value if math.isfinite(value) else None
         return {'preventable': bool(self.preventable), 'reference_margin_m': number(
@@ -82,8 +84,8 @@ class NotJudgeable(ValueError):
 
 
 def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
-                    reaction_time_s: np.ndarray | None = None,
-                    brake_rise_time_s: np.ndarray | None = None) -> Preventability:
+                    reaction_time_s: Real | None = None,
+                    brake_rise_time_s: Real | None = None) -> Preventability:
     """Drive ``scenario`` with the reference (see the module notes).
 
     ``reaction_time_s`` and ``brake_rise_time_s``, when given, replace the driver's numbers

@@ -25,21 +25,24 @@ nothing more from them).  ``linear`` takes scalars only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from acc_common.types import Real
+
 from acc_common.config import ConfigError
 
-Profile = Callable[[np.ndarray], np.ndarray]
+#: f(t) -> value(s): a number, or one per member of a batch
+Profile = Callable[[Any], Any]
 
 
 @dataclass(frozen=True)
 class Constant:
     value: float
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         return np.full(np.broadcast_shapes(np.shape(t), np.shape(self.value)), self.value)
 
 
@@ -48,7 +51,7 @@ class Piecewise:
     default: float
     segments: tuple  # ((t0, t1, value), ...)
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         t = np.asarray(t, dtype=float)
         conditions = [(t0 <= t) & (t < t1) for t0, t1, _ in self.segments]
         return np.select(conditions, [v for _, _, v in self.segments], self.default)
@@ -65,6 +68,10 @@ def _columns(obj: object, rows: tuple, leading: tuple = ()) -> None:
 class Steps:
     initial: float
     steps: tuple  # ((t, value), ...), sorted by t
+    # set in __post_init__ (profiles run every sample: the breakpoints as arrays, once)
+    _batched: bool = field(init=False, repr=False, compare=False, default=False)
+    _times: Any = field(init=False, repr=False, compare=False, default=None)
+    _values: Any = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         batched = any(np.ndim(x) for row in self.steps for x in row) or np.ndim(self.initial)
@@ -72,7 +79,7 @@ class Steps:
         if not batched:
             _columns(self, self.steps, (self.initial,))
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         t = np.asarray(t, dtype=float)
         if not self._batched:
             return self._values[np.searchsorted(self._times, t, side='right')]
@@ -85,11 +92,13 @@ class Steps:
 @dataclass(frozen=True)
 class Linear:
     points: tuple  # ((t, value), ...), sorted by t
+    _times: Any = field(init=False, repr=False, compare=False, default=None)
+    _values: Any = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         _columns(self, self.points)
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         return np.interp(np.asarray(t, dtype=float), self._times, self._values)
 
 
@@ -100,7 +109,7 @@ class Sine:
     phase_rad: float = 0.0
     offset: float = 0.0
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         return self.amplitude * np.sin(self.omega_radps * np.asarray(t, float)
                                        + self.phase_rad) + self.offset
 
@@ -109,14 +118,14 @@ class Sine:
 class Sum:
     terms: tuple
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
+    def __call__(self, t: Real) -> Real:
         total = self.terms[0](t)
         for term in self.terms[1:]:
             total = total + term(t)
         return total
 
 
-def _number(spec: Mapping, key: str, where: str, default: Any = None) -> float:
+def _number(spec: Mapping, key: Any, where: str, default: Any = None) -> Any:
     if key not in spec:
         if default is None:
             raise ConfigError(f'{where}: missing "{key}"')

@@ -132,8 +132,8 @@ def _mapping(data: Mapping, key: str, where: str) -> dict:
     return dict(value)
 
 
-def _num(section: Mapping, key: str, where: str, lo: float, hi: float,
-         default: float | None = None, shared: bool = False) -> float:
+def _num(section: Mapping, key: Any, where: str, lo: float, hi: float,
+         default: float | None = None, shared: bool = False) -> Any:
     """A number in ``[lo, hi]``; in a batch scenario an array of them, one per member, unless
     the value is ``shared`` by every member (then an array is refused)."""
     if key not in section:
@@ -304,8 +304,8 @@ def _arrays(obj: Any) -> list:
     if isinstance(obj, dict):
         return [a for item in obj.values() for a in _arrays(item)]
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return [a for f in dataclasses.fields(obj) if f.name != 'batch_shape'
-                for a in _arrays(getattr(obj, f.name))]
+        return [a for f in dataclasses.fields(obj) if f.init and f.name != 'batch_shape'
+                for a in _arrays(getattr(obj, f.name))]  # not the profiles' own caches
     return []
 
 

@@ -25,6 +25,8 @@ from typing import Sequence
 
 import numpy as np
 
+from acc_common.types import Real
+
 #: The measured signals and what they perturb.
 SIGNALS = ('lead_position', 'lead_speed', 'ego_speed', 'ego_accel')
 
@@ -83,15 +85,15 @@ class WhiteNoise:
 
     def __init__(self, seeds: np.random.SeedSequence | list, batch_shape: tuple = ()) -> None:
         self.batch_shape = batch_shape
+        self._generators: list | None = None
         if isinstance(seeds, list):
             self._generators = [np.random.default_rng(seq) for seq in seeds]
             self._block = np.zeros((0,) + batch_shape)
             self._next = 0
         else:
             self._generator = np.random.default_rng(seeds)
-            self._generators = None
 
-    def draw(self) -> np.ndarray:
+    def draw(self) -> Real:
         if self._generators is None:
             return self._generator.standard_normal(self.batch_shape)
         if self._next >= len(self._block):
@@ -102,7 +104,7 @@ class WhiteNoise:
         return self._block[self._next - 1]
 
 
-def _delayed(history: deque, delay: np.ndarray) -> np.ndarray:
+def _delayed(history: deque, delay: Real) -> Real:
     """The value ``delay`` samples ago (the oldest kept when fewer have been seen), per
     member when ``delay`` is an array."""
     newest = len(history) - 1
@@ -116,7 +118,7 @@ def _delayed(history: deque, delay: np.ndarray) -> np.ndarray:
 class Sensor:
     """One measured signal: call :meth:`measure` once per sample with the true value."""
 
-    def __init__(self, faults: SensorFaults, dt_s: float, noise: WhiteNoise,
+    def __init__(self, faults: SensorFaults, dt_s: float, noise: WhiteNoise | None,
                  batch_shape: tuple = ()) -> None:
         self.faults = faults
         self.dt_s = dt_s
@@ -128,22 +130,22 @@ class Sensor:
         bandwidth = np.asarray(faults.bandwidth_hz, dtype=float)
         self._rho = np.where(bandwidth > 0.0, np.exp(-2.0 * np.pi * bandwidth * dt_s), 0.0)
         self._history: deque = deque(maxlen=int(np.max(faults.delay_samples)) + 1)
-        self._last: np.ndarray | None = None
+        self._last: Real | None = None
 
-    def _in_dropout(self, t: float) -> np.ndarray:
+    def _in_dropout(self, t: float) -> Real:
         inside = np.zeros(self.batch_shape, dtype=bool)
         for start, end in self.faults.dropouts:
             inside = inside | ((start <= t) & (t < end))
         return inside
 
-    def measure(self, t: float, value: np.ndarray) -> np.ndarray:
+    def measure(self, t: float, value: Real) -> Real:
         """The measurement at sim time ``t`` of the true ``value``."""
         f = self.faults
         if not self.active:
             return value
         self._history.append(np.asarray(value, dtype=float))
         delayed = _delayed(self._history, f.delay_samples)
-        if self._noisy:
+        if self._noisy and self.noise is not None:
             white = self.noise.draw()
             rho = self._rho
             self._noise = np.where(rho > 0.0, rho * self._noise
@@ -169,7 +171,7 @@ class Actuator:
         self._quantised = bool(np.any(np.asarray(faults.quantum_nm) > 0.0))
         self._lagged = bool(np.any(np.asarray(faults.lag_s) > 0.0))
 
-    def apply(self, command: np.ndarray) -> np.ndarray:
+    def apply(self, command: Real) -> Real:
         """The torque the actuator applies over the next interval for ``command``."""
         f = self.faults
         if not self.active:
@@ -204,6 +206,7 @@ class Sensors:
 
     def __init__(self, models: FaultModels, dt_s: float, batch_shape: tuple = ()) -> None:
         self.models = models
+        streams: list
         if np.ndim(models.seed) == 0:
             streams = np.random.SeedSequence(int(models.seed)).spawn(len(SIGNALS))
         else:  # a seed per member: each member's signals draw from the streams of its seed
