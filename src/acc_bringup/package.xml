@@ -3,7 +3,7 @@
 <package format="3">
   <name>acc_bringup</name>
   <version>0.1.0</version>
-  <description>Entry script that starts the ACC graph in lockstep and summarises the run.</description>
+  <description>Starts the ACC graph in lockstep, records it, sweeps scenario families, analyses and replays recordings.</description>
   <maintainer email="acc-maintainers@example.com">ACC stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,22 @@
   <exec_depend>adaptive_inner</exec_depend>
   <exec_depend>rls_monitor</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>safety_supervisor</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-cma</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'acc_common'
@@ -11,10 +9,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
-        ('share/' + package_name + '/scenarios', glob(package_name + '/scenarios/*.yaml')),
     ],
-    package_data={package_name: ['scenarios/*.yaml']},
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='ACC stack maintainers',
