@@ -102,3 +102,27 @@ def test_closed_loop_whatif_replays_lead_and_road_with_new_ego_parameters(refere
     lead = read_recording(tmp_path / 'k3', topics={topics.LEAD_POSE})[topics.LEAD_POSE]
     lead0 = read_recording(out, topics={topics.LEAD_POSE})[topics.LEAD_POSE]
     assert np.array_equal(lead.columns['x'], lead0.columns['x'])  # the same lead vehicle
+
+
+def test_whatif_drives_the_nodes_of_a_supervised_recording(tmp_path):
+    """A supervised drive's nodes have other topics (the inner loop requests, the banked RLS
+    joins the powertrain status): acc-whatif takes them from the recorded parameters, so each
+    controller answers every sample, the RLS with the recorded estimates again."""
+    run = tmp_path / 'supervised'
+    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
+                           '--supervisor', '--params', 'supervised', '--scenario',
+                           'truck_brake_laden_flat', '--duration', '12', '--out', str(run)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert recorded_parameters(run)['rls_monitor']['gear_mode'] == 'banks'
+    recorded = read_recording(run, topics={topics.RLS_ESTIMATE})[topics.RLS_ESTIMATE]
+    again = whatif(run, tmp_path / 'rls')
+    assert np.array_equal(again.publish_ns, recorded.publish_ns)
+    for name in ('b_hat', 'a0_hat_mps2', 'gear'):
+        assert np.array_equal(again.columns[name], recorded.columns[name], equal_nan=True), name
+    inner = subprocess.run(WHATIF + [str(run), '--node', 'adaptive_inner', '--out',
+                                     str(tmp_path / 'inner')],
+                           capture_output=True, text=True, timeout=300)
+    assert inner.returncode == 0, inner.stdout + inner.stderr
+    requests = read_recording(tmp_path / 'inner', topics={topics.TORQUE_REQUEST})
+    assert len(requests[topics.TORQUE_REQUEST].publish_ns) == len(recorded.publish_ns)

@@ -74,6 +74,11 @@ def merged_parameters(files: Iterable[str], wiring: dict | None = None) -> dict[
 #: The recorder, started by acc-run unless --no-record.
 RECORDER = NodeSpec('recorder', 'acc_bringup.recorder', 'RecorderNode')
 
+#: Every node of the stack by name: the one registry acc-run, the recorder and acc-whatif use.
+REGISTRY: dict[str, NodeSpec] = {spec.name: spec for spec in NODES + (SUPERVISOR, RECORDER)}
+#: The controllers acc-whatif can drive open loop from a recording (their inputs recorded).
+WHATIF_NODES = ('acc_outer', 'adaptive_inner', 'rls_monitor')
+
 #: Consumers outside the lockstep loop that the simulator keeps in step (nothing lost).
 SYNC_TOPICS = (topics.RLS_ESTIMATE,)
 

@@ -14,6 +14,7 @@ import importlib
 import time
 from typing import Any
 
+from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
@@ -53,7 +54,7 @@ SUPERVISED_TOPICS = (topics.TORQUE_REQUEST, topics.SUPERVISOR_STATE)
 #: What the recorder records by default: the lesson's graph.
 DEFAULT_TOPICS = tuple(t for t in GRAPH_TOPICS if t not in SUPERVISED_TOPICS)
 #: Nodes whose parameters the recording stores.
-GRAPH_NODES = ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor')
+GRAPH_NODES = tuple(spec.name for spec in NODES)
 
 #: Topics with one message per sample (progress is the slowest of these).
 PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t not in (topics.DIAGNOSTICS, PARAMETER_EVENTS))

@@ -32,12 +32,10 @@ import yaml
 from mcap.reader import make_reader
 
 from acc_bringup.bag import BagWriter, RecordingError, stamp_reader
+from acc_bringup.graph import REGISTRY, WHATIF_NODES
 from acc_bringup.recording import (RecordingReadError, check_mcap, mcap_path,
                                    recorded_parameters)
 
-NODES = {'rls_monitor': ('rls_monitor.node', 'RlsMonitorNode'),
-         'adaptive_inner': ('adaptive_inner.node', 'AdaptiveInnerNode'),
-         'acc_outer': ('acc_outer.node', 'AccOuterNode')}
 #: Parameters of the drive that are wiring, not tuning: not carried into the what-if.
 _WIRING = {'use_sim_time', 'report_path'}
 
@@ -66,9 +64,11 @@ def load_raw(path: Path) -> tuple[dict[str, list], dict[str, Any]]:
 
 def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                out_dir: Path, timeout_s: float = 10.0) -> dict[str, Any]:
-    """Drive ``node_name`` with the recorded inputs; write the new recording to ``out_dir``."""
-    import importlib
+    """Drive ``node_name`` with the recorded inputs; write the new recording to ``out_dir``.
 
+    The node's topics are those its recorded parameters give it (``cls.io``): a supervised
+    drive's inner loop requests instead of commanding, its banked RLS joins the powertrain
+    status."""
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -78,14 +78,16 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     from acc_common.runtime import ensure_loopback, make_executor
 
     ensure_loopback()
-    module, cls_name = NODES[node_name]
-    cls = getattr(importlib.import_module(module), cls_name)
+    if node_name not in WHATIF_NODES:
+        raise ValueError(f'acc-whatif drives one of {WHATIF_NODES}, not {node_name!r}')
+    cls = REGISTRY[node_name].cls
     source = mcap_path(recording)
     params = {k: v for k, v in recorded_parameters(source).get(node_name, {}).items()
               if k not in _WIRING}
     params.update(overrides)
     raw, channels = load_raw(source)
-    inputs, outputs = list(cls.INPUTS), [t for t in cls.OUTPUTS]
+    recorded_io = cls.io(params)
+    inputs, outputs = list(recorded_io[0]), list(recorded_io[1])
     missing = [t for t in inputs if t not in raw]
     if missing:
         raise RecordingReadError(f'{source} has no {missing}: cannot drive {node_name}')
@@ -201,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('recording', help='bag directory or .mcap file')
     parser.add_argument('--closed-loop', action='store_true',
                         help='drive the recorded scenario again through the whole graph')
-    parser.add_argument('--node', required=True, choices=sorted(NODES))
+    parser.add_argument('--node', required=True, choices=sorted(WHATIF_NODES))
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='parameter override, repeatable')
     parser.add_argument('--out', type=Path, required=True, help='bag directory to create')
