@@ -21,7 +21,8 @@ ROSDEP_KEYS = {
     'lz4': 'python3-lz4', 'rosbags': 'python3-rosbags',
 }
 ROS = {'rclpy', 'std_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
-       'rcl_interfaces', 'builtin_interfaces', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python'}
+       'rcl_interfaces', 'builtin_interfaces', 'rosidl_runtime_py', 'rpyutils',
+       'ament_index_python'}
 
 
 def imports_of(package: str) -> set[str]:
