@@ -22,10 +22,20 @@ def run(args, timeout=300):
     return subprocess.run(ACC_RUN + args, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize('mode', [[], ['--in-process']], ids=['processes', 'in-process'])
-def test_reference_drive_matches_the_lesson(tmp_path, mode):
-    proc = run(['--scenario', 'reference', '--out', str(tmp_path), *mode])
+@pytest.fixture(params=['processes', 'in-process'])
+def reference_drive(request, tmp_path):
+    """acc-run of the reference drive: a process per node (the session's one drive) or in one
+    process: (output dir, stdout)."""
+    if request.param == 'processes':
+        out, _ = request.getfixturevalue('reference_run')
+        return out, (out / 'stdout.txt').read_text(encoding='utf-8')
+    proc = run(['--scenario', 'reference', '--out', str(tmp_path), '--in-process'])
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    return tmp_path, proc.stdout
+
+
+def test_reference_drive_matches_the_lesson(reference_drive):
+    tmp_path, stdout = reference_drive
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     assert metrics['ok'] and metrics['errors'] == []
     assert metrics['min_gap_m'] == pytest.approx(MIN_GAP_M, abs=5e-4)
@@ -42,7 +52,7 @@ def test_reference_drive_matches_the_lesson(tmp_path, mode):
             got = float(rows[index][column])
             tol = 1e-3 if column == 'estimated_propulsion_gain' else 1e-9
             assert abs(got - expected) <= tol * max(abs(expected), 1.0), (column, index)
-    assert 'minimum gap             33.191 m' in proc.stdout
+    assert 'minimum gap             33.191 m' in stdout
 
 
 def test_a_node_that_refuses_its_parameters_fails_the_run(tmp_path):
@@ -66,8 +76,8 @@ def test_out_of_range_parameter_is_refused_at_start_up(tmp_path):
     assert 'time_headway_s out of range Min: 0.1, Max: 5.0, value: 9.0' in proc.stdout
 
 
-@pytest.mark.parametrize('command', ['acc-run', 'acc-analyze', 'acc-replay', 'acc-whatif',
-                                     'acc-bag-recover', 'vehicle_sim', 'acc_outer',
+@pytest.mark.parametrize('command', ['acc-run', 'acc-sweep', 'acc-analyze', 'acc-replay',
+                                     'acc-whatif', 'acc-bag-recover', 'vehicle_sim', 'acc_outer',
                                      'adaptive_inner', 'rls_monitor', 'recorder',
                                      'safety_supervisor'])
 def test_console_commands_are_installed_in_the_environment(command):
@@ -88,17 +98,21 @@ def test_sigint_stops_every_node_cleanly(tmp_path):
     proc = subprocess.Popen(ACC_RUN + ['--out', str(tmp_path)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     log = tmp_path / 'logs' / 'vehicle_sim.log'
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if log.exists() and 'graph connected' in log.read_text():
-            break
-        time.sleep(0.1)
-    else:
-        proc.kill()
-        pytest.fail('the drive did not start')
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if log.exists() and 'graph connected' in log.read_text():
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail('the drive did not start')
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:  # whatever failed above, no drive outlives the test
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
     assert proc.returncode == 130, out
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     assert 'interrupted by SIGINT' in metrics['errors']

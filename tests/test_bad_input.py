@@ -337,11 +337,12 @@ def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor
     waited = time.monotonic() - start
     timeout = supervisor.node.core.cfg.watchdog_timeout_s
     assert answers[3]['mode'] == 3.0 and math.isnan(answers[3]['torque_request_nm'])
-    assert timeout <= waited < timeout + 0.5
-    start = time.monotonic()
-    supervisor.state(4 * DT_NS)  # still silent: answered at once
+    assert waited >= timeout  # it waited its timeout (an upper bound would be the machine's)
+    assert supervisor.node._controller_silent  # from now on a sample is answered as it comes
+    supervisor.state(4 * DT_NS)  # still silent: answered at once, not after another timeout
     answers = supervisor.answers(5, timeout=3.0)
-    assert answers[4]['mode'] == 3.0 and time.monotonic() - start < timeout
+    assert answers[4]['mode'] == 3.0
+    assert supervisor.node.stats['missing_requests'] == 2
     supervisor.request(4 * DT_NS, 500.0)  # the controller again, one sample late
     assert spin_until(supervisor.h.executor, lambda: supervisor.node.stats['late_requests'], 3.0)
     supervisor.state(5 * DT_NS)

@@ -10,8 +10,8 @@ from vehicle_sim.scenario import load_scenario
 
 
 @pytest.fixture(scope='module')
-def table():
-    return lesson_table(simulate(load_scenario('reference')))
+def table(reference_offline):
+    return lesson_table(reference_offline)
 
 
 def test_reference_drive_reproduces_the_listing_bit_for_bit(table):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import lesson_table, simulate
+from acc_bringup.closed_loop import lesson_table
 from acc_bringup.graph import NODES, start_condition
 from acc_bringup.monitor import RunMonitor, summary_metrics
 from reference_figures import (COLUMNS, FINAL_B_HAT, MAX_TRACKING_ERROR_MPS, MIN_GAP_M, ROWS,
@@ -48,8 +48,8 @@ def events_run():
 
 
 @pytest.fixture(scope='module')
-def oracle():
-    return simulate(load_scenario('reference'))
+def oracle(reference_offline):
+    return reference_offline
 
 
 def test_drive_completes_without_loss(events_run):

@@ -132,12 +132,11 @@ def test_unwritable_output_is_refused_before_the_drive(tmp_path):
             target = tmp_path / 'file'
             target.write_text('x')
             target = target / 'out'
-        start = time.monotonic()
         proc = subprocess.run(ACC_RUN + ['--out', str(target)], capture_output=True, text=True,
                               timeout=60)
-        assert proc.returncode == 2
+        assert proc.returncode == 2  # refused up front: a usage error, not a failed drive
         assert str(target) in proc.stderr and 'cannot write the recording' in proc.stderr
-        assert time.monotonic() - start < 20  # refused up front, no drive started
+        assert 'minimum gap' not in proc.stdout, 'no drive was started'
     finally:
         (tmp_path / 'ro').chmod(0o700)
 
@@ -201,6 +200,9 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
         recorder.send_signal(signal.SIGKILL)
         recorder.wait(timeout=10)
     finally:
+        if recorder.poll() is None:  # the wait above failed: no recorder outlives the test
+            recorder.kill()
+            recorder.wait(timeout=30)
         drive.send_signal(signal.SIGINT)  # only the recorder is killed: leave no other debris
         try:
             drive.wait(timeout=30)

@@ -106,7 +106,13 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
         for proc in procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-        codes = {pkg: proc.wait(timeout=20) for pkg, proc in procs.items()}
+        codes = {}
+        for pkg, proc in procs.items():
+            try:
+                codes[pkg] = proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:  # never leave a node behind
+                proc.kill()
+                codes[pkg] = proc.wait(timeout=20)
     logs = {pkg: (tmp_path / f'{pkg}.log').read_text() for pkg in procs}
     assert codes == dict.fromkeys(procs, 0), logs
     published = {pkg: json.loads((tmp_path / f'{pkg}.json').read_text())['published']
