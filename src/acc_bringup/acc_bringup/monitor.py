@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.conversions import FieldPicker, check_labelled, labels, stamp_ns
 from acc_common.node_tools import ProgressReporter
 
@@ -48,6 +49,22 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
         'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2'},
 }
+
+
+def _checked(spec: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    """``spec``, once every labelled-array field it reads is one its topic declares
+    (acc_common.fields): a field renamed there cannot silently read NaN here."""
+    for topic, fields in spec.items():
+        declared = LABELLED_FIELDS.get(topic)
+        if declared is None:
+            continue  # a standard message (twists, accelerations): its fields are the type's
+        unknown = [f for f in fields.values() if f not in declared]
+        if unknown:
+            raise ValueError(f'SERIES_SPEC reads {unknown} of {topic}, which declares {declared}')
+    return spec
+
+
+SERIES_SPEC = _checked(SERIES_SPEC)
 #: The series topics of the lesson's graph (the supervised graph adds the supervisor's).
 LESSON_GRAPH_TOPICS = tuple(t for t in SERIES_SPEC if t != topics.SUPERVISOR_STATE)
 _TYPES = {topics.LEAD_TWIST: TwistStamped, topics.EGO_TWIST: TwistStamped,

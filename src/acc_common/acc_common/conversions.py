@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -57,9 +57,34 @@ def labelled_array(fields: Sequence[str]) -> Float64MultiArray:
     return msg
 
 
-def fill(msg: Float64MultiArray, ns: int, values: Iterable[float]) -> Float64MultiArray:
-    """Set the stamp and values of a labelled array in place; returns it."""
-    msg.data = [ns * 1e-9, *map(float, values)]
+_FIELDS_OF_LABEL: dict[str, tuple[str, ...]] = {}
+
+
+def fill(msg: Float64MultiArray, ns: int,
+         values: Mapping[str, Any] | Iterable[Any]) -> Float64MultiArray:
+    """Set the stamp and values of a labelled array in place; returns it.
+
+    ``values`` maps each field of the array's label to its value (the order is the label's);
+    a field missing or one the label does not have is a ValueError naming them, so a value can
+    never land under another field's name.  A sequence of values (the fields in order) must
+    have exactly as many values as the label has fields.
+    """
+    label = msg.layout.dim[0].label
+    fields = _FIELDS_OF_LABEL.get(label)
+    if fields is None:
+        fields = _FIELDS_OF_LABEL.setdefault(label, tuple(label.split(',')[1:]))
+    if isinstance(values, Mapping):
+        if len(values) != len(fields) or any(f not in values for f in fields):
+            missing = [f for f in fields if f not in values]
+            extra = [k for k in values if k not in fields]
+            raise ValueError(f'labelled array {label!r}: missing {missing}, unknown {extra}')
+        msg.data = [ns * 1e-9, *(float(values[f]) for f in fields)]
+        return msg
+    data = [ns * 1e-9, *map(float, values)]
+    if len(data) != len(fields) + 1:
+        raise ValueError(f'labelled array {label!r}: {len(data) - 1} values for '
+                         f'{len(fields)} fields')
+    msg.data = data
     return msg
 
 

@@ -9,6 +9,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
 from acc_common.conversions import all_finite, fill, header_ns, labelled_array, set_time
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
@@ -17,8 +18,7 @@ from acc_common.runtime import run_node
 from acc_outer.policy import OuterConfig, accel_reference, gap
 
 #: Fields of /acc_outer/state after stamp_s.
-STATE_FIELDS = ('gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
-                'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid')
+STATE_FIELDS = LABELLED_FIELDS[topics.OUTER_STATE]
 
 
 class AccOuterNode(CountedNode):
@@ -82,8 +82,11 @@ class AccOuterNode(CountedNode):
         out = accel_reference(cfg, s, v_ego, v_lead)
         a_ref = float(out.a_ref)
         self._last_a_ref = a_ref
-        self._publish(ns, a_ref, (s, out.desired_gap, out.gap_error, out.relative_speed,
-                                  out.a_gap, out.a_speed, a_ref, out.mode, out.saturated, 1.0))
+        self._publish(ns, a_ref, {
+            'gap_m': s, 'desired_gap_m': out.desired_gap, 'gap_error_m': out.gap_error,
+            'relative_speed_mps': out.relative_speed, 'a_gap_mps2': out.a_gap,
+            'a_speed_mps2': out.a_speed, 'a_ref_mps2': a_ref, 'mode': out.mode,
+            'saturated': out.saturated, 'valid': 1.0})
 
     def _restart(self) -> None:
         """A new drive (the simulator back at t = 0): start from rest, as at start-up."""
@@ -97,9 +100,10 @@ class AccOuterNode(CountedNode):
         a_ref = min(self._last_a_ref, 0.0)
         self._last_a_ref = a_ref
         nan = math.nan
-        self._publish(ns, a_ref, (nan, nan, nan, nan, nan, nan, a_ref, nan, 0.0, 0.0))
+        self._publish(ns, a_ref, {**dict.fromkeys(STATE_FIELDS, nan), 'a_ref_mps2': a_ref,
+                                  'saturated': 0.0, 'valid': 0.0})
 
-    def _publish(self, ns: int, a_ref: float, state: tuple) -> None:
+    def _publish(self, ns: int, a_ref: float, state: dict) -> None:
         set_time(self._accel_msg.header.stamp, ns)
         self._accel_msg.accel.linear.x = a_ref
         self._accel_pub.publish(self._accel_msg)

@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch, set_time)
@@ -29,9 +30,7 @@ from acc_common.runtime import run_node
 from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 
 #: Fields of /adaptive_inner/state after stamp_s; theta_* is the estimate used for this torque.
-STATE_FIELDS = ('v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0',
-                'theta_1', 'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid',
-                'gated', 'dead_zone', 'overridden', 'rate_limited', 'gear', 'holding')
+STATE_FIELDS = LABELLED_FIELDS[topics.INNER_STATE]
 
 
 class AdaptiveInnerNode(CountedNode):
@@ -124,12 +123,13 @@ class AdaptiveInnerNode(CountedNode):
         self._last_torque = torque
         self._samples += 1
         self._saturated_samples += out.saturated != 0.0
-        self._publish(ns, torque, (out.v_c, out.a_c, out.e, out.torque_raw, torque,
-                                   *out.theta, out.saturated, float(np.count_nonzero(
-                                       out.at_bound)), 1.0, float(out.gated),
-                                   float(out.in_dead_zone), float(out.overridden),
-                                   float(out.rate_limited), float(out.gear),
-                                   float(out.holding)))
+        self._publish(ns, torque, {
+            'v_c_mps': out.v_c, 'a_c_mps2': out.a_c, 'e_mps': out.e,
+            'torque_raw_nm': out.torque_raw, 'torque_nm': torque,
+            **{f'theta_{i}': out.theta[i] for i in range(5)}, 'saturated': out.saturated,
+            'projected': np.count_nonzero(out.at_bound), 'valid': 1.0, 'gated': out.gated,
+            'dead_zone': out.in_dead_zone, 'overridden': out.overridden,
+            'rate_limited': out.rate_limited, 'gear': out.gear, 'holding': out.holding})
 
     def _restart(self) -> None:
         """A new drive (the simulator back at t = 0): theta_hat and the command speed start
@@ -149,10 +149,12 @@ class AdaptiveInnerNode(CountedNode):
         theta = self.loop.theta_hat if self.loop is not None else self.params.config.theta_init
         v_c = self.loop.v_c if self.loop is not None else math.nan
         nan = math.nan
-        self._publish(ns, torque, (v_c, nan, nan, nan, torque, *theta, 0.0, 0.0, 0.0, 1.0,
-                                   0.0, 0.0, 0.0, nan, 0.0))
+        self._publish(ns, torque, {
+            **dict.fromkeys(STATE_FIELDS, 0.0), 'v_c_mps': v_c, 'a_c_mps2': nan, 'e_mps': nan,
+            'torque_raw_nm': nan, 'torque_nm': torque,
+            **{f'theta_{i}': theta[i] for i in range(5)}, 'gated': 1.0, 'gear': nan})
 
-    def _publish(self, ns: int, torque: float, state: tuple) -> None:
+    def _publish(self, ns: int, torque: float, state: dict) -> None:
         set_time(self._cmd_msg.header.stamp, ns)
         self._cmd_msg.wrench.torque.y = torque
         self._cmd_pub.publish(self._cmd_msg)

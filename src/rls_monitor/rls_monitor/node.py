@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
                                     labelled_array, quaternion_pitch)
@@ -29,9 +30,7 @@ from acc_common.runtime import run_node
 from rls_monitor.rls import GearRls, RlsConfig, covariance_health
 
 #: Fields of /rls/estimate after stamp_s.
-ESTIMATE_FIELDS = ('b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg',
-                   'residual_mps2', 'covariance_trace', 'covariance_condition', 'updated',
-                   'excitation_rank', 'excitation_condition', 'frozen', 'gear', 'validating')
+ESTIMATE_FIELDS = LABELLED_FIELDS[topics.RLS_ESTIMATE]
 
 
 class RlsMonitorNode(CountedNode):
@@ -148,13 +147,12 @@ class RlsMonitorNode(CountedNode):
         rank, econd = excitation.health() if excitation is not None and excitation.full else (
             0, math.inf)
         frozen = updated and self.estimator.frozen
-        self._pub.publish(fill(self._msg, ns, (b, a0, a1, a2, mass, residual,
-                                               float(self._trace), float(self._cond),
-                                               1.0 if updated and not frozen else 0.0,
-                                               float(rank), float(econd),
-                                               1.0 if frozen else 0.0,
-                                               float(self.estimator.gear),
-                                               1.0 if self.estimator.validating else 0.0)))
+        self._pub.publish(fill(self._msg, ns, {
+            'b_hat': b, 'a0_hat_mps2': a0, 'a1_hat_per_s': a1, 'a2_hat_per_m': a2,
+            'mass_hat_kg': mass, 'residual_mps2': residual, 'covariance_trace': self._trace,
+            'covariance_condition': self._cond, 'updated': updated and not frozen,
+            'excitation_rank': rank, 'excitation_condition': econd, 'frozen': frozen,
+            'gear': self.estimator.gear, 'validating': self.estimator.validating}))
         self.diagnostics.tick(ns)
 
     def _report(self):

@@ -34,6 +34,7 @@ from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.conversions import FieldPicker, array_stamp_ns, fill, header_ns
 from acc_common.conversions import labelled_array, quaternion_pitch, set_time
 from acc_common.counting import CountedNode
@@ -43,9 +44,7 @@ from acc_common.runtime import run_node
 from safety_supervisor.supervisor import Mode, Supervisor, SupervisorConfig
 
 #: Fields of /safety_supervisor/state after stamp_s.
-STATE_FIELDS = ('mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m',
-                'safe_gap_m', 'ttc_s', 'command_age_s', 'gear', 'transition',
-                'brake_decel_mps2', 'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad')
+STATE_FIELDS = LABELLED_FIELDS[topics.SUPERVISOR_STATE]
 
 _LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBACK: ERROR}
 
@@ -229,10 +228,13 @@ class SafetySupervisorNode(CountedNode):
         set_time(self._cmd_msg.header.stamp, ns)
         self._cmd_msg.wrench.torque.y = float(d.torque_nm)
         self._cmd_pub.publish(self._cmd_msg)
-        self._state_pub.publish(fill(self._state_msg, ns, (
-            float(d.mode), math.nan if request is None else request, d.torque_nm,
-            d.accel_cmd_mps2, gap_m, d.safe_gap_m, d.ttc_s, age, gear, float(d.transition),
-            d.brake_decel_mps2, d.loop_correction_mps2, accel, grade)))
+        self._state_pub.publish(fill(self._state_msg, ns, {
+            'mode': d.mode, 'torque_request_nm': math.nan if request is None else request,
+            'torque_nm': d.torque_nm, 'accel_cmd_mps2': d.accel_cmd_mps2, 'gap_m': gap_m,
+            'safe_gap_m': d.safe_gap_m, 'ttc_s': d.ttc_s, 'command_age_s': age, 'gear': gear,
+            'transition': d.transition, 'brake_decel_mps2': d.brake_decel_mps2,
+            'loop_correction_mps2': d.loop_correction_mps2, 'accel_meas_mps2': accel,
+            'grade_rad': grade}))
         if d.transition:
             self._transition(ns, previous, d.mode, d.reason)
         self.diagnostics.tick(ns)

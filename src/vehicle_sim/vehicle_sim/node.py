@@ -35,6 +35,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
 from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labelled_array,
                                     pitch_quaternion, set_time, stamp_ns)
@@ -46,13 +47,11 @@ from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import load_scenario
 
 #: Fields of /vehicle_sim/truth after stamp_s.
-TRUTH_FIELDS = ('gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s',
-                'a2_per_m', 'torque_applied_nm', 'mass_kg', 'gear', 'gap_m',
-                'collision_speed_mps')
+TRUTH_FIELDS = LABELLED_FIELDS[topics.TRUTH]
 
 #: Fields of /powertrain/status after stamp_s: what the powertrain itself reports (a sensor):
 #: the gear engaged for [t_k, t_k+1] and the torque the actuator applied over [t_k-1, t_k].
-STATUS_FIELDS = ('gear', 'torque_applied_nm')
+STATUS_FIELDS = LABELLED_FIELDS[topics.POWERTRAIN_STATUS]
 
 MODES = ('lockstep', 'realtime')
 
@@ -217,13 +216,13 @@ class VehicleSimNode(CountedNode):
         self._ego_pose_pub.publish(self._ego_pose)
         self._ego_twist_pub.publish(self._ego_twist)
         self._ego_accel_pub.publish(self._ego_accel)
-        self._status_pub.publish(fill(self._status_msg, ns, (float(obs.gear),
-                                                             float(obs.torque_applied))))
-        self._truth_pub.publish(fill(self._truth_msg, ns, (
-            float(obs.gain), float(obs.grade_rad), float(obs.lead_accel), sc.a0_mps2,
-            float(obs.a1_per_s), float(obs.a2_per_m), float(obs.torque_applied),
-            float(obs.mass_kg), float(obs.gear), float(obs.gap_m),
-            float(obs.collision_speed_mps))))
+        self._status_pub.publish(fill(self._status_msg, ns, {
+            'gear': obs.gear, 'torque_applied_nm': obs.torque_applied}))
+        self._truth_pub.publish(fill(self._truth_msg, ns, {
+            'gain_true': obs.gain, 'grade_rad': obs.grade_rad, 'lead_accel_mps2': obs.lead_accel,
+            'a0_mps2': sc.a0_mps2, 'a1_per_s': obs.a1_per_s, 'a2_per_m': obs.a2_per_m,
+            'torque_applied_nm': obs.torque_applied, 'mass_kg': obs.mass_kg, 'gear': obs.gear,
+            'gap_m': obs.gap_m, 'collision_speed_mps': obs.collision_speed_mps}))
         self.stats['samples_published'] += 1
         if self.collision is None and bool(self.world.collided):
             self._collided(obs)
