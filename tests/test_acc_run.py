@@ -126,12 +126,14 @@ def test_a_start_that_does_not_connect_is_retried_with_fresh_processes(tmp_path,
     """The first start fails as a graph that never connects does (injected here: the real
     failure is rare); acc-run keeps that attempt's output and drives again in a fresh process."""
     from acc_bringup import run as acc_run
+    from vehicle_sim.ending import START_FAILED
 
     def failed_start(self):
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / 'metrics.json').write_text('{}')
         self.errors.append('vehicle_sim: graph not connected after 60.0 s: no ready message '
                            'on /recorder/progress')
+        self.sim_ended = START_FAILED  # what the simulator's exit code and report say
         return acc_run.EXIT_FAILED
     monkeypatch.setattr(acc_run.Run, 'execute', failed_start)
     out = tmp_path / 'retry'
@@ -140,3 +142,15 @@ def test_a_start_that_does_not_connect_is_retried_with_fresh_processes(tmp_path,
     assert 'starting it again with fresh processes (1 retry left' in capsys.readouterr().out
     assert (tmp_path / 'retry.failed-start' / 'metrics.json').read_text() == '{}'
     assert json.loads((out / 'metrics.json').read_text())['ok']
+
+
+def test_the_simulator_says_how_a_drive_ended_by_exit_code_and_report(tmp_path):
+    """A simulator whose graph never connects ends with its own exit code and ``ended`` in its
+    JSON report (vehicle_sim.ending): what acc-run reads, never the text of its log."""
+    from vehicle_sim.ending import EXIT_START_FAILED, START_FAILED
+    report = tmp_path / 'vehicle_sim.json'
+    proc = subprocess.run([sys.executable, '-m', 'vehicle_sim.node', '--ros-args',
+                           '-p', 'start_timeout_s:=1.0', '-p', f'report_path:={report}'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == EXIT_START_FAILED, proc.stdout + proc.stderr
+    assert json.loads(report.read_text())['ended'] == START_FAILED

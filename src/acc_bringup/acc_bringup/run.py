@@ -29,10 +29,11 @@ import yaml
 
 from acc_common.config import ConfigError
 from acc_common.runtime import EXECUTORS, ensure_loopback
+from vehicle_sim import ending
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-#: vehicle_sim's exit code when the drive ended in a collision (vehicle_sim.node.EXIT_COLLISION).
-EXIT_COLLISION = 3
+#: vehicle_sim's exit code when the drive ended in a collision.
+EXIT_COLLISION = ending.EXIT_COLLISION
 #: Fault actions after which a node publishes nothing more.
 SILENCING = ('hang', 'kill', 'died')
 #: The controllers on the supervised command path: the supervisor answers for them if they die.
@@ -171,6 +172,8 @@ class Run:
         self.dead: dict[str, dict[str, Any]] = {}
         self.interrupted = False
         self.wall_time_s: float | None = None
+        #: How the simulator says the drive ended (vehicle_sim.ending), once it has.
+        self.sim_ended: str | None = None
         self.sim_collision: dict | None = None  # the simulator's report of a contact
         self.sim_stats: dict[str, Any] = {}  # the simulator's counts (its report)
 
@@ -319,8 +322,9 @@ class Run:
 
     @property
     def start_failed(self) -> bool:
-        """The drive failed because the graph did not connect before ``t_0``."""
-        return not self.interrupted and any('graph not connected' in e for e in self.errors)
+        """The drive failed because the graph did not connect before ``t_0`` (the simulator
+        says so by its exit code and its report, vehicle_sim.ending)."""
+        return not self.interrupted and self.sim_ended == ending.START_FAILED
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         self.interrupted = True
@@ -381,6 +385,7 @@ class Run:
                     executor.spin_once(timeout_sec=0.05)
         finally:
             self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
+            self.sim_ended = sim.ended
             if sim.error:
                 self.errors.append(f'vehicle_sim: {sim.error}')
             for spec in self.specs:
@@ -463,8 +468,7 @@ class Run:
                    and not self.monitor.has_all(self.n_messages, expected)
                    and time.monotonic() < deadline):
                 spin(0.05)
-            self.wall_time_s = self._sim_wall_time(logs / 'vehicle_sim.log') or (
-                time.monotonic() - start)
+            self.wall_time_s = time.monotonic() - start  # the sim's own figure: its report
             # Stop the graph first, then let the recorder take in all that was published.
             self._stop(procs)
             if recorder is not None and not self.interrupted:
@@ -599,7 +603,12 @@ class Run:
                 text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
                 (self.warnings if spec.name in self.hung else self.errors).append(text)
         sim = reports.get('vehicle_sim')
+        code = self.node_exit.get('vehicle_sim')
+        self.sim_ended = ending.ENDED_BY_CODE.get(code) if code is not None else None
         if sim is not None:
+            self.sim_ended = sim.get('ended') or self.sim_ended
+            if sim.get('wall_time_s'):  # first to last sample, measured by the simulator
+                self.wall_time_s = float(sim['wall_time_s'])
             self._note_sim_end(sim.get('collision'), sim.get('stats', {}))
             self.sim_stats = dict(sim.get('stats', {}))
         for name, report in reports.items():
@@ -619,17 +628,6 @@ class Run:
         for counts in self.published_by.values():
             total.update(counts)
         return total
-
-    @staticmethod
-    def _sim_wall_time(log: Path) -> float | None:
-        """The sim's own measurement of the drive (first to last sample), from its log."""
-        for line in reversed(log.read_text(errors='replace').splitlines()):
-            if ' s sim in ' in line:
-                try:
-                    return float(line.split(' s sim in ')[1].split(' s wall')[0])
-                except (IndexError, ValueError):
-                    return None
-        return None
 
     def _stop(self, procs: dict[str, subprocess.Popen]) -> None:
         """Kill what the scenario hung, then SIGINT every node still running, then SIGTERM,

@@ -42,6 +42,7 @@ from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labell
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
+from vehicle_sim import ending
 from vehicle_sim.dynamics import pitch_from_grade
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import load_scenario
@@ -55,8 +56,8 @@ STATUS_FIELDS = LABELLED_FIELDS[topics.POWERTRAIN_STATUS]
 
 MODES = ('lockstep', 'realtime')
 
-#: Exit code of a drive that ended in a collision (0: the drive ran to its end, 1: it failed).
-EXIT_COLLISION = 3
+#: Exit code of a drive that ended in a collision (vehicle_sim.ending has them all).
+EXIT_COLLISION = ending.EXIT_COLLISION
 
 
 def parse_counts(text: str, what: str) -> dict[str, int]:
@@ -119,6 +120,7 @@ class VehicleSimNode(CountedNode):
         self.world = WorldSim(self.scenario)
         self.done: Future = Future()
         self.exit_code = 0
+        self.ended: str | None = None  # how the drive ended (vehicle_sim.ending), once it has
         self.error: str | None = None
         self.collision: dict | None = None  # {'t_s', 'relative_speed_mps'} of the contact
         self.wall_time_s: float | None = None
@@ -275,7 +277,7 @@ class VehicleSimNode(CountedNode):
                             for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
                 missing += self._unmatched_writers()
                 self._fail(f'graph not connected after {self.start_timeout_s} s: '
-                           + '; '.join(missing))
+                           + '; '.join(missing), ending.START_FAILED)
             return
         if self._start_ok_since is None:
             self._start_ok_since = now
@@ -421,11 +423,12 @@ class VehicleSimNode(CountedNode):
                 'faults': {'foreign_writer': self.stats['foreign_commands'],
                            'malformed': self.stats['malformed_sync']},
                 'collision': self.collision, 'error': self.error,
-                'wall_time_s': self.wall_time_s}
+                'wall_time_s': self.wall_time_s, 'ended': self.ended}
 
-    def _fail(self, reason: str) -> None:
+    def _fail(self, reason: str, ended: str = ending.FAILED) -> None:
         self.error = reason
-        self.exit_code = 1
+        self.ended = ended
+        self.exit_code = ending.EXIT_CODES[ended]
         self.get_logger().error(f'drive failed: {reason}')
         self._end()
 
@@ -439,6 +442,7 @@ class VehicleSimNode(CountedNode):
             f'{sim:.2f} s sim in {wall:.3f} s wall ({sim / wall:.1f}x real time); '
             f'{self.stats}')
         self.wall_time_s = wall
+        self.ended = ending.COLLISION if self.collision else ending.COMPLETE
         self._end()
 
     def _end(self) -> None:
