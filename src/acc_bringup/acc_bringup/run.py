@@ -15,13 +15,11 @@ nodes), ``logs/`` (one log per node process) and ``reports/`` (each node's publi
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -31,13 +29,12 @@ from acc_common.config import ConfigError
 from acc_common.runtime import EXECUTORS, ensure_loopback
 from vehicle_sim import ending
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-#: vehicle_sim's exit code when the drive ended in a collision.
-EXIT_COLLISION = ending.EXIT_COLLISION
-#: Fault actions after which a node publishes nothing more.
-SILENCING = ('hang', 'kill', 'died')
-#: The controllers on the supervised command path: the supervisor answers for them if they die.
-CONTROLLERS = ('acc_outer', 'adaptive_inner')
+from acc_bringup.run_common import (CONTROLLERS, EXIT_COLLISION, EXIT_FAILED,  # noqa: F401
+                                     EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, SILENCING,
+                                     die_with_parent)
+from acc_bringup.run_launch import Launching
+from acc_bringup.run_summary import Summary
+from acc_bringup.run_wiring import Wiring
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,14 +92,6 @@ def seconds(text: str) -> float:
     return value
 
 
-def die_with_parent() -> None:
-    """In a node's process, before it runs: SIGTERM when acc-run dies, however it dies (Linux
-    ``PR_SET_PDEATHSIG``), so that no node outlives a killed acc-run and drives on."""
-    import ctypes
-    pr_set_pdeathsig = 1
-    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-
-
 def shipped_params(name_or_path: str) -> str:
     """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
     from importlib import resources
@@ -117,8 +106,13 @@ def shipped_params(name_or_path: str) -> str:
                       f'({names})')
 
 
-class Run:
-    """One drive: the graph, the monitor, and the bookkeeping of how it ended."""
+class Run(Wiring, Launching, Summary):
+    """One drive: the graph, the monitor, and the bookkeeping of how it ended.
+
+    Its parts by responsibility: :mod:`~acc_bringup.run_wiring` (what each node is given),
+    :mod:`~acc_bringup.run_launch` (starting, watching, stopping the graph) and
+    :mod:`~acc_bringup.run_summary` (reports, recording, verdict, summary); this class holds
+    the state of the drive and runs it (:meth:`execute`)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         from vehicle_sim.scenario import load_scenario
@@ -178,46 +172,7 @@ class Run:
         self.sim_stats: dict[str, Any] = {}  # the simulator's counts (its report)
 
     # -- parameters ---------------------------------------------------------------------------
-    def wiring_params(self, monitor_topics: Sequence[str]) -> dict[str, Any]:
-        from acc_bringup.graph import start_condition
-        args = self.args
-        recorder = self._recorder_params() if self.record else {}
-        sim = {'scenario': self.scenario.source, 'mode': args.mode,
-               'duration_s': float(args.duration), 'command_timeout_s': args.command_timeout,
-               'start_timeout_s': args.startup_timeout,
-               **start_condition(extra_subscriptions=monitor_topics, nodes=self.graph,
-                                 record=self.record,
-                                 params={**self.node_params, 'recorder': recorder})}
-        if monitor_topics:  # the live monitor is out of the loop too: keep it in step
-            from acc_bringup.monitor import MONITOR_PROGRESS
-            sim['sync_topics'] += f',{MONITOR_PROGRESS}'
-            sim['start_ready_topics'] = ','.join(
-                filter(None, [sim['start_ready_topics'], MONITOR_PROGRESS]))
-        sim_time = not args.no_sim_time
-        reports = (self.out / 'reports').resolve()
-        params: dict[str, Any] = {}
-        for spec in self.specs:
-            own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
-            params[spec.name] = {'ros__parameters': own}
-        for name, wiring in self.wiring.items():
-            if name in params:  # the recorder's only when recording
-                params[name]['ros__parameters'].update(wiring)
-        if args.supervisor and args.mode == 'lockstep':  # the sim waits too: no need to hurry
-            params['safety_supervisor']['ros__parameters']['request_wait_s'] = min(
-                2.0, args.command_timeout / 2)
-        params['vehicle_sim']['ros__parameters'].update(sim, use_sim_time=False)
-        if self.record:
-            params['recorder']['ros__parameters'].update(
-                output=str(self.out.resolve()), use_sim_time=False, sim_time_log=True,
-                **recorder)
-        params['run_monitor'] = {'ros__parameters': {'use_sim_time': sim_time}}
-        return params
 
-    def ros_args(self, wiring_file: Path) -> list[str]:
-        out = ['--ros-args']
-        for path in self.args.params:
-            out += ['--params-file', str(path)]
-        return out + ['--params-file', str(wiring_file)]
 
     # -- execution ----------------------------------------------------------------------------
     def execute(self) -> int:
@@ -252,73 +207,14 @@ class Run:
             if rclpy.ok():
                 rclpy.shutdown()
 
-    def _recorder_params(self) -> dict[str, str]:
-        """What the recorder records, and the topics its progress follows: all but those of
-        nodes the scenario will hang (they stop, and the simulator must not wait for them)."""
-        from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
-        recorded = list(DEFAULT_TOPICS) + (list(SUPERVISED_TOPICS) if self.args.supervisor
-                                           else [])
-        silenced = self._outputs(self.planned_hangs)
-        return {'topics': ','.join(recorded),
-                'parameter_nodes': ','.join(s.name for s in self.graph),
-                'progress_topics': ','.join(t for t in recorded
-                                            if t in PER_SAMPLE and t not in silenced)}
 
-    def _outputs(self, names: Sequence[str]) -> set[str]:
-        out: set[str] = set()
-        for spec in self.graph:
-            if spec.name in names:
-                out.update(spec.cls.io(self.node_params.get(spec.name, {}))[1])
-        return out
 
-    @property
-    def planned_hangs(self) -> tuple[str, ...]:
-        return tuple(f.node for f in self.scenario.faults if f.action == 'hang')
 
-    def expected_topics(self, hung: Sequence[str] = ()) -> tuple[str, ...]:
-        """Series topics this graph publishes at every sample (less those of ``hung`` nodes)."""
-        from acc_bringup.monitor import SERIES_SPEC
-        published = self._outputs([s.name for s in self.graph if s.name not in hung])
-        return tuple(t for t in SERIES_SPEC if t in published)
 
     # -- fault injection ----------------------------------------------------------------------
-    def _due_faults(self, sim_time_s: float) -> list:
-        due = [f for f in self.pending_faults if f.at_s <= sim_time_s]
-        for fault in due:
-            self.pending_faults.remove(fault)
-            self.injected.append({'node': fault.node, 'action': fault.action,
-                                  'at_s': fault.at_s, 'injected_at_sim_s': sim_time_s})
-            print(f'acc-run: fault injected at {sim_time_s:.2f} s sim: {fault.node} '
-                  f'{fault.action}s', flush=True)
-        return due
 
-    @property
-    def hung(self) -> tuple[str, ...]:
-        """Nodes silent since a time of the drive: hung or killed by the scenario, or dead."""
-        return tuple(dict.fromkeys(f['node'] for f in self.injected
-                                   if f['action'] in SILENCING))
 
-    @property
-    def silenced(self) -> list[str]:
-        """Nodes that wrote no report: hung ones killed at the end, and dead ones."""
-        return [*self.killed, *(n for n in self.dead if n not in self.killed)]
 
-    def _follow_clock(self, inject: Any) -> None:
-        """With faults to inject, follow /clock in the monitor and ``inject(fault)`` each fault
-        once the drive's sim time has reached it."""
-        if not self.pending_faults:
-            return
-        from rosgraph_msgs.msg import Clock as ClockMsg
-
-        from acc_common import topics
-        from acc_common.conversions import stamp_ns
-
-        def on_clock(msg: Any) -> None:
-            if self.pending_faults:
-                for fault in self._due_faults(stamp_ns(msg.clock) * 1e-9):
-                    inject(fault)
-        self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
-                                                           topics.CLOCK_QOS)
 
     @property
     def start_failed(self) -> bool:
@@ -326,563 +222,26 @@ class Run:
         says so by its exit code and its report, vehicle_sim.ending)."""
         return not self.interrupted and self.sim_ended == ending.START_FAILED
 
-    def _on_signal(self, signum: int, frame: Any) -> None:
-        self.interrupted = True
-        self.errors.append(f'interrupted by {signal.Signals(signum).name}')
 
-    def _in_process(self) -> int:
-        from acc_bringup.monitor import RunMonitor
-        from acc_common.runtime import make_executor
-        from rclpy.exceptions import ParameterException
-        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
-                                  progress_topics=self.expected_topics(self.planned_hangs))
-        from acc_common.params import refuse_unknown_parameters
-        nodes = []
-        try:
-            for spec in self.specs:
-                nodes.append(spec.cls())
-                refuse_unknown_parameters(nodes[-1])
-        except (ConfigError, ParameterException) as err:
-            self.errors.append(f'refused configuration: {err}')
-            self.node_exit = {spec.name: (2 if i == len(nodes) else None)
-                              for i, spec in enumerate(self.specs)}
-            self.wall_time_s = None
-            for node in nodes:
-                node.destroy_node()
-            return self._conclude()
-        sim = nodes[0]
-        executor = make_executor(self.args.executor)
-        for node in (self.monitor, *nodes):
-            executor.add_node(node)
-        start = time.monotonic()
-        by_name = {spec.name: node for spec, node in zip(self.specs, nodes)}
 
-        def hang(fault: Any) -> None:  # the node is no longer executed: alive, but silent
-            executor.remove_node(by_name[fault.node])
-        self._follow_clock(hang)
-        try:
-            while not sim.done.done() and not self.interrupted:
-                try:
-                    executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
-                except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
-                    self.errors.append(f'a node raised {type(err).__name__}: {err}')
-                    break
-            self._note_sim_end(sim.collision, sim.stats)
-            deadline = time.monotonic() + 10.0
-            expected = self.expected_topics(self.hung)
-            while (not self.interrupted and not self.monitor.has_all(self.n_messages, expected)
-                   and time.monotonic() < deadline):
-                executor.spin_once(timeout_sec=0.05)
-            if self.record and not self.interrupted:
-                published: Counter = Counter()
-                for node in nodes:
-                    published.update(node.published)
-                recorder = nodes[-1]
-                deadline = time.monotonic() + 10.0
-                while time.monotonic() < deadline and any(
-                        recorder.received.get(t, 0) < n for t, n in published.items()
-                        if t in recorder.received):
-                    executor.spin_once(timeout_sec=0.05)
-        finally:
-            self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
-            self.sim_ended = sim.ended
-            if sim.error:
-                self.errors.append(f'vehicle_sim: {sim.error}')
-            for spec in self.specs:
-                self.node_exit[spec.name] = 0
-            self.node_exit['vehicle_sim'] = sim.exit_code
-            self.sim_stats = dict(sim.stats)
-            executor.shutdown()
-            for spec, node in zip(self.specs, nodes):
-                if spec.name == 'recorder':
-                    self._annotate(node)
-                node.destroy_node()  # the recorder finalizes its file here
-                self._count_published(spec.name, node.published)
-                self._note_faults(spec.name, node.report_extra().get('faults', {}))
-                if spec.name == 'recorder':
-                    self.recorded = {t: r.count for t, r in node.writer.topics.items()}
-                    self.recorder_error = node.error
-        return self._conclude()
 
-    def _multi_process(self, ros_args: list[str], workdir: Path) -> int:
-        """A process per node; the monitor and the recorder run in this process.
 
-        Keeping the recorder here saves a process on this 2-core machine; a standalone recorder
-        (``ros2 run acc_bringup recorder``) works as well now that discovery reaches every local
-        participant (acc_common.runtime.localhost_peers_profile).
-        """
-        from rclpy.task import Future
 
-        from acc_bringup.monitor import RunMonitor
-        from acc_common.runtime import make_executor
-        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
-                                  progress_topics=self.expected_topics(self.planned_hangs))
-        executor = make_executor(self.args.executor)
-        executor.add_node(self.monitor)
-        recorder = None
-        if self.record:
-            recorder = self.specs[-1].cls()
-            executor.add_node(recorder)
-        never: Future = Future()
 
-        def spin(seconds: float) -> None:
-            executor.spin_until_future_complete(never, timeout_sec=seconds)
 
-        logs = workdir / 'logs'
-        logs.mkdir(exist_ok=True)
-        procs: dict[str, subprocess.Popen] = {}
-        handles = []
-        start = time.monotonic()
-        try:
-            for spec in self.specs:
-                if spec.name == 'recorder':
-                    continue
-                handle = open(logs / f'{spec.name}.log', 'w', encoding='utf-8')
-                handles.append(handle)
-                procs[spec.name] = subprocess.Popen(
-                    [sys.executable, '-m', spec.module, *ros_args], stdout=handle,
-                    stderr=subprocess.STDOUT,  # a crash's traceback, even a segfault's, logged
-                    env={**os.environ, 'PYTHONFAULTHANDLER': '1'},
-                    start_new_session=True,  # signals reach them only through us
-                    preexec_fn=die_with_parent)  # ... and a SIGKILLed acc-run takes them along
-            sim = procs['vehicle_sim']
-            # hang: the process stays alive but is stopped, so it publishes nothing more
-            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP
-                                                     if fault.action == 'hang'
-                                                     else signal.SIGKILL))
-            while not self.interrupted:
-                spin(0.05)
-                if sim.poll() is not None:
-                    break
-                dead = [n for n, p in procs.items() if p.poll() is not None]
-                if dead and self._survive(dead, procs, recorder):
-                    continue  # the supervisor answers for the dead controller
-                if dead:
-                    self.errors += [f'{n} died (exit code {procs[n].returncode})' for n in dead]
-                    break
-                if recorder is not None and recorder.error:
-                    break
-            deadline = time.monotonic() + 10.0
-            expected = self.expected_topics(self.hung)
-            while (sim.returncode == 0 and not self.interrupted
-                   and not self.monitor.has_all(self.n_messages, expected)
-                   and time.monotonic() < deadline):
-                spin(0.05)
-            self.wall_time_s = time.monotonic() - start  # the sim's own figure: its report
-            # Stop the graph first, then let the recorder take in all that was published.
-            self._stop(procs)
-            if recorder is not None and not self.interrupted:
-                published = self._published_counts(workdir / 'reports', exclude='recorder')
-                deadline = time.monotonic() + 10.0
-                while time.monotonic() < deadline and any(
-                        recorder.received.get(t, 0) < n for t, n in published.items()
-                        if t in recorder.received):
-                    spin(0.05)
-        finally:
-            self._stop(procs)
-            for handle in handles:
-                handle.close()
-            if recorder is not None:
-                self._annotate(recorder)
-                recorder.destroy_node()  # finalizes the recording, writes its report
-            executor.shutdown()
-        for name, proc in procs.items():
-            self.node_exit[name] = proc.returncode
-            if name in self.dead:
-                death = self.dead[name]
-                text = (f'{name} died (exit code {proc.returncode}) at {death["at_sim_s"]:.2f} s '
-                        'sim; the supervisor answered for it to the end of the drive')
-                planned = any(f['node'] == name and f['action'] == 'kill'
-                              for f in self.injected)
-                (self.warnings if planned else self.errors).append(
-                    ('(killed by the scenario) ' if planned else '') + text)
-            elif name in self.killed:
-                self.warnings.append(f'(hung by the scenario) {name} was killed at the end of '
-                                     'the drive, never continued: it wrote no report; its '
-                                     'topics were checked for gaps up to the hang instead')
-            elif name == 'vehicle_sim' and proc.returncode == EXIT_COLLISION:
-                pass  # the drive ended in a collision: the summary says so (from its report)
-            elif proc.returncode not in (0, None):
-                tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
-                text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
-                        + '\n    '.join(tail))
-                if name in self.hung:  # hung on purpose: how it ends is not the drive's result
-                    self.warnings.append(f'(hung by the scenario) {text}')
-                else:
-                    self.errors.append(text)
-        if recorder is not None:
-            self.node_exit['recorder'] = 0
-        self.sim_stats = {}
-        self._read_reports(workdir / 'reports')
-        return self._conclude()
 
-    def _judge_real_time(self, stats: dict, metrics: dict) -> None:
-        """In real time a sample without its own command gets the last one again (zero-order
-        hold): a few are the price of real time, a stall is a failure."""
-        applied = max(1, stats.get('commands_applied', 0))
-        late, stall = stats.get('late_commands', 0), stats.get('longest_stall_s', 0.0)
-        wall = stats.get('longest_stall_wall_s', stall)
-        metrics['real_time'] = {'late_commands': late, 'late_share': late / applied,
-                                'longest_stall_s': stall, 'longest_stall_wall_s': wall}
-        if wall > self.args.max_stall:
-            self.errors.append(f'real time: the vehicle went {wall:.2f} s ({stall:.2f} s of sim '
-                               f'time) without a fresh command (--max-stall {self.args.max_stall} '
-                               's of wall time)')
-        if late / applied > self.args.max_late_share:
-            self.errors.append(f'real time: {late} of {applied} samples got no command of their '
-                               f'own ({late / applied:.1%} > --max-late-share '
-                               f'{self.args.max_late_share:.0%})')
 
-    def _survive(self, dead: list[str], procs: dict, recorder: Any) -> bool:
-        """Whether the drive goes on without the ``dead`` nodes: in a supervised lockstep drive
-        a dead controller is what the supervisor's watchdog is for (it falls back and brings the
-        vehicle to a controlled stop), so the drive goes on, and its consumers stop waiting for
-        the dead node's topics.  Anything else dead ends the drive."""
-        if not (self.args.supervisor and self.args.mode == 'lockstep'
-                and all(n in CONTROLLERS for n in dead)):
-            return False
-        for name in dead:
-            if name in self.dead:
-                continue
-            progress = recorder.progress if recorder is not None else getattr(
-                self.monitor, 'progress', None)
-            at_s = max(progress.newest_ns, 0) * 1e-9 if progress is not None else float('nan')
-            self.dead[name] = {'exit_code': procs[name].returncode, 'at_sim_s': at_s}
-            self.injected.append({'node': name, 'action': 'died', 'at_s': at_s,
-                                  'injected_at_sim_s': at_s})
-            outputs = self._outputs([name])
-            for follower in (recorder, self.monitor):
-                if follower is not None and getattr(follower, 'progress', None) is not None:
-                    follower.progress.unfollow(sorted(outputs))
-            print(f'acc-run: {name} died (exit code {procs[name].returncode}) at {at_s:.2f} s '
-                  'sim; the supervisor answers for it, the drive goes on', flush=True)
-        return True
 
-    def _note_sim_end(self, collision: dict | None, stats: dict) -> None:
-        """The simulator's word on how the drive ended: a collision ends it early, so fewer
-        samples are expected than the scenario has."""
-        if collision is not None:
-            self.sim_collision = dict(collision)
-            published = stats.get('samples_published')
-            if published:
-                self.n_messages = int(published)
 
-    def _note_faults(self, node: str, faults: dict[str, int]) -> None:
-        bad = {k: v for k, v in faults.items() if v}
-        if bad:
-            self.faults[node] = bad
 
-    def _annotate(self, recorder: Any) -> None:
-        """Store the scenario in the recording, so a closed-loop what-if can drive it again."""
-        try:
-            recorder.writer.add_metadata('acc_stack/scenario', {
-                'name': self.scenario.name,
-                'yaml': Path(self.scenario.source).read_text(encoding='utf-8'),
-                'duration_s': str(self.args.duration or self.scenario.duration_s)})
-        except (OSError, ConfigError) as err:
-            self.errors.append(f'could not store the scenario in the recording: {err}')
 
-    def _reports(self, folder: Path, exclude: str = ''):
-        """``(node name, report)`` of every node that wrote its report at shutdown."""
-        for spec in self.specs:
-            path = folder / f'{spec.name}.json'
-            if spec.name != exclude and path.is_file():
-                yield spec.name, json.loads(path.read_text())
-
-    def _published_counts(self, folder: Path, exclude: str) -> Counter:
-        counts: Counter = Counter()
-        for _, report in self._reports(folder, exclude):
-            counts.update(report['published'])
-        return counts
-
-    def _read_reports(self, folder: Path) -> None:
-        """Publication counts each node wrote at shutdown (and the recorder's counts)."""
-        reports = dict(self._reports(folder))
-        for spec in self.specs:
-            if spec.name not in reports and spec.name not in self.silenced:
-                text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
-                (self.warnings if spec.name in self.hung else self.errors).append(text)
-        sim = reports.get('vehicle_sim')
-        code = self.node_exit.get('vehicle_sim')
-        self.sim_ended = ending.ENDED_BY_CODE.get(code) if code is not None else None
-        if sim is not None:
-            self.sim_ended = sim.get('ended') or self.sim_ended
-            if sim.get('wall_time_s'):  # first to last sample, measured by the simulator
-                self.wall_time_s = float(sim['wall_time_s'])
-            self._note_sim_end(sim.get('collision'), sim.get('stats', {}))
-            self.sim_stats = dict(sim.get('stats', {}))
-        for name, report in reports.items():
-            self._note_faults(name, report.get('faults', {}))
-            self._count_published(name, report['published'])
-            if name == 'recorder':
-                self.recorded = report['recorded']
-                self.recorder_error = report.get('error')
-
-    def _count_published(self, node: str, counts: dict[str, int]) -> None:
-        self.published_by[node] = dict(counts)
-
-    @property
-    def published(self) -> Counter:
-        """Messages published per topic, summed over the nodes that reported."""
-        total: Counter = Counter()
-        for counts in self.published_by.values():
-            total.update(counts)
-        return total
-
-    def _stop(self, procs: dict[str, subprocess.Popen]) -> None:
-        """Kill what the scenario hung, then SIGINT every node still running, then SIGTERM,
-        then SIGKILL, with deadlines.
-
-        A hung node is never continued: once running again it would work off the inputs that
-        queued while it was stopped and publish outputs of the past after the drive (CI saw 917
-        of them, stamped after the hang, which the recorder did not get), so the recording would
-        no longer show the fault.  It is killed where it stands, like a process supervisor
-        deals with a hung process, and its Fast DDS shared-memory files are removed with it.
-        """
-        from acc_common.runtime import clean_stale_shm, shm_files_of
-        for name in self.hung:
-            proc = procs.get(name)
-            if proc is None or proc.poll() is not None:
-                continue
-            held = shm_files_of([proc.pid])
-            proc.kill()
-            proc.wait()
-            self.killed.append(name)
-            clean_stale_shm(min_age_s=0.0, only=held)
-        for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            alive = [p for p in procs.values() if p.poll() is None]
-            if not alive:
-                return
-            for proc in alive:
-                proc.send_signal(sig)
-            deadline = time.monotonic() + grace
-            for proc in alive:
-                try:
-                    proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
 
     # -- summary ------------------------------------------------------------------------------
-    def _series(self) -> tuple[dict, dict[str, int]]:
-        import numpy as np
 
-        from acc_bringup.monitor import SERIES_SPEC
-        """The drive's series and message counts per topic: from the recording if any."""
-        from acc_bringup.analyze import load_series
-        from acc_bringup.recording import RecordingReadError
-        if not self.record:
-            return self.monitor.series(), {t: self.monitor.counts[t] for t in self.monitor.topics}
-        try:  # the same reading as acc-analyze: the two agree by construction
-            series = load_series(self.out)
-        except RecordingReadError as err:
-            self.errors.append(f'recording unreadable: {err}')
-            return self.monitor.series(), {}
-        counts = {t: int(np.count_nonzero(np.isfinite(series[next(iter(fields))])))
-                  for t, fields in SERIES_SPEC.items()}
-        return series, counts
 
-    def _conclude(self) -> int:
-        from acc_bringup.closed_loop import collision_of
-        from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
-        from acc_common.node_tools import ALARMS
-        from vehicle_sim.preventability import collision_line, judge
-        series, counts = self._series()
-        expected = self.expected_topics(self.hung)
-        counts = {t: c for t, c in counts.items() if t in expected}
-        short = {t: self.n_messages - c for t, c in counts.items() if c < self.n_messages}
-        if short and not self.errors and not self.interrupted:
-            self.errors.append(f'messages missing: {short}')
-        sim_time = (self.n_messages - 1) * self.scenario.dt_s  # shorter after a collision
-        recording = self._recording_summary()
-        metrics: dict[str, Any] = {
-            'scenario': self.scenario.name,
-            'mode': 'in-process' if self.args.in_process else 'multi-process',
-            'time_mode': self.args.mode,
-            'executor': self.args.executor,
-            'samples': len(series['t']),
-            'sim_time_s': sim_time,
-            'wall_time_s': self.wall_time_s,
-            'real_time_factor': sim_time / self.wall_time_s if self.wall_time_s else None,
-            'messages_per_topic': counts,
-            'recording': recording,
-            'node_exit_codes': self.node_exit,
-            'input_faults': self.faults,
-            'supervised': self.args.supervisor,
-            'injected_faults': self.injected,
-            'errors': self.errors,
-            'warnings': self.warnings,
-            'ok': not self.errors,
-        }
-        if len(series['t']) >= 2:
-            metrics.update(summary_metrics(series))
-            metrics['safety'] = safety_metrics(series)
-        if self.args.mode == 'realtime' and self.sim_stats:
-            self._judge_real_time(self.sim_stats, metrics)
-        monitor = getattr(self, 'monitor', None)
-        if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
-            self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
-                                              'malformed': sum(monitor.malformed.values())})
-        alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
-                  for node, faults in self.faults.items()}
-        alarms = {node: kinds for node, kinds in alarms.items() if kinds}
-        if alarms:  # an attack or a broken graph: the drive is not the one asked for
-            self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
-                               f'malformed input dropped: {alarms}')
-        collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
-        figures = judge(self.scenario)
-        metrics['collision'] = collision
-        metrics.update(figures)
-        if collision is not None:
-            self.errors.append(collision_line(collision, figures))
-        metrics['errors'] = self.errors
-        metrics['ok'] = not self.errors
-        self.metrics, self.series_data = metrics, series
-        out = self.out
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
-            if len(series['t']) >= 2:
-                write_trajectory(series, out / 'trajectory.csv')
-        except OSError as err:  # a full disk or a vanished directory: say so, never a traceback
-            self.errors.append(f'could not write the summary to {out}: {err.strerror or err}')
-            metrics['ok'] = False
-        self._print_summary(metrics)
-        if self.interrupted:
-            return EXIT_INTERRUPTED
-        return EXIT_OK if not self.errors else EXIT_FAILED
 
-    def _recording_summary(self) -> dict[str, Any] | None:
-        """Published against recorded, per recorded topic; lost messages are errors.
 
-        A node killed at the end of the drive (hung by the scenario) wrote no counts, so its
-        topics are checked another way: a per-sample topic must hold every sample from the
-        start up to the hang with no gap (see :meth:`_gaps_before_hang`), and /diagnostics is
-        compared node by node (each node's statuses carry its name) for the nodes that did
-        report.
-        """
-        from acc_common.topics import DIAGNOSTICS
-        if not self.record:
-            return None
-        if self.recorder_error:
-            self.errors.append(f'recorder: {self.recorder_error}')
-        recorded = self.recorded or {}
-        path = self.out / f'{self.out.name}_0.mcap'
-        # counts at the source unknown for these (every node publishes /diagnostics)
-        unknown = self._outputs(self.silenced) | ({DIAGNOSTICS} if self.silenced else set())
-        # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
-        topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
-                   for t in sorted(set(recorded) | {t for t in self.published
-                                                    if t != '/recorder/progress'})}
-        lost: dict[str, int] = {}
-        per_sample = sorted(unknown & set(topics_) - {DIAGNOSTICS})
-        gaps = self._gaps_before_hang(path, per_sample) if path.is_file() and per_sample else {}
-        for topic, entry in topics_.items():
-            if topic in unknown and topic == DIAGNOSTICS and path.is_file():
-                entry.update(self._diagnostics_by_node(path))
-            elif topic in unknown:
-                entry['published'] = None
-                if topic in gaps:
-                    entry['gaps_before_hang'] = gaps[topic]
-                    if gaps[topic]:
-                        lost[topic] = gaps[topic]
-            sent, kept = entry['published'], entry['recorded']
-            if sent is not None and kept is not None and sent != kept:
-                lost[topic] = sent - kept
-        if lost and not self.interrupted:
-            self.errors.append(f'recording lost messages: {lost}')
-        return {'path': str(path), 'topics': topics_,
-                'published': sum(c['published'] or 0 for c in topics_.values()),
-                'recorded': sum(c['recorded'] for c in topics_.values()
-                                if c['published'] is not None),
-                'lost': sum(lost.values())}
 
-    def _diagnostics_by_node(self, path: Path) -> dict[str, Any]:
-        """/diagnostics of the nodes that reported, published against recorded, node by node
-        (the recorded statuses of killed nodes are listed, but cannot be checked)."""
-        from acc_bringup.recording import diagnostics_by_node
-        from acc_common.topics import DIAGNOSTICS
-        found = diagnostics_by_node(path)
-        reporting = {n: c[DIAGNOSTICS] for n, c in self.published_by.items() if DIAGNOSTICS in c}
-        return {'published': sum(reporting.values()),
-                'recorded': sum(found.get(n, 0) for n in reporting),
-                'recorded_from_killed': {n: found.get(n, 0) for n in self.silenced}}
-
-    def _gaps_before_hang(self, path: Path, topics_: Sequence[str]) -> dict[str, int]:
-        """Samples missing from each of ``topics_`` (of a node killed after its hang): every
-        sample before the hang must be there, and none after the first that is not.  The
-        recording keeps each message's own stamp as its publish time, so these are compared
-        with the stamps of /clock (the recording is read once for all of them)."""
-        import numpy as np
-
-        from acc_bringup.recording import read_recording
-        from acc_common.topics import CLOCK
-        none = np.zeros(0, np.int64)
-        channels = read_recording(path, {*topics_, CLOCK}, columns=dict.fromkeys(
-            (*topics_, CLOCK), ()))
-        samples = channels[CLOCK].publish_ns if CLOCK in channels else none
-        hang_s = min(f['injected_at_sim_s'] for f in self.injected
-                     if f['action'] in SILENCING)
-        before = samples < round(hang_s * 1e9)
-        gaps = {}
-        for topic in topics_:
-            stamps = channels[topic].publish_ns if topic in channels else none
-            present = np.isin(samples, stamps)
-            gaps[topic] = int(np.count_nonzero(before & ~present))
-            late = int(np.count_nonzero(present & (np.cumsum(~present) > 0)))
-            stray = int(np.count_nonzero(~np.isin(stamps, samples)))
-            if late or stray:
-                self.errors.append(f'{topic}: {late} samples recorded after one that is '
-                                   f'missing, {stray} at no sample, although its node hung at '
-                                   f'{hang_s:.2f} s')
-        return gaps
-
-    def _print_summary(self, m: dict[str, Any]) -> None:
-        lines = [f'acc-run: scenario {m["scenario"]!r}, {m["mode"]}, {m["time_mode"]}, '
-                 f'executor {m["executor"]}']
-        if 'min_gap_m' in m:
-            lines += [f'  minimum gap             {m["min_gap_m"]:.3f} m',
-                      f'  max tracking error      {m["max_tracking_error_mps"]:.3f} m/s',
-                      f'  final b_hat             {m["final_b_hat"]:.6e}']
-        if m['wall_time_s']:
-            lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
-                         f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
-        lines.append(f'  samples                 {m["samples"]} (expected {self.n_messages})')
-        safety = m.get('safety')
-        if safety:
-            lines.append(f'  min TTC                 {safety["min_ttc_s"]:.2f} s; peak jerk '
-                         f'{safety["peak_jerk_mps3"]:.2f} m/s^3 outside emergency braking')
-            if m['supervised']:
-                lines.append(f'  supervisor              override {safety["override_s"]:.2f} s, '
-                             f'fallback {safety["fallback_s"]:.2f} s, fault '
-                             f'{safety["fault_s"]:.2f} s, {safety["transitions"]} transitions')
-        if m.get('preventable') is not None:
-            margin = m['reference_margin_m']
-            lines.append('  preventable             ' + (
-                f'yes: the reference (AEB model) stops with {margin:.2f} m to spare'
-                if m['preventable'] else 'no: the reference (AEB model) collides too'))
-        rt = m.get('real_time')
-        if rt:
-            lines.append(f'  real time               {rt["late_commands"]} samples held the last '
-                         f'command ({rt["late_share"]:.1%}), longest stall '
-                         f'{rt["longest_stall_wall_s"]:.2f} s wall ({rt["longest_stall_s"]:.2f} s '
-                         'sim)')
-        for fault in m['injected_faults']:
-            lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
-                         f'{fault["injected_at_sim_s"]:.2f} s sim')
-        rec = m.get('recording')
-        if rec:
-            lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '
-                         f'messages published ({rec["lost"]} lost) in {rec["path"]}')
-        lines.append(f'  output                  {self.out}')
-        for node, faults in m['input_faults'].items():
-            lines.append(f'  WARNING: {node} counted input faults {faults} (safe outputs were '
-                         'sent: the drive is not the nominal one)')
-        for warning in m['warnings']:
-            lines.append(f'  WARNING: {warning}')
-        for err in m['errors']:
-            lines.append(f'  ERROR: {err}')
-        lines.append('  result                  ' + ('ok' if m['ok'] else 'FAILED'))
-        print('\n'.join(lines), flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

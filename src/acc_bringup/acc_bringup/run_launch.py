@@ -1,0 +1,310 @@
+"""How acc-run starts, watches and stops the graph: in one process or a process per node,
+faults injected on the sim clock, controllers that die answered for, nodes stopped in order.
+
+Part of :class:`acc_bringup.run.Run` (a mixin).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+
+from acc_common.config import ConfigError
+
+from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts, die_with_parent
+
+
+class Launching(RunParts):
+    """The launch part of a drive (see the module notes); ``Run`` holds the state."""
+
+    def _follow_clock(self, inject: Any) -> None:
+        """With faults to inject, follow /clock in the monitor and ``inject(fault)`` each fault
+        once the drive's sim time has reached it."""
+        if not self.pending_faults:
+            return
+        from rosgraph_msgs.msg import Clock as ClockMsg
+
+        from acc_common import topics
+        from acc_common.conversions import stamp_ns
+
+        def on_clock(msg: Any) -> None:
+            if self.pending_faults:
+                for fault in self._due_faults(stamp_ns(msg.clock) * 1e-9):
+                    inject(fault)
+        self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
+                                                           topics.CLOCK_QOS)
+
+    def _due_faults(self, sim_time_s: float) -> list:
+        due = [f for f in self.pending_faults if f.at_s <= sim_time_s]
+        for fault in due:
+            self.pending_faults.remove(fault)
+            self.injected.append({'node': fault.node, 'action': fault.action,
+                                  'at_s': fault.at_s, 'injected_at_sim_s': sim_time_s})
+            print(f'acc-run: fault injected at {sim_time_s:.2f} s sim: {fault.node} '
+                  f'{fault.action}s', flush=True)
+        return due
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.interrupted = True
+        self.errors.append(f'interrupted by {signal.Signals(signum).name}')
+
+    def _in_process(self) -> int:
+        from acc_bringup.monitor import RunMonitor
+        from acc_common.runtime import make_executor
+        from rclpy.exceptions import ParameterException
+        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
+                                  progress_topics=self.expected_topics(self.planned_hangs))
+        from acc_common.params import refuse_unknown_parameters
+        nodes = []
+        try:
+            for spec in self.specs:
+                nodes.append(spec.cls())
+                refuse_unknown_parameters(nodes[-1])
+        except (ConfigError, ParameterException) as err:
+            self.errors.append(f'refused configuration: {err}')
+            self.node_exit = {spec.name: (2 if i == len(nodes) else None)
+                              for i, spec in enumerate(self.specs)}
+            self.wall_time_s = None
+            for node in nodes:
+                node.destroy_node()
+            return self._conclude()
+        sim = nodes[0]
+        executor = make_executor(self.args.executor)
+        for node in (self.monitor, *nodes):
+            executor.add_node(node)
+        start = time.monotonic()
+        by_name = {spec.name: node for spec, node in zip(self.specs, nodes)}
+
+        def hang(fault: Any) -> None:  # the node is no longer executed: alive, but silent
+            executor.remove_node(by_name[fault.node])
+        self._follow_clock(hang)
+        try:
+            while not sim.done.done() and not self.interrupted:
+                try:
+                    executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
+                except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
+                    self.errors.append(f'a node raised {type(err).__name__}: {err}')
+                    break
+            self._note_sim_end(sim.collision, sim.stats)
+            deadline = time.monotonic() + 10.0
+            expected = self.expected_topics(self.hung)
+            while (not self.interrupted and not self.monitor.has_all(self.n_messages, expected)
+                   and time.monotonic() < deadline):
+                executor.spin_once(timeout_sec=0.05)
+            if self.record and not self.interrupted:
+                published: Counter = Counter()
+                for node in nodes:
+                    published.update(node.published)
+                recorder = nodes[-1]
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and any(
+                        recorder.received.get(t, 0) < n for t, n in published.items()
+                        if t in recorder.received):
+                    executor.spin_once(timeout_sec=0.05)
+        finally:
+            self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
+            self.sim_ended = sim.ended
+            if sim.error:
+                self.errors.append(f'vehicle_sim: {sim.error}')
+            for spec in self.specs:
+                self.node_exit[spec.name] = 0
+            self.node_exit['vehicle_sim'] = sim.exit_code
+            self.sim_stats = dict(sim.stats)
+            executor.shutdown()
+            for spec, node in zip(self.specs, nodes):
+                if spec.name == 'recorder':
+                    self._annotate(node)
+                node.destroy_node()  # the recorder finalizes its file here
+                self._count_published(spec.name, node.published)
+                self._note_faults(spec.name, node.report_extra().get('faults', {}))
+                if spec.name == 'recorder':
+                    self.recorded = {t: r.count for t, r in node.writer.topics.items()}
+                    self.recorder_error = node.error
+        return self._conclude()
+
+    def _multi_process(self, ros_args: list[str], workdir: Path) -> int:
+        """A process per node; the monitor and the recorder run in this process.
+
+        Keeping the recorder here saves a process on this 2-core machine; a standalone recorder
+        (``ros2 run acc_bringup recorder``) works as well now that discovery reaches every local
+        participant (acc_common.runtime.localhost_peers_profile).
+        """
+        from rclpy.task import Future
+
+        from acc_bringup.monitor import RunMonitor
+        from acc_common.runtime import make_executor
+        self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
+                                  progress_topics=self.expected_topics(self.planned_hangs))
+        executor = make_executor(self.args.executor)
+        executor.add_node(self.monitor)
+        recorder = None
+        if self.record:
+            recorder = self.specs[-1].cls()
+            executor.add_node(recorder)
+        never: Future = Future()
+
+        def spin(seconds: float) -> None:
+            executor.spin_until_future_complete(never, timeout_sec=seconds)
+
+        logs = workdir / 'logs'
+        logs.mkdir(exist_ok=True)
+        procs: dict[str, subprocess.Popen] = {}
+        handles = []
+        start = time.monotonic()
+        try:
+            for spec in self.specs:
+                if spec.name == 'recorder':
+                    continue
+                handle = open(logs / f'{spec.name}.log', 'w', encoding='utf-8')
+                handles.append(handle)
+                procs[spec.name] = subprocess.Popen(
+                    [sys.executable, '-m', spec.module, *ros_args], stdout=handle,
+                    stderr=subprocess.STDOUT,  # a crash's traceback, even a segfault's, logged
+                    env={**os.environ, 'PYTHONFAULTHANDLER': '1'},
+                    start_new_session=True,  # signals reach them only through us
+                    preexec_fn=die_with_parent)  # ... and a SIGKILLed acc-run takes them along
+            sim = procs['vehicle_sim']
+            # hang: the process stays alive but is stopped, so it publishes nothing more
+            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP
+                                                     if fault.action == 'hang'
+                                                     else signal.SIGKILL))
+            while not self.interrupted:
+                spin(0.05)
+                if sim.poll() is not None:
+                    break
+                dead = [n for n, p in procs.items() if p.poll() is not None]
+                if dead and self._survive(dead, procs, recorder):
+                    continue  # the supervisor answers for the dead controller
+                if dead:
+                    self.errors += [f'{n} died (exit code {procs[n].returncode})' for n in dead]
+                    break
+                if recorder is not None and recorder.error:
+                    break
+            deadline = time.monotonic() + 10.0
+            expected = self.expected_topics(self.hung)
+            while (sim.returncode == 0 and not self.interrupted
+                   and not self.monitor.has_all(self.n_messages, expected)
+                   and time.monotonic() < deadline):
+                spin(0.05)
+            self.wall_time_s = time.monotonic() - start  # the sim's own figure: its report
+            # Stop the graph first, then let the recorder take in all that was published.
+            self._stop(procs)
+            if recorder is not None and not self.interrupted:
+                published = self._published_counts(workdir / 'reports', exclude='recorder')
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and any(
+                        recorder.received.get(t, 0) < n for t, n in published.items()
+                        if t in recorder.received):
+                    spin(0.05)
+        finally:
+            self._stop(procs)
+            for handle in handles:
+                handle.close()
+            if recorder is not None:
+                self._annotate(recorder)
+                recorder.destroy_node()  # finalizes the recording, writes its report
+            executor.shutdown()
+        for name, proc in procs.items():
+            self.node_exit[name] = proc.returncode
+            if name in self.dead:
+                death = self.dead[name]
+                text = (f'{name} died (exit code {proc.returncode}) at {death["at_sim_s"]:.2f} s '
+                        'sim; the supervisor answered for it to the end of the drive')
+                planned = any(f['node'] == name and f['action'] == 'kill'
+                              for f in self.injected)
+                (self.warnings if planned else self.errors).append(
+                    ('(killed by the scenario) ' if planned else '') + text)
+            elif name in self.killed:
+                self.warnings.append(f'(hung by the scenario) {name} was killed at the end of '
+                                     'the drive, never continued: it wrote no report; its '
+                                     'topics were checked for gaps up to the hang instead')
+            elif name == 'vehicle_sim' and proc.returncode == EXIT_COLLISION:
+                pass  # the drive ended in a collision: the summary says so (from its report)
+            elif proc.returncode not in (0, None):
+                tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
+                text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
+                        + '\n    '.join(tail))
+                if name in self.hung:  # hung on purpose: how it ends is not the drive's result
+                    self.warnings.append(f'(hung by the scenario) {text}')
+                else:
+                    self.errors.append(text)
+        if recorder is not None:
+            self.node_exit['recorder'] = 0
+        self.sim_stats = {}
+        self._read_reports(workdir / 'reports')
+        return self._conclude()
+
+    def _survive(self, dead: list[str], procs: dict, recorder: Any) -> bool:
+        """Whether the drive goes on without the ``dead`` nodes: in a supervised lockstep drive
+        a dead controller is what the supervisor's watchdog is for (it falls back and brings the
+        vehicle to a controlled stop), so the drive goes on, and its consumers stop waiting for
+        the dead node's topics.  Anything else dead ends the drive."""
+        if not (self.args.supervisor and self.args.mode == 'lockstep'
+                and all(n in CONTROLLERS for n in dead)):
+            return False
+        for name in dead:
+            if name in self.dead:
+                continue
+            progress = recorder.progress if recorder is not None else getattr(
+                self.monitor, 'progress', None)
+            at_s = max(progress.newest_ns, 0) * 1e-9 if progress is not None else float('nan')
+            self.dead[name] = {'exit_code': procs[name].returncode, 'at_sim_s': at_s}
+            self.injected.append({'node': name, 'action': 'died', 'at_s': at_s,
+                                  'injected_at_sim_s': at_s})
+            outputs = self._outputs([name])
+            for follower in (recorder, self.monitor):
+                if follower is not None and getattr(follower, 'progress', None) is not None:
+                    follower.progress.unfollow(sorted(outputs))
+            print(f'acc-run: {name} died (exit code {procs[name].returncode}) at {at_s:.2f} s '
+                  'sim; the supervisor answers for it, the drive goes on', flush=True)
+        return True
+
+    def _stop(self, procs: dict[str, subprocess.Popen]) -> None:
+        """Kill what the scenario hung, then SIGINT every node still running, then SIGTERM,
+        then SIGKILL, with deadlines.
+
+        A hung node is never continued: once running again it would work off the inputs that
+        queued while it was stopped and publish outputs of the past after the drive (CI saw 917
+        of them, stamped after the hang, which the recorder did not get), so the recording would
+        no longer show the fault.  It is killed where it stands, like a process supervisor
+        deals with a hung process, and its Fast DDS shared-memory files are removed with it.
+        """
+        from acc_common.runtime import clean_stale_shm, shm_files_of
+        for name in self.hung:
+            proc = procs.get(name)
+            if proc is None or proc.poll() is not None:
+                continue
+            held = shm_files_of([proc.pid])
+            proc.kill()
+            proc.wait()
+            self.killed.append(name)
+            clean_stale_shm(min_age_s=0.0, only=held)
+        for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+            alive = [p for p in procs.values() if p.poll() is None]
+            if not alive:
+                return
+            for proc in alive:
+                proc.send_signal(sig)
+            deadline = time.monotonic() + grace
+            for proc in alive:
+                try:
+                    proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+    def _annotate(self, recorder: Any) -> None:
+        """Store the scenario in the recording, so a closed-loop what-if can drive it again."""
+        try:
+            recorder.writer.add_metadata('acc_stack/scenario', {
+                'name': self.scenario.name,
+                'yaml': Path(self.scenario.source).read_text(encoding='utf-8'),
+                'duration_s': str(self.args.duration or self.scenario.duration_s)})
+        except (OSError, ConfigError) as err:
+            self.errors.append(f'could not store the scenario in the recording: {err}')

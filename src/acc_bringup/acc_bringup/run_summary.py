@@ -1,0 +1,321 @@
+"""What acc-run concludes from a drive: the nodes' reports, the recording, the verdict, the
+summary it prints and keeps in ``metrics.json``.
+
+Part of :class:`acc_bringup.run.Run` (a mixin).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any, Sequence
+
+
+from vehicle_sim import ending
+
+from acc_bringup.run_common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, SILENCING,
+                                     RunParts)
+
+
+class Summary(RunParts):
+    """The summary part of a drive (see the module notes); ``Run`` holds the state."""
+
+    def _judge_real_time(self, stats: dict, metrics: dict) -> None:
+        """In real time a sample without its own command gets the last one again (zero-order
+        hold): a few are the price of real time, a stall is a failure."""
+        applied = max(1, stats.get('commands_applied', 0))
+        late, stall = stats.get('late_commands', 0), stats.get('longest_stall_s', 0.0)
+        wall = stats.get('longest_stall_wall_s', stall)
+        metrics['real_time'] = {'late_commands': late, 'late_share': late / applied,
+                                'longest_stall_s': stall, 'longest_stall_wall_s': wall}
+        if wall > self.args.max_stall:
+            self.errors.append(f'real time: the vehicle went {wall:.2f} s ({stall:.2f} s of sim '
+                               f'time) without a fresh command (--max-stall {self.args.max_stall} '
+                               's of wall time)')
+        if late / applied > self.args.max_late_share:
+            self.errors.append(f'real time: {late} of {applied} samples got no command of their '
+                               f'own ({late / applied:.1%} > --max-late-share '
+                               f'{self.args.max_late_share:.0%})')
+
+    def _note_sim_end(self, collision: dict | None, stats: dict) -> None:
+        """The simulator's word on how the drive ended: a collision ends it early, so fewer
+        samples are expected than the scenario has."""
+        if collision is not None:
+            self.sim_collision = dict(collision)
+            published = stats.get('samples_published')
+            if published:
+                self.n_messages = int(published)
+
+    def _note_faults(self, node: str, faults: dict[str, int]) -> None:
+        bad = {k: v for k, v in faults.items() if v}
+        if bad:
+            self.faults[node] = bad
+
+    def _reports(self, folder: Path, exclude: str = ''):
+        """``(node name, report)`` of every node that wrote its report at shutdown."""
+        for spec in self.specs:
+            path = folder / f'{spec.name}.json'
+            if spec.name != exclude and path.is_file():
+                yield spec.name, json.loads(path.read_text())
+
+    def _published_counts(self, folder: Path, exclude: str) -> Counter:
+        counts: Counter = Counter()
+        for _, report in self._reports(folder, exclude):
+            counts.update(report['published'])
+        return counts
+
+    def _read_reports(self, folder: Path) -> None:
+        """Publication counts each node wrote at shutdown (and the recorder's counts)."""
+        reports = dict(self._reports(folder))
+        for spec in self.specs:
+            if spec.name not in reports and spec.name not in self.silenced:
+                text = f'{spec.name} wrote no report ({folder / spec.name}.json)'
+                (self.warnings if spec.name in self.hung else self.errors).append(text)
+        sim = reports.get('vehicle_sim')
+        code = self.node_exit.get('vehicle_sim')
+        self.sim_ended = ending.ENDED_BY_CODE.get(code) if code is not None else None
+        if sim is not None:
+            self.sim_ended = sim.get('ended') or self.sim_ended
+            if sim.get('wall_time_s'):  # first to last sample, measured by the simulator
+                self.wall_time_s = float(sim['wall_time_s'])
+            self._note_sim_end(sim.get('collision'), sim.get('stats', {}))
+            self.sim_stats = dict(sim.get('stats', {}))
+        for name, report in reports.items():
+            self._note_faults(name, report.get('faults', {}))
+            self._count_published(name, report['published'])
+            if name == 'recorder':
+                self.recorded = report['recorded']
+                self.recorder_error = report.get('error')
+
+    def _count_published(self, node: str, counts: dict[str, int]) -> None:
+        self.published_by[node] = dict(counts)
+
+    @property
+    def published(self) -> Counter:
+        """Messages published per topic, summed over the nodes that reported."""
+        total: Counter = Counter()
+        for counts in self.published_by.values():
+            total.update(counts)
+        return total
+
+    def _series(self) -> tuple[dict, dict[str, int]]:
+        import numpy as np
+
+        from acc_bringup.monitor import SERIES_SPEC
+        """The drive's series and message counts per topic: from the recording if any."""
+        from acc_bringup.analyze import load_series
+        from acc_bringup.recording import RecordingReadError
+        if not self.record:
+            return self.monitor.series(), {t: self.monitor.counts[t] for t in self.monitor.topics}
+        try:  # the same reading as acc-analyze: the two agree by construction
+            series = load_series(self.out)
+        except RecordingReadError as err:
+            self.errors.append(f'recording unreadable: {err}')
+            return self.monitor.series(), {}
+        counts = {t: int(np.count_nonzero(np.isfinite(series[next(iter(fields))])))
+                  for t, fields in SERIES_SPEC.items()}
+        return series, counts
+
+    def _conclude(self) -> int:
+        from acc_bringup.closed_loop import collision_of
+        from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
+        from acc_common.node_tools import ALARMS
+        from vehicle_sim.preventability import collision_line, judge
+        series, counts = self._series()
+        expected = self.expected_topics(self.hung)
+        counts = {t: c for t, c in counts.items() if t in expected}
+        short = {t: self.n_messages - c for t, c in counts.items() if c < self.n_messages}
+        if short and not self.errors and not self.interrupted:
+            self.errors.append(f'messages missing: {short}')
+        sim_time = (self.n_messages - 1) * self.scenario.dt_s  # shorter after a collision
+        recording = self._recording_summary()
+        metrics: dict[str, Any] = {
+            'scenario': self.scenario.name,
+            'mode': 'in-process' if self.args.in_process else 'multi-process',
+            'time_mode': self.args.mode,
+            'executor': self.args.executor,
+            'samples': len(series['t']),
+            'sim_time_s': sim_time,
+            'wall_time_s': self.wall_time_s,
+            'real_time_factor': sim_time / self.wall_time_s if self.wall_time_s else None,
+            'messages_per_topic': counts,
+            'recording': recording,
+            'node_exit_codes': self.node_exit,
+            'input_faults': self.faults,
+            'supervised': self.args.supervisor,
+            'injected_faults': self.injected,
+            'errors': self.errors,
+            'warnings': self.warnings,
+            'ok': not self.errors,
+        }
+        if len(series['t']) >= 2:
+            metrics.update(summary_metrics(series))
+            metrics['safety'] = safety_metrics(series)
+        if self.args.mode == 'realtime' and self.sim_stats:
+            self._judge_real_time(self.sim_stats, metrics)
+        monitor = getattr(self, 'monitor', None)
+        if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
+            self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
+                                              'malformed': sum(monitor.malformed.values())})
+        alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
+                  for node, faults in self.faults.items()}
+        alarms = {node: kinds for node, kinds in alarms.items() if kinds}
+        if alarms:  # an attack or a broken graph: the drive is not the one asked for
+            self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
+                               f'malformed input dropped: {alarms}')
+        collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
+        figures = judge(self.scenario)
+        metrics['collision'] = collision
+        metrics.update(figures)
+        if collision is not None:
+            self.errors.append(collision_line(collision, figures))
+        metrics['errors'] = self.errors
+        metrics['ok'] = not self.errors
+        self.metrics, self.series_data = metrics, series
+        out = self.out
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+            if len(series['t']) >= 2:
+                write_trajectory(series, out / 'trajectory.csv')
+        except OSError as err:  # a full disk or a vanished directory: say so, never a traceback
+            self.errors.append(f'could not write the summary to {out}: {err.strerror or err}')
+            metrics['ok'] = False
+        self._print_summary(metrics)
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_OK if not self.errors else EXIT_FAILED
+
+    def _recording_summary(self) -> dict[str, Any] | None:
+        """Published against recorded, per recorded topic; lost messages are errors.
+
+        A node killed at the end of the drive (hung by the scenario) wrote no counts, so its
+        topics are checked another way: a per-sample topic must hold every sample from the
+        start up to the hang with no gap (see :meth:`_gaps_before_hang`), and /diagnostics is
+        compared node by node (each node's statuses carry its name) for the nodes that did
+        report.
+        """
+        from acc_common.topics import DIAGNOSTICS
+        if not self.record:
+            return None
+        if self.recorder_error:
+            self.errors.append(f'recorder: {self.recorder_error}')
+        recorded = self.recorded or {}
+        path = self.out / f'{self.out.name}_0.mcap'
+        # counts at the source unknown for these (every node publishes /diagnostics)
+        unknown = self._outputs(self.silenced) | ({DIAGNOSTICS} if self.silenced else set())
+        # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
+        topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
+                   for t in sorted(set(recorded) | {t for t in self.published
+                                                    if t != '/recorder/progress'})}
+        lost: dict[str, int] = {}
+        per_sample = sorted(unknown & set(topics_) - {DIAGNOSTICS})
+        gaps = self._gaps_before_hang(path, per_sample) if path.is_file() and per_sample else {}
+        for topic, entry in topics_.items():
+            if topic in unknown and topic == DIAGNOSTICS and path.is_file():
+                entry.update(self._diagnostics_by_node(path))
+            elif topic in unknown:
+                entry['published'] = None
+                if topic in gaps:
+                    entry['gaps_before_hang'] = gaps[topic]
+                    if gaps[topic]:
+                        lost[topic] = gaps[topic]
+            sent, kept = entry['published'], entry['recorded']
+            if sent is not None and kept is not None and sent != kept:
+                lost[topic] = sent - kept
+        if lost and not self.interrupted:
+            self.errors.append(f'recording lost messages: {lost}')
+        return {'path': str(path), 'topics': topics_,
+                'published': sum(c['published'] or 0 for c in topics_.values()),
+                'recorded': sum(c['recorded'] for c in topics_.values()
+                                if c['published'] is not None),
+                'lost': sum(lost.values())}
+
+    def _diagnostics_by_node(self, path: Path) -> dict[str, Any]:
+        """/diagnostics of the nodes that reported, published against recorded, node by node
+        (the recorded statuses of killed nodes are listed, but cannot be checked)."""
+        from acc_bringup.recording import diagnostics_by_node
+        from acc_common.topics import DIAGNOSTICS
+        found = diagnostics_by_node(path)
+        reporting = {n: c[DIAGNOSTICS] for n, c in self.published_by.items() if DIAGNOSTICS in c}
+        return {'published': sum(reporting.values()),
+                'recorded': sum(found.get(n, 0) for n in reporting),
+                'recorded_from_killed': {n: found.get(n, 0) for n in self.silenced}}
+
+    def _gaps_before_hang(self, path: Path, topics_: Sequence[str]) -> dict[str, int]:
+        """Samples missing from each of ``topics_`` (of a node killed after its hang): every
+        sample before the hang must be there, and none after the first that is not.  The
+        recording keeps each message's own stamp as its publish time, so these are compared
+        with the stamps of /clock (the recording is read once for all of them)."""
+        import numpy as np
+
+        from acc_bringup.recording import read_recording
+        from acc_common.topics import CLOCK
+        none = np.zeros(0, np.int64)
+        channels = read_recording(path, {*topics_, CLOCK}, columns=dict.fromkeys(
+            (*topics_, CLOCK), ()))
+        samples = channels[CLOCK].publish_ns if CLOCK in channels else none
+        hang_s = min(f['injected_at_sim_s'] for f in self.injected
+                     if f['action'] in SILENCING)
+        before = samples < round(hang_s * 1e9)
+        gaps = {}
+        for topic in topics_:
+            stamps = channels[topic].publish_ns if topic in channels else none
+            present = np.isin(samples, stamps)
+            gaps[topic] = int(np.count_nonzero(before & ~present))
+            late = int(np.count_nonzero(present & (np.cumsum(~present) > 0)))
+            stray = int(np.count_nonzero(~np.isin(stamps, samples)))
+            if late or stray:
+                self.errors.append(f'{topic}: {late} samples recorded after one that is '
+                                   f'missing, {stray} at no sample, although its node hung at '
+                                   f'{hang_s:.2f} s')
+        return gaps
+
+    def _print_summary(self, m: dict[str, Any]) -> None:
+        lines = [f'acc-run: scenario {m["scenario"]!r}, {m["mode"]}, {m["time_mode"]}, '
+                 f'executor {m["executor"]}']
+        if 'min_gap_m' in m:
+            lines += [f'  minimum gap             {m["min_gap_m"]:.3f} m',
+                      f'  max tracking error      {m["max_tracking_error_mps"]:.3f} m/s',
+                      f'  final b_hat             {m["final_b_hat"]:.6e}']
+        if m['wall_time_s']:
+            lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
+                         f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
+        lines.append(f'  samples                 {m["samples"]} (expected {self.n_messages})')
+        safety = m.get('safety')
+        if safety:
+            lines.append(f'  min TTC                 {safety["min_ttc_s"]:.2f} s; peak jerk '
+                         f'{safety["peak_jerk_mps3"]:.2f} m/s^3 outside emergency braking')
+            if m['supervised']:
+                lines.append(f'  supervisor              override {safety["override_s"]:.2f} s, '
+                             f'fallback {safety["fallback_s"]:.2f} s, fault '
+                             f'{safety["fault_s"]:.2f} s, {safety["transitions"]} transitions')
+        if m.get('preventable') is not None:
+            margin = m['reference_margin_m']
+            lines.append('  preventable             ' + (
+                f'yes: the reference (AEB model) stops with {margin:.2f} m to spare'
+                if m['preventable'] else 'no: the reference (AEB model) collides too'))
+        rt = m.get('real_time')
+        if rt:
+            lines.append(f'  real time               {rt["late_commands"]} samples held the last '
+                         f'command ({rt["late_share"]:.1%}), longest stall '
+                         f'{rt["longest_stall_wall_s"]:.2f} s wall ({rt["longest_stall_s"]:.2f} s '
+                         'sim)')
+        for fault in m['injected_faults']:
+            lines.append(f'  fault injected          {fault["node"]} {fault["action"]} at '
+                         f'{fault["injected_at_sim_s"]:.2f} s sim')
+        rec = m.get('recording')
+        if rec:
+            lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '
+                         f'messages published ({rec["lost"]} lost) in {rec["path"]}')
+        lines.append(f'  output                  {self.out}')
+        for node, faults in m['input_faults'].items():
+            lines.append(f'  WARNING: {node} counted input faults {faults} (safe outputs were '
+                         'sent: the drive is not the nominal one)')
+        for warning in m['warnings']:
+            lines.append(f'  WARNING: {warning}')
+        for err in m['errors']:
+            lines.append(f'  ERROR: {err}')
+        lines.append('  result                  ' + ('ok' if m['ok'] else 'FAILED'))
+        print('\n'.join(lines), flush=True)
