@@ -55,7 +55,8 @@ def family_member(base: dict, decel: float, grade: float, payload: float, v0: fl
     """The lead-braking family: a lead at ``v0`` brakes at ``decel`` to a standstill at 10 s,
     the truck at the same speed at the policy gap, on ``grade`` with ``payload``."""
     data = copy.deepcopy(base)
-    data['name'] = f'brake_{decel:.2f}_grade_{grade:+.3f}_payload_{payload:.0f}_v_{v0:.1f}'
+    data['name'] = ('brake_family' if np.ndim(decel) else
+                    f'brake_{decel:.2f}_grade_{grade:+.3f}_payload_{payload:.0f}_v_{v0:.1f}')
     data['lead']['accel_mps2']['segments'] = [[10.0, data['duration_s'], -decel]]
     data['lead']['v0_mps'] = data['ego']['v0_mps'] = v0
     policy = CONFIGS.outer
@@ -68,22 +69,20 @@ def family_member(base: dict, decel: float, grade: float, payload: float, v0: fl
 
 def test_no_preventable_collision_across_the_lead_braking_family():
     """A Latin hypercube over deceleration 6-8 m/s^2, grade +-5 %, payload 0-12.5 t and speed
-    15-30 m/s (seeded): wherever the reference stops in time, so does the stack."""
+    15-30 m/s (seeded): wherever the reference stops in time, so does the stack.  The 16 drives
+    run as one batch (member i is its own drive bit for bit, tests/test_batch.py)."""
+    from acc_bringup.batch import simulate_batch
     with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
         base = yaml.safe_load(handle)
-    sample = qmc.scale(qmc.LatinHypercube(d=4, seed=8).random(16),
-                       [6.0, -0.05, 0.0, 15.0], [8.0, 0.05, 12500.0, 30.0])
-    preventable, failures = 0, []
-    for decel, grade, payload, v0 in sample:
-        scenario = scenario_from_dict(family_member(base, decel, grade, payload, v0))
-        figures = judge(scenario)
-        series = simulate(scenario, CONFIGS)
-        if figures['preventable']:
-            preventable += 1
-            if collision_of(series) is not None or true_min_gap(series) < MIN_GAP_M:
-                failures.append((scenario.name, true_min_gap(series)))
-    assert preventable >= 12, 'the family is mostly preventable (else the test says little)'
-    assert failures == []
+    decel, grade, payload, v0 = qmc.scale(qmc.LatinHypercube(d=4, seed=8).random(16),
+                                          [6.0, -0.05, 0.0, 15.0], [8.0, 0.05, 12500.0, 30.0]).T
+    data = family_member(base, decel, grade, payload, v0)
+    figures = simulate_batch(scenario_from_dict(data), CONFIGS)
+    preventable = figures['preventable'] == 1.0
+    failures = np.flatnonzero(preventable & (figures['collision'] | (figures['min_gap_m']
+                                                                     < MIN_GAP_M)))
+    assert np.count_nonzero(preventable) >= 12, 'the family is mostly preventable'
+    assert failures.tolist() == [], figures['min_gap_m'][failures]
 
 
 def test_the_acc_alone_collides_offline_and_the_series_say_so():
