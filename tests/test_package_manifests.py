@@ -18,7 +18,7 @@ ROSDEP_KEYS = {
     'scipy': 'python3-scipy', 'mcap': 'python3-mcap', 'mcap_ros2': 'python3-mcap-ros2-support',
     'pyarrow': 'python3-pyarrow', 'tqdm': 'python3-tqdm', 'cma': 'python3-cma',
     'distributed': 'python3-distributed', 'dask': 'python3-dask', 'zstandard': 'python3-zstandard',
-    'lz4': 'python3-lz4', 'rosbags': 'python3-rosbags',
+    'lz4': 'python3-lz4', 'rosbags': 'python3-rosbags', 'control': 'python3-control',
 }
 ROS = {'rclpy', 'std_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
        'rcl_interfaces', 'builtin_interfaces', 'rosidl_runtime_py', 'rpyutils',

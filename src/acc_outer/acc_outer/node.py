@@ -16,6 +16,7 @@ from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
 from acc_outer.policy import OuterConfig, accel_reference, gap
+from acc_outer.string_stability import describe as describe_string_stability
 
 #: Fields of /acc_outer/state after stamp_s.
 STATE_FIELDS = LABELLED_FIELDS[topics.OUTER_STATE]
@@ -38,6 +39,8 @@ class AccOuterNode(CountedNode):
                                     'Sim-time period of /diagnostics reports; 0 = off [s]',
                                     0.0, 3600.0)
         self._last_a_ref = 0.0
+        stable, line = describe_string_stability(self.params.config)
+        (self.get_logger().info if stable else self.get_logger().warning)(line)
         self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
                                                 topics.SAMPLE_QOS)
         self._state_pub = self.counted_publisher(Float64MultiArray, topics.OUTER_STATE,
