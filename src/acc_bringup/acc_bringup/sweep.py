@@ -295,6 +295,15 @@ def values_of(spec: SweepSpec, unit: np.ndarray, index: np.ndarray) -> dict[str,
     return values
 
 
+def row_values(spec: SweepSpec, columns: dict, i: int) -> dict[str, Any]:
+    """The family values of row ``i`` of a sweep's table (numbers): the fixed ones, the swept
+    ones and the drive's noise seed, so the drive can be run again alone."""
+    values: dict[str, Any] = dict(spec.fixed)
+    values.update({d.name: float(columns[d.name][i]) for d in spec.dimensions})
+    values.setdefault('sensors.seed', int(columns['seed'][i]))
+    return values
+
+
 def stack_configs(spec: SweepSpec):
     from acc_bringup.closed_loop import loop_configs
     from acc_bringup.graph import merged_parameters
@@ -497,12 +506,9 @@ def write_failures(spec: SweepSpec, table, out: Path, limit: int = 1000) -> list
     written = []
     for i in rows[:limit]:
         index = int(columns['drive'][i])
-        values = {k: v for k, v in spec.fixed.items()}
-        values.update({d.name: columns[d.name][i] for d in spec.dimensions})
-        values['sensors.seed'] = int(columns['seed'][i]) if 'sensors.seed' not in spec.fixed \
-            else spec.fixed['sensors.seed']
         name = f'{spec.name}-drive-{index}'
-        data = member_dict(spec.family, spec.base, values, 0, spec.duration_s, name)
+        data = member_dict(spec.family, spec.base, row_values(spec, columns, i), 0,
+                           spec.duration_s, name)
         data['description'] = (f'{data["description"]}; drive {index} of sweep {spec.name}: '
                                f'min gap {columns["min_gap_m"][i]:.2f} m, collision '
                                f'{bool(columns["collision"][i])}')

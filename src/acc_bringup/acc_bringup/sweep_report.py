@@ -121,6 +121,14 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Write a figure of the report and free it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _pass_fail(spec, table, out: Path) -> Path:
     plt = _pyplot()
     c = _columns(table)
@@ -143,11 +151,7 @@ def _pass_fail(spec, table, out: Path) -> Path:
     ax.set_title(f'{spec.name}: {len(x)} drives')
     ax.legend(loc='best', fontsize=8)
     ax.grid(alpha=0.3)
-    path = out / 'pass_fail.png'
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / 'pass_fail.png')
 
 
 def _histograms(table, out: Path) -> Path:
@@ -166,17 +170,13 @@ def _histograms(table, out: Path) -> Path:
     b.set_xlabel('smallest time to collision [s] (clipped at 20)')
     for ax in (a, b):
         ax.grid(alpha=0.3)
-    path = out / 'histograms.png'
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / 'histograms.png')
 
 
 def _worst(spec, table, out: Path, count: int = 3) -> Path:
     """The worst preventable drives again, single, whole series (the same core loop)."""
     from acc_bringup.closed_loop import simulate
-    from acc_bringup.sweep import stack_configs
+    from acc_bringup.sweep import row_values, stack_configs
     from safety_supervisor.supervisor import Mode
     from vehicle_sim.families import member_dict
     from vehicle_sim.scenario import scenario_from_dict
@@ -187,11 +187,8 @@ def _worst(spec, table, out: Path, count: int = 3) -> Path:
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     configs = stack_configs(spec)
     for i in rows:
-        values = dict(spec.fixed)
-        values.update({d.name: float(c[d.name][i]) for d in spec.dimensions})
-        values.setdefault('sensors.seed', int(c['seed'][i]))
-        scenario = scenario_from_dict(member_dict(spec.family, spec.base, values, 0,
-                                                  spec.duration_s))
+        scenario = scenario_from_dict(member_dict(spec.family, spec.base,
+                                                  row_values(spec, c, i), 0, spec.duration_s))
         s = simulate(scenario, configs)
         label = f'drive {int(c["drive"][i])}: min gap {c["min_gap_m"][i]:.2f} m'
         axes[0].plot(s['t'], s['gap_true'], label=label)
@@ -207,8 +204,4 @@ def _worst(spec, table, out: Path, count: int = 3) -> Path:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f'{spec.name}: the {len(rows)} worst preventable drives')
-    path = out / 'worst.png'
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, out / 'worst.png')

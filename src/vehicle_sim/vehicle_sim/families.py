@@ -74,10 +74,7 @@ def _gap_ahead(data: dict, bumper_gap: Any) -> Any:
 
 
 def _lead_braking(data: dict, p: dict) -> None:
-    v = p['speed_mps']
-    data['ego']['v0_mps'] = data['lead']['v0_mps'] = v
-    data['lead']['x0_m'] = _gap_ahead(data, np.maximum(p['headway_s'] * v, 2.0))
-    data['lead']['v_min_mps'] = 0.0
+    _steady(data, p)
     data['lead']['accel_mps2'] = {'type': 'piecewise', 'default': 0.0, 'segments': [
         [p['brake_at_s'], np.maximum(p['brake_at_s'], data['duration_s']) + 1.0,
          -p['decel_mps2']]]}

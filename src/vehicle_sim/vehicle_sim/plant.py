@@ -79,7 +79,9 @@ class WorldSim:
                              f'{scenario.batch_shape} members')
         self.batch_shape = tuple(batch_shape)
         cut = scenario.cut_in
-        self._cut_k = None if cut is None else np.rint(np.asarray(cut.at_s) / scenario.dt_s)
+        #: the sample of the lead change per member (None without one)
+        self.lead_change_k = (None if cut is None
+                              else np.rint(np.asarray(cut.at_s) / scenario.dt_s))
         self.reset()
 
     def reset(self) -> None:
@@ -121,8 +123,8 @@ class WorldSim:
     def _advance_lead(self) -> None:
         sc = self.scenario
         cut = sc.cut_in
-        if cut is not None and np.any(self.k == self._cut_k):  # a new lead (per member)
-            now = np.broadcast_to(self.k == self._cut_k, self.batch_shape)
+        if cut is not None and np.any(self.k == self.lead_change_k):  # a new lead (per member)
+            now = np.broadcast_to(self.k == self.lead_change_k, self.batch_shape)
             bumper_gap = self.x_lead - self.x_ego - cut.vehicle_length_m
             self.x_lead = np.where(now, self.x_ego + cut.vehicle_length_m
                                    + cut.gap_fraction * bumper_gap, self.x_lead)

@@ -104,8 +104,7 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
             raise ValueError(f'{name} must be finite and >= 0, got {value}')
     shape = np.broadcast_shapes(reaction.shape, rise.shape, scenario.batch_shape)
     world = WorldSim(scenario, shape)
-    cut_k = (np.rint(np.asarray(scenario.cut_in.at_s) / scenario.dt_s)
-             if scenario.cut_in is not None else None)
+    cut_k = world.lead_change_k
     nan = np.full(shape, np.nan)
     hazard, brake, margin = nan.copy(), nan.copy(), np.full(shape, np.inf)
     while True:
