@@ -21,6 +21,17 @@ from acc_common.config import ConfigError
 from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts, die_with_parent
 
 
+def log_tail(text: str, lines: int = 5, dump_lines: int = 40) -> list[str]:
+    """The last ``lines`` of a node's log, or, when it holds the stack dump acc-run asked for
+    before killing the node (``faulthandler``: "Thread 0x..."), the dump from its start."""
+    rows = text.splitlines()
+    starts = [i for i, row in enumerate(rows) if row.startswith(('Thread 0x',
+                                                                  'Current thread 0x'))]
+    if starts:
+        return rows[starts[0]:starts[0] + dump_lines]
+    return rows[-lines:]
+
+
 class Launching(RunParts):
     """The launch part of a drive (see the module notes); ``Run`` holds the state."""
 
@@ -228,7 +239,7 @@ class Launching(RunParts):
             elif name == 'vehicle_sim' and proc.returncode == EXIT_COLLISION:
                 pass  # the drive ended in a collision: the summary says so (from its report)
             elif proc.returncode not in (0, None):
-                tail = (logs / f'{name}.log').read_text(errors='replace').splitlines()[-5:]
+                tail = log_tail((logs / f'{name}.log').read_text(errors='replace'))
                 text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
                         + '\n    '.join(tail))
                 if name in self.hung:  # hung on purpose: how it ends is not the drive's result
@@ -290,6 +301,10 @@ class Launching(RunParts):
             alive = [p for p in procs.values() if p.poll() is None]
             if not alive:
                 return
+            if sig == signal.SIGKILL:  # where it hung, into its log (runtime.run_node)
+                for proc in alive:
+                    proc.send_signal(signal.SIGUSR1)
+                time.sleep(0.5)
             for proc in alive:
                 proc.send_signal(sig)
             deadline = time.monotonic() + grace

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import signal
 import sys
 import tempfile
 from typing import Callable, Sequence
@@ -24,7 +26,12 @@ LOCAL_PARTICIPANTS = 32
 HEARTBEAT_PERIOD_S = 0.1
 
 
-def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS) -> str:
+#: ``ACC_DDS_TRANSPORT``: how user data travels between the processes of this host.
+TRANSPORTS = ('shm', 'udp')
+
+
+def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS,
+                            transport: str = 'shm') -> str:
     """A Fast DDS XML profile that keeps discovery on 127.0.0.1 and repairs losses quickly.
 
     - Initial peers: the metatraffic unicast port of each of the first ``participants``
@@ -42,15 +49,30 @@ def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPAN
       acknowledged everything, so a reader asks again for what it missed within 0.1 s rather
       than Fast DDS's 3 s: with 3 s a sample the supervisor missed came more than its 2 s
       wait too late, and it went to FAULT (1 of 5 hung-controller drives).
+    - ``transport='udp'``: user data over UDP on 127.0.0.1 only, no shared memory.  Fast DDS's
+      shared-memory transport is not robust to a peer stopped or killed in the middle of an
+      operation (its port can stay locked or corrupt, and a surviving process may hang when
+      it writes to it or shuts down: eProsima/Fast-DDS#1144, #5469), so drives that stop or
+      kill a node on purpose use this one.  Neither ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` nor a
+      transport of the profile's takes effect here (rmw_fastrtps's LOCALHOST range installs its
+      own shared-memory and UDP transports; shared memory stayed mapped in every process,
+      checked in /proc/PID/maps): the participant's default unicast locator does.
     """
+    if transport not in TRANSPORTS:
+        raise ValueError(f'unknown DDS transport {transport!r}; choose one of {TRANSPORTS}')
     ports = [7400 + 250 * domain_id + 10 + 2 * p for p in range(participants)]
     loopback = ('          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>')
     peers = '\n'.join(f'          <locator><udpv4><address>127.0.0.1</address><port>{port}'
                       f'</port></udpv4></locator>' for port in ports)
+    user_data = ''
+    if transport == 'udp':  # user data to a UDP locator on 127.0.0.1 (the port: Fast DDS's)
+        user_data = (f'        <defaultUnicastLocatorList>\n{loopback}\n'
+                     '        </defaultUnicastLocatorList>\n')
     return ('<?xml version="1.0" encoding="UTF-8" ?>\n'
             '<dds xmlns="http://www.eprosima.com">\n  <profiles>\n'
             '    <participant profile_name="acc_localhost_peers" is_default_profile="true">\n'
             '      <rtps>\n'
+            f'{user_data}'
             '        <builtin>\n'
             f'          <metatrafficUnicastLocatorList>\n{loopback}\n'
             '          </metatrafficUnicastLocatorList>\n'
@@ -79,10 +101,11 @@ def ensure_loopback() -> None:
             or os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'):
         return
     domain = int(os.environ.get('ROS_DOMAIN_ID') or 0)
+    transport = os.environ.get('ACC_DDS_TRANSPORT', 'shm')
     folder = os.path.join(tempfile.gettempdir(), f'acc-stack-{os.getuid()}')
     os.makedirs(folder, exist_ok=True)
-    path = os.path.join(folder, f'fastdds_localhost_domain{domain}.xml')
-    text = localhost_peers_profile(domain)
+    path = os.path.join(folder, f'fastdds_localhost_domain{domain}_{transport}.xml')
+    text = localhost_peers_profile(domain, transport=transport)
     if not os.path.exists(path) or open(path, encoding='utf-8').read() != text:
         tmp = f'{path}.{os.getpid()}'
         with open(tmp, 'w', encoding='utf-8') as handle:
@@ -190,6 +213,9 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
     configuration.
     """
     ensure_loopback()
+    # SIGUSR1 prints every thread's stack to the log: acc-run sends it to a node that does
+    # not stop when asked, before it kills it, so the log says where it hung
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     code = 0

@@ -1,0 +1,81 @@
+"""Running a node as a process: the DDS profile that keeps traffic on loopback (and off shared
+memory when a drive kills nodes on purpose), and the stack dump of a node that will not stop."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from acc_bringup.run_launch import log_tail
+from acc_common.runtime import localhost_peers_profile
+
+NS = '{http://www.eprosima.com}'
+
+
+def addresses(xml_text):
+    return [a.text for a in ET.fromstring(xml_text).iter(f'{NS}address')]
+
+
+@pytest.mark.parametrize('transport', ['shm', 'udp'])
+def test_every_address_of_the_profile_is_loopback(transport):
+    text = localhost_peers_profile(7, transport=transport)
+    found = addresses(text)
+    assert found and set(found) == {'127.0.0.1'}
+    participant = ET.fromstring(text).find(f'{NS}profiles/{NS}participant/{NS}rtps')
+    user_data = participant.find(f'{NS}defaultUnicastLocatorList')
+    if transport == 'shm':  # Fast DDS's own locators: shared memory between processes
+        assert user_data is None
+    else:  # user data to 127.0.0.1 over UDP only
+        assert [a.text for a in user_data.iter(f'{NS}address')] == ['127.0.0.1']
+        assert [k.tag for k in user_data.iter() if k.tag.startswith(NS + 'udp')] == [
+            f'{NS}udpv4']
+
+
+def test_an_unknown_transport_is_refused():
+    with pytest.raises(ValueError, match="unknown DDS transport 'tcp'"):
+        localhost_peers_profile(0, transport='tcp')
+
+
+def test_log_tail_shows_the_stack_dump_when_there_is_one():
+    plain = '\n'.join(f'line {i}' for i in range(20))
+    assert log_tail(plain) == [f'line {i}' for i in range(15, 20)]
+    dumped = plain + '\nThread 0x00007f (most recent call first):\n  File "x.py", line 3 in f\n'
+    assert log_tail(dumped) == ['Thread 0x00007f (most recent call first):',
+                                '  File "x.py", line 3 in f']
+
+
+PROBE = """
+import rclpy.node
+from acc_common.runtime import run_node
+raise SystemExit(run_node(lambda: rclpy.node.Node('dump_probe'), []))
+"""
+
+
+@pytest.mark.ros
+def test_sigusr1_prints_where_a_running_node_is_then_it_still_stops_on_sigint(tmp_path):
+    """acc-run sends SIGUSR1 to a node that did not stop when asked, before it kills it, so its
+    log says where it hung; the signal does not stop or disturb the node."""
+    log = tmp_path / 'probe.log'
+    with open(log, 'w', encoding='utf-8') as handle:
+        proc = subprocess.Popen([sys.executable, '-c', PROBE], stdout=handle,
+                                stderr=subprocess.STDOUT, env=os.environ.copy())
+    try:
+        time.sleep(3.0)  # spinning by now
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(0.5)
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text()
+    tail = log_tail(text)
+    assert tail[0].startswith(('Thread 0x', 'Current thread 0x')), text
+    assert any('spin_until' in row for row in tail), text
