@@ -137,7 +137,8 @@ class RunMonitor(Node):
             from acc_common.counting import trusted_subscription, writers_of
             from acc_common.writers import WriterCheck, trusted_writers
             check = WriterCheck(trusted_writers(trusted, self.watched),
-                                lambda t: writers_of(self, t))
+                                lambda t: writers_of(self, topics.local(t)),
+                                self.get_namespace())
             followed = self.watched if progress_topics is None else progress_topics
             self.progress = ProgressReporter(self, MONITOR_PROGRESS, self.watched, followed)
             for topic in self.watched:

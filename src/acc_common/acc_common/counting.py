@@ -16,7 +16,8 @@ class CountingPublisher:
     __slots__ = ('_pub', '_counts', '_topic')
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: Any, counts: Counter):
-        self._pub = node.create_publisher(msg_type, topic, qos)
+        from acc_common.topics import local
+        self._pub = node.create_publisher(msg_type, local(topic), qos)
         self._counts = counts
         self._topic = self._pub.topic_name
 
@@ -113,7 +114,9 @@ class CountedNode(Node):
                 allowed = trusted_writers(self._trusted_text, inputs)
             except WritersError as err:
                 raise ConfigError(str(err)) from err
-            self._writer_check = WriterCheck(allowed, lambda t: writers_of(self, t))
+            from acc_common.topics import local
+            self._writer_check = WriterCheck(allowed, lambda t: writers_of(self, local(t)),
+                                             self.get_namespace())
         return self._writer_check
 
     def _param_values(self) -> dict:
@@ -141,7 +144,8 @@ class CountedNode(Node):
         self._matched_last: dict[str, int] | None = None
         self._matched_msg = DiagnosticStatus(name=self.get_name(), hardware_id='acc_stack',
                                              message='readers matched to each writer')
-        self._matched_pub = self.create_publisher(DiagnosticStatus, topics.WRITERS_MATCHED,
+        self._matched_pub = self.create_publisher(DiagnosticStatus,
+                                                  topics.local(topics.WRITERS_MATCHED),
                                                   topics.MATCHED_QOS)
         self._matched_timer = self.create_timer(
             MATCH_POLL_S, self._report_matches, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -196,8 +200,9 @@ class CountedNode(Node):
 
 
 def writers_of(node: Node, topic: str):
-    """``(node_name, fully_qualified_name, gid_bytes)`` of every writer of ``topic`` the graph
-    knows now (the lookup of :class:`acc_common.writers.WriterCheck`)."""
+    """``(node_name, fully_qualified_name, gid_bytes)`` of every writer of ``topic`` (a name
+    relative to the node's namespace, or absolute) the graph knows now (the lookup of
+    :class:`acc_common.writers.WriterCheck`)."""
     for info in node.get_publishers_info_by_topic(topic):
         ns = info.node_namespace.rstrip('/')
         yield info.node_name, f'{ns}/{info.node_name}', bytes(info.endpoint_gid)
@@ -258,7 +263,8 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
         elif not dispatch(gid, msg, now, now):
             held.append((gid, msg, now))
             retry.wake()
-    sub = node.create_subscription(msg_type, topic, receive, qos, **kwargs)
+    from acc_common.topics import local
+    sub = node.create_subscription(msg_type, local(topic), receive, qos, **kwargs)
     sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
     return sub
 

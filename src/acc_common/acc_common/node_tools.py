@@ -81,7 +81,7 @@ class GuardedInputs:
             callback = self._callback(topic, stamp_of, hasattr(msg_type, 'layout'))
             self.subscriptions.append(
                 trusted(msg_type, topic, callback, qos, self.foreign) if trusted is not None
-                else node.create_subscription(msg_type, topic, callback, qos))
+                else node.create_subscription(msg_type, topics.local(topic), callback, qos))
         self._timer = None
         if timeout_s > 0:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -120,7 +120,8 @@ class GuardedInputs:
         self.faults['foreign_writer'] += 1
         if (topic, writer) not in self._foreign_seen:
             self._foreign_seen.add((topic, writer))
-            self._log.error(f'{topic}: message from {writer}, which is not a trusted writer of '
+            name = self._node.resolve_topic_name(topics.local(topic))
+            self._log.error(f'{name}: message from {writer}, which is not a trusted writer of '
                             'this topic: dropped (and every further one) [foreign_writer]')
 
     def fault(self, kind: str, message: str) -> None:
@@ -151,7 +152,10 @@ class DiagnosticsTimer:
         make = getattr(node, 'counted_publisher', node.create_publisher)
         self._pub = make(DiagnosticArray, topics.DIAGNOSTICS,
                                           topics.DIAGNOSTICS_QOS)
-        self._name = f'{node.get_name()}'
+        # /diagnostics is shared by every vehicle: a node outside the default namespace says
+        # which vehicle it is of (car1/acc_outer); the default namespace keeps the bare name
+        ns = node.get_namespace().strip('/')
+        self._name = f'{ns}/{node.get_name()}' if ns else node.get_name()
         self._last_level: int | None = None
 
     def tick(self, stamp_ns: int) -> None:

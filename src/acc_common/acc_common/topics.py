@@ -1,4 +1,12 @@
-"""Topic names of the graph (absolute; remap with ``--ros-args -r old:=new``) and QoS profiles."""
+"""Topic names of the graph and QoS profiles.
+
+The names below are those of a vehicle stack in the default namespace; the nodes key their
+inputs and outputs by them.  At the ROS boundary every vehicle topic goes through
+:func:`local`, which makes it relative, so ``--ros-args -r __ns:=/car1`` moves a vehicle's
+whole stack (``/car1/ego/pose``, ``/car1/adaptive_inner/state``, ...) while the topics all
+vehicles share (``/clock``, ``/diagnostics``) stay where they are.  Single topics are remapped
+as usual (``-r /ego/pose:=/other``, the rule matching the resolved name).
+"""
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
@@ -21,6 +29,27 @@ DIAGNOSTICS = '/diagnostics'
 #: Each node's writers and how many readers DDS has matched to each (see
 #: acc_common.counting.CountedNode); the simulator's start condition reads it.
 WRITERS_MATCHED = '/acc_graph/writers_matched'
+
+#: Topics every vehicle of a graph shares: absolute under any namespace.
+SHARED = frozenset({CLOCK, DIAGNOSTICS})
+#: A vehicle's own topics: relative names at the ROS boundary (:func:`local`).
+VEHICLE = frozenset({LEAD_POSE, LEAD_TWIST, EGO_POSE, EGO_TWIST, EGO_ACCEL, POWERTRAIN_STATUS,
+                     TRUTH, ACCEL_REF, OUTER_STATE, TORQUE_CMD, TORQUE_REQUEST,
+                     SUPERVISOR_STATE, INNER_STATE, RLS_ESTIMATE, WRITERS_MATCHED})
+
+
+def local(topic: str) -> str:
+    """The name a node gives ROS for ``topic``: a vehicle topic relative (resolved in the
+    node's namespace, so the default namespace gives the absolute name above), anything else
+    (shared topics, names of other graphs) as it is."""
+    return topic[1:] if topic in VEHICLE else topic
+
+
+def namespace_of(fully_qualified: str) -> str:
+    """``'/car1'`` of ``'/car1/vehicle_sim'``, ``'/'`` of ``'/vehicle_sim'``."""
+    head = fully_qualified.rsplit('/', 1)[0]
+    return head or '/'
+
 
 #: Per-sample data: reliable, and deep enough that a consumer lagging the lockstep by the sim's
 #: sync window (see vehicle_sim's ``sync_window_samples``) never loses a sample.

@@ -22,6 +22,7 @@ from collections import Counter
 from typing import Callable, Collection, Iterable, Mapping
 
 from acc_common import topics
+from acc_common.topics import namespace_of
 
 #: The node that publishes each graph topic in the lesson's graph (a supervised graph has the
 #: supervisor write /powertrain/torque_cmd instead: acc-run says so in ``trusted_writers``).
@@ -82,13 +83,19 @@ class WriterCheck:
 
     ``lookup(topic)`` gives ``(node_name, fully_qualified_name, gid_bytes)`` of every writer of
     the topic the graph knows now; it is asked again only for a GID not seen before.
+
+    An allowed name without a slash (``vehicle_sim``) is a node of the checking node's own
+    ``namespace`` (a vehicle's stack: ``/car1/acc_outer`` trusts ``/car1/vehicle_sim``, not
+    ``/car2/vehicle_sim``); a fully qualified one (``/sim/vehicle_sim``) is that node anywhere.
     """
 
     def __init__(self, allowed: Mapping[str, Collection[str]] | None,
-                 lookup: Callable[[str], Iterable[tuple[str, str, bytes]]]) -> None:
+                 lookup: Callable[[str], Iterable[tuple[str, str, bytes]]],
+                 namespace: str = '/') -> None:
         self.allowed = None if allowed is None else {t: frozenset(n) for t, n in
                                                      allowed.items()}
         self._lookup = lookup
+        self.namespace = namespace
         self._names: dict[tuple[str, bytes], tuple[str, str]] = {}
         self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
 
@@ -112,7 +119,8 @@ class WriterCheck:
         found = self.writer(topic, gid)
         if found is None:
             return 'unknown', f'an unidentified writer (GID {gid.hex()})'
-        if found[0] in allowed or found[1] in allowed:
+        if found[1] in allowed or (found[0] in allowed
+                                   and namespace_of(found[1]) == self.namespace):
             return 'trusted', found[1]
         return 'foreign', found[1]
 

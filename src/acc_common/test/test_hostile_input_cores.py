@@ -110,3 +110,22 @@ def _array(values):
 def test_a_well_formed_labelled_array_passes():
     msg = fill(labelled_array(('gear', 'torque_applied_nm')), 5 * S, (2.0, 100.0))
     assert check_labelled(msg) == 'stamp_s,gear,torque_applied_nm'
+
+
+def test_a_bare_writer_name_is_trusted_in_the_checking_node_s_namespace_only():
+    """A vehicle's stack under /car1 trusts /car1/vehicle_sim, not a namesake elsewhere; a
+    fully qualified name in trusted_writers is that node wherever the checker is."""
+    graph = {'/ego/twist': [('vehicle_sim', '/car1/vehicle_sim', b'\x01'),
+                            ('vehicle_sim', '/vehicle_sim', b'\x02'),
+                            ('vehicle_sim', '/car2/vehicle_sim', b'\x03')]}
+    car1 = WriterCheck(trusted_writers('', ['/ego/twist']), lambda t: graph[t], '/car1')
+    assert car1.accepts('/ego/twist', b'\x01') == (True, '/car1/vehicle_sim')
+    assert car1.accepts('/ego/twist', b'\x02') == (False, '/vehicle_sim')
+    assert car1.accepts('/ego/twist', b'\x03') == (False, '/car2/vehicle_sim')
+    root = WriterCheck(trusted_writers('', ['/ego/twist']), lambda t: graph[t])
+    assert [root.accepts('/ego/twist', g)[0] for g in (b'\x01', b'\x02', b'\x03')] == [
+        False, True, False]
+    shared = WriterCheck(trusted_writers('/ego/twist=/vehicle_sim', ['/ego/twist']),
+                         lambda t: graph[t], '/car1')
+    assert [shared.accepts('/ego/twist', g)[0] for g in (b'\x01', b'\x02', b'\x03')] == [
+        False, True, False]

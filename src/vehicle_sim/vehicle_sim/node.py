@@ -134,9 +134,15 @@ class VehicleSimNode(CountedNode):
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
         self._command_ready = False   # lockstep: command for _awaiting_ns has arrived
         self._wait_since = 0.0
-        self._sync_topics = comma_list(sync)
+        # every topic named in a parameter, resolved in this node's namespace (a vehicle topic
+        # moves with it, see acc_common.topics.local), so that all of them compare with the
+        # resolved names of the writers' reports and the graph's counts
+        here = lambda t: self.resolve_topic_name(topics.local(t))  # noqa: E731
+        self._start_subs = {here(t): n for t, n in self._start_subs.items()}
+        self._start_pubs = {here(t): n for t, n in self._start_pubs.items()}
+        self._sync_topics = [here(t) for t in comma_list(sync)]
         self._sync_latest = {t: -1 for t in self._sync_topics}
-        self._ready_topics = comma_list(ready)
+        self._ready_topics = [here(t) for t in comma_list(ready)]
         self._ready_seen: set[str] = set()
         unknown = set(self._ready_topics) - set(self._sync_topics)
         if unknown:
@@ -157,7 +163,7 @@ class VehicleSimNode(CountedNode):
         if self._matched_nodes:
             from diagnostic_msgs.msg import DiagnosticStatus
             self._matched_sub = self.create_subscription(
-                DiagnosticStatus, topics.WRITERS_MATCHED, self._on_matched,
+                DiagnosticStatus, topics.local(topics.WRITERS_MATCHED), self._on_matched,
                 topics.MATCHED_READER_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
