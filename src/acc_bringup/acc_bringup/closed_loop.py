@@ -97,10 +97,11 @@ class Loop:
     """
 
     def __init__(self, scenario: Scenario, configs: LoopConfigs | None = None,
-                 batch_shape: tuple | None = None, hang_at_s: float | None = None) -> None:
+                 batch_shape: tuple | None = None, hang_at_s: float | None = None,
+                 platoon: bool = False) -> None:
         self.configs = configs = configs or LoopConfigs()
         self.scenario = scenario
-        self.world = WorldSim(scenario, batch_shape)
+        self.world = WorldSim(scenario, batch_shape, platoon)  # platoon: a string of members
         self.batch_shape = shape = self.world.batch_shape
         self.hang_at_s = hang_at_s
         # made at the first sample from the measured speed, as the node does
@@ -189,14 +190,15 @@ class Loop:
 
 def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
              batch_shape: tuple | None = None,
-             hang_at_s: float | None = None) -> dict[str, np.ndarray]:
+             hang_at_s: float | None = None, platoon: bool = False) -> dict[str, np.ndarray]:
     """Run the closed loop over the whole scenario; returns series of ``N + 1`` samples (fewer
     when it ends in a collision), every series whole (for long batches use
     :func:`simulate_batch`, which keeps figures per member, not series).
 
-    Series that do not apply (the supervisor's without one) are NaN.
+    Series that do not apply (the supervisor's without one) are NaN.  ``platoon``: the members
+    of a batch scenario are one string of followers (:class:`vehicle_sim.plant.WorldSim`).
     """
-    loop = Loop(scenario, configs, batch_shape, hang_at_s)
+    loop = Loop(scenario, configs, batch_shape, hang_at_s, platoon)
     log: dict[str, list] = {name: [] for name in SERIES}
     while not loop.finished:
         values = loop.step()

@@ -12,6 +12,11 @@ scenario, or the members of a batch scenario (:mod:`vehicle_sim.families`: one w
 member, each with its own lead motion, road, load, lead change and faults; ``dt`` and the
 duration shared); the nodes use ``batch_shape=()``.
 
+A platoon (``platoon=True``, ``batch_shape=(n,)``): member 0 follows the scenario's lead and
+member ``i`` follows member ``i - 1``: its lead is that vehicle (position and speed at the same
+sample, its length ``lead_length_m``), so the members are one string of followers, each with
+its own powertrain, load and road from the batch scenario, instead of n separate worlds.
+
 Collisions: after every step the bumper gap ``x_lead - x_ego - L`` (``L`` the lead's length) is
 checked; at contact (gap <= 0) the time and the relative speed ``v_ego - v_lead`` are kept, the
 ego is put at the contact point with the lead's speed (no driving through the lead) and stays
@@ -68,16 +73,22 @@ class _Conditions(NamedTuple):
 class WorldSim:
     """Lead and ego of one scenario, advanced one sample per :meth:`advance`."""
 
-    def __init__(self, scenario: Scenario, batch_shape: tuple | None = None) -> None:
+    def __init__(self, scenario: Scenario, batch_shape: tuple | None = None,
+                 platoon: bool = False) -> None:
         """``batch_shape``: copies of the scenario (default: one per member of a batch
-        scenario, else one world); it must hold the scenario's own batch shape."""
+        scenario, else one world); it must hold the scenario's own batch shape.  ``platoon``:
+        the members are a string, each following the one before (see the module notes)."""
         self.scenario = scenario
+        self.platoon = platoon
         if batch_shape is None:
             batch_shape = scenario.batch_shape
         if np.broadcast_shapes(batch_shape, scenario.batch_shape) != tuple(batch_shape):
             raise ValueError(f'batch_shape {batch_shape} does not hold the scenario\'s '
                              f'{scenario.batch_shape} members')
         self.batch_shape = tuple(batch_shape)
+        if platoon and (len(self.batch_shape) != 1 or scenario.cut_in is not None):
+            raise ValueError('a platoon is one string of vehicles: batch_shape (n,), and no '
+                             'lead change (cut_in) in its scenario')
         cut = scenario.cut_in
         #: the sample of the lead change per member (None without one)
         self.lead_change_k = (None if cut is None
@@ -133,6 +144,12 @@ class WorldSim:
         self.lead_accel = sc.lead_accel(self.t)
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)
+        if self.platoon:  # each follower's lead is the vehicle ahead, at this sample
+            self.x_lead = np.concatenate([self.x_lead[:1], self.x_ego[:-1]])
+            self.v_lead = np.concatenate([self.v_lead[:1], self.v_ego[:-1]])
+            self.lead_accel = np.concatenate([np.broadcast_to(self.lead_accel,
+                                                              self.batch_shape)[:1],
+                                              self.accel_ego[:-1]])
 
     def _conditions(self) -> _Conditions:
         """Grade, gain and road load of the current sample, for the engaged gear.
