@@ -117,3 +117,38 @@ def start_condition(extra_subscriptions: Iterable[str] = (),
     return {'start_subscribers': fmt(subscribers), 'start_publishers': fmt(publishers),
             'sync_topics': ','.join(sync), 'start_ready_topics': ','.join(ready),
             'start_matched_nodes': ','.join(matched)}
+
+
+def platoon_start_condition(n: int, extra_subscriptions: Iterable[str] = (),
+                            nodes: Sequence[NodeSpec] = NODES,
+                            params: dict[str, dict] | None = None) -> dict[str, Any]:
+    """:func:`start_condition` for a platoon of ``n`` followers: every vehicle topic of it for
+    each car (``/car<i>/ego/pose``, ...), each car's nodes named ``car<i>/<node>`` in
+    ``start_matched_nodes`` (they report in their car's namespace), and the simulator's
+    ``platoon_vehicles``.  A car's stack is the graph's ``nodes`` under ``/car<i>``."""
+    one = start_condition(extra_subscriptions, nodes, params=params)
+    cars = [f'/car{i}' for i in range(1, n + 1)]
+
+    def each(items: str, sep: str = '=') -> str:
+        out = []
+        for item in filter(None, items.split(',')):
+            name = item.split(sep)[0]
+            out += ([item] if name in topics.SHARED or name not in topics.VEHICLE
+                    else [car + item for car in cars])
+        return ','.join(out)
+    return {'start_subscribers': each(one['start_subscribers']),
+            'start_publishers': each(one['start_publishers']),
+            'sync_topics': each(one['sync_topics']),
+            'start_ready_topics': each(one['start_ready_topics']),
+            'start_matched_nodes': ','.join(f'{car[1:]}/{name}' for car in cars
+                                            for name in filter(
+                                                None, one['start_matched_nodes'].split(','))),
+            'platoon_vehicles': n}
+
+
+def platoon_trusted_writers(inputs: Iterable[str], simulator: str = '/vehicle_sim') -> str:
+    """``trusted_writers`` for a car's node in a platoon: what the simulator publishes comes
+    from ``simulator`` (outside the car's namespace); the car's own nodes keep the defaults."""
+    from acc_common.writers import DEFAULT_WRITERS
+    return ','.join(f'{t}={simulator}' for t in inputs
+                    if DEFAULT_WRITERS.get(t) == ('vehicle_sim',))

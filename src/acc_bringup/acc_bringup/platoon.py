@@ -172,31 +172,30 @@ def platoon_scenario(n: int, speed_mps: float = 20.0, duration_s: float = 80.0,
 
     import yaml
 
+    from vehicle_sim.platoon import platoon_dict
     from vehicle_sim.scenario import scenario_from_dict, scenario_path
     outer = configs.outer if configs is not None else OuterConfig()
     data = copy.deepcopy(yaml.safe_load(Path(scenario_path(base)).read_text(encoding='utf-8')))
     length = outer.vehicle_length_m
     spacing = outer.standstill_gap_m + outer.time_headway_s * speed_mps
-    data['name'] = f'platoon_{n}'
+    data['name'] = 'platoon'
     data['description'] = f'{n} followers of one lead at {speed_mps} m/s; lead speed dip at ' \
                           f'{pulse_at_s} s'
     data['duration_s'] = duration_s
-    data['lead'] = {'x0_m': 0.0, 'v0_mps': speed_mps, 'v_min_mps': 0.0, 'length_m': length,
+    # follower 1 where the policy wants it behind the lead (the listing's lead is one step
+    # ahead of its observation, which a cruising lead does not feel), the others likewise
+    data['lead'] = {'x0_m': spacing + length, 'v0_mps': speed_mps, 'v_min_mps': 0.0,
+                    'length_m': length,
                     'accel_mps2': {'type': 'piecewise', 'default': 0.0, 'segments': [
                         [pulse_at_s, pulse_at_s + pulse_s, -decel_mps2],
                         [pulse_at_s + pulse_s, pulse_at_s + 2 * pulse_s, decel_mps2]]}}
-    # follower i starts where the policy wants it behind follower i-1 (x of the lead: 0; the
-    # listing's lead is one step ahead of its observation, which a cruising lead does not feel)
-    data['ego'] = {'x0_m': -(np.arange(n) + 1.0) * (spacing + length),
-                   'v0_mps': speed_mps}
+    data['ego'] = {'x0_m': 0.0, 'v0_mps': speed_mps}
     data['road'] = {**data['road'], 'grade_rad': 0.0}
     gain = data['powertrain']['gain']
-    initial = gain['initial'] if isinstance(gain, dict) else gain
+    data['powertrain']['gain'] = gain['initial'] if isinstance(gain, dict) else gain
     factors = [1.0 + gain_spread * ((2.0 * i / (n - 1) - 1.0) if n > 1 else 0.0)
                for i in range(n)]
-    data['powertrain']['gain'] = {'type': 'steps', 'initial': initial * np.array(factors),
-                                  'steps': []}
-    return scenario_from_dict(data, f'<platoon of {n}>')
+    return scenario_from_dict(platoon_dict(data, n, factors), f'<platoon of {n}>')
 
 
 def full_stack_platoon(scenario: Any, configs: Any = None) -> tuple[StringDrive, dict]:

@@ -16,6 +16,12 @@ Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/t
 torque) and /vehicle_sim/truth (with the true bumper gap and, from a contact on, the relative
 speed at contact).
 
+A platoon (``platoon_vehicles`` N > 0, lockstep): the scenario's lead and N followers in a
+string (:mod:`vehicle_sim.platoon`), follower ``i`` under ``car<i>/``: ``car1/ego/pose``, ...,
+``car2/lead/pose`` (the state of car1), one ``/clock``; each sample waits for the command of
+every follower on ``car<i>/powertrain/torque_cmd``, from ``/car<i>/adaptive_inner`` (or the node
+``trusted_writers`` names, in that car's namespace).
+
 A collision (the bumper gap reaches 0; see :mod:`vehicle_sim.plant`) ends the drive at that
 sample: it is logged and published on /diagnostics (ERROR) at once, kept in the node's report,
 and the process exits with :data:`EXIT_COLLISION`.
@@ -26,6 +32,8 @@ from __future__ import annotations
 import math
 import time
 from typing import Any
+
+import numpy as np
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
@@ -45,6 +53,7 @@ from acc_common.runtime import run_node
 from vehicle_sim import ending
 from vehicle_sim.dynamics import pitch_from_grade
 from vehicle_sim.plant import WorldSim
+from vehicle_sim.platoon import MAX_VEHICLES, load_platoon
 from vehicle_sim.scenario import load_scenario
 
 #: Fields of /vehicle_sim/truth after stamp_s.
@@ -77,6 +86,17 @@ class VehicleSimNode(CountedNode):
     INPUTS = (topics.TORQUE_CMD,)
     OUTPUTS = (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE,
                topics.EGO_TWIST, topics.EGO_ACCEL, topics.POWERTRAIN_STATUS, topics.TRUTH)
+    #: What each vehicle of a platoon has of them (under its car<i>/).
+    PER_VEHICLE = OUTPUTS[1:]
+
+    @classmethod
+    def io(cls, params: dict) -> tuple[tuple, tuple]:
+        n = int(params.get('platoon_vehicles', 0) or 0)
+        if n <= 0:
+            return cls.INPUTS, cls.OUTPUTS
+        cars = [f'/car{i}' for i in range(1, n + 1)]
+        return (tuple(c + t for c in cars for t in cls.INPUTS),
+                (topics.CLOCK, *(c + t for c in cars for t in cls.PER_VEHICLE)))
 
     def __init__(self, **kwargs) -> None:
         super().__init__('vehicle_sim', **kwargs)
@@ -111,13 +131,21 @@ class VehicleSimNode(CountedNode):
                   'all its inputs are matched) must arrive before t_0: comma-separated')
         self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
                              'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
+        platoon = p('platoon_vehicles', 0, 'Followers in a string behind the scenario\'s lead, '
+                    'follower i under car<i>/ (lockstep); 0 = the scenario\'s one ego', 0,
+                    MAX_VEHICLES)
         if self.mode not in MODES:
             raise ConfigError(f'vehicle_sim: mode={self.mode!r} is not one of {MODES}')
-        self.scenario = load_scenario(scenario_name)
+        if platoon and self.mode != 'lockstep':
+            raise ConfigError('vehicle_sim: a platoon runs in lockstep only')
+        self.scenario = (load_platoon(scenario_name, platoon) if platoon
+                         else load_scenario(scenario_name))
         if duration > 0:
             self.scenario = type(self.scenario)(**{**self.scenario.__dict__,
                                                    'duration_s': duration})
-        self.world = WorldSim(self.scenario)
+        self.world = WorldSim(self.scenario, platoon=bool(platoon))
+        #: each vehicle's topic prefix: '' for the one ego (the names of acc_common.topics)
+        self.vehicles = [f'car{i}' for i in range(1, platoon + 1)] if platoon else ['']
         self.done: Future = Future()
         self.exit_code = 0
         self.ended: str | None = None  # how the drive ended (vehicle_sim.ending), once it has
@@ -130,9 +158,9 @@ class VehicleSimNode(CountedNode):
                       'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
-        self._torque = 0.0            # command being applied (zero-order hold)
+        self._torque = [0.0] * len(self.vehicles)  # commands being applied (zero-order hold)
+        self._commands_in: set[int] = set()  # lockstep: vehicles whose command has arrived
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
-        self._command_ready = False   # lockstep: command for _awaiting_ns has arrived
         self._wait_since = 0.0
         # every topic named in a parameter, resolved in this node's namespace (a vehicle topic
         # moves with it, see acc_common.topics.local), so that all of them compare with the
@@ -155,16 +183,20 @@ class VehicleSimNode(CountedNode):
         self._start_begin = time.monotonic()
         self._final_ns: int | None = None
         self._make_publishers()
-        self._cmd_sub = self.create_trusted_subscription(
-            WrenchStamped, topics.TORQUE_CMD, self._on_command, topics.SAMPLE_QOS, self._foreign)
+        if platoon:  # each car's command from that car's writer
+            self._writer_check = self._platoon_check()
+        self._cmd_subs = [self.create_trusted_subscription(
+            WrenchStamped, self._topic(car, topics.TORQUE_CMD), self._command_cb(i),
+            topics.SAMPLE_QOS, self._foreign) for i, car in enumerate(self.vehicles)]
         self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
                                                     topics.SAMPLE_QOS)
                            for t in self._sync_topics]
-        if self._matched_nodes:
+        if self._matched_nodes:  # a platoon: each car's nodes report in its namespace
             from diagnostic_msgs.msg import DiagnosticStatus
-            self._matched_sub = self.create_subscription(
-                DiagnosticStatus, topics.local(topics.WRITERS_MATCHED), self._on_matched,
-                topics.MATCHED_READER_QOS)
+            self._matched_subs = [self.create_subscription(
+                DiagnosticStatus, (f'{car}{topics.WRITERS_MATCHED}' if car
+                                   else topics.local(topics.WRITERS_MATCHED)),
+                self._matched_cb(car), topics.MATCHED_READER_QOS) for car in self.vehicles]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
         self._step_timer: Any = None
@@ -176,22 +208,45 @@ class VehicleSimNode(CountedNode):
             f'{self._start_subs or "-"} and publishers {self._start_pubs or "-"}')
 
     # -- publishing ---------------------------------------------------------------------------
+    @staticmethod
+    def _topic(car: str, topic: str) -> str:
+        """``topic`` of vehicle ``car``: the graph's name for the one ego, ``car1/ego/pose``
+        (relative, in the simulator's namespace) in a platoon."""
+        return car + topic if car else topic
+
+    def _platoon_check(self):
+        """The writer check of a platoon's commands: car i's from ``/car<i>/<writer>`` (the
+        writers ``trusted_writers`` names for the command topic, in that car's namespace)."""
+        from acc_common.counting import writers_of
+        from acc_common.writers import WriterCheck, trusted_writers
+        allowed = trusted_writers(self._trusted_text, [topics.TORQUE_CMD])
+        if allowed is None:
+            table = None
+        else:
+            names = allowed[topics.TORQUE_CMD]
+            ns = self.get_namespace().rstrip('/')
+            table = {self._topic(car, topics.TORQUE_CMD): [
+                name if name.startswith('/') else f'{ns}/{car}/{name}' for name in names]
+                for car in self.vehicles}
+        return WriterCheck(table, lambda t: writers_of(self, t), self.get_namespace())
+
     def _make_publishers(self) -> None:
         q = topics.SAMPLE_QOS
         self._clock_pub = self.counted_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
-        self._lead_pose_pub = self.counted_publisher(PoseStamped, topics.LEAD_POSE, q)
-        self._lead_twist_pub = self.counted_publisher(TwistStamped, topics.LEAD_TWIST, q)
-        self._ego_pose_pub = self.counted_publisher(PoseStamped, topics.EGO_POSE, q)
-        self._ego_twist_pub = self.counted_publisher(TwistStamped, topics.EGO_TWIST, q)
-        self._ego_accel_pub = self.counted_publisher(AccelStamped, topics.EGO_ACCEL, q)
+        #: per vehicle: lead pose, lead twist, ego pose, ego twist, ego accel, status, truth
+        self._pubs = []
+        for car in self.vehicles:
+            self._pubs.append(tuple(self.counted_publisher(kind, self._topic(car, topic), q)
+                                    for kind, topic in (
+                (PoseStamped, topics.LEAD_POSE), (TwistStamped, topics.LEAD_TWIST),
+                (PoseStamped, topics.EGO_POSE), (TwistStamped, topics.EGO_TWIST),
+                (AccelStamped, topics.EGO_ACCEL),
+                (Float64MultiArray, topics.POWERTRAIN_STATUS),
+                (Float64MultiArray, topics.TRUTH))))
         self._truth_msg = labelled_array(TRUTH_FIELDS)
-        self._truth_pub = self.counted_publisher(type(self._truth_msg), topics.TRUTH, q)
         self._status_msg = labelled_array(STATUS_FIELDS)
-        self._status_pub = self.counted_publisher(type(self._status_msg),
-                                                  topics.POWERTRAIN_STATUS, q)
         self._own_publishers = {pub.topic_name: pub for pub in (
-            self._clock_pub, self._lead_pose_pub, self._lead_twist_pub, self._ego_pose_pub,
-            self._ego_twist_pub, self._ego_accel_pub, self._status_pub, self._truth_pub)}
+            self._clock_pub, *(pub for pubs in self._pubs for pub in pubs))}
         self._clock_msg = ClockMsg()
         self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
         self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),
@@ -212,27 +267,34 @@ class VehicleSimNode(CountedNode):
         for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
                     self._ego_accel):
             set_time(msg.header.stamp, ns)
-        self._lead_pose.pose.position.x = float(meas.x_lead)
-        self._lead_twist.twist.linear.x = float(meas.v_lead)
-        self._ego_pose.pose.position.x = float(meas.x_ego)
-        o = self._ego_pose.pose.orientation
-        o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(obs.grade_rad)))
-        self._ego_twist.twist.linear.x = float(meas.v_ego)
-        self._ego_accel.accel.linear.x = float(meas.accel_ego)
-        self._lead_pose_pub.publish(self._lead_pose)
-        self._lead_twist_pub.publish(self._lead_twist)
-        self._ego_pose_pub.publish(self._ego_pose)
-        self._ego_twist_pub.publish(self._ego_twist)
-        self._ego_accel_pub.publish(self._ego_accel)
-        self._status_pub.publish(fill(self._status_msg, ns, {
-            'gear': obs.gear, 'torque_applied_nm': obs.torque_applied}))
-        self._truth_pub.publish(fill(self._truth_msg, ns, {
-            'gain_true': obs.gain, 'grade_rad': obs.grade_rad, 'lead_accel_mps2': obs.lead_accel,
-            'a0_mps2': sc.a0_mps2, 'a1_per_s': obs.a1_per_s, 'a2_per_m': obs.a2_per_m,
-            'torque_applied_nm': obs.torque_applied, 'mass_kg': obs.mass_kg, 'gear': obs.gear,
-            'gap_m': obs.gap_m, 'collision_speed_mps': obs.collision_speed_mps}))
+        platoon = self.vehicles != ['']
+        for i, pubs in enumerate(self._pubs):
+            at = (lambda x: np.broadcast_to(x, self.world.batch_shape)[i]) if platoon else (
+                lambda x: x)
+            self._lead_pose.pose.position.x = float(at(meas.x_lead))
+            self._lead_twist.twist.linear.x = float(at(meas.v_lead))
+            self._ego_pose.pose.position.x = float(at(meas.x_ego))
+            o = self._ego_pose.pose.orientation
+            o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(at(obs.grade_rad))))
+            self._ego_twist.twist.linear.x = float(at(meas.v_ego))
+            self._ego_accel.accel.linear.x = float(at(meas.accel_ego))
+            lead_pose, lead_twist, ego_pose, ego_twist, ego_accel, status, truth = pubs
+            lead_pose.publish(self._lead_pose)
+            lead_twist.publish(self._lead_twist)
+            ego_pose.publish(self._ego_pose)
+            ego_twist.publish(self._ego_twist)
+            ego_accel.publish(self._ego_accel)
+            status.publish(fill(self._status_msg, ns, {
+                'gear': at(obs.gear), 'torque_applied_nm': at(obs.torque_applied)}))
+            truth.publish(fill(self._truth_msg, ns, {
+                'gain_true': at(obs.gain), 'grade_rad': at(obs.grade_rad),
+                'lead_accel_mps2': at(obs.lead_accel), 'a0_mps2': at(sc.a0_mps2),
+                'a1_per_s': at(obs.a1_per_s), 'a2_per_m': at(obs.a2_per_m),
+                'torque_applied_nm': at(obs.torque_applied), 'mass_kg': at(obs.mass_kg),
+                'gear': at(obs.gear), 'gap_m': at(obs.gap_m),
+                'collision_speed_mps': at(obs.collision_speed_mps)}))
         self.stats['samples_published'] += 1
-        if self.collision is None and bool(self.world.collided):
+        if self.collision is None and bool(np.any(self.world.collided)):
             self._collided(obs)
         self.diagnostics.tick(ns)
         return ns
@@ -244,14 +306,19 @@ class VehicleSimNode(CountedNode):
         own = self._own_publishers.get(topic)
         return own.get_subscription_count() if own is not None else self.count_subscribers(topic)
 
-    def _on_matched(self, msg) -> None:
+    def _matched_cb(self, car: str):
+        return lambda msg: self._on_matched(msg, car)
+
+    def _on_matched(self, msg, car: str = '') -> None:
+        """A node's report of its writers' matched readers; in a platoon its name is
+        ``car<i>/<node>`` (``start_matched_nodes`` names them so)."""
         try:
             node, counts = matched_report(msg)
         except ValueError as err:
             self.get_logger().error(f'malformed report on {topics.WRITERS_MATCHED}: {err}',
                                     throttle_duration_sec=1.0)
             return
-        self._matched[node] = counts
+        self._matched[f'{car}/{node}' if car else node] = counts
 
     def _unmatched_writers(self) -> list[str]:
         """What keeps ``start_matched_nodes`` from being connected, as readable reasons."""
@@ -303,25 +370,35 @@ class VehicleSimNode(CountedNode):
     # -- lockstep -----------------------------------------------------------------------------
     def _await(self, ns: int) -> None:
         self._awaiting_ns = ns
-        self._command_ready = False
+        self._commands_in = set()
         self._wait_since = time.monotonic()
 
-    def _on_command(self, msg: WrenchStamped) -> None:
+    @property
+    def _command_ready(self) -> bool:
+        """Lockstep: the command of every vehicle for the awaited sample is in."""
+        return len(self._commands_in) == len(self.vehicles)
+
+    def _command_cb(self, vehicle: int):
+        return lambda msg: self._on_command(msg, vehicle)
+
+    def _on_command(self, msg: WrenchStamped, vehicle: int = 0) -> None:
         ns = stamp_ns(msg.header.stamp)
         torque = msg.wrench.torque.y
         if self.mode == 'realtime':
-            self._take_command(torque, ns)
+            self._take_command(torque, ns, vehicle)
             self._rt_command_ns = ns
             return
-        if ns != self._awaiting_ns or self._command_ready:
+        if ns != self._awaiting_ns or vehicle in self._commands_in:
             self.stats['stale_commands'] += 1
-            self.get_logger().warning(f'command stamped {ns * 1e-9:.3f} s ignored: waiting for '
-                                      f'{(self._awaiting_ns or 0) * 1e-9:.3f} s',
+            car = f' of {self.vehicles[vehicle]}' if self.vehicles[vehicle] else ''
+            self.get_logger().warning(f'command{car} stamped {ns * 1e-9:.3f} s ignored: waiting '
+                                      f'for {(self._awaiting_ns or 0) * 1e-9:.3f} s',
                                       throttle_duration_sec=1.0)
             return
-        self._take_command(torque, ns)
-        self._command_ready = True
-        self._maybe_step()
+        self._take_command(torque, ns, vehicle)
+        self._commands_in.add(vehicle)
+        if self._command_ready:
+            self._maybe_step()
 
     def _foreign(self, topic: str, writer: str, msg=None) -> None:
         """A command from a writer the simulator does not trust: never applied."""
@@ -333,13 +410,17 @@ class VehicleSimNode(CountedNode):
             if self._started:
                 self.diagnostics.publish(self.world.observe().stamp_ns)
 
-    def _take_command(self, torque: float, ns: int) -> None:
+    def _take_command(self, torque: float, ns: int, vehicle: int = 0) -> None:
         if not math.isfinite(torque):
             self.stats['nonfinite_commands'] += 1
             self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: applying '
                                     'no propulsion', throttle_duration_sec=1.0)
-            torque = min(self._torque, 0.0)
-        self._torque = torque
+            torque = min(self._torque[vehicle], 0.0)
+        self._torque[vehicle] = torque
+
+    def _applied(self) -> Any:
+        """The commands to apply: a number for the one ego, an array for a platoon."""
+        return np.array(self._torque) if self.vehicles != [''] else self._torque[0]
 
     def _sync_cb(self, topic: str):
         def receive(msg: Float64MultiArray) -> None:
@@ -365,13 +446,13 @@ class VehicleSimNode(CountedNode):
         ns = self._awaiting_ns
         if ns is None:  # nothing published yet: no sample to wait for
             return
-        if self.world.finished:
+        if self.world.finished or self.collision is not None:  # a platoon: the first contact
             if self._sync_ok(ns, 0):
                 self._finish()
             return
         if not self._sync_ok(ns, self.sync_window):
             return
-        self.world.advance(self._torque)
+        self.world.advance(self._applied())
         self.stats['commands_applied'] += 1
         self._await(self._publish_state())
 
@@ -389,7 +470,7 @@ class VehicleSimNode(CountedNode):
                                                   / self.real_time_factor)
         else:
             self._late_run = 0
-        self.world.advance(self._torque)
+        self.world.advance(self._applied())
         self.stats['commands_applied'] += 1
         self._publish_state()
 
@@ -415,12 +496,17 @@ class VehicleSimNode(CountedNode):
     def _collided(self, obs) -> None:
         """Contact with the lead: the drive ends at this sample (once its command is in and
         the out-of-loop consumers have it), reported at once."""
-        self.collision = {'t_s': float(obs.t),
-                          'relative_speed_mps': float(obs.collision_speed_mps)}
+        speed = np.ravel(obs.collision_speed_mps)
+        first = int(np.flatnonzero(np.isfinite(speed))[0])
+        self.collision = {'t_s': float(obs.t), 'relative_speed_mps': float(speed[first])}
+        who = ''
+        if self.vehicles != ['']:
+            self.collision['vehicle'] = self.vehicles[first]
+            who = f'{self.vehicles[first]}: '
         self.exit_code = EXIT_COLLISION
         self.get_logger().error(
-            f'COLLISION at t = {obs.t:.2f} s, relative speed '
-            f'{float(obs.collision_speed_mps):.2f} m/s: the drive ends here')
+            f'{who}COLLISION at t = {obs.t:.2f} s, relative speed '
+            f'{float(speed[first]):.2f} m/s: the drive ends here')
         self.diagnostics.publish(obs.stamp_ns)
 
     def report_extra(self) -> dict:

@@ -1,0 +1,104 @@
+"""A platoon on the bus (section 3.2): one simulator publishing a lead and three followers
+under car1..car3 with one /clock, and three namespaced stacks (acc_outer, adaptive_inner,
+rls_monitor under __ns:=/car<i>), in lockstep across all of them; every car's series equal the
+offline platoon's (the same cores, WorldSim in platoon mode)."""
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from geometry_msgs.msg import WrenchStamped
+
+from acc_bringup.closed_loop import simulate
+from acc_bringup.graph import NODES, platoon_start_condition, platoon_trusted_writers
+from acc_bringup.monitor import RunMonitor
+from acc_common import topics
+from rostools import ros_context, spin_until
+from vehicle_sim.platoon import load_platoon
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+CARS = 3
+DURATION_S = 30.0
+SAMPLES = int(round(DURATION_S / 0.01)) + 1  # control samples: t_0 .. t_N-1, N + 1 states
+
+
+@pytest.fixture(scope='module')
+def platoon_drive():
+    with ros_context('events') as (ctx, executor):
+        wiring = platoon_start_condition(CARS, extra_subscriptions=RunMonitor.WATCHED_TOPICS)
+        sim_spec, stack = NODES[0], NODES[1:]
+        sim = sim_spec.cls(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**wiring, 'duration_s': DURATION_S}.items()])
+        nodes, monitors = [], []
+        for i in range(1, CARS + 1):
+            ns_args = ['--ros-args', '-r', f'__ns:=/car{i}']
+            for spec in stack:
+                trusted = platoon_trusted_writers(spec.cls.io({})[0])
+                nodes.append(spec.cls(context=ctx, cli_args=ns_args, parameter_overrides=[
+                    Parameter('trusted_writers', value=trusted)]))
+            monitors.append(RunMonitor(context=ctx, cli_args=ns_args,
+                                       trusted=platoon_trusted_writers(
+                                           RunMonitor.WATCHED_TOPICS)))
+        # an outsider commands car2 under the name adaptive_inner, from the root namespace
+        intruder_node = Node('adaptive_inner', context=ctx)
+        forged = intruder_node.create_publisher(WrenchStamped, '/car2/powertrain/torque_cmd',
+                                                topics.SAMPLE_QOS)
+
+        def forge():
+            msg = WrenchStamped()
+            msg.wrench.torque.y = 2500.0
+            forged.publish(msg)
+        intruder_node.create_timer(0.01, forge)
+        for node in (sim, *nodes, *monitors, intruder_node):
+            executor.add_node(node)
+        n = SAMPLES + 1
+        assert spin_until(executor, lambda: sim.done.done() and all(
+            m.has_all(n) for m in monitors), 200.0), (sim.error, sim.stats)
+        names = {name for name, _ in sim.get_topic_names_and_types()}
+        result = {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
+                  'series': [m.series() for m in monitors], 'topics': names,
+                  'published': dict(sim.published)}
+        for node in (sim, *nodes, *monitors, intruder_node):
+            node.destroy_node()
+    return result
+
+
+@pytest.fixture(scope='module')
+def offline_platoon():
+    scenario = load_platoon('reference', CARS)
+    scenario = type(scenario)(**{**scenario.__dict__, 'duration_s': DURATION_S})
+    return simulate(scenario, platoon=True)
+
+
+def test_one_simulator_drives_three_namespaced_stacks_in_lockstep(platoon_drive):
+    assert (platoon_drive['code'], platoon_drive['error']) == (0, None)
+    samples = SAMPLES
+    stats = platoon_drive['stats']
+    assert stats['samples_published'] == samples + 1
+    assert stats['commands_applied'] == samples
+    found = platoon_drive['topics']
+    for i in range(1, CARS + 1):
+        for topic in (topics.EGO_POSE, topics.LEAD_TWIST, topics.TORQUE_CMD, topics.RLS_ESTIMATE,
+                      topics.OUTER_STATE):
+            assert f'/car{i}{topic}' in found
+    assert topics.EGO_POSE not in found and topics.TORQUE_CMD not in found
+    assert platoon_drive['published'][topics.CLOCK] == samples + 1
+
+
+def test_the_intruder_is_not_car2_s_controller(platoon_drive):
+    """/adaptive_inner is not /car2/adaptive_inner: its commands are never applied."""
+    assert platoon_drive['stats']['foreign_commands'] > 100
+
+
+def test_every_car_s_series_equal_the_offline_platoon(platoon_drive, offline_platoon):
+    for i, series in enumerate(platoon_drive['series']):
+        for name in ('gap', 'v_ego', 'v_lead', 'torque', 'theta', 'b_hat'):
+            a, b = series[name], offline_platoon[name][:, i]
+            assert a.shape == b.shape, (i, name)
+            worst = np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0))
+            assert worst <= 1e-9, (i, name, worst)
+    # each car's lead is the car ahead
+    first, second = platoon_drive['series'][:2]
+    assert np.array_equal(second['v_lead'], first['v_ego'])
+
