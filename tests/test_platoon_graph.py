@@ -6,14 +6,12 @@ offline platoon's (the same cores, WorldSim in platoon mode)."""
 import numpy as np
 import pytest
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from geometry_msgs.msg import WrenchStamped
 
 from acc_bringup.closed_loop import simulate
-from acc_bringup.graph import NODES, platoon_start_condition, platoon_trusted_writers
-from acc_bringup.monitor import RunMonitor
+from acc_bringup.platoon_graph import drive_platoon, main
 from acc_common import topics
-from rostools import ros_context, spin_until
+from rostools import ros_context
 from vehicle_sim.platoon import load_platoon
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -25,43 +23,22 @@ SAMPLES = int(round(DURATION_S / 0.01)) + 1  # control samples: t_0 .. t_N-1, N 
 
 @pytest.fixture(scope='module')
 def platoon_drive():
-    with ros_context('events') as (ctx, executor):
-        wiring = platoon_start_condition(CARS, extra_subscriptions=RunMonitor.WATCHED_TOPICS)
-        sim_spec, stack = NODES[0], NODES[1:]
-        sim = sim_spec.cls(context=ctx, parameter_overrides=[
-            Parameter(k, value=v) for k, v in {**wiring, 'duration_s': DURATION_S}.items()])
-        nodes, monitors = [], []
-        for i in range(1, CARS + 1):
-            ns_args = ['--ros-args', '-r', f'__ns:=/car{i}']
-            for spec in stack:
-                trusted = platoon_trusted_writers(spec.cls.io({})[0])
-                nodes.append(spec.cls(context=ctx, cli_args=ns_args, parameter_overrides=[
-                    Parameter('trusted_writers', value=trusted)]))
-            monitors.append(RunMonitor(context=ctx, cli_args=ns_args,
-                                       trusted=platoon_trusted_writers(
-                                           RunMonitor.WATCHED_TOPICS)))
-        # an outsider commands car2 under the name adaptive_inner, from the root namespace
-        intruder_node = Node('adaptive_inner', context=ctx)
-        forged = intruder_node.create_publisher(WrenchStamped, '/car2/powertrain/torque_cmd',
-                                                topics.SAMPLE_QOS)
+    """The reference scenario as a string of three; an outsider commands car2 under the name
+    adaptive_inner, from the root namespace, all along."""
+    def intruder(ctx):
+        node = Node('adaptive_inner', context=ctx)
+        forged = node.create_publisher(WrenchStamped, '/car2/powertrain/torque_cmd',
+                                       topics.SAMPLE_QOS)
 
         def forge():
             msg = WrenchStamped()
             msg.wrench.torque.y = 2500.0
             forged.publish(msg)
-        intruder_node.create_timer(0.01, forge)
-        for node in (sim, *nodes, *monitors, intruder_node):
-            executor.add_node(node)
-        n = SAMPLES + 1
-        assert spin_until(executor, lambda: sim.done.done() and all(
-            m.has_all(n) for m in monitors), 200.0), (sim.error, sim.stats)
-        names = {name for name, _ in sim.get_topic_names_and_types()}
-        result = {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
-                  'series': [m.series() for m in monitors], 'topics': names,
-                  'published': dict(sim.published)}
-        for node in (sim, *nodes, *monitors, intruder_node):
-            node.destroy_node()
-    return result
+        node.create_timer(0.01, forge)
+        return [node]
+    with ros_context('events') as (ctx, _):
+        return drive_platoon(CARS, 'reference', DURATION_S, context=ctx,
+                             extra_nodes=intruder, timeout_s=200.0)
 
 
 @pytest.fixture(scope='module')
@@ -102,3 +79,14 @@ def test_every_car_s_series_equal_the_offline_platoon(platoon_drive, offline_pla
     first, second = platoon_drive['series'][:2]
     assert np.array_equal(second['v_lead'], first['v_ego'])
 
+
+
+def test_the_platoon_command_line_prints_every_car_and_plots(tmp_path, capfd):
+    # capfd, not capsys: rclpy's EventsExecutor enables faulthandler on the real stderr
+    assert main(['--vehicles', '2', '--duration', '26', '--out', str(tmp_path)]) == 0
+    out = capfd.readouterr().out
+    assert 'every car in lockstep' in out and '\n  2  ' in out
+    assert (tmp_path / 'platoon_space_time.png').stat().st_size > 10_000
+    assert main(['--vehicles', '0']) == 2
+    assert main(['--vehicles', '1', '--scenario', 'no_such_scenario']) == 2
+    assert "no_such_scenario" in capfd.readouterr().err

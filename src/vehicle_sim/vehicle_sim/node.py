@@ -511,6 +511,8 @@ class VehicleSimNode(CountedNode):
 
     def report_extra(self) -> dict:
         """The JSON report: how the drive ended (collision, error) besides the counts."""
+        if not hasattr(self, 'stats'):  # refused its configuration while being built
+            return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
                 'faults': {'foreign_writer': self.stats['foreign_commands'],
                            'malformed': self.stats['malformed_sync']},
