@@ -126,3 +126,34 @@ def test_the_report_writes_its_table_and_figures(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 10_000, name
     assert main(['--out', str(tmp_path), '--vehicles', '0']) == 2
     assert '--vehicles must be 1..100' in capsys.readouterr().err
+
+
+#: The shipped scenarios whose lead brakes hard (the long cruising ones are left out for the
+#: suite's time: 60 s for all thirteen; they pass too, 8.68 m the smallest gap of any of them)
+SHIPPED_STRINGS = ['lead_brake_stop', 'stop_and_go', 'truck_brake_laden_climb',
+                   'truck_brake_laden_descent', 'truck_brake_laden_flat',
+                   'truck_brake_unladen_climb', 'truck_brake_unladen_descent',
+                   'truck_brake_unladen_flat']
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', SHIPPED_STRINGS)
+def test_every_braking_scenario_as_a_supervised_string_of_four_is_collision_free(name):
+    """Each shipped hard-braking scenario as a platoon of four with
+    the supervisor on every car's command path: the hard-braking leads that the section 6
+    scenarios are about stop the whole string without contact; the first car is the single
+    drive (above), the others brake behind a vehicle that itself brakes under supervision."""
+    from test_scenarios import CONFIGS
+    from vehicle_sim.platoon import load_platoon
+    series = simulate(load_platoon(name, 4), CONFIGS, platoon=True)
+    assert not np.isfinite(series['collision_speed']).any(), name
+    assert np.nanmin(series['gap_true']) > 5.0, np.nanmin(series['gap_true'], axis=0)
+
+
+def test_a_lead_change_does_not_make_a_string():
+    from acc_common.config import ConfigError
+    from vehicle_sim.platoon import load_platoon
+    with pytest.raises(ConfigError, match='lead change'):
+        load_platoon('cut_in', 3)
+    with pytest.raises(ConfigError, match='1 to 100'):
+        load_platoon('reference', 0)
