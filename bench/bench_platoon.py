@@ -7,7 +7,10 @@ N namespaced stacks and a monitor per car, lockstep, not recorded).  Drive time 
 simulator's own, from t_0 to the last sample.  The cases are interleaved, medians reported.
 The platoon's target (#12): at least the single vehicle's x-real-time divided by N.
 
-Usage: bench/bench_platoon.py [--vehicles N] [--repeat K] [--duration S]
+With --record both cases record (acc-run's MCAP recorder; the platoon's records every car into
+one file), which is the issue's case.
+
+Usage: bench/bench_platoon.py [--vehicles N] [--repeat K] [--duration S] [--record]
 Nothing here is asserted (speed is never a test).
 """
 
@@ -19,6 +22,7 @@ import io
 import os
 import statistics
 import tempfile
+from pathlib import Path
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
@@ -29,10 +33,11 @@ from acc_bringup.run import Run, build_parser  # noqa: E402
 SCENARIO = 'platoon_dip'
 
 
-def single(duration: float) -> float:
+def single(duration: float, record: bool) -> float:
     out = tempfile.mkdtemp(prefix='acc-bench-')
     args = build_parser().parse_args(['--in-process', '--scenario', SCENARIO, '--quiet',
-                                      '--duration', str(duration), '--no-record', '--out', out])
+                                      '--duration', str(duration), '--out', out]
+                                     + ([] if record else ['--no-record']))
     run = Run(args)
     with contextlib.redirect_stdout(io.StringIO()):
         code = run.execute()
@@ -41,9 +46,10 @@ def single(duration: float) -> float:
     return float(run.wall_time_s)
 
 
-def platoon(vehicles: int, duration: float) -> float:
-    result = drive_platoon(vehicles, SCENARIO, duration)
-    if result['error'] or result['code'] != 0:
+def platoon(vehicles: int, duration: float, record: bool) -> float:
+    bag = Path(tempfile.mkdtemp(prefix='acc-bench-')) / 'bag' if record else None
+    result = drive_platoon(vehicles, SCENARIO, duration, record=bag)
+    if result['error'] or result['code'] != 0 or result.get('recorder_error'):
         raise RuntimeError(f'platoon failed: {result["error"]}')
     return float(result['wall_time_s'])
 
@@ -53,11 +59,12 @@ def main() -> int:
     parser.add_argument('--vehicles', type=int, default=10)
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--duration', type=float, default=60.0, help='sim seconds')
+    parser.add_argument('--record', action='store_true', help='both cases recorded')
     args = parser.parse_args()
     times: dict[str, list[float]] = {'single': [], 'platoon': []}
     for k in range(args.repeat):  # interleaved
-        times['single'].append(single(args.duration))
-        times['platoon'].append(platoon(args.vehicles, args.duration))
+        times['single'].append(single(args.duration, args.record))
+        times['platoon'].append(platoon(args.vehicles, args.duration, args.record))
         print(f'round {k + 1}: single {times["single"][-1]:.2f} s, platoon of '
               f'{args.vehicles} {times["platoon"][-1]:.2f} s', flush=True)
     one = statistics.median(times['single'])
@@ -67,9 +74,10 @@ def main() -> int:
           '| / single |')
     print('|---|---|---|---|---|')
     samples = round(sim / 0.01)
-    print(f'| one vehicle, acc-run --in-process --no-record (baseline) | {one:.2f} s | '
+    how = 'recorded' if args.record else 'not recorded'
+    print(f'| one vehicle, acc-run --in-process, {how} (baseline) | {one:.2f} s | '
           f'{sim / one:.2f} | {one / samples * 1e3:.2f} ms | 1.00 |')
-    print(f'| platoon of {args.vehicles}, one process, not recorded | {many:.2f} s | '
+    print(f'| platoon of {args.vehicles}, one process, {how} | {many:.2f} s | '
           f'{sim / many:.2f} | {many / samples * 1e3:.2f} ms | {many / one:.2f} |')
     target = sim / one / args.vehicles
     print(f'\nTarget: >= single / {args.vehicles} = {target:.2f}x real time; measured '

@@ -19,6 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 CARS = 3
 DURATION_S = 30.0
 SAMPLES = int(round(DURATION_S / 0.01)) + 1  # control samples: t_0 .. t_N-1, N + 1 states
+SAMPLES_DIP = int(round(26.0 / 0.01)) + 1
 
 
 @pytest.fixture(scope='module')
@@ -90,3 +91,53 @@ def test_the_platoon_command_line_prints_every_car_and_plots(tmp_path, capfd):
     assert main(['--vehicles', '0']) == 2
     assert main(['--vehicles', '1', '--scenario', 'no_such_scenario']) == 2
     assert "no_such_scenario" in capfd.readouterr().err
+    assert main(['--vehicles', '1', '--record']) == 2
+    assert '--record needs --out' in capfd.readouterr().err
+    assert main(['--analyze', str(tmp_path / 'nothing')]) == 2
+    assert main(['--analyze', str(tmp_path / 'platoon_space_time.png')]) == 2
+    capfd.readouterr()
+
+
+def test_the_command_line_analyses_a_platoon_recording(recorded_platoon, tmp_path, capfd):
+    assert main(['--analyze', recorded_platoon['recording'], '--out', str(tmp_path)]) == 0
+    out = capfd.readouterr().out
+    assert 'platoon of 2 in' in out and '\n  2  ' in out
+    assert (tmp_path / 'platoon_space_time.png').is_file()
+
+
+@pytest.fixture(scope='module')
+def recorded_platoon(tmp_path_factory):
+    """A platoon of two recorded into one MCAP file."""
+    bag = tmp_path_factory.mktemp('platoon') / 'bag'
+    with ros_context('events') as (ctx, _):
+        return drive_platoon(2, 'platoon_dip', 26.0, context=ctx, record=bag, timeout_s=200.0)
+
+
+def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
+    result = recorded_platoon
+    assert (result['code'], result['error'], result['recorder_error']) == (0, None, None)
+    recorded, published = result['recorded'], result['published']
+    for topic, count in published.items():  # the simulator's: every car's, and /clock
+        if topic in recorded and topic != topics.DIAGNOSTICS:  # (every node writes that)
+            assert recorded[topic] == count, topic
+    states = SAMPLES_DIP + 1
+    for car in ('/car1', '/car2'):
+        for topic in (topics.EGO_POSE, topics.LEAD_TWIST, topics.TORQUE_CMD,
+                      topics.OUTER_STATE, topics.INNER_STATE, topics.RLS_ESTIMATE,
+                      topics.TRUTH):
+            assert recorded[car + topic] == states, car + topic
+    assert recorded[topics.CLOCK] == states
+    assert not any(t.startswith('/acc_graph/untrusted') for t in recorded)
+
+
+def test_the_recording_gives_the_live_series_back(recorded_platoon):
+    from acc_bringup.platoon_graph import series_of_recording, string_of
+    from acc_bringup.platoon import amplification
+    back = series_of_recording(recorded_platoon['recording'])
+    assert len(back) == 2
+    for live, again in zip(recorded_platoon['series'], back):
+        for name in ('gap', 'v_ego', 'v_lead', 'torque', 'theta', 'b_hat', 'gap_true'):
+            assert np.array_equal(live[name], again[name], equal_nan=True), name
+    a = amplification(string_of(recorded_platoon), reference_mps=20.0)
+    b = amplification(string_of({'series': back}), reference_mps=20.0)
+    assert np.array_equal(a.speed_l2, b.speed_l2)

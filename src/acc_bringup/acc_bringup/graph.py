@@ -120,13 +120,15 @@ def start_condition(extra_subscriptions: Iterable[str] = (),
 
 
 def platoon_start_condition(n: int, extra_subscriptions: Iterable[str] = (),
-                            nodes: Sequence[NodeSpec] = NODES,
+                            nodes: Sequence[NodeSpec] = NODES, record: bool = False,
                             params: dict[str, dict] | None = None) -> dict[str, Any]:
     """:func:`start_condition` for a platoon of ``n`` followers: every vehicle topic of it for
     each car (``/car<i>/ego/pose``, ...), each car's nodes named ``car<i>/<node>`` in
     ``start_matched_nodes`` (they report in their car's namespace), and the simulator's
-    ``platoon_vehicles``.  A car's stack is the graph's ``nodes`` under ``/car<i>``."""
-    one = start_condition(extra_subscriptions, nodes, params=params)
+    ``platoon_vehicles``.  A car's stack is the graph's ``nodes`` under ``/car<i>``; with
+    ``record``, one recorder in the simulator's namespace records every car
+    (:func:`platoon_recorder_params`)."""
+    one = start_condition(extra_subscriptions, nodes, record=record, params=params)
     cars = [f'/car{i}' for i in range(1, n + 1)]
 
     def each(items: str, sep: str = '=') -> str:
@@ -140,9 +142,10 @@ def platoon_start_condition(n: int, extra_subscriptions: Iterable[str] = (),
             'start_publishers': each(one['start_publishers']),
             'sync_topics': each(one['sync_topics']),
             'start_ready_topics': each(one['start_ready_topics']),
-            'start_matched_nodes': ','.join(f'{car[1:]}/{name}' for car in cars
-                                            for name in filter(
-                                                None, one['start_matched_nodes'].split(','))),
+            'start_matched_nodes': ','.join(
+                [f'{car[1:]}/{name}' for car in cars
+                 for name in filter(None, one['start_matched_nodes'].split(','))
+                 if name != RECORDER.name] + ([RECORDER.name] if record else [])),
             'platoon_vehicles': n}
 
 
@@ -152,3 +155,28 @@ def platoon_trusted_writers(inputs: Iterable[str], simulator: str = '/vehicle_si
     from acc_common.writers import DEFAULT_WRITERS
     return ','.join(f'{t}={simulator}' for t in inputs
                     if DEFAULT_WRITERS.get(t) == ('vehicle_sim',))
+
+
+def platoon_recorder_params(n: int) -> dict[str, str]:
+    """The recorder's parameters for a platoon of ``n``: every car's topics of the lesson's
+    graph (``/car<i>/ego/pose``, ...) besides ``/clock`` and ``/diagnostics``, its progress on
+    every car's per-sample topics, and the writer it trusts on each: the simulator for what it
+    publishes, the car's own node for the rest."""
+    from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE
+    from acc_common.writers import DEFAULT_WRITERS
+    recorded, followed, trusted = [], [], []
+    for topic in DEFAULT_TOPICS:
+        if topic not in topics.VEHICLE:
+            recorded.append(topic)
+            followed += [topic] if topic in PER_SAMPLE else []
+            continue
+        for i in range(1, n + 1):
+            name = f'/car{i}{topic}'
+            recorded.append(name)
+            followed += [name] if topic in PER_SAMPLE else []
+            writers = DEFAULT_WRITERS.get(topic, ())
+            trusted.append(f'{name}=' + '|'.join(
+                '/vehicle_sim' if w == 'vehicle_sim' else f'/car{i}/{w}' for w in writers))
+    return {'topics': ','.join(recorded), 'progress_topics': ','.join(followed),
+            'trusted_writers': ','.join(t for t in trusted if not t.endswith('=')),
+            'parameter_nodes': ''}

@@ -4,10 +4,12 @@ under ``/car<i>`` (acc_outer, adaptive_inner, rls_monitor), in lockstep, with a 
 ``python -m acc_bringup.platoon_graph --vehicles 10`` drives the ``platoon_dip`` scenario (a
 lead's 2 m/s speed dip) as a string of ten and prints each car's figures and the measured
 amplification down the string (speed error L2 ratios,
-:func:`acc_bringup.platoon.amplification`), with a space-time plot when ``--out`` is given.
+:func:`acc_bringup.platoon.amplification`), with a space-time plot when ``--out`` is given;
+``--record`` records every car into one MCAP file (``OUT/bag``), and ``--analyze BAG`` reads a
+platoon's recording back to the same figures.
 The simulator's platoon and the wiring are those of ``vehicle_sim.platoon`` and
-``acc_bringup.graph.platoon_start_condition``.  Not recorded yet: ``acc-run --platoon`` (MCAP,
-a process per node) is still to come.
+``acc_bringup.graph.platoon_start_condition``.  ``acc-run --platoon`` (a process per node) is
+still to come.
 """
 
 from __future__ import annotations
@@ -24,18 +26,22 @@ import numpy as np
 def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: float = 0.0,
                   executor_kind: str = 'events', context: Any = None,
                   extra_nodes: Callable[[Any], Sequence[Any]] | None = None,
-                  timeout_s: float = 3600.0) -> dict[str, Any]:
+                  timeout_s: float = 3600.0, record: Path | None = None) -> dict[str, Any]:
     """Drive the platoon; returns ``{'code', 'error', 'stats', 'series': [per car], 'topics',
     'published', 'wall_time_s'}`` (``wall_time_s`` the simulator's, from ``t_0``).
 
     ``context``: an initialised rclpy context to use (default: a new one, shut down after);
     ``extra_nodes(context)``: more nodes to spin with the graph (a test's intruder).
+    ``record``: a bag directory to record every car into (MCAP, as acc-run records one vehicle;
+    the simulator keeps the recorder in step); the result then has ``'recorded'`` (messages per
+    channel) and ``'recording'`` (the bag directory).
     """
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from acc_bringup.graph import NODES, platoon_start_condition, platoon_trusted_writers
+    from acc_bringup.graph import (NODES, RECORDER, platoon_recorder_params,
+                                   platoon_start_condition, platoon_trusted_writers)
     from acc_bringup.monitor import RunMonitor
     from acc_common.runtime import ensure_loopback, make_executor
     from vehicle_sim.platoon import load_platoon
@@ -48,7 +54,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     executor = make_executor(executor_kind, context=context)
     nodes: list[Any] = []
     try:
-        wiring = platoon_start_condition(vehicles,
+        wiring = platoon_start_condition(vehicles, record=record is not None,
                                          extra_subscriptions=RunMonitor.WATCHED_TOPICS)
         sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s)}
         sim = NODES[0].cls(context=context, parameter_overrides=[
@@ -65,6 +71,12 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                                        trusted=platoon_trusted_writers(
                                            RunMonitor.WATCHED_TOPICS)))
         nodes += monitors
+        recorder = None
+        if record is not None:
+            recorder = RECORDER.cls(context=context, parameter_overrides=[
+                Parameter(k, value=v) for k, v in {
+                    **platoon_recorder_params(vehicles), 'output': str(record)}.items()])
+            nodes.append(recorder)
         nodes += list(extra_nodes(context)) if extra_nodes is not None else []
         for node in nodes:
             executor.add_node(node)
@@ -74,17 +86,54 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             if time.monotonic() > deadline or (sim.done.done() and sim.exit_code not in (0, 3)):
                 break
             executor.spin_once(timeout_sec=0.05)
+        recorded: dict[str, int] = {}
+        if recorder is not None:  # everything published is in before the file is closed
+            from collections import Counter
+            published: Counter = Counter()
+            for node in nodes:
+                if node is not recorder:
+                    published.update(getattr(node, 'published', {}))
+            until = time.monotonic() + 30.0
+            while time.monotonic() < until and any(
+                    recorder.received.get(t, 0) < n for t, n in published.items()
+                    if t in recorder.received):
+                executor.spin_once(timeout_sec=0.05)
+            recorder.destroy_node()  # finalizes the file
+            nodes.remove(recorder)
+            recorded = {t: r.count for t, r in recorder.writer.topics.items()}
         return {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
                 'collision': sim.collision, 'series': [m.series() for m in monitors],
                 'topics': {name for name, _ in sim.get_topic_names_and_types()},
                 'published': dict(sim.published), 'wall_time_s': sim.wall_time_s,
-                'sim_time_s': sim.world.t, 'scenario': sim.scenario}
+                'sim_time_s': sim.world.t, 'scenario': sim.scenario, 'recorded': recorded,
+                'recording': str(recorder.writer.path) if recorder is not None else None,
+                'recorder_error': recorder.error if recorder is not None else None}
     finally:
         executor.shutdown()
         for node in nodes:
             node.destroy_node()
         if own:
             context.try_shutdown()
+
+
+def series_of_recording(path: str | Path) -> list[dict[str, np.ndarray]]:
+    """Each car's series from a platoon's recording (car 1 first), as the monitors assemble
+    them live: the channels under ``/car<i>`` are that car's graph topics."""
+    import re
+
+    from acc_bringup.monitor import series_from_recording
+    from acc_bringup.recorder import graph_topic
+    from acc_bringup.recording import read_recording
+    channels = read_recording(path)
+    cars: dict[int, dict[str, Any]] = {}
+    for name, channel in channels.items():
+        match = re.match(r'^/car(\d+)(/.*)$', name)
+        if match and graph_topic(name) == match.group(2):
+            cars.setdefault(int(match.group(1)), {})[match.group(2)] = channel
+    if not cars:
+        from acc_bringup.recording import RecordingReadError
+        raise RecordingReadError(f'{path}: no platoon in it (no /car<i>/ topics)')
+    return [series_from_recording(cars[i]) for i in sorted(cars)]
 
 
 def string_of(result: dict[str, Any], reference_mps: float | None = None) -> Any:
@@ -101,47 +150,81 @@ def string_of(result: dict[str, Any], reference_mps: float | None = None) -> Any
     return StringDrive(series[0]['t'][:size], speeds, gaps, spacing, np.any(gaps <= 0, axis=0))
 
 
+def _print_cars(series: list[dict[str, np.ndarray]], amp: Any, reference_mps: float) -> None:
+    print('car  min gap [m]  max |v - v_lead| [m/s]  speed-error L2 ratio to the car ahead '
+          f'(errors against {reference_mps:g} m/s)')
+    for i, one in enumerate(series):
+        print(f'{i + 1:>3}  {np.nanmin(one["gap"]):11.2f}  '
+              f'{np.nanmax(np.abs(one["v_ego"] - one["v_lead"])):22.3f}  '
+              f'{amp.speed_l2[i]:.3f}')
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m acc_bringup.platoon_graph', description=(
         'Drive a platoon on the bus in one process: one simulator, a namespaced stack per car '
-        '(/car1 ...), in lockstep; print each car\'s figures and the amplification.'))
+        '(/car1 ...), in lockstep; print each car\'s figures and the amplification; or read '
+        'them back from a platoon\'s recording (--analyze).'))
     parser.add_argument('--vehicles', type=int, default=3, help='followers (1..100)')
     parser.add_argument('--scenario', default='platoon_dip',
                         help='scenario name or file (default platoon_dip: a lead speed dip)')
     parser.add_argument('--duration', type=float, default=0.0,
                         help='sim seconds (default: the scenario\'s)')
-    parser.add_argument('--out', type=Path, help='folder for the space-time plot')
+    parser.add_argument('--out', type=Path, help='folder for the space-time plot (and the '
+                        'recording, with --record)')
+    parser.add_argument('--record', action='store_true',
+                        help='record every car to OUT/bag (MCAP), as acc-run records a drive')
+    parser.add_argument('--analyze', type=Path, metavar='RECORDING',
+                        help='no drive: the figures of a platoon\'s recording (bag folder or '
+                        '.mcap)')
     args = parser.parse_args(argv)
     if not 1 <= args.vehicles <= 100:
         print('platoon_graph: --vehicles must be 1..100', file=sys.stderr)
         return 2
-    from acc_bringup.platoon import amplification, space_time_figure
-    from acc_common.config import ConfigError
-    try:
-        result = drive_platoon(args.vehicles, args.scenario, args.duration)
-    except ConfigError as err:
-        print(f'platoon_graph: {err}', file=sys.stderr)
+    if args.record and args.out is None:
+        print('platoon_graph: --record needs --out', file=sys.stderr)
         return 2
-    if result['error']:
-        print(f'platoon_graph: the drive failed: {result["error"]}', file=sys.stderr)
-        return 1
+    from acc_bringup.platoon import amplification, space_time_figure
+    from acc_bringup.recording import RecordingReadError
+    from acc_common.config import ConfigError
+    if args.analyze is not None:
+        try:
+            series = series_of_recording(args.analyze)
+        except (RecordingReadError, OSError) as err:
+            print(f'platoon_graph: {err}', file=sys.stderr)
+            return 2
+        result: dict[str, Any] = {'series': series, 'collision': None}
+        print(f'platoon of {len(series)} in {args.analyze}: {len(series[0]["t"])} samples')
+    else:
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+        bag = args.out / 'bag' if args.record else None
+        if bag is not None and bag.exists():
+            print(f'platoon_graph: {bag} exists: choose another --out', file=sys.stderr)
+            return 2
+        try:
+            result = drive_platoon(args.vehicles, args.scenario, args.duration, record=bag)
+        except ConfigError as err:
+            print(f'platoon_graph: {err}', file=sys.stderr)
+            return 2
+        if result['error'] or result.get('recorder_error'):
+            print(f'platoon_graph: the drive failed: {result["error"] or ""}'
+                  f'{result.get("recorder_error") or ""}', file=sys.stderr)
+            return 1
+        wall = result['wall_time_s'] or float('nan')
+        print(f'platoon of {args.vehicles} on {args.scenario!r}: {result["sim_time_s"]:.2f} s '
+              f'sim in {wall:.2f} s wall ({result["sim_time_s"] / wall:.2f}x real time), '
+              f'{result["stats"]["commands_applied"]} samples, every car in lockstep')
+        if bag is not None:
+            print(f'recorded {sum(result["recorded"].values())} messages in '
+                  f'{result["recording"]}')
     drive = string_of(result)
-    wall = result['wall_time_s'] or float('nan')
-    print(f'platoon of {args.vehicles} on {args.scenario!r}: {result["sim_time_s"]:.2f} s sim in '
-          f'{wall:.2f} s wall ({result["sim_time_s"] / wall:.2f}x real time), '
-          f'{result["stats"]["commands_applied"]} samples, every car in lockstep')
     amp = amplification(drive)  # speed errors against the lead's first speed
-    print('car  min gap [m]  max |v - v_lead| [m/s]  speed-error L2 ratio to the car ahead '
-          f'(errors against {drive.speed_mps[0, 0]:g} m/s)')
-    for i, series in enumerate(result['series']):
-        print(f'{i + 1:>3}  {np.nanmin(series["gap"]):11.2f}  '
-              f'{np.nanmax(np.abs(series["v_ego"] - series["v_lead"])):22.3f}  '
-              f'{amp.speed_l2[i]:.3f}')
+    _print_cars(result['series'], amp, float(drive.speed_mps[0, 0]))
     if result['collision']:
         print(f'COLLISION: {result["collision"]}')
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
-        space_time_figure(drive, f'platoon of {args.vehicles} on the bus ({args.scenario})',
+        space_time_figure(drive, f'platoon of {drive.followers} on the bus',
                           args.out / 'platoon_space_time.png')
         print(f'space-time plot: {args.out / "platoon_space_time.png"}')
     return 3 if result['collision'] else 0

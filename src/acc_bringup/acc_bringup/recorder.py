@@ -60,6 +60,20 @@ GRAPH_NODES = tuple(spec.name for spec in NODES)
 PER_SAMPLE = tuple(t for t in GRAPH_TOPICS if t not in (topics.DIAGNOSTICS, PARAMETER_EVENTS))
 
 
+def graph_topic(name: str) -> str | None:
+    """The graph topic ``name`` is: itself, or a vehicle topic under a namespace
+    (``/car1/ego/pose`` -> ``/ego/pose``, a stack under ``__ns:=/car1`` or a platoon's car);
+    None for a topic the graph does not have."""
+    if name in GRAPH_TOPICS:
+        return name
+    parts = name.strip('/').split('/')
+    for i in range(1, len(parts)):
+        candidate = '/' + '/'.join(parts[i:])
+        if candidate in GRAPH_TOPICS and candidate in topics.VEHICLE:
+            return candidate
+    return None
+
+
 def message_class(type_name: str) -> Any:
     """``pkg/msg/Type`` -> the Python message class."""
     package, _, name = type_name.split('/')
@@ -80,7 +94,8 @@ class RecorderNode(CountedNode):
         super().__init__('recorder', **kwargs)
         output = declare_plain(self, 'output', '', 'Bag directory to create (must not hold a '
                                'recording yet)')
-        wanted = declare_plain(self, 'topics', '', 'Comma-separated topics to record; empty = '
+        wanted = declare_plain(self, 'topics', '', 'Comma-separated topics to record (a '
+                               'vehicle topic under a namespace too: /car1/ego/pose); empty = '
                                'every topic of the lesson\'s ACC graph (add '
                                f'{",".join(SUPERVISED_TOPICS)} for the supervised one)')
         progress_topics = declare_plain(self, 'progress_topics', '', 'Per-sample topics whose '
@@ -97,12 +112,13 @@ class RecorderNode(CountedNode):
         if not output:
             raise RecordingError('recorder: parameter "output" (bag directory) is required')
         names = comma_list(wanted) or list(DEFAULT_TOPICS)
-        unknown = [t for t in names if t not in GRAPH_TOPICS]
+        unknown = [t for t in names if graph_topic(t) is None]
         if unknown:
             raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
                                  f'graph: {list(GRAPH_TOPICS)}')
-        followed = comma_list(progress_topics) or [t for t in names if t in PER_SAMPLE]
-        stray = [t for t in followed if t not in names or t not in PER_SAMPLE]
+        per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
+        followed = comma_list(progress_topics) or per_sample
+        stray = [t for t in followed if t not in per_sample]
         if stray:
             raise RecordingError(f'recorder: progress_topics {stray} are not recorded '
                                  'per-sample topics')
@@ -115,7 +131,8 @@ class RecorderNode(CountedNode):
         self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
         self._subs = [self.create_trusted_subscription(
-            message_class(GRAPH_TOPICS[t]), t, self._callback(t), topics.SAMPLE_QOS,
+            message_class(GRAPH_TOPICS[graph_topic(t) or t]), t, self._callback(t),
+            topics.SAMPLE_QOS,
             self._untrusted, raw=True) for t in names]
         self.progress.watch([s for s, t in zip(self._subs, names) if t in followed])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
@@ -175,7 +192,7 @@ class RecorderNode(CountedNode):
         channel = channel or topic
         record = self._records.get(channel)
         if record is None:
-            type_name = GRAPH_TOPICS[topic]
+            type_name = GRAPH_TOPICS[graph_topic(topic) or topic]
             infos = self.get_publishers_info_by_topic(topic)
             qos = [qos_dict(i.qos_profile) for i in infos]
             type_hash = str(infos[0].topic_type_hash) if infos else ''

@@ -196,7 +196,8 @@ class VehicleSimNode(CountedNode):
             self._matched_subs = [self.create_subscription(
                 DiagnosticStatus, (f'{car}{topics.WRITERS_MATCHED}' if car
                                    else topics.local(topics.WRITERS_MATCHED)),
-                self._matched_cb(car), topics.MATCHED_READER_QOS) for car in self.vehicles]
+                self._matched_cb(car), topics.MATCHED_READER_QOS)
+                for car in (self.vehicles + [''] if platoon else self.vehicles)]  # + a recorder
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
         self._step_timer: Any = None
