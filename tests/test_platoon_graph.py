@@ -110,7 +110,8 @@ def recorded_platoon(tmp_path_factory):
     """A platoon of two recorded into one MCAP file."""
     bag = tmp_path_factory.mktemp('platoon') / 'bag'
     with ros_context('events') as (ctx, _):
-        return drive_platoon(2, 'platoon_dip', 26.0, context=ctx, record=bag, timeout_s=200.0)
+        return drive_platoon(2, 'platoon_dip', 26.0, context=ctx, record=bag, timeout_s=200.0,
+                             monitors=True)  # live series too, to compare with the file's
 
 
 def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
@@ -141,3 +142,13 @@ def test_the_recording_gives_the_live_series_back(recorded_platoon):
     a = amplification(string_of(recorded_platoon), reference_mps=20.0)
     b = amplification(string_of({'series': back}), reference_mps=20.0)
     assert np.array_equal(a.speed_l2, b.speed_l2)
+
+
+def test_a_recorded_platoon_without_monitors_reads_its_series_from_the_file(tmp_path):
+    with ros_context('events') as (ctx, _):
+        result = drive_platoon(2, 'platoon_dip', 21.0, context=ctx, record=tmp_path / 'bag',
+                               timeout_s=200.0)
+    assert (result['code'], result['error'], result['recorder_error']) == (0, None, None)
+    assert len(result['series']) == 2
+    assert len(result['series'][1]['v_ego']) == int(round(21.0 / 0.01)) + 2
+    assert np.array_equal(result['series'][1]['v_lead'], result['series'][0]['v_ego'])

@@ -26,7 +26,8 @@ import numpy as np
 def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: float = 0.0,
                   executor_kind: str = 'events', context: Any = None,
                   extra_nodes: Callable[[Any], Sequence[Any]] | None = None,
-                  timeout_s: float = 3600.0, record: Path | None = None) -> dict[str, Any]:
+                  timeout_s: float = 3600.0, record: Path | None = None,
+                  monitors: bool | None = None) -> dict[str, Any]:
     """Drive the platoon; returns ``{'code', 'error', 'stats', 'series': [per car], 'topics',
     'published', 'wall_time_s'}`` (``wall_time_s`` the simulator's, from ``t_0``).
 
@@ -34,8 +35,11 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     ``extra_nodes(context)``: more nodes to spin with the graph (a test's intruder).
     ``record``: a bag directory to record every car into (MCAP, as acc-run records one vehicle;
     the simulator keeps the recorder in step); the result then has ``'recorded'`` (messages per
-    channel) and ``'recording'`` (the bag directory).
+    channel) and ``'recording'`` (the MCAP file).  ``monitors``: a live monitor per car that
+    assembles its series (default: only when not recording; a recorded drive's series are read
+    back from the file, as acc-run does).
     """
+    watch = record is None if monitors is None else monitors
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -54,8 +58,9 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     executor = make_executor(executor_kind, context=context)
     nodes: list[Any] = []
     try:
-        wiring = platoon_start_condition(vehicles, record=record is not None,
-                                         extra_subscriptions=RunMonitor.WATCHED_TOPICS)
+        wiring = platoon_start_condition(
+            vehicles, record=record is not None,
+            extra_subscriptions=RunMonitor.WATCHED_TOPICS if watch else ())
         sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s)}
         sim = NODES[0].cls(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_params.items()])
@@ -67,9 +72,10 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                 nodes.append(spec.cls(context=context, cli_args=ns_args, parameter_overrides=[
                     Parameter('trusted_writers',
                               value=platoon_trusted_writers(spec.cls.io({})[0]))]))
-            monitors.append(RunMonitor(context=context, cli_args=ns_args,
-                                       trusted=platoon_trusted_writers(
-                                           RunMonitor.WATCHED_TOPICS)))
+            if watch:
+                monitors.append(RunMonitor(context=context, cli_args=ns_args,
+                                           trusted=platoon_trusted_writers(
+                                               RunMonitor.WATCHED_TOPICS)))
         nodes += monitors
         recorder = None
         if record is not None:
@@ -101,8 +107,11 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}
+        series = [m.series() for m in monitors]
+        if not watch and recorder is not None and recorder.error is None:
+            series = series_of_recording(recorder.writer.path)
         return {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
-                'collision': sim.collision, 'series': [m.series() for m in monitors],
+                'collision': sim.collision, 'series': series,
                 'topics': {name for name, _ in sim.get_topic_names_and_types()},
                 'published': dict(sim.published), 'wall_time_s': sim.wall_time_s,
                 'sim_time_s': sim.world.t, 'scenario': sim.scenario, 'recorded': recorded,
