@@ -65,7 +65,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
         sim = NODES[0].cls(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_params.items()])
         nodes.append(sim)
-        monitors = []
+        watchers: list[Any] = []  # the live monitor of each car
         for i in range(1, vehicles + 1):
             ns_args = ['--ros-args', '-r', f'__ns:=/car{i}']
             for spec in NODES[1:]:
@@ -73,10 +73,10 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                     Parameter('trusted_writers',
                               value=platoon_trusted_writers(spec.cls.io({})[0]))]))
             if watch:
-                monitors.append(RunMonitor(context=context, cli_args=ns_args,
+                watchers.append(RunMonitor(context=context, cli_args=ns_args,
                                            trusted=platoon_trusted_writers(
                                                RunMonitor.WATCHED_TOPICS)))
-        nodes += monitors
+        nodes += watchers
         recorder = None
         if record is not None:
             recorder = RECORDER.cls(context=context, parameter_overrides=[
@@ -88,7 +88,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             executor.add_node(node)
         samples = sim.scenario.sample_count + 1
         deadline = time.monotonic() + timeout_s
-        while not (sim.done.done() and all(m.has_all(samples) for m in monitors)):
+        while not (sim.done.done() and all(m.has_all(samples) for m in watchers)):
             if time.monotonic() > deadline or (sim.done.done() and sim.exit_code not in (0, 3)):
                 break
             executor.spin_once(timeout_sec=0.05)
@@ -107,7 +107,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}
-        series = [m.series() for m in monitors]
+        series = [m.series() for m in watchers]
         if not watch and recorder is not None and recorder.error is None:
             series = series_of_recording(recorder.writer.path)
         return {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
