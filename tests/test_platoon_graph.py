@@ -152,3 +152,34 @@ def test_a_recorded_platoon_without_monitors_reads_its_series_from_the_file(tmp_
     assert len(result['series']) == 2
     assert len(result['series'][1]['v_ego']) == int(round(21.0 / 0.01)) + 2
     assert np.array_equal(result['series'][1]['v_lead'], result['series'][0]['v_ego'])
+
+
+def test_a_platoon_waits_for_every_car_and_names_the_one_that_is_silent():
+    """Only car1's inner loop answers: the simulator does not step without car2's command, and
+    after command_timeout_s it fails the drive naming car2."""
+    from rclpy.parameter import Parameter
+    from rostools import spin_until
+    from vehicle_sim.node import VehicleSimNode
+    with ros_context('events') as (ctx, executor):
+        sim = VehicleSimNode(context=ctx, parameter_overrides=[
+            Parameter('platoon_vehicles', value=2), Parameter('start_publishers', value=''),
+            Parameter('start_settle_s', value=0.1), Parameter('command_timeout_s', value=1.0),
+            Parameter('scenario', value='platoon_dip')])
+        car1 = Node('adaptive_inner', namespace='/car1', context=ctx)
+        command = car1.create_publisher(WrenchStamped, 'powertrain/torque_cmd',
+                                        topics.SAMPLE_QOS)
+        sent = []
+
+        def answer():
+            if sim._awaiting_ns is not None and not sent:
+                command.publish(WrenchStamped())  # stamped t_0 = 0
+                sent.append(1)
+        car1.create_timer(0.05, answer)
+        for node in (sim, car1):
+            executor.add_node(node)
+        assert spin_until(executor, sim.done.done, 30.0)
+        assert sent and sim.stats['commands_applied'] == 0
+        assert sim.exit_code == 1
+        assert sim.error.startswith('no torque command from car2 for t=0.000 s'), sim.error
+        for node in (sim, car1):
+            node.destroy_node()

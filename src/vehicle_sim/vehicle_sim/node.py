@@ -487,7 +487,9 @@ class VehicleSimNode(CountedNode):
             return
         ns = self._awaiting_ns or 0
         if not self._command_ready:
-            self._fail(f'no torque command for t={ns * 1e-9:.3f} s within '
+            missing = [car for i, car in enumerate(self.vehicles) if i not in self._commands_in]
+            whose = f' from {", ".join(missing)}' if missing != [''] else ''
+            self._fail(f'no torque command{whose} for t={ns * 1e-9:.3f} s within '
                        f'{self.command_timeout_s} s (is adaptive_inner running?)')
         else:
             late = {t: s * 1e-9 for t, s in self._sync_latest.items()}
