@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='output and recording directory; default runs/<scenario>-<time>')
     parser.add_argument('--no-record', action='store_true',
                         help='do not record the run to MCAP')
+    parser.add_argument('--platoon', type=int, default=0, metavar='N',
+                        help='a lead and N followers, each car\'s stack under /car<i> '
+                        '(acc_bringup.run_platoon); 0 = one vehicle')
     parser.add_argument('--in-process', action='store_true',
                         help='all nodes on one executor in this process')
     parser.add_argument('--executor', choices=EXECUTORS, default='events',
@@ -258,6 +261,9 @@ class Run(Wiring, Launching, Summary):
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if args.platoon:
+        from acc_bringup.run_platoon import run_platoon
+        return run_platoon(args)
     try:
         run = Run(args)
     except ConfigError as err:  # includes RecordingError: an output path that cannot be written

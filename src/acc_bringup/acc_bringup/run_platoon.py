@@ -1,0 +1,298 @@
+"""``acc-run --platoon N``: a lead and N followers, each car's stack under ``/car<i>``.
+
+One simulator (``platoon_vehicles``), per car acc_outer, adaptive_inner and rls_monitor in that
+car's namespace, and one recorder taking every car into one MCAP file (``OUT/OUT_0.mcap``, as
+acc-run records one vehicle), in lockstep; a process per node (default) or all on one executor
+(``--in-process``).  The summary gives each car's figures and the amplification down the
+string; ``metrics.json`` holds them.  The verdict is never ``ok`` with a collision, a node that
+died or exited with an error, or a message lost between a writer and the recording.
+
+Not yet with a platoon: ``--supervisor``, ``--mode realtime``, scenario faults.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from acc_bringup.run_common import EXIT_COLLISION, EXIT_FAILED, EXIT_OK, EXIT_USAGE
+
+#: The stack of each car (the graph's nodes but the simulator).
+STACK = ('acc_outer', 'adaptive_inner', 'rls_monitor')
+
+
+def refusal(args: Any) -> str | None:
+    """Why ``args`` cannot drive a platoon (None: they can)."""
+    if not 1 <= args.platoon <= 100:
+        return '--platoon must be 1..100'
+    if args.supervisor:
+        return '--platoon with --supervisor is not built yet'
+    if args.mode != 'lockstep':
+        return '--platoon runs in lockstep only'
+    if args.params:
+        return '--platoon takes no --params yet (the shipped defaults)'
+    return None
+
+
+def run_platoon(args: Any) -> int:
+    """Drive, record and summarise a platoon; the exit code of acc-run."""
+    from acc_common.config import ConfigError
+    from vehicle_sim.platoon import load_platoon
+    why = refusal(args)
+    if why:
+        print(f'acc-run: {why}', file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        scenario = load_platoon(args.scenario, args.platoon)
+    except ConfigError as err:
+        print(f'acc-run: {err}', file=sys.stderr)
+        return EXIT_USAGE
+    if scenario.faults:
+        print('acc-run: --platoon with scenario faults (hang, kill) is not built yet',
+              file=sys.stderr)
+        return EXIT_USAGE
+    out = args.out or Path('runs') / f'{scenario.name}-{time.strftime("%Y%m%d-%H%M%S")}'
+    out = Path(out)
+    record = not args.no_record
+    bag = out
+    if record and (out / f'{out.name}_0.mcap').exists():
+        print(f'acc-run: {out} holds a recording already: choose another --out',
+              file=sys.stderr)
+        return EXIT_USAGE
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.quiet:
+        print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
+              f'{"in one process" if args.in_process else "a process per node"}'
+              f'{", recorded" if record else ""}', flush=True)
+    if args.in_process:
+        result = _in_process(args, bag if record else None)
+    else:
+        result = _processes(args, out, bag if record else None)
+        samples = int(result['stats'].get('samples_published', 1))
+        result['sim_time_s'] = (samples - 1) * scenario.dt_s
+    return _conclude(args, out, result)
+
+
+def _in_process(args: Any, bag: Path | None) -> dict[str, Any]:
+    from acc_bringup.platoon_graph import drive_platoon
+    result = drive_platoon(args.platoon, args.scenario, float(args.duration), record=bag,
+                           executor_kind=args.executor)
+    result['errors'] = [f'vehicle_sim: {result["error"]}'] if result['error'] else []
+    if result.get('recorder_error'):
+        result['errors'].append(f'recorder: {result["recorder_error"]}')
+    result['published_by_node'] = None
+    return result
+
+
+def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
+    """One parameters file for every process: the simulator by its name, each car's nodes by
+    their fully qualified names (``/car1/acc_outer``)."""
+    from acc_bringup.graph import REGISTRY, platoon_start_condition, platoon_trusted_writers
+    n = args.platoon
+    reports = (out / 'reports').resolve()
+    wiring = platoon_start_condition(n, record=bag is not None)
+    params: dict[str, Any] = {'vehicle_sim': {'ros__parameters': {
+        **wiring, 'scenario': args.scenario, 'duration_s': float(args.duration),
+        'command_timeout_s': float(args.command_timeout),
+        'start_timeout_s': float(args.startup_timeout),
+        'report_path': str(reports / 'vehicle_sim.json')}}}
+    for i in range(1, n + 1):
+        for name in STACK:
+            params[f'/car{i}/{name}'] = {'ros__parameters': {
+                'trusted_writers': platoon_trusted_writers(REGISTRY[name].cls.io({})[0]),
+                'report_path': str(reports / f'car{i}.{name}.json')}}
+    return params
+
+
+def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
+    """A process per node; the recorder in this process (as acc-run records one vehicle)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.task import Future
+
+    from acc_bringup.graph import REGISTRY, platoon_recorder_params
+    from acc_common.runtime import clean_stale_shm, ensure_loopback, make_executor
+    ensure_loopback()
+    clean_stale_shm()
+    params_file = out / 'params.yaml'
+    params_file.write_text(yaml.safe_dump(_node_params(args, out, bag), sort_keys=False))
+    logs = out / 'logs'
+    logs.mkdir(exist_ok=True)
+    for stale in (out / 'reports').glob('*.json'):
+        stale.unlink()
+    rclpy.init(args=[])
+    executor = make_executor(args.executor)
+    recorder = None
+    if bag is not None:
+        recorder = REGISTRY['recorder'].cls(parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**platoon_recorder_params(args.platoon),
+                                               'output': str(bag)}.items()])
+        executor.add_node(recorder)
+    procs: dict[str, subprocess.Popen] = {}
+    handles = []
+    errors: list[str] = []
+    never: Future = Future()
+    try:
+        launches: list[tuple[str, str, list[str]]] = [
+            ('vehicle_sim', REGISTRY['vehicle_sim'].module, [])]
+        launches += [(f'car{i}.{name}', REGISTRY[name].module, ['-r', f'__ns:=/car{i}'])
+                     for i in range(1, args.platoon + 1) for name in STACK]
+        for label, module, extra in launches:
+            handle = open(logs / f'{label}.log', 'w', encoding='utf-8')
+            handles.append(handle)
+            procs[label] = subprocess.Popen(
+                [sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file),
+                 *extra], stdout=handle, stderr=subprocess.STDOUT,
+                env={**os.environ, 'PYTHONFAULTHANDLER': '1'}, start_new_session=True)
+        sim = procs['vehicle_sim']
+        while sim.poll() is None:
+            executor.spin_until_future_complete(never, timeout_sec=0.05)
+            dead = [k for k, p in procs.items() if p.poll() is not None and k != 'vehicle_sim']
+            if dead:
+                errors += [f'{k} died (exit code {procs[k].returncode})' for k in dead]
+                break
+        _stop(procs)
+        published = _published(out / 'reports')
+        if recorder is not None:  # everything published is in before the file is closed
+            until = time.monotonic() + 10.0
+            while time.monotonic() < until and any(
+                    recorder.received.get(t, 0) < n for t, n in published.items()
+                    if t in recorder.received):
+                executor.spin_until_future_complete(never, timeout_sec=0.05)
+    finally:
+        _stop(procs)
+        for handle in handles:
+            handle.close()
+        if recorder is not None:
+            recorder.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown()
+    report = _read(out / 'reports' / 'vehicle_sim.json')
+    for label, proc in procs.items():
+        if label == 'vehicle_sim':
+            if proc.returncode not in (EXIT_OK, EXIT_COLLISION):
+                errors.append(f'vehicle_sim exited with code {proc.returncode}: '
+                              f'{report.get("error")}')
+        elif proc.returncode not in (0, None):
+            errors.append(f'{label} exited with code {proc.returncode}')
+    series: list[dict[str, np.ndarray]] = []
+    recorded: dict[str, int] = {}
+    if recorder is not None:
+        recorded = {t: r.count for t, r in recorder.writer.topics.items()}
+        if recorder.error:
+            errors.append(f'recorder: {recorder.error}')
+        else:
+            from acc_bringup.platoon_graph import series_of_recording
+            series = series_of_recording(recorder.writer.path)
+    stats = report.get('stats', {})
+    return {'code': sims_code(procs['vehicle_sim'].returncode), 'error': report.get('error'),
+            'stats': stats, 'collision': report.get('collision'), 'series': series,
+            'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
+            'recording': str(recorder.writer.path) if recorder is not None else None,
+            'errors': errors, 'published_by_node': published}
+
+
+def sims_code(code: int | None) -> int:
+    return EXIT_FAILED if code is None else code
+
+
+def _stop(procs: dict[str, subprocess.Popen]) -> None:
+    """SIGINT every node still running, then SIGKILL what did not stop in 10 s."""
+    import signal
+    alive = [p for p in procs.values() if p.poll() is None]
+    for proc in alive:
+        proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + 10.0
+    for proc in alive:
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, ValueError):
+        return {}
+
+
+def _published(reports: Path) -> Counter:
+    """Messages published per topic by every node, from their reports (/diagnostics left out:
+    every node writes it)."""
+    total: Counter = Counter()
+    for path in reports.glob('*.json'):
+        total.update(_read(path).get('published', {}))
+    total.pop('/diagnostics', None)
+    return total
+
+
+def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
+    """Print the summary, write metrics.json, return the exit code."""
+    from acc_bringup.platoon import amplification
+    from acc_bringup.platoon_graph import string_of
+    errors = list(result.get('errors', []))
+    series = result['series']
+    cars: list[dict[str, Any]] = []
+    lost: dict[str, int] = {}
+    published = result.get('published_by_node') or {}
+    recorded = result.get('recorded') or {}
+    for topic, count in published.items():
+        if recorded and recorded.get(topic, 0) < count:
+            lost[topic] = count - recorded.get(topic, 0)
+    if lost:
+        errors.append(f'{sum(lost.values())} messages published but not recorded: {lost}')
+    if series and len(series) != args.platoon:
+        errors.append(f'{len(series)} cars in the recording, {args.platoon} driven')
+    ratios: list[float] = []
+    if series and len(series) == args.platoon:
+        drive = string_of({'series': series})
+        ratios = [float(r) for r in amplification(drive).speed_l2]
+        for i, one in enumerate(series):
+            cars.append({'car': f'car{i + 1}', 'min_gap_m': float(np.nanmin(one['gap'])),
+                         'max_speed_difference_mps': float(np.nanmax(np.abs(
+                             one['v_ego'] - one['v_lead']))),
+                         'speed_error_l2_ratio': ratios[i], 'samples': int(len(one['t']))})
+    elif not errors:
+        errors.append('no series to summarise (not recorded: use the recording, or '
+                      'python -m acc_bringup.platoon_graph for live figures)')
+    collision = result.get('collision')
+    if result.get('error') and not any('vehicle_sim' in e for e in errors):
+        errors.append(f'vehicle_sim: {result["error"]}')
+    verdict = 'COLLISION' if collision else ('FAILED' if errors else 'ok')
+    wall = result.get('wall_time_s')
+    metrics = {'vehicles': args.platoon, 'scenario': args.scenario, 'cars': cars,
+               'collision': collision, 'errors': errors, 'result': verdict,
+               'wall_time_s': wall, 'stats': result.get('stats', {}),
+               'recording': result.get('recording'), 'recorded': recorded, 'lost': lost}
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=1))
+    print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
+          f'{"in one process" if args.in_process else "a process per node"}, lockstep')
+    if wall:
+        sim_s = result.get('sim_time_s') or 0.0
+        print(f'  wall time               {wall:.3f} s for {sim_s:.2f} s sim '
+              f'({sim_s / wall:.2f}x real time)')
+    for car in cars:
+        print(f'  {car["car"]:<6} min gap {car["min_gap_m"]:8.2f} m, speed-error L2 ratio to '
+              f'the car ahead {car["speed_error_l2_ratio"]:.3f}')
+    if recorded:
+        print(f'  recorded                {sum(recorded.values())} messages '
+              f'({sum(lost.values())} lost) in {result.get("recording")}')
+    if collision:
+        print(f'  COLLISION               {collision}')
+    for error in errors:
+        print(f'  ERROR: {error}')
+    print(f'  result                  {verdict}')
+    if collision:
+        return EXIT_COLLISION
+    return EXIT_FAILED if errors else EXIT_OK

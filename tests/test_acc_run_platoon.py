@@ -1,0 +1,75 @@
+"""``acc-run --platoon N``: a process per node (or one process), every car recorded into one
+MCAP file, the summary and metrics.json per car; the recording equals the offline platoon."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from acc_bringup.closed_loop import simulate
+from acc_bringup.platoon_graph import series_of_recording
+from vehicle_sim.platoon import load_platoon
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+DURATION_S = 26.0
+
+
+def acc_run(*args, timeout=300):
+    return subprocess.run([sys.executable, '-m', 'acc_bringup.run', *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def offline():
+    scenario = load_platoon('platoon_dip', 2)
+    scenario = type(scenario)(**{**scenario.__dict__, 'duration_s': DURATION_S})
+    return simulate(scenario, platoon=True)
+
+
+@pytest.mark.parametrize('where', [[], ['--in-process']], ids=['processes', 'in-process'])
+def test_a_recorded_platoon_of_two_is_the_offline_platoon(tmp_path, offline, where):
+    out = tmp_path / 'platoon'
+    proc = acc_run('--platoon', '2', '--scenario', 'platoon_dip', '--duration', str(DURATION_S),
+                   '--out', str(out), *where)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'ok' and metrics['errors'] == [] and metrics['lost'] == {}
+    assert [car['car'] for car in metrics['cars']] == ['car1', 'car2']
+    assert metrics['recorded']['/car2/ego/pose'] == int(round(DURATION_S / 0.01)) + 2
+    assert 'result                  ok' in proc.stdout
+    series = series_of_recording(out)
+    for i, car in enumerate(series):
+        for name in ('gap', 'v_ego', 'torque', 'theta', 'b_hat'):
+            a, b = car[name], offline[name][:, i]
+            assert a.shape == b.shape, (i, name)
+            assert np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)) <= 1e-9, (i, name)
+    assert metrics['cars'][1]['min_gap_m'] == pytest.approx(float(np.nanmin(series[1]['gap'])))
+
+
+def test_a_platoon_that_collides_is_never_ok(tmp_path):
+    """Without the supervisor the string behind a lead braking to a stop collides: exit code 3
+    and COLLISION, naming the car."""
+    out = tmp_path / 'crash'
+    proc = acc_run('--platoon', '2', '--scenario', 'lead_brake_stop', '--in-process',
+                   '--out', str(out))
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'COLLISION'
+    assert metrics['collision']['vehicle'] in ('car1', 'car2')
+    assert 'result                  COLLISION' in proc.stdout
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--supervisor'], '--platoon with --supervisor is not built yet'),
+    (['--mode', 'realtime'], '--platoon runs in lockstep only'),
+    (['--scenario', 'cut_in'], 'lead change'),
+    (['--scenario', 'controller_stops'], 'scenario faults'),
+])
+def test_what_a_platoon_cannot_do_yet_is_refused_in_one_line(tmp_path, extra, message):
+    proc = acc_run('--platoon', '2', '--out', str(tmp_path / 'x'), *extra, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr and 'Traceback' not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
