@@ -47,6 +47,10 @@ def test_a_recorded_platoon_of_two_is_the_offline_platoon(tmp_path, offline, whe
             assert a.shape == b.shape, (i, name)
             assert np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)) <= 1e-9, (i, name)
     assert metrics['cars'][1]['min_gap_m'] == pytest.approx(float(np.nanmin(series[1]['gap'])))
+    for car in metrics['cars']:  # beside the section 3.2 model's answer to the same lead
+        assert 0.0 < car['predicted_speed_error_l2_ratio'] <= 1.0
+    for name in ('platoon_space_time.png', 'platoon_amplification.png'):
+        assert (out / name).stat().st_size > 10_000, name
 
 
 def test_a_platoon_that_collides_is_never_ok(tmp_path):

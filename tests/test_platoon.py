@@ -157,3 +157,11 @@ def test_a_lead_change_does_not_make_a_string():
         load_platoon('cut_in', 3)
     with pytest.raises(ConfigError, match='1 to 100'):
         load_platoon('reference', 0)
+
+
+def test_the_prediction_for_a_measured_string_is_the_model_driven_by_its_lead():
+    """Fed a kinematic string (the model itself), predicted_for gives its own ratios back."""
+    from acc_bringup.platoon import predicted_for
+    pulse = kinematic_string(LESSON, lead_pulse(20.0, 0.01, 120.0), 0.01, 5)
+    again = predicted_for(pulse)
+    assert np.array_equal(again.speed_l2, amplification(pulse).speed_l2)

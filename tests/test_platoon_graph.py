@@ -101,8 +101,9 @@ def test_the_platoon_command_line_prints_every_car_and_plots(tmp_path, capfd):
 def test_the_command_line_analyses_a_platoon_recording(recorded_platoon, tmp_path, capfd):
     assert main(['--analyze', recorded_platoon['recording'], '--out', str(tmp_path)]) == 0
     out = capfd.readouterr().out
-    assert 'platoon of 2 in' in out and '\n  2  ' in out
+    assert 'platoon of 2 in' in out and '\n  2  ' in out and 'measured / predicted' in out
     assert (tmp_path / 'platoon_space_time.png').is_file()
+    assert (tmp_path / 'platoon_amplification.png').is_file()
 
 
 @pytest.fixture(scope='module')

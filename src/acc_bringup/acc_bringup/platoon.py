@@ -212,6 +212,38 @@ def full_stack_platoon(scenario: Any, configs: Any = None) -> tuple[StringDrive,
     return StringDrive(series['t'], speeds, gaps, spacing_error, collided), series
 
 
+def predicted_for(drive: StringDrive, cfg: OuterConfig | None = None) -> Amplification:
+    """The prediction for a measured string: the model of section 3.2 (:func:`kinematic_string`,
+    ideal actuation) driven by the *measured* lead speed, with as many followers starting in
+    equilibrium at the lead's first speed; its ratios are what the linear analysis expects of
+    this very disturbance, car by car."""
+    cfg = cfg or OuterConfig()
+    dt = float(drive.t_s[1] - drive.t_s[0]) if len(drive.t_s) > 1 else 0.01
+    model = kinematic_string(cfg, drive.speed_mps[:, 0], dt, drive.followers)
+    return amplification(model)
+
+
+def amplification_figure(measured: Amplification, predicted: Amplification, title: str,
+                         path: Path) -> None:
+    """Speed-error L2 ratio per car, measured and predicted, against the car's place."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    cars = np.arange(1, len(measured.speed_l2) + 1)
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    ax.plot(cars, measured.speed_l2, 'o-', label='measured (the whole stack)')
+    ax.plot(cars, predicted.speed_l2, 's--', label='predicted (section 3.2 model, same lead)')
+    ax.axhline(1.0, color='0.5', lw=0.8)
+    ax.set_xlabel('car (1 = behind the lead)')
+    ax.set_ylabel('speed-error L2 ratio to the car ahead')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 # -- report ----------------------------------------------------------------------------------
 def space_time_figure(drive: StringDrive, title: str, path: Path) -> None:
     """Speeds of every vehicle against time, vehicle index on the vertical axis: a disturbance

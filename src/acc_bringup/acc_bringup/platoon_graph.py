@@ -159,13 +159,15 @@ def string_of(result: dict[str, Any], reference_mps: float | None = None) -> Any
     return StringDrive(series[0]['t'][:size], speeds, gaps, spacing, np.any(gaps <= 0, axis=0))
 
 
-def _print_cars(series: list[dict[str, np.ndarray]], amp: Any, reference_mps: float) -> None:
+def _print_cars(series: list[dict[str, np.ndarray]], amp: Any, reference_mps: float,
+                predicted: Any = None) -> None:
     print('car  min gap [m]  max |v - v_lead| [m/s]  speed-error L2 ratio to the car ahead '
-          f'(errors against {reference_mps:g} m/s)')
+          f'(errors against {reference_mps:g} m/s): measured / predicted')
     for i, one in enumerate(series):
+        guess = f' / {predicted.speed_l2[i]:.3f}' if predicted is not None else ''
         print(f'{i + 1:>3}  {np.nanmin(one["gap"]):11.2f}  '
               f'{np.nanmax(np.abs(one["v_ego"] - one["v_lead"])):22.3f}  '
-              f'{amp.speed_l2[i]:.3f}')
+              f'{amp.speed_l2[i]:.3f}{guess}')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -192,7 +194,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.record and args.out is None:
         print('platoon_graph: --record needs --out', file=sys.stderr)
         return 2
-    from acc_bringup.platoon import amplification, space_time_figure
+    from acc_bringup.platoon import (amplification, amplification_figure, predicted_for,
+                                     space_time_figure)
     from acc_bringup.recording import RecordingReadError
     from acc_common.config import ConfigError
     if args.analyze is not None:
@@ -228,14 +231,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f'{result["recording"]}')
     drive = string_of(result)
     amp = amplification(drive)  # speed errors against the lead's first speed
-    _print_cars(result['series'], amp, float(drive.speed_mps[0, 0]))
+    predicted = predicted_for(drive)
+    _print_cars(result['series'], amp, float(drive.speed_mps[0, 0]), predicted)
     if result['collision']:
         print(f'COLLISION: {result["collision"]}')
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         space_time_figure(drive, f'platoon of {drive.followers} on the bus',
                           args.out / 'platoon_space_time.png')
-        print(f'space-time plot: {args.out / "platoon_space_time.png"}')
+        amplification_figure(amp, predicted, f'platoon of {drive.followers}: measured and '
+                             'predicted', args.out / 'platoon_amplification.png')
+        print(f'plots: {args.out / "platoon_space_time.png"}, '
+              f'{args.out / "platoon_amplification.png"}')
     return 3 if result['collision'] else 0
 
 

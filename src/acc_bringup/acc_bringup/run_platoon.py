@@ -239,7 +239,8 @@ def _published(reports: Path) -> Counter:
 
 def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     """Print the summary, write metrics.json, return the exit code."""
-    from acc_bringup.platoon import amplification
+    from acc_bringup.platoon import (amplification, amplification_figure, predicted_for,
+                                     space_time_figure)
     from acc_bringup.platoon_graph import string_of
     errors = list(result.get('errors', []))
     series = result['series']
@@ -257,12 +258,20 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     ratios: list[float] = []
     if series and len(series) == args.platoon:
         drive = string_of({'series': series})
-        ratios = [float(r) for r in amplification(drive).speed_l2]
+        measured = amplification(drive)
+        predicted = predicted_for(drive)  # the section 3.2 model, driven by this lead
+        ratios = [float(r) for r in measured.speed_l2]
         for i, one in enumerate(series):
             cars.append({'car': f'car{i + 1}', 'min_gap_m': float(np.nanmin(one['gap'])),
                          'max_speed_difference_mps': float(np.nanmax(np.abs(
                              one['v_ego'] - one['v_lead']))),
-                         'speed_error_l2_ratio': ratios[i], 'samples': int(len(one['t']))})
+                         'speed_error_l2_ratio': ratios[i],
+                         'predicted_speed_error_l2_ratio': float(predicted.speed_l2[i]),
+                         'samples': int(len(one['t']))})
+        space_time_figure(drive, f'platoon of {args.platoon} ({args.scenario})',
+                          out / 'platoon_space_time.png')
+        amplification_figure(measured, predicted, f'platoon of {args.platoon}: measured and '
+                             'predicted', out / 'platoon_amplification.png')
     elif not errors:
         errors.append('no series to summarise (not recorded: use the recording, or '
                       'python -m acc_bringup.platoon_graph for live figures)')
@@ -284,7 +293,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
               f'({sim_s / wall:.2f}x real time)')
     for car in cars:
         print(f'  {car["car"]:<6} min gap {car["min_gap_m"]:8.2f} m, speed-error L2 ratio to '
-              f'the car ahead {car["speed_error_l2_ratio"]:.3f}')
+              f'the car ahead {car["speed_error_l2_ratio"]:.3f} (predicted '
+              f'{car["predicted_speed_error_l2_ratio"]:.3f})')
     if recorded:
         print(f'  recorded                {sum(recorded.values())} messages '
               f'({sum(lost.values())} lost) in {result.get("recording")}')
