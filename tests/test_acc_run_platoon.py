@@ -77,3 +77,19 @@ def test_what_a_platoon_cannot_do_yet_is_refused_in_one_line(tmp_path, extra, me
     assert proc.returncode == 2
     assert message in proc.stderr and 'Traceback' not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_scenario_with_a_platoon_section_is_driven_as_that_platoon(tmp_path):
+    """platoon_mixed: four different followers (gain, rolling resistance, gap); acc-run needs
+    no --platoon for it, and every car is recorded and summarised."""
+    out = tmp_path / 'mixed'
+    proc = acc_run('--scenario', 'platoon_mixed', '--in-process', '--duration', '21',
+                   '--out', str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['vehicles'] == 4 and len(metrics['cars']) == 4
+    assert metrics['result'] == 'ok' and metrics['lost'] == {}
+    series = series_of_recording(out)
+    # the starting gaps of the section (car1's lead is one step ahead of its observation at
+    # t_0, the lesson's order: 0.2 m at 20 m/s)
+    assert [round(float(s['gap'][0]), 6) for s in series] == [36.2, 30.0, 40.0, 36.0]

@@ -165,3 +165,39 @@ def test_the_prediction_for_a_measured_string_is_the_model_driven_by_its_lead():
     pulse = kinematic_string(LESSON, lead_pulse(20.0, 0.01, 120.0), 0.01, 5)
     again = predicted_for(pulse)
     assert np.array_equal(again.speed_l2, amplification(pulse).speed_l2)
+
+
+def test_a_platoon_section_gives_each_follower_its_own_vehicle_and_gap():
+    from vehicle_sim.platoon import load_platoon, section_vehicles
+    scenario = load_platoon('platoon_mixed')  # as many as its section says
+    assert scenario.batch_shape == (4,)
+    assert list(scenario.gain(0.0)) == [9.0e-4, 7.2e-4, 1.08e-3, 8.1e-4]
+    assert list(scenario.a0_mps2) == [0.08, 0.12, 0.10, 0.08]
+    gaps = -np.diff(np.concatenate([[scenario.lead_x0_m], scenario.ego_x0_m])) - 4.8
+    assert gaps == pytest.approx([36.0, 30.0, 40.0, 36.0])
+    assert section_vehicles('platoon_mixed') == 4 and section_vehicles('reference') == 0
+    series = simulate(scenario, platoon=True)  # the string drives, without contact
+    assert not np.isfinite(series['collision_speed']).any()
+    assert np.array_equal(series['gain_true'][0], scenario.gain(0.0))
+
+
+@pytest.mark.parametrize('section, message', [
+    ({'vehicles': 0}, 'platoon.vehicles'),
+    ({'vehicles': 2, 'followers': [{}, {}, {}]}, 'at most 2'),
+    ({'vehicles': 2, 'followers': [{'road.nothing': 1.0}]}, 'not a number of the scenario'),
+    ({'vehicles': 2, 'followers': [{'road.grade_rad': 0.01}]}, 'grade_rad'),
+    ({'vehicles': 2, 'followers': [{'ego.x0_m': 3.0}]}, 'give gap_m'),
+    ({'vehicles': 2, 'followers': [{'gap_m': -1.0}]}, 'positive'),
+    ({'vehicles': 2, 'size': 3}, 'a mapping with'),
+])
+def test_a_bad_platoon_section_is_refused_naming_what(section, message):
+    import yaml
+
+    from acc_common.config import ConfigError
+    from vehicle_sim.platoon import platoon_dict
+    from vehicle_sim.scenario import scenario_from_dict, scenario_path
+    base = yaml.safe_load(open(scenario_path('reference'), encoding='utf-8'))
+    base['road']['grade_rad'] = {'type': 'sine', 'amplitude': 0.03, 'omega_radps': 0.08}
+    base['platoon'] = section
+    with pytest.raises(ConfigError, match=message):
+        scenario_from_dict(platoon_dict(base, section.get('vehicles') or 2))

@@ -261,6 +261,9 @@ class Run(Wiring, Launching, Summary):
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if not args.platoon:  # a scenario with a platoon section is a platoon's drive
+        from vehicle_sim.platoon import section_vehicles
+        args.platoon = section_vehicles(args.scenario)
     if args.platoon:
         from acc_bringup.run_platoon import run_platoon
         return run_platoon(args)

@@ -101,7 +101,8 @@ def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     reports = (out / 'reports').resolve()
     wiring = platoon_start_condition(n, record=bag is not None)
     params: dict[str, Any] = {'vehicle_sim': {'ros__parameters': {
-        **wiring, 'scenario': args.scenario, 'duration_s': float(args.duration),
+        **wiring, 'scenario': str(Path(args.scenario).resolve()) if Path(
+            args.scenario).is_file() else args.scenario, 'duration_s': float(args.duration),
         'command_timeout_s': float(args.command_timeout),
         'start_timeout_s': float(args.startup_timeout),
         'report_path': str(reports / 'vehicle_sim.json')}}}

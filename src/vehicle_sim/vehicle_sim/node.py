@@ -53,7 +53,7 @@ from acc_common.runtime import run_node
 from vehicle_sim import ending
 from vehicle_sim.dynamics import pitch_from_grade
 from vehicle_sim.plant import WorldSim
-from vehicle_sim.platoon import MAX_VEHICLES, load_platoon
+from vehicle_sim.platoon import MAX_VEHICLES, load_platoon, section_vehicles
 from vehicle_sim.scenario import load_scenario
 
 #: Fields of /vehicle_sim/truth after stamp_s.
@@ -132,8 +132,9 @@ class VehicleSimNode(CountedNode):
         self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
                              'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
         platoon = p('platoon_vehicles', 0, 'Followers in a string behind the scenario\'s lead, '
-                    'follower i under car<i>/ (lockstep); 0 = the scenario\'s one ego', 0,
-                    MAX_VEHICLES)
+                    'follower i under car<i>/ (lockstep); 0 = as many as the scenario\'s '
+                    'platoon section says, or its one ego without one', 0, MAX_VEHICLES)
+        platoon = platoon or section_vehicles(scenario_name)
         if self.mode not in MODES:
             raise ConfigError(f'vehicle_sim: mode={self.mode!r} is not one of {MODES}')
         if platoon and self.mode != 'lockstep':

@@ -105,7 +105,8 @@ class Scenario:
 
 
 _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'ego', 'road',
-        'powertrain', 'disturbance_mps2', 'faults', 'sensors', 'actuator'}
+        'powertrain', 'disturbance_mps2', 'faults', 'sensors', 'actuator',
+        'platoon'}  # the string it makes (vehicle_sim.platoon); a single drive is follower 1
 _LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'cut_out', 'length_m'}
 _EGO = {'x0_m', 'v0_mps'}
 _ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
