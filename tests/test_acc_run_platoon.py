@@ -51,6 +51,12 @@ def test_a_recorded_platoon_of_two_is_the_offline_platoon(tmp_path, offline, whe
         assert 0.0 < car['predicted_speed_error_l2_ratio'] <= 1.0
     for name in ('platoon_space_time.png', 'platoon_amplification.png'):
         assert (out / name).stat().st_size > 10_000, name
+    # acc-analyze knows a platoon's recording: each car, the string, measured and predicted
+    analysed = subprocess.run([sys.executable, '-m', 'acc_bringup.analyze', str(out)],
+                              capture_output=True, text=True, timeout=120)
+    assert analysed.returncode == 0, analysed.stdout + analysed.stderr
+    assert 'platoon of 2 in' in analysed.stdout and 'measured / predicted' in analysed.stdout
+    assert (out / 'analysis' / 'platoon_amplification.png').is_file()
 
 
 def test_a_platoon_that_collides_is_never_ok(tmp_path):

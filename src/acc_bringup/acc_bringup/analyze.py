@@ -357,6 +357,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not sources or (args.compare and args.recording):
         print('acc-analyze: give one RECORDING or --compare A B', file=sys.stderr)
         return EXIT_USAGE
+    from acc_bringup.platoon_graph import is_platoon_recording
+    if not args.compare and is_platoon_recording(sources[0]):  # each car, and the string
+        from acc_bringup.platoon_graph import main as platoon_main
+        folder = Path(sources[0]) if Path(sources[0]).is_dir() else Path(sources[0]).parent
+        return platoon_main(['--analyze', str(sources[0]),
+                             '--out', str(args.out or folder / 'analysis')])
     start = time.perf_counter()
     runs, metrics = {}, {}
     for i, source in enumerate(sources):

@@ -125,6 +125,26 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             context.try_shutdown()
 
 
+def is_platoon_recording(path: str | Path) -> bool:
+    """Whether the recording holds a platoon (``/car<i>/`` channels of the graph's topics);
+    False for anything that is not a readable recording (its reader says why)."""
+    import re
+
+    from mcap.reader import make_reader
+
+    from acc_bringup.recorder import graph_topic
+    from acc_bringup.recording import mcap_path
+    try:
+        with open(mcap_path(path), 'rb') as handle:
+            summary = make_reader(handle).get_summary()
+    except Exception:  # noqa: BLE001 - not a recording: the single-vehicle reader reports it
+        return False
+    if summary is None:
+        return False
+    return any(re.match(r'^/car\d+/', ch.topic) and graph_topic(ch.topic)
+               for ch in summary.channels.values())
+
+
 def series_of_recording(path: str | Path) -> list[dict[str, np.ndarray]]:
     """Each car's series from a platoon's recording (car 1 first), as the monitors assemble
     them live: the channels under ``/car<i>`` are that car's graph topics."""
