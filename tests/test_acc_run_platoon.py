@@ -73,7 +73,7 @@ def test_a_platoon_that_collides_is_never_ok(tmp_path):
 
 
 @pytest.mark.parametrize('extra, message', [
-    (['--supervisor'], '--platoon with --supervisor is not built yet'),
+    (['--params', 'no_such_params'], 'no_such_params'),
     (['--mode', 'realtime'], '--platoon runs in lockstep only'),
     (['--scenario', 'cut_in'], 'lead change'),
     (['--scenario', 'controller_stops'], 'scenario faults'),
@@ -99,3 +99,36 @@ def test_a_scenario_with_a_platoon_section_is_driven_as_that_platoon(tmp_path):
     # the starting gaps of the section (car1's lead is one step ahead of its observation at
     # t_0, the lesson's order: 0.2 m at 20 m/s)
     assert [round(float(s['gap'][0]), 6) for s in series] == [36.2, 30.0, 40.0, 36.0]
+
+
+def test_a_supervised_platoon_stops_behind_a_lead_braking_to_a_standstill(tmp_path):
+    """The section 6 drive no unsupervised string survives (above), with the safety supervisor
+    on each car's command path, a process per node: no contact, and each car's smallest gap is
+    the offline supervised platoon's."""
+    from test_scenarios import CONFIGS
+    out = tmp_path / 'supervised'
+    proc = acc_run('--platoon', '2', '--supervisor', '--params', 'supervised',
+                   '--scenario', 'lead_brake_stop', '--out', str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'ok' and metrics['lost'] == {} and metrics['collision'] is None
+    offline = simulate(load_platoon('lead_brake_stop', 2), CONFIGS, platoon=True)
+    for i, car in enumerate(metrics['cars']):
+        assert car['min_gap_m'] == pytest.approx(float(np.nanmin(offline['gap'][:, i])),
+                                                 rel=1e-6)
+    assert '/car2/safety_supervisor/state' in metrics['recorded']
+
+
+def test_a_car_whose_node_refuses_its_parameters_fails_the_platoon_in_plain_words(tmp_path):
+    """Every car's acc_outer refuses a negative headway and exits 2: the drive is FAILED (exit
+    1) naming the node, never ok, and no traceback."""
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('acc_outer:\n  ros__parameters:\n    time_headway_s: -1.0\n')
+    out = tmp_path / 'bad'
+    proc = acc_run('--platoon', '2', '--params', str(bad), '--scenario', 'platoon_dip',
+                   '--duration', '5', '--startup-timeout', '10', '--out', str(out))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert 'Traceback' not in proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'FAILED'
+    assert any('acc_outer' in e for e in metrics['errors']), metrics['errors']

@@ -36,7 +36,7 @@ SUPERVISOR = NodeSpec('safety_supervisor', 'safety_supervisor.node', 'SafetySupe
 #: Parameters the supervised graph gives its nodes (the wiring, not tuning).
 #: The consumers of /powertrain/torque_cmd then trust the supervisor's command, not the
 #: inner loop's (acc_common.writers).
-SUPERVISED_WIRING = {
+SUPERVISED_WIRING: dict[str, dict[str, Any]] = {
     'adaptive_inner': {'supervised': True, 'use_powertrain_status': True},
     'vehicle_sim': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
     'rls_monitor': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
@@ -157,15 +157,19 @@ def platoon_trusted_writers(inputs: Iterable[str], simulator: str = '/vehicle_si
                     if DEFAULT_WRITERS.get(t) == ('vehicle_sim',))
 
 
-def platoon_recorder_params(n: int) -> dict[str, str]:
+def platoon_recorder_params(n: int, supervised: bool = False) -> dict[str, str]:
     """The recorder's parameters for a platoon of ``n``: every car's topics of the lesson's
-    graph (``/car<i>/ego/pose``, ...) besides ``/clock`` and ``/diagnostics``, its progress on
-    every car's per-sample topics, and the writer it trusts on each: the simulator for what it
-    publishes, the car's own node for the rest."""
-    from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE
+    graph (``/car<i>/ego/pose``, ...; the supervisor's too when ``supervised``) besides
+    ``/clock`` and ``/diagnostics``, its progress on every car's per-sample topics, and the
+    writer it trusts on each: the simulator for what it publishes, the car's own node for the
+    rest (the supervisor for the command when ``supervised``)."""
+    from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
     from acc_common.writers import DEFAULT_WRITERS
     recorded, followed, trusted = [], [], []
-    for topic in DEFAULT_TOPICS:
+    writers = dict(DEFAULT_WRITERS)
+    if supervised:
+        writers[topics.TORQUE_CMD] = (SUPERVISOR.name,)
+    for topic in DEFAULT_TOPICS + (SUPERVISED_TOPICS if supervised else ()):
         if topic not in topics.VEHICLE:
             recorded.append(topic)
             followed += [topic] if topic in PER_SAMPLE else []
@@ -174,9 +178,39 @@ def platoon_recorder_params(n: int) -> dict[str, str]:
             name = f'/car{i}{topic}'
             recorded.append(name)
             followed += [name] if topic in PER_SAMPLE else []
-            writers = DEFAULT_WRITERS.get(topic, ())
             trusted.append(f'{name}=' + '|'.join(
-                '/vehicle_sim' if w == 'vehicle_sim' else f'/car{i}/{w}' for w in writers))
+                '/vehicle_sim' if w == 'vehicle_sim' else f'/car{i}/{w}'
+                for w in writers.get(topic, ())))
     return {'topics': ','.join(recorded), 'progress_topics': ','.join(followed),
             'trusted_writers': ','.join(t for t in trusted if not t.endswith('=')),
             'parameter_nodes': ''}
+
+
+def platoon_stack(supervised: bool = False) -> tuple[NodeSpec, ...]:
+    """The nodes of each car of a platoon: the graph's but the simulator (and the supervisor,
+    on the car's command path, when ``supervised``)."""
+    return graph_nodes(supervised)[1:]
+
+
+def platoon_node_params(supervised: bool = False,
+                        base: dict[str, dict] | None = None) -> dict[str, dict]:
+    """Per node name, the parameters every car's copy of it gets: ``base`` (e.g. the shipped
+    ``supervised`` file's, by node name), the supervised wiring, and the writers it trusts --
+    the simulator outside the car's namespace for what it publishes, the car's own nodes for
+    the rest (the supervisor on the command path when ``supervised``)."""
+    base = base or {}
+    out: dict[str, dict] = {}
+    for spec in platoon_stack(supervised):
+        own = dict(base.get(spec.name, {}))
+        if supervised:
+            own.update({k: v for k, v in SUPERVISED_WIRING.get(spec.name, {}).items()
+                        if k != 'trusted_writers'})
+        inputs = spec.cls.io(own)[0]
+        trusted = [platoon_trusted_writers(inputs)]
+        if supervised and topics.TORQUE_CMD in inputs:
+            trusted.append(f'{topics.TORQUE_CMD}=safety_supervisor')
+        own['trusted_writers'] = ','.join(filter(None, trusted))
+        if spec.name == SUPERVISOR.name:  # lockstep: the simulator waits, so may it
+            own.setdefault('request_wait_s', 2.0)
+        out[spec.name] = own
+    return out

@@ -27,7 +27,8 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                   executor_kind: str = 'events', context: Any = None,
                   extra_nodes: Callable[[Any], Sequence[Any]] | None = None,
                   timeout_s: float = 3600.0, record: Path | None = None,
-                  monitors: bool | None = None) -> dict[str, Any]:
+                  monitors: bool | None = None, supervised: bool = False,
+                  params: dict[str, dict] | None = None) -> dict[str, Any]:
     """Drive the platoon; returns ``{'code', 'error', 'stats', 'series': [per car], 'topics',
     'published', 'wall_time_s'}`` (``wall_time_s`` the simulator's, from ``t_0``).
 
@@ -37,15 +38,19 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     the simulator keeps the recorder in step); the result then has ``'recorded'`` (messages per
     channel) and ``'recording'`` (the MCAP file).  ``monitors``: a live monitor per car that
     assembles its series (default: only when not recording; a recorded drive's series are read
-    back from the file, as acc-run does).
+    back from the file, as acc-run does).  ``supervised``: the safety supervisor on each car's
+    command path; ``params``: per node name, parameters every car's copy gets (e.g. the shipped
+    ``supervised`` file's; see :func:`acc_bringup.graph.platoon_node_params`).
     """
     watch = record is None if monitors is None else monitors
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from acc_bringup.graph import (NODES, RECORDER, platoon_recorder_params,
+    from acc_bringup.graph import (NODES, RECORDER, graph_nodes, platoon_node_params,
+                                   platoon_recorder_params, platoon_stack,
                                    platoon_start_condition, platoon_trusted_writers)
+    from acc_common import topics
     from acc_bringup.monitor import RunMonitor
     from acc_common.runtime import ensure_loopback, make_executor
     from vehicle_sim.platoon import load_platoon
@@ -58,20 +63,26 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     executor = make_executor(executor_kind, context=context)
     nodes: list[Any] = []
     try:
+        car_params = platoon_node_params(supervised, params)
+        recorder_params = platoon_recorder_params(vehicles, supervised)
         wiring = platoon_start_condition(
-            vehicles, record=record is not None,
+            vehicles, record=record is not None, nodes=graph_nodes(supervised),
+            params={**car_params, 'recorder': recorder_params},
             extra_subscriptions=RunMonitor.WATCHED_TOPICS if watch else ())
-        sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s)}
+        sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s),
+                      **((params or {}).get('vehicle_sim', {}))}
+        if supervised:  # each car's command comes from its supervisor
+            sim_params['trusted_writers'] = f'{topics.TORQUE_CMD}=safety_supervisor'
+
         sim = NODES[0].cls(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_params.items()])
         nodes.append(sim)
         watchers: list[Any] = []  # the live monitor of each car
         for i in range(1, vehicles + 1):
             ns_args = ['--ros-args', '-r', f'__ns:=/car{i}']
-            for spec in NODES[1:]:
+            for spec in platoon_stack(supervised):
                 nodes.append(spec.cls(context=context, cli_args=ns_args, parameter_overrides=[
-                    Parameter('trusted_writers',
-                              value=platoon_trusted_writers(spec.cls.io({})[0]))]))
+                    Parameter(k, value=v) for k, v in car_params[spec.name].items()]))
             if watch:
                 watchers.append(RunMonitor(context=context, cli_args=ns_args,
                                            trusted=platoon_trusted_writers(
@@ -81,7 +92,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
         if record is not None:
             recorder = RECORDER.cls(context=context, parameter_overrides=[
                 Parameter(k, value=v) for k, v in {
-                    **platoon_recorder_params(vehicles), 'output': str(record)}.items()])
+                    **recorder_params, 'output': str(record)}.items()])
             nodes.append(recorder)
         nodes += list(extra_nodes(context)) if extra_nodes is not None else []
         for node in nodes:

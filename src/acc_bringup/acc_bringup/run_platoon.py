@@ -7,7 +7,10 @@ acc-run records one vehicle), in lockstep; a process per node (default) or all o
 string; ``metrics.json`` holds them.  The verdict is never ``ok`` with a collision, a node that
 died or exited with an error, or a message lost between a writer and the recording.
 
-Not yet with a platoon: ``--supervisor``, ``--mode realtime``, scenario faults.
+With ``--supervisor`` each car has the safety supervisor on its command path (the simulator
+takes car i's command from ``/car<i>/safety_supervisor``).  ``--params`` files give every car's
+copy of a node the same parameters.  Not yet with a platoon: ``--mode realtime``, scenario
+faults.
 """
 
 from __future__ import annotations
@@ -26,21 +29,22 @@ import yaml
 
 from acc_bringup.run_common import EXIT_COLLISION, EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
-#: The stack of each car (the graph's nodes but the simulator).
-STACK = ('acc_outer', 'adaptive_inner', 'rls_monitor')
 
 
 def refusal(args: Any) -> str | None:
     """Why ``args`` cannot drive a platoon (None: they can)."""
     if not 1 <= args.platoon <= 100:
         return '--platoon must be 1..100'
-    if args.supervisor:
-        return '--platoon with --supervisor is not built yet'
     if args.mode != 'lockstep':
         return '--platoon runs in lockstep only'
-    if args.params:
-        return '--platoon takes no --params yet (the shipped defaults)'
     return None
+
+
+def _base_params(args: Any) -> dict[str, dict]:
+    """Per node name, the parameters of the ``--params`` files."""
+    from acc_bringup.graph import merged_parameters
+    from acc_bringup.run import shipped_params
+    return merged_parameters([shipped_params(p) for p in args.params])
 
 
 def run_platoon(args: Any) -> int:
@@ -53,6 +57,7 @@ def run_platoon(args: Any) -> int:
         return EXIT_USAGE
     try:
         scenario = load_platoon(args.scenario, args.platoon)
+        args.base_params = _base_params(args)
     except ConfigError as err:
         print(f'acc-run: {err}', file=sys.stderr)
         return EXIT_USAGE
@@ -85,7 +90,8 @@ def run_platoon(args: Any) -> int:
 def _in_process(args: Any, bag: Path | None) -> dict[str, Any]:
     from acc_bringup.platoon_graph import drive_platoon
     result = drive_platoon(args.platoon, args.scenario, float(args.duration), record=bag,
-                           executor_kind=args.executor)
+                           executor_kind=args.executor, supervised=args.supervisor,
+                           params=args.base_params)
     result['errors'] = [f'vehicle_sim: {result["error"]}'] if result['error'] else []
     if result.get('recorder_error'):
         result['errors'].append(f'recorder: {result["recorder_error"]}')
@@ -96,21 +102,27 @@ def _in_process(args: Any, bag: Path | None) -> dict[str, Any]:
 def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     """One parameters file for every process: the simulator by its name, each car's nodes by
     their fully qualified names (``/car1/acc_outer``)."""
-    from acc_bringup.graph import REGISTRY, platoon_start_condition, platoon_trusted_writers
+    from acc_bringup.graph import (graph_nodes, platoon_node_params, platoon_recorder_params,
+                                   platoon_start_condition)
     n = args.platoon
     reports = (out / 'reports').resolve()
-    wiring = platoon_start_condition(n, record=bag is not None)
+    car_params = platoon_node_params(args.supervisor, args.base_params)
+    wiring = platoon_start_condition(
+        n, record=bag is not None, nodes=graph_nodes(args.supervisor),
+        params={**car_params, 'recorder': platoon_recorder_params(n, args.supervisor)})
     params: dict[str, Any] = {'vehicle_sim': {'ros__parameters': {
         **wiring, 'scenario': str(Path(args.scenario).resolve()) if Path(
             args.scenario).is_file() else args.scenario, 'duration_s': float(args.duration),
         'command_timeout_s': float(args.command_timeout),
         'start_timeout_s': float(args.startup_timeout),
-        'report_path': str(reports / 'vehicle_sim.json')}}}
+        'report_path': str(reports / 'vehicle_sim.json'),
+        **args.base_params.get('vehicle_sim', {}),
+        **({'trusted_writers': '/powertrain/torque_cmd=safety_supervisor'}
+           if args.supervisor else {})}}}
     for i in range(1, n + 1):
-        for name in STACK:
+        for name, own in car_params.items():
             params[f'/car{i}/{name}'] = {'ros__parameters': {
-                'trusted_writers': platoon_trusted_writers(REGISTRY[name].cls.io({})[0]),
-                'report_path': str(reports / f'car{i}.{name}.json')}}
+                **own, 'report_path': str(reports / f'car{i}.{name}.json')}}
     return params
 
 
@@ -120,12 +132,13 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     from rclpy.parameter import Parameter
     from rclpy.task import Future
 
-    from acc_bringup.graph import REGISTRY, platoon_recorder_params
+    from acc_bringup.graph import REGISTRY, platoon_recorder_params, platoon_stack
     from acc_common.runtime import clean_stale_shm, ensure_loopback, make_executor
     ensure_loopback()
     clean_stale_shm()
     params_file = out / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(_node_params(args, out, bag), sort_keys=False))
+    params_file.write_text(yaml.dump(_node_params(args, out, bag), Dumper=_PlainDumper,
+                                     sort_keys=False))
     logs = out / 'logs'
     logs.mkdir(exist_ok=True)
     for stale in (out / 'reports').glob('*.json'):
@@ -135,8 +148,9 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     recorder = None
     if bag is not None:
         recorder = REGISTRY['recorder'].cls(parameter_overrides=[
-            Parameter(k, value=v) for k, v in {**platoon_recorder_params(args.platoon),
-                                               'output': str(bag)}.items()])
+            Parameter(k, value=v) for k, v in {
+                **platoon_recorder_params(args.platoon, args.supervisor),
+                'output': str(bag)}.items()])
         executor.add_node(recorder)
     procs: dict[str, subprocess.Popen] = {}
     handles = []
@@ -145,8 +159,9 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     try:
         launches: list[tuple[str, str, list[str]]] = [
             ('vehicle_sim', REGISTRY['vehicle_sim'].module, [])]
-        launches += [(f'car{i}.{name}', REGISTRY[name].module, ['-r', f'__ns:=/car{i}'])
-                     for i in range(1, args.platoon + 1) for name in STACK]
+        launches += [(f'car{i}.{spec.name}', spec.module, ['-r', f'__ns:=/car{i}'])
+                     for i in range(1, args.platoon + 1)
+                     for spec in platoon_stack(args.supervisor)]
         for label, module, extra in launches:
             handle = open(logs / f'{label}.log', 'w', encoding='utf-8')
             handles.append(handle)
@@ -193,13 +208,25 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             errors.append(f'recorder: {recorder.error}')
         else:
             from acc_bringup.platoon_graph import series_of_recording
-            series = series_of_recording(recorder.writer.path)
+            from acc_bringup.recording import RecordingReadError
+            try:
+                series = series_of_recording(recorder.writer.path)
+            except RecordingReadError as err:  # nothing driven: the errors above say why
+                errors.append(f'the recording holds no drive: {err}')
     stats = report.get('stats', {})
     return {'code': sims_code(procs['vehicle_sim'].returncode), 'error': report.get('error'),
             'stats': stats, 'collision': report.get('collision'), 'series': series,
             'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
             'recording': str(recorder.writer.path) if recorder is not None else None,
             'errors': errors, 'published_by_node': published}
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """No anchors and aliases: rcl's parameter file parser does not take them (every car's
+    copy of a node shares its parameter lists)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 def sims_code(code: int | None) -> int:
