@@ -156,7 +156,9 @@ def test_a_lead_change_does_not_make_a_string():
     with pytest.raises(ConfigError, match='lead change'):
         load_platoon('cut_in', 3)
     with pytest.raises(ConfigError, match='1 to 100'):
-        load_platoon('reference', 0)
+        load_platoon('reference', 101)
+    with pytest.raises(ConfigError, match='no platoon section'):
+        load_platoon('reference')  # 0: as many as its section says, and it has none
 
 
 def test_the_prediction_for_a_measured_string_is_the_model_driven_by_its_lead():

@@ -110,14 +110,26 @@ class Launching(RunParts):
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
             if self.record and not self.interrupted:
-                published: Counter = Counter()
-                for node in nodes:
-                    published.update(node.published)
                 recorder = nodes[-1]
+
+                def published_now() -> Counter:
+                    counts: Counter = Counter()
+                    for node in nodes:
+                        counts.update(node.published)
+                    return counts
+                # Until the recorder has all that was published, counted anew at each turn: an
+                # out-of-loop node (the RLS in real time) may still publish its last sample
+                # from a callback of this very loop (CI saw one /rls/estimate lost so); done
+                # when a turn publishes nothing new and the recorder has everything.
                 deadline = time.monotonic() + 10.0
-                while time.monotonic() < deadline and any(
-                        recorder.received.get(t, 0) < n for t, n in published.items()
-                        if t in recorder.received):
+                while time.monotonic() < deadline:
+                    published = published_now()
+                    if not any(recorder.received.get(t, 0) < n for t, n in published.items()
+                               if t in recorder.received):
+                        executor.spin_once(timeout_sec=0.05)
+                        if published_now() == published:
+                            break
+                        continue
                     executor.spin_once(timeout_sec=0.05)
         finally:
             self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)

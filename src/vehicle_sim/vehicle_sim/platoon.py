@@ -136,7 +136,7 @@ def section_vehicles(name_or_file: str) -> int:
     from vehicle_sim.scenario import scenario_path
     try:
         data = yaml.safe_load(Path(scenario_path(name_or_file)).read_text(encoding='utf-8'))
-    except (ConfigError, OSError, yaml.YAMLError):
+    except (ConfigError, OSError, ValueError, yaml.YAMLError):  # ValueError: not UTF-8
         return 0
     return platoon_section(data)[0] if isinstance(data, Mapping) else 0
 
