@@ -106,15 +106,15 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
         recorded: dict[str, int] = {}
         if recorder is not None:  # everything published is in before the file is closed
             from collections import Counter
-            published: Counter = Counter()
-            for node in nodes:
-                if node is not recorder:
-                    published.update(getattr(node, 'published', {}))
-            until = time.monotonic() + 30.0
-            while time.monotonic() < until and any(
-                    recorder.received.get(t, 0) < n for t, n in published.items()
-                    if t in recorder.received):
-                executor.spin_once(timeout_sec=0.05)
+
+            def published_now() -> Counter:
+                counts: Counter = Counter()
+                for node in nodes:
+                    if node is not recorder:
+                        counts.update(getattr(node, 'published', {}))
+                return counts
+            recorder.catch_up(published_now, lambda: executor.spin_once(timeout_sec=0.05),
+                              timeout_s=30.0)
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}

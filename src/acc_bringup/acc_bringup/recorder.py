@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 import time
-from typing import Any
+from typing import Any, Callable, Mapping
 
 from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
@@ -228,6 +228,29 @@ class RecorderNode(CountedNode):
                 return
             seen(topic, stamp)
         return receive
+
+    def has_all(self, published: Mapping[str, int]) -> bool:
+        """Every message of ``published`` (count per topic) that this recorder records is in."""
+        return not any(self.received.get(t, 0) < n for t, n in published.items()
+                       if t in self.received)
+
+    def catch_up(self, published: Callable[[], Mapping[str, int]],
+                 spin: Callable[[], None], timeout_s: float = 10.0) -> bool:
+        """Spin (``spin()``: one turn of the executor it is on) until it has all that was
+        ``published()`` -- counted anew at each turn, since a node on the same executor may
+        still publish from a callback of this very loop (an out-of-loop node's last sample;
+        CI once lost an /rls/estimate so) -- and a turn then adds nothing; or until
+        ``timeout_s``.  Returns whether it caught up."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            counts = dict(published())
+            if self.has_all(counts):
+                spin()
+                if dict(published()) == counts:
+                    return True
+                continue
+            spin()
+        return self.has_all(published())
 
     def _fail(self, reason: str) -> None:
         self.error = reason

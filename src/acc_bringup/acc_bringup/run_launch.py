@@ -117,20 +117,7 @@ class Launching(RunParts):
                     for node in nodes:
                         counts.update(node.published)
                     return counts
-                # Until the recorder has all that was published, counted anew at each turn: an
-                # out-of-loop node (the RLS in real time) may still publish its last sample
-                # from a callback of this very loop (CI saw one /rls/estimate lost so); done
-                # when a turn publishes nothing new and the recorder has everything.
-                deadline = time.monotonic() + 10.0
-                while time.monotonic() < deadline:
-                    published = published_now()
-                    if not any(recorder.received.get(t, 0) < n for t, n in published.items()
-                               if t in recorder.received):
-                        executor.spin_once(timeout_sec=0.05)
-                        if published_now() == published:
-                            break
-                        continue
-                    executor.spin_once(timeout_sec=0.05)
+                recorder.catch_up(published_now, lambda: executor.spin_once(timeout_sec=0.05))
         finally:
             self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
             self.sim_ended = sim.ended
@@ -221,11 +208,7 @@ class Launching(RunParts):
             self._stop(procs)
             if recorder is not None and not self.interrupted:
                 published = self._published_counts(workdir / 'reports', exclude='recorder')
-                deadline = time.monotonic() + 10.0
-                while time.monotonic() < deadline and any(
-                        recorder.received.get(t, 0) < n for t, n in published.items()
-                        if t in recorder.received):
-                    spin(0.05)
+                recorder.catch_up(lambda: published, lambda: spin(0.05))
         finally:
             self._stop(procs)
             for handle in handles:

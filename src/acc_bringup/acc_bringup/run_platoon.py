@@ -179,11 +179,9 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
         _stop(procs)
         published = _published(out / 'reports')
         if recorder is not None:  # everything published is in before the file is closed
-            until = time.monotonic() + 10.0
-            while time.monotonic() < until and any(
-                    recorder.received.get(t, 0) < n for t, n in published.items()
-                    if t in recorder.received):
-                executor.spin_until_future_complete(never, timeout_sec=0.05)
+            recorder.catch_up(lambda: published,
+                              lambda: executor.spin_until_future_complete(never,
+                                                                          timeout_sec=0.05))
     finally:
         _stop(procs)
         for handle in handles:

@@ -69,6 +69,16 @@ MODES = ('lockstep', 'realtime')
 EXIT_COLLISION = ending.EXIT_COLLISION
 
 
+def _member(x: Any, i: int) -> Any:
+    """Member ``i`` of a platoon's value (one shared by every member is that value)."""
+    return x[i] if np.ndim(x) else x
+
+
+def _whole(x: Any, i: int) -> Any:
+    """The one ego's value, as it is."""
+    return x
+
+
 def parse_counts(text: str, what: str) -> dict[str, int]:
     """``"/a=2,/b=1"`` -> ``{'/a': 2, '/b': 1}``; raises ConfigError naming the bad item."""
     counts = {}
@@ -270,16 +280,15 @@ class VehicleSimNode(CountedNode):
                     self._ego_accel):
             set_time(msg.header.stamp, ns)
         platoon = self.vehicles != ['']
+        pick = _member if platoon else _whole
         for i, pubs in enumerate(self._pubs):
-            at = (lambda x: np.broadcast_to(x, self.world.batch_shape)[i]) if platoon else (
-                lambda x: x)
-            self._lead_pose.pose.position.x = float(at(meas.x_lead))
-            self._lead_twist.twist.linear.x = float(at(meas.v_lead))
-            self._ego_pose.pose.position.x = float(at(meas.x_ego))
+            self._lead_pose.pose.position.x = float(pick(meas.x_lead, i))
+            self._lead_twist.twist.linear.x = float(pick(meas.v_lead, i))
+            self._ego_pose.pose.position.x = float(pick(meas.x_ego, i))
             o = self._ego_pose.pose.orientation
-            o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(at(obs.grade_rad))))
-            self._ego_twist.twist.linear.x = float(at(meas.v_ego))
-            self._ego_accel.accel.linear.x = float(at(meas.accel_ego))
+            o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(pick(obs.grade_rad, i))))
+            self._ego_twist.twist.linear.x = float(pick(meas.v_ego, i))
+            self._ego_accel.accel.linear.x = float(pick(meas.accel_ego, i))
             lead_pose, lead_twist, ego_pose, ego_twist, ego_accel, status, truth = pubs
             lead_pose.publish(self._lead_pose)
             lead_twist.publish(self._lead_twist)
@@ -287,14 +296,14 @@ class VehicleSimNode(CountedNode):
             ego_twist.publish(self._ego_twist)
             ego_accel.publish(self._ego_accel)
             status.publish(fill(self._status_msg, ns, {
-                'gear': at(obs.gear), 'torque_applied_nm': at(obs.torque_applied)}))
+                'gear': pick(obs.gear, i), 'torque_applied_nm': pick(obs.torque_applied, i)}))
             truth.publish(fill(self._truth_msg, ns, {
-                'gain_true': at(obs.gain), 'grade_rad': at(obs.grade_rad),
-                'lead_accel_mps2': at(obs.lead_accel), 'a0_mps2': at(sc.a0_mps2),
-                'a1_per_s': at(obs.a1_per_s), 'a2_per_m': at(obs.a2_per_m),
-                'torque_applied_nm': at(obs.torque_applied), 'mass_kg': at(obs.mass_kg),
-                'gear': at(obs.gear), 'gap_m': at(obs.gap_m),
-                'collision_speed_mps': at(obs.collision_speed_mps)}))
+                'gain_true': pick(obs.gain, i), 'grade_rad': pick(obs.grade_rad, i),
+                'lead_accel_mps2': pick(obs.lead_accel, i), 'a0_mps2': pick(sc.a0_mps2, i),
+                'a1_per_s': pick(obs.a1_per_s, i), 'a2_per_m': pick(obs.a2_per_m, i),
+                'torque_applied_nm': pick(obs.torque_applied, i), 'mass_kg': pick(obs.mass_kg, i),
+                'gear': pick(obs.gear, i), 'gap_m': pick(obs.gap_m, i),
+                'collision_speed_mps': pick(obs.collision_speed_mps, i)}))
         self.stats['samples_published'] += 1
         if self.collision is None and bool(np.any(self.world.collided)):
             self._collided(obs)
