@@ -834,3 +834,11 @@ MIN_GAP_M = 33.191
 MAX_TRACKING_ERROR_MPS = 0.392
 FINAL_B_HAT = 7.200872e-4
 SAMPLE_COUNT = 8001
+
+#: vehicle_sim's default clock_period_samples: /clock at t_0, every 10th sample and the last.
+CLOCK_PERIOD_SAMPLES = 10
+
+
+def clock_messages(states: int, period: int = CLOCK_PERIOD_SAMPLES) -> int:
+    """How many /clock messages a drive of ``states`` published states carries."""
+    return len({k for k in range(states) if k % period == 0} | {states - 1})

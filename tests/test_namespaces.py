@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter
 from acc_bringup.graph import NODES, start_condition
 from acc_bringup.monitor import RunMonitor
 from acc_common import topics
-from reference_figures import SAMPLE_COUNT
+from reference_figures import SAMPLE_COUNT, clock_messages
 from rostools import ros_context, spin_until
 from vehicle_sim.scenario import load_scenario
 
@@ -98,7 +98,7 @@ def test_every_vehicle_topic_moves_and_the_shared_ones_stay(namespaced_drive):
     assert {f'car1/{spec.name}' for spec in NODES} <= namespaced_drive['status']
     published = namespaced_drive['published']
     assert published['vehicle_sim'][f'{NS}/ego/pose'] == SAMPLE_COUNT + 1
-    assert published['vehicle_sim'][topics.CLOCK] == SAMPLE_COUNT + 1
+    assert published['vehicle_sim'][topics.CLOCK] == clock_messages(SAMPLE_COUNT + 1)
 
 
 def test_the_namespaced_drive_is_the_reference_drive(namespaced_drive, reference_offline):

@@ -11,6 +11,7 @@ from geometry_msgs.msg import WrenchStamped
 from acc_bringup.closed_loop import simulate
 from acc_bringup.platoon_graph import drive_platoon, main
 from acc_common import topics
+from reference_figures import clock_messages
 from rostools import ros_context
 from vehicle_sim.platoon import load_platoon
 
@@ -61,7 +62,7 @@ def test_one_simulator_drives_three_namespaced_stacks_in_lockstep(platoon_drive)
                       topics.OUTER_STATE):
             assert f'/car{i}{topic}' in found
     assert topics.EGO_POSE not in found and topics.TORQUE_CMD not in found
-    assert platoon_drive['published'][topics.CLOCK] == samples + 1
+    assert platoon_drive['published'][topics.CLOCK] == clock_messages(samples + 1)
 
 
 def test_the_intruder_is_not_car2_s_controller(platoon_drive):
@@ -128,7 +129,7 @@ def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
                       topics.OUTER_STATE, topics.INNER_STATE, topics.RLS_ESTIMATE,
                       topics.TRUTH):
             assert recorded[car + topic] == states, car + topic
-    assert recorded[topics.CLOCK] == states
+    assert recorded[topics.CLOCK] == clock_messages(states)
     assert not any(t.startswith('/acc_graph/untrusted') for t in recorded)
 
 

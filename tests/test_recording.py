@@ -17,12 +17,12 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from acc_bringup.bag import BagWriter, RecordingError, message_definition
-from reference_figures import FINAL_B_HAT, MIN_GAP_M, SAMPLE_COUNT
+from reference_figures import FINAL_B_HAT, MIN_GAP_M, SAMPLE_COUNT, clock_messages
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ACC_RUN = [sys.executable, '-m', 'acc_bringup.run']
-PER_SAMPLE = ('/clock', '/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
+PER_SAMPLE = ('/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
               '/vehicle_sim/truth', '/acc/accel_ref', '/acc_outer/state',
               '/powertrain/torque_cmd', '/adaptive_inner/state', '/rls/estimate')
 
@@ -34,6 +34,8 @@ def test_nothing_is_lost_on_the_reference_drive(reference_run):
     for topic in PER_SAMPLE:
         assert rec['topics'][topic] == {'published': SAMPLE_COUNT + 1,
                                         'recorded': SAMPLE_COUNT + 1}, topic
+    clock = clock_messages(SAMPLE_COUNT + 1)  # /clock every 10th sample, not lost either
+    assert rec['topics']['/clock'] == {'published': clock, 'recorded': clock}
     assert rec['topics']['/diagnostics']['published'] > 0
 
 
@@ -229,8 +231,8 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
     # Complete chunks only: every per-sample topic goes on up to the last chunk boundary.
     # (Where each starts depends on when this recorder, which the drive does not wait for,
     # matched that topic's writer, so the counts are not compared.)
-    ends = [last[t] for t in PER_SAMPLE if t in last]
-    assert len(ends) == len(PER_SAMPLE)
+    ends = [last[t] for t in (*PER_SAMPLE, '/clock') if t in last]
+    assert len(ends) == len(PER_SAMPLE) + 1
     assert max(ends) - min(ends) < 200 * 10_000_000  # 200 samples of 0.01 s
 
 

@@ -80,6 +80,10 @@ def message_class(type_name: str) -> Any:
     return getattr(importlib.import_module(f'{package}.msg'), name)
 
 
+#: How far ahead of the latest /clock a sample's stamp may set its log time [ns].
+LOG_AHEAD_MAX_NS = 10 * 10**9
+
+
 class RecorderNode(CountedNode):
     """Subscribe raw to the graph's topics (or ``topics``) and write them to a bag directory."""
 
@@ -204,6 +208,7 @@ class RecorderNode(CountedNode):
     def _callback(self, topic: str):
         seen = self.progress.seen
         is_clock = topic == topics.CLOCK
+        per_sample = (graph_topic(topic) or topic) in topics.VEHICLE
 
         def receive(data: bytes) -> None:
             if is_clock:  # receive time in sim time: the latest /clock taken in (what rclpy's
@@ -221,6 +226,11 @@ class RecorderNode(CountedNode):
                 except Exception:  # noqa: BLE001 - bytes that do not parse: kept, not raised
                     self.malformed[topic] = self.malformed.get(topic, 0) + 1
                     stamp = None
+                if (per_sample and self._sim_time and stamp is not None
+                        and log_ns < stamp <= log_ns + LOG_AHEAD_MAX_NS):
+                    # /clock comes every few samples (vehicle_sim clock_period_samples): a
+                    # sample's message is taken in at its own time, as with a /clock per sample
+                    log_ns = stamp
                 self.writer.write(record, log_ns, log_ns if stamp is None else stamp, data)
             except RecordingError as err:
                 self._fail(str(err))

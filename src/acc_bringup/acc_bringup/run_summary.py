@@ -247,15 +247,16 @@ class Summary(RunParts):
         """Samples missing from each of ``topics_`` (of a node killed after its hang): every
         sample before the hang must be there, and none after the first that is not.  The
         recording keeps each message's own stamp as its publish time, so these are compared
-        with the stamps of /clock (the recording is read once for all of them)."""
+        with the samples the simulator published (its /ego/pose: /clock comes only every few
+        samples; the recording is read once for all of them)."""
         import numpy as np
 
         from acc_bringup.recording import read_recording
-        from acc_common.topics import CLOCK
+        from acc_common.topics import EGO_POSE
         none = np.zeros(0, np.int64)
-        channels = read_recording(path, {*topics_, CLOCK}, columns=dict.fromkeys(
-            (*topics_, CLOCK), ()))
-        samples = channels[CLOCK].publish_ns if CLOCK in channels else none
+        channels = read_recording(path, {*topics_, EGO_POSE}, columns=dict.fromkeys(
+            (*topics_, EGO_POSE), ()))
+        samples = channels[EGO_POSE].publish_ns if EGO_POSE in channels else none
         hang_s = min(f['injected_at_sim_s'] for f in self.injected
                      if f['action'] in SILENCING)
         before = samples < round(hang_s * 1e9)

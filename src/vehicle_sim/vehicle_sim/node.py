@@ -139,6 +139,11 @@ class VehicleSimNode(CountedNode):
                     'comma-separated')
         ready = p('start_ready_topics', '', 'Sync topics whose first message (a consumer saying '
                   'all its inputs are matched) must arrive before t_0: comma-separated')
+        self.clock_period = p('clock_period_samples', 10, 'Publish /clock at t_0, every N-th '
+                              'sample and the last one (1 = every sample). The controllers '
+                              'run on their samples\' stamps, so this only sets how finely '
+                              'sim-time clocks (timers, logs, diagnostics stamps) follow', 1,
+                              1000)
         self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
                              'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
         platoon = p('platoon_vehicles', 0, 'Followers in a string behind the scenario\'s lead, '
@@ -274,8 +279,10 @@ class VehicleSimNode(CountedNode):
         meas = self.world.measure()  # what the sensors report (the truth goes on TRUTH)
         ns = obs.stamp_ns
         sc = self.scenario
-        set_time(self._clock_msg.clock, ns)
-        self._clock_pub.publish(self._clock_msg)
+        k = self.stats['samples_published']
+        if k % self.clock_period == 0 or self.world.finished or np.any(self.world.collided):
+            set_time(self._clock_msg.clock, ns)
+            self._clock_pub.publish(self._clock_msg)
         for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
                     self._ego_accel):
             set_time(msg.header.stamp, ns)
