@@ -18,6 +18,7 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
+from acc_common.elementwise import clip, minimum, where
 
 #: Modes reported in :class:`OuterOutput.mode`.
 MODE_GAP = 0.0
@@ -56,17 +57,18 @@ class OuterConfig:
 
 
 class OuterOutput(NamedTuple):
-    """Result of :func:`accel_reference` (arrays of the broadcast input shape)."""
+    """Result of :func:`accel_reference`: arrays of the broadcast input shape, or numbers
+    for numbers (one vehicle)."""
 
-    a_ref: np.ndarray        #: saturated acceleration reference [m/s^2]
-    desired_gap: np.ndarray  #: s_d = s0 + h v [m]
-    gap_error: np.ndarray    #: e_s = s - s_d [m]
-    relative_speed: np.ndarray  #: dv = v_L - v [m/s]
-    a_gap: np.ndarray        #: gap-mode acceleration k_p e_s + k_d dv [m/s^2]
-    a_speed: np.ndarray      #: speed-mode acceleration k_v^s (v_set - v) [m/s^2]
-    mode: np.ndarray         #: MODE_GAP or MODE_SPEED, whichever the min selected
-    saturated: np.ndarray    #: -1 at a_min, +1 at a_max, 0 inside
-    stopping: np.ndarray     #: bool: the stop-and-go stop completes a stop
+    a_ref: Real        #: saturated acceleration reference [m/s^2]
+    desired_gap: Real  #: s_d = s0 + h v [m]
+    gap_error: Real    #: e_s = s - s_d [m]
+    relative_speed: Real  #: dv = v_L - v [m/s]
+    a_gap: Real        #: gap-mode acceleration k_p e_s + k_d dv [m/s^2]
+    a_speed: Real      #: speed-mode acceleration k_v^s (v_set - v) [m/s^2]
+    mode: Real         #: MODE_GAP or MODE_SPEED, whichever the min selected
+    saturated: Real    #: -1 at a_min, +1 at a_max, 0 inside
+    stopping: Real     #: bool: the stop-and-go stop completes a stop
 
 
 def gap(x_lead: Real, x_ego: Real, vehicle_length_m: float) -> Real:
@@ -98,16 +100,17 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
     relative_speed = v_lead - v
     a_gap = cfg.kp_gap * gap_error + cfg.kd_relative_speed * relative_speed
     a_speed = cfg.kp_speed * (cfg.speed_setpoint_mps - v)
-    a_min_sel = np.minimum(a_gap, a_speed)
-    a_ref = np.clip(a_min_sel, cfg.accel_min_mps2, cfg.accel_max_mps2)
-    mode = np.where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
-    saturated = np.where(a_min_sel < cfg.accel_min_mps2, -1.0,
-                         np.where(a_min_sel > cfg.accel_max_mps2, 1.0, 0.0))
-    stopping = np.zeros(np.shape(a_ref), dtype=bool)
+    # elementwise: numbers for one vehicle (no numpy call per operation), arrays for a batch
+    a_min_sel = minimum(a_gap, a_speed)
+    a_ref = clip(a_min_sel, cfg.accel_min_mps2, cfg.accel_max_mps2)
+    mode = where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
+    saturated = where(a_min_sel < cfg.accel_min_mps2, -1.0,
+                      where(a_min_sel > cfg.accel_max_mps2, 1.0, 0.0))
+    stopping = np.zeros(np.shape(a_ref), dtype=bool) if np.ndim(a_ref) else False
     if cfg.stop_speed_mps > 0:
         stopping = ((v < cfg.stop_speed_mps) & (v_lead < cfg.stop_speed_mps)
                     & (gap_error < cfg.stop_gap_margin_m))
-        a_ref = np.where(stopping, np.minimum(a_ref, -cfg.stop_decel_mps2), a_ref)
+        a_ref = where(stopping, minimum(a_ref, -cfg.stop_decel_mps2), a_ref)
     return OuterOutput(a_ref, desired_gap, gap_error, relative_speed, a_gap, a_speed, mode,
                        saturated, stopping)
 

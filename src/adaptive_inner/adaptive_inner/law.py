@@ -30,6 +30,7 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ordered, check_ranges, param, require
+from acc_common.elementwise import clip, minimum, scalar, where
 from acc_common.linalg import dot
 
 N_THETA = 5
@@ -126,13 +127,15 @@ class InnerOutput(NamedTuple):
 def command_speed_step(v_c: Real, a_ref: Real, ts: float,
                        v_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Saturated integration of ``a_ref`` (section 7); returns ``(v_c_next, a_c)``."""
-    v_next = np.clip(v_c + ts * a_ref, 0.0, v_max)
+    v_next = clip(v_c + ts * a_ref, 0.0, v_max)
     return v_next, (v_next - v_c) / ts
 
 
 def regressor(a_c: Real, e: Real, v: Real, grade_rad: Real,
               kv: float, g: float) -> Real:
     """``phi = [a_c - k_e e, 1, v, v^2, g sin(alpha)]``, stacked on the last axis."""
+    if scalar(a_c, e, v, grade_rad):  # one vehicle: the same arithmetic, one array built
+        return np.array([a_c - kv * e, 1.0, v, v * v, g * np.sin(grade_rad)])
     a_c, e, v, grade_rad = np.broadcast_arrays(*(np.asarray(x, dtype=float)
                                                  for x in (a_c, e, v, grade_rad)))
     return np.stack([a_c - kv * e, np.ones_like(v), v, v * v, g * np.sin(grade_rad)], axis=-1)
@@ -141,8 +144,8 @@ def regressor(a_c: Real, e: Real, v: Real, grade_rad: Real,
 def saturate_torque(torque_raw: Real, lo: float, hi: float) -> tuple[np.ndarray,
                                                                            np.ndarray]:
     """Clip to ``[lo, hi]``; returns ``(torque, flag)`` with flag -1/0/+1."""
-    flag = np.where(torque_raw < lo, -1.0, np.where(torque_raw > hi, 1.0, 0.0))
-    return np.clip(torque_raw, lo, hi), flag
+    flag = where(torque_raw < lo, -1.0, where(torque_raw > hi, 1.0, 0.0))
+    return clip(torque_raw, lo, hi), flag
 
 
 def adaptation_rate(phi: Real, e: Real, gamma: Real) -> Real:
@@ -270,7 +273,7 @@ class AdaptiveInnerLoop:
         ts = cfg.sample_time_s
         if cfg.gear_scheduling and gear is not None:
             self._schedule(gear)
-        zeros = np.zeros(np.shape(v), dtype=bool)
+        zeros = np.zeros(np.shape(v), dtype=bool) if np.ndim(v) else False
         overridden = zeros
         if torque_applied is not None and self.torque_prev is not None:
             overridden = np.abs(np.asarray(torque_applied) - self.torque_prev) > (
@@ -288,21 +291,21 @@ class AdaptiveInnerLoop:
         holding = zeros
         if cfg.standstill_hold_nm > 0:  # at rest by command: brake, whatever theta_hat says
             holding = (v_c <= 0.0) & (np.asarray(a_ref) <= 0.0)
-            torque = np.where(holding, np.minimum(torque, -cfg.standstill_hold_nm), torque)
+            torque = where(holding, minimum(torque, -cfg.standstill_hold_nm), torque)
         rate_limited = zeros
         if cfg.torque_rate_max_nmps > 0 and base is not None:
             step = cfg.torque_rate_max_nmps * ts
-            limited = np.clip(torque, base - step, base + step)
+            limited = clip(torque, base - step, base + step)
             rate_limited = limited != torque
             torque = limited
-        in_dead_zone = np.abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else zeros
+        in_dead_zone = abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else zeros
         gated = in_dead_zone | holding | ((saturated != 0.0) | rate_limited | overridden
                                            if cfg.saturation_gating else False)
         if self.robust:
             scale = self._scale[..., None]
             theta_next, at_bound = robust_step(theta, phi, e, self._gamma, ts,
                                                self._lower * scale, self._upper * scale,
-                                               ~gated, cfg.sigma_leakage,
+                                               np.logical_not(gated), cfg.sigma_leakage,
                                                self._leak * scale)
         else:  # the lesson's ideal law, evaluated exactly as its listing does
             theta_next, at_bound = projected_gradient_step(theta, phi, e, self._gamma, ts,

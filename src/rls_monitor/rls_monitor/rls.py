@@ -22,6 +22,7 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
+from acc_common.elementwise import scalar
 from acc_common.linalg import dot, matvec, vecmat
 
 N_BETA = 4
@@ -111,6 +112,9 @@ class RlsStep(NamedTuple):
 def scaled_regressor(torque: Real, v: Real, torque_scale: float,
                      speed_scale: float) -> Real:
     """``[T/T_s, -1, -v/v_s, -(v/v_s)^2]`` stacked on the last axis (problem 5)."""
+    if scalar(torque, v):  # one vehicle: the same arithmetic, one array built
+        vn = v / speed_scale
+        return np.array([torque / torque_scale, -1.0, -vn, -np.float_power(vn, 2)])
     torque, v = np.broadcast_arrays(np.asarray(torque, float), np.asarray(v, float))
     vn = v / speed_scale
     # float_power is libm pow for a number and an array alike: the listing squares a number
@@ -166,9 +170,6 @@ def covariance_health(covariance: Real) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(divide='ignore', invalid='ignore'):
         cond = np.where(smallest > 0, largest / smallest, np.inf)
     return trace, cond
-
-
-_ALL_OF_ONE = np.zeros(1, dtype=int)
 
 
 def _flat(x: Real, shape: tuple) -> Real:
@@ -378,6 +379,37 @@ class RlsEstimator:
             step = RlsStep(*(x.reshape(shape + x.shape[1:]) for x in step))
         return step
 
+    def update_one(self, row: int, torque: float, v: float, accel: float,
+                   grade_rad: float) -> RlsStep:
+        """:meth:`update` of the one estimator in flat row ``row``, with numbers: the same law
+        (:func:`rls_update`) and the same refusals, without the batch's gathering and
+        scattering (one vehicle's path: a node's, ~4x faster).  Without an excitation window
+        and with one forgetting factor; otherwise it is :meth:`update` itself."""
+        cfg = self.cfg
+        if self.excitation is not None or np.ndim(cfg.forgetting_factor):
+            step = self.update(np.array([torque]), np.array([v]), np.array([accel]),
+                               np.array([grade_rad]), rows=np.array([row]))
+            assert step is not None
+            return RlsStep(*(x[0] for x in step))
+        beta = self.beta.reshape(-1, N_BETA)
+        covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
+        phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
+        y = measured_output(accel, grade_rad, cfg.gravity_mps2)
+        lam = float(cfg.forgetting_factor)
+        step = rls_update(beta[row], covariance[row], phi, y, lam)
+        if (cfg.covariance_trace_max > 0 and lam < 1.0
+                and np.trace(step.covariance) > cfg.covariance_trace_max):
+            step = step._replace(covariance=step.covariance * lam)  # this step unforgotten
+        self._frozen.reshape(-1)[row] = False
+        if np.isfinite(step.beta).all() and np.isfinite(step.covariance).all():
+            beta[row] = step.beta
+            covariance[row] = step.covariance
+            self.residual.reshape(-1)[row] = step.residual
+        else:  # refused: the state keeps its last finite value
+            self.residual.reshape(-1)[row] = math.nan
+            self.rejected.reshape(-1)[row] += 1
+        return step
+
     @property
     def physical(self) -> Real:
         """Current ``[b, a0, a1, a2]``."""
@@ -519,15 +551,16 @@ class GearRls:
         self._skipped = self._skipped + skip
         if np.asarray(skip).all():
             return None
-        members = (_ALL_OF_ONE if shape == () else np.flatnonzero(~skip.reshape(-1)))
+        if shape == ():  # one vehicle: its engaged bank, with numbers
+            row = int(self._rows(self._index(self._gear)))
+            return self.bank.update_one(row, float(torque), float(v), float(accel),
+                                        float(grade_rad))
+        members = np.flatnonzero(~skip.reshape(-1))
         rows = self._rows(self._index(self._gear)).reshape(-1)[members]
 
         def each(x):
             return _flat(np.asarray(x, dtype=float), shape)[members]
-        step = self.bank.update(each(torque), each(v), each(accel), each(grade_rad),
-                                rows=rows)
-        if shape == () and step is not None:
-            return RlsStep(*(x[0] for x in step))
+        self.bank.update(each(torque), each(v), each(accel), each(grade_rad), rows=rows)
         return None
 
     def _rows(self, index: Real) -> Real:
