@@ -1,11 +1,16 @@
 #!/usr/bin/env python3
-"""Wall time of the lockstep reference drive, as ratios against a baseline in this process.
+"""Wall time of the lockstep reference drive, as ratios against baselines in this process.
 
-Baseline: the offline closed loop (the same cores, no ROS) run in this process.  Measured:
-the node graph in one process with each executor, and (optionally) acc-run with a process per
-node, without recording (bench/bench_recording.py measures what the recorder adds).  For the
-graph, the drive time is the simulator's own measurement from publishing t_0 to
-the last sample (start-up and discovery excluded; reported separately).
+Baselines, run in this process: the lesson's listing (``run_simulation`` of section 9, loaded
+from the seed text beside the checkout when it is there) and the offline closed loop (the
+same cores as the graph, no ROS).  Measured: the node graph in one process and with a process
+per node, recorded as ``acc-run`` records by default, and the variants that show what a
+choice costs: ``/clock`` every sample (``clock_period_samples: 1``, the graph before it went
+to every 10th), not recorded, and a process per node over UDP on loopback instead of shared
+memory.  The cases are interleaved round by round and medians reported (the machine is
+shared).  For the graph, the drive time is the simulator's own measurement from publishing
+t_0 to the last sample (start-up and discovery excluded; the whole process time is the last
+column).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
 Prints a table; nothing here is asserted (speed is never a test).
@@ -14,6 +19,8 @@ Prints a table; nothing here is asserted (speed is never a test).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import statistics
@@ -22,23 +29,27 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_sweep import lesson_listing  # noqa: E402
 
 from acc_bringup.closed_loop import simulate  # noqa: E402
 from acc_bringup.run import Run, build_parser  # noqa: E402
 from vehicle_sim.scenario import load_scenario  # noqa: E402
 
+CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
-def graph_in_process(executor: str, duration: float) -> tuple[float, float]:
+
+def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
     out = tempfile.mkdtemp(prefix='acc-bench-')
-    args = build_parser().parse_args(['--in-process', '--executor', executor, '--quiet',
-                                      '--duration', str(duration), '--no-record', '--out', out])
+    args = build_parser().parse_args(['--in-process', '--quiet', '--duration', str(duration),
+                                      '--out', out, *extra])
     run = Run(args)
     start = time.perf_counter()
-    import contextlib
-    import io
     with contextlib.redirect_stdout(io.StringIO()):
         code = run.execute()
     total = time.perf_counter() - start
@@ -47,12 +58,13 @@ def graph_in_process(executor: str, duration: float) -> tuple[float, float]:
     return run.wall_time_s, total
 
 
-def graph_processes(executor: str, duration: float) -> tuple[float, float]:
+def graph_processes(duration: float, extra: list[str],
+                    env: dict[str, str] | None = None) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--executor', executor,
-                               '--duration', str(duration), '--out', out, '--no-record'],
-                              capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--duration',
+                               str(duration), '--out', out, '--quiet', *extra],
+                              capture_output=True, text=True, env={**os.environ, **(env or {})})
         total = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stdout + proc.stderr)
@@ -68,40 +80,56 @@ def main() -> int:
     scenario = load_scenario('reference')
     if opts.duration > 0:
         scenario = type(scenario)(**{**scenario.__dict__, 'duration_s': opts.duration})
+    duration = scenario.duration_s
     steps = scenario.sample_count + 1
     sim_s = scenario.sample_count * scenario.dt_s
-    cases = [('offline closed loop (baseline)', lambda: (None, None))]
-    timings: dict[str, list[tuple[float, float]]] = {}
+    clock_params = Path(tempfile.mkdtemp(prefix='acc-bench-')) / 'clock_every_sample.yaml'
+    clock_params.write_text(CLOCK_EVERY_SAMPLE, encoding='utf-8')
 
-    def baseline():
+    def timed(fn: Callable[[], object]) -> tuple[float, float]:
         start = time.perf_counter()
-        simulate(scenario)
+        fn()
         took = time.perf_counter() - start
         return took, took
 
-    cases = [('offline closed loop, no ROS (baseline)', baseline),
-             ('graph in one process, EventsExecutor', lambda: graph_in_process(
-                 'events', opts.duration)),
-             ('graph in one process, SingleThreadedExecutor', lambda: graph_in_process(
-                 'single', opts.duration))]
+    listing = lesson_listing()
+    cases: list[tuple[str, Callable[[], tuple[float, float]]]] = []
+    if listing is not None and opts.duration <= 0:
+        cases.append(('lesson listing (baseline)', lambda: timed(
+            lambda: listing.run_simulation(listing.SimulationConfig()))))
+    cases += [
+        ('offline closed loop, no ROS (baseline)', lambda: timed(lambda: simulate(scenario))),
+        ('one process, recorded', lambda: graph_in_process(duration, [])),
+        ('one process, recorded, /clock every sample',
+         lambda: graph_in_process(duration, ['--params', str(clock_params)])),
+        ('one process, not recorded', lambda: graph_in_process(duration, ['--no-record'])),
+    ]
     if not opts.no_processes:
-        cases += [('graph, one process per node, EventsExecutor', lambda: graph_processes(
-            'events', opts.duration))]
-    for name, fn in cases:
-        timings[name] = [fn() for _ in range(opts.repeat)]
-        print(f'  measured {name}', file=sys.stderr, flush=True)
-    base = statistics.median(t for t, _ in timings[cases[0][0]])
+        cases += [
+            ('process per node, recorded', lambda: graph_processes(duration, [])),
+            ('process per node, recorded, UDP loopback',
+             lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'udp'})),
+        ]
+    timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
+    for k in range(opts.repeat):  # interleaved: every case once per round
+        for name, fn in cases:
+            timings[name].append(fn())
+        print(f'  round {k + 1}/{opts.repeat} done', file=sys.stderr, flush=True)
+    base_name = 'offline closed loop, no ROS (baseline)'
+    base = statistics.median(t for t, _ in timings[base_name])
     res = time.get_clock_info('perf_counter').resolution
-    print(f'reference drive: {steps} samples, {sim_s:.2f} s sim; {opts.repeat} runs each; '
-          f'timer resolution {res:.0e} s; python {sys.version.split()[0]}')
-    print(f'{"case":48s} {"drive s (min/median)":>22s} {"x real time":>11s} '
-          f'{"us/step":>8s} {"/ baseline":>10s} {"process s":>9s}')
+    print(f'reference drive: {steps} samples, {sim_s:.2f} s sim; {opts.repeat} interleaved '
+          f'rounds, medians; timer resolution {res:.0e} s; python {sys.version.split()[0]}')
+    print('| case | drive time (min) | x real time | per sample | / offline | process |')
+    print('|---|---|---|---|---|---|')
     for name, _ in cases:
         drives = [t for t, _ in timings[name]]
         med = statistics.median(drives)
         total = statistics.median(t for _, t in timings[name])
-        print(f'{name:48s} {min(drives):10.3f} /{med:9.3f} {sim_s / med:11.1f} '
-              f'{med / steps * 1e6:8.0f} {med / base:10.2f} {total:9.2f}')
+        per = med / steps * 1e6
+        per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
+        print(f'| {name} | {med:.2f} s ({min(drives):.2f}) | {sim_s / med:.1f} | {per_text} | '
+              f'{med / base:.2f} | {total:.1f} s |')
     return 0
 
 

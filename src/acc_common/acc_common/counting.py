@@ -54,6 +54,12 @@ def write_report(path: str, node_name: str, published: Counter, extra: dict | No
 
 #: How often a node looks at its writers' matched readers [s, wall time].
 MATCH_POLL_S = 0.1
+#: Once the counts have not changed for ``MATCH_IDLE_AFTER_S``, they are looked at every
+#: ``MATCH_POLL_IDLE_S`` only (back to ``MATCH_POLL_S`` at the next change): a graph that has
+#: connected wakes each node once a second for this, not ten times (a platoon of 31 nodes in
+#: one process spent ~2 % of its time here).
+MATCH_IDLE_AFTER_S = 3.0
+MATCH_POLL_IDLE_S = 1.0
 #: How long a node being destroyed waits for its readers to acknowledge its last messages [s].
 FLUSH_TIMEOUT_S = 2.0
 
@@ -142,6 +148,7 @@ class CountedNode(Node):
 
         from acc_common import topics
         self._matched_last: dict[str, int] | None = None
+        self._matched_since = 0.0  # monotonic time of the last change reported
         self._matched_msg = DiagnosticStatus(name=self.get_name(), hardware_id='acc_stack',
                                              message='readers matched to each writer')
         self._matched_pub = self.create_publisher(DiagnosticStatus,
@@ -155,10 +162,19 @@ class CountedNode(Node):
         return {t: pub.get_subscription_count() for t, pub in self._writers.items()}
 
     def _report_matches(self) -> None:
+        import time
         counts = self.writers_matched()
+        now = time.monotonic()
+        timer = self._matched_timer
         if counts == self._matched_last:
+            if (now - self._matched_since > MATCH_IDLE_AFTER_S
+                    and timer.timer_period_ns != round(MATCH_POLL_IDLE_S * 1e9)):
+                timer.timer_period_ns = round(MATCH_POLL_IDLE_S * 1e9)
             return
         from diagnostic_msgs.msg import KeyValue
+        self._matched_since = now
+        if timer.timer_period_ns != round(MATCH_POLL_S * 1e9):
+            timer.timer_period_ns = round(MATCH_POLL_S * 1e9)
         self._matched_last = counts
         self._matched_msg.values = [KeyValue(key=t, value=str(n)) for t, n in counts.items()]
         self._matched_pub.publish(self._matched_msg)

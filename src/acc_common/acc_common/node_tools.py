@@ -85,7 +85,9 @@ class GuardedInputs:
         self._timer = None
         if timeout_s > 0:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self._timer = node.create_timer(min(0.1, timeout_s / 2), self._expire, clock=steady)
+            # a quarter of the timeout, at most 0.25 s: a sample is found incomplete within
+            # 1.25 timeouts, and a node with the default 2 s wakes 4 times a second for it
+            self._timer = node.create_timer(min(0.25, timeout_s / 4), self._expire, clock=steady)
 
     def _callback(self, topic: str, stamp_of: Callable[[Any], int],
                   labelled: bool) -> Callable[[Any], None]:
