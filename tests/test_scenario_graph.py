@@ -82,9 +82,9 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     """A process per node; at 15 s acc-run SIGSTOPs adaptive_inner (alive, silent)."""
     proc, metrics = acc_run(tmp_path / 'hang', 'controller_stops')
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    # a drive that stops a node on purpose keeps Fast DDS's shared memory out of it (a stopped
-    # and then killed peer can leave a port locked, and a surviving node hung at shutdown)
-    assert 'DDS data over UDP on loopback' in proc.stdout
+    # Fast DDS's shared memory is kept out of a drive between processes (a stopped and then
+    # killed peer can leave a port locked, and a surviving node hung at shutdown)
+    assert metrics['dds_transport'] == 'udp'
     assert metrics['injected_faults'][0]['node'] == 'adaptive_inner'
     # SIGSTOP goes out when acc-run's monitor sees /clock reach 15 s, and the monitor may lag
     # the loop by a few samples: the controller hangs after the last sample it published

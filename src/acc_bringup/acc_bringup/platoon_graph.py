@@ -99,6 +99,9 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             executor.add_node(node)
         samples = sim.scenario.sample_count + 1
         deadline = time.monotonic() + timeout_s
+        # the drive in the executor's own loop (as acc-run's), not one Python turn per event
+        while not sim.done.done() and time.monotonic() < deadline:
+            executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
         while not (sim.done.done() and all(m.has_all(samples) for m in watchers)):
             if time.monotonic() > deadline or (sim.done.done() and sim.exit_code not in (0, 3)):
                 break

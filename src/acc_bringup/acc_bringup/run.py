@@ -183,17 +183,6 @@ class Run(Wiring, Launching, Summary):
         from rclpy.signals import SignalHandlerOptions
 
         from acc_common.runtime import clean_stale_shm
-        if self.scenario.faults and not self.args.in_process:
-            # a drive that stops or kills a node on purpose carries its data over UDP on
-            # loopback: Fast DDS's shared memory is not robust to a peer stopped or killed
-            # mid-operation (seen in CI: acc_outer did not stop in 15 s after the hung
-            # adaptive_inner was killed; see acc_common.runtime.localhost_peers_profile)
-            os.environ.setdefault('ACC_DDS_TRANSPORT', 'udp')
-            if not self.args.quiet:
-                how = {'udp': 'UDP on loopback, not shared memory'}.get(
-                    os.environ['ACC_DDS_TRANSPORT'], os.environ['ACC_DDS_TRANSPORT'])
-                print(f'acc-run: the scenario stops or kills a node: DDS data over {how}',
-                      flush=True)
         ensure_loopback()
         stale = clean_stale_shm()
         if stale and not self.args.quiet:

@@ -7,11 +7,13 @@ Part of :class:`acc_bringup.run.Run` (a mixin).
 from __future__ import annotations
 
 import json
+import os
 from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
 
 
+from acc_common.runtime import TRANSPORTS
 from vehicle_sim import ending
 
 from acc_bringup.run_common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, SILENCING,
@@ -135,6 +137,8 @@ class Summary(RunParts):
             'mode': 'in-process' if self.args.in_process else 'multi-process',
             'time_mode': self.args.mode,
             'executor': self.args.executor,
+            # between processes: UDP on 127.0.0.1 or shared memory (acc_common.runtime)
+            'dds_transport': os.environ.get('ACC_DDS_TRANSPORT', TRANSPORTS[0]),
             'samples': len(series['t']),
             'sim_time_s': sim_time,
             'wall_time_s': self.wall_time_s,
@@ -259,7 +263,10 @@ class Summary(RunParts):
         samples = channels[EGO_POSE].publish_ns if EGO_POSE in channels else none
         hang_s = min(f['injected_at_sim_s'] for f in self.injected
                      if f['action'] in SILENCING)
-        before = samples < round(hang_s * 1e9)
+        # the last sample before the hang was in progress when the node was stopped: it may
+        # have published some of its outputs and not the others (seen: the torque request of
+        # 14.99 s out, its state not), so it is not asked for
+        before = samples < round(hang_s * 1e9) - self.scenario.dt_ns
         gaps = {}
         for topic in topics_:
             stamps = channels[topic].publish_ns if topic in channels else none

@@ -26,12 +26,13 @@ LOCAL_PARTICIPANTS = 32
 HEARTBEAT_PERIOD_S = 0.1
 
 
-#: ``ACC_DDS_TRANSPORT``: how user data travels between the processes of this host.
-TRANSPORTS = ('shm', 'udp')
+#: ``ACC_DDS_TRANSPORT``: how user data travels between the processes of this host (the
+#: first is the default).
+TRANSPORTS = ('udp', 'shm')
 
 
 def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPANTS,
-                            transport: str = 'shm') -> str:
+                            transport: str = TRANSPORTS[0]) -> str:
     """A Fast DDS XML profile that keeps discovery on 127.0.0.1 and repairs losses quickly.
 
     - Initial peers: the metatraffic unicast port of each of the first ``participants``
@@ -42,21 +43,23 @@ def localhost_peers_profile(domain_id: int, participants: int = LOCAL_PARTICIPAN
       addresses (here 192.0.2.2 of eth0), not loopback; discovery traffic then went to that
       address, and 3 of 10 graph starts on this machine had readers that never matched the
       writers of a whole process (asymmetric discovery).  With discovery on 127.0.0.1,
-      16 of 16 started.  User data keeps Fast DDS's own locators (shared memory between
-      the processes of this host; listing a UDP locator here would replace it and cost 50 %
-      of the drive's speed, measured).
+      16 of 16 started.
     - Data writers send a heartbeat every ``HEARTBEAT_PERIOD_S`` while a reader has not
       acknowledged everything, so a reader asks again for what it missed within 0.1 s rather
       than Fast DDS's 3 s: with 3 s a sample the supervisor missed came more than its 2 s
       wait too late, and it went to FAULT (1 of 5 hung-controller drives).
-    - ``transport='udp'``: user data over UDP on 127.0.0.1 only, no shared memory.  Fast DDS's
-      shared-memory transport is not robust to a peer stopped or killed in the middle of an
-      operation (its port can stay locked or corrupt, and a surviving process may hang when
-      it writes to it or shuts down: eProsima/Fast-DDS#1144, #5469), so drives that stop or
-      kill a node on purpose use this one.  Neither ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` nor a
-      transport of the profile's takes effect here (rmw_fastrtps's LOCALHOST range installs its
-      own shared-memory and UDP transports; shared memory stayed mapped in every process,
-      checked in /proc/PID/maps): the participant's default unicast locator does.
+    - ``transport='udp'`` (the default): user data over UDP on 127.0.0.1 only, no shared
+      memory.  Fast DDS's shared-memory transport is not robust to a peer stopped or killed in
+      the middle of an operation (its port can stay locked or corrupt, and a surviving process
+      may hang when it writes to it or shuts down: eProsima/Fast-DDS#1144, #5469; seen here
+      twice, a node hung at shutdown after a peer was SIGKILLed), and UDP on loopback costs
+      nothing measurable here (reference drive, a process per node: 19.34 s against 19.57 s,
+      medians of 4 interleaved runs; bench/bench_drive.py).  ``'shm'`` keeps Fast DDS's own
+      locators (shared memory between processes).  Neither
+      ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` nor a transport of the profile's takes effect here
+      (rmw_fastrtps's LOCALHOST range installs its own shared-memory and UDP transports;
+      shared memory stayed mapped in every process, checked in /proc/PID/maps): the
+      participant's default unicast locator does.
     """
     if transport not in TRANSPORTS:
         raise ValueError(f'unknown DDS transport {transport!r}; choose one of {TRANSPORTS}')
@@ -101,7 +104,7 @@ def ensure_loopback() -> None:
             or os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'):
         return
     domain = int(os.environ.get('ROS_DOMAIN_ID') or 0)
-    transport = os.environ.get('ACC_DDS_TRANSPORT', 'shm')
+    transport = os.environ.get('ACC_DDS_TRANSPORT', TRANSPORTS[0])
     folder = os.path.join(tempfile.gettempdir(), f'acc-stack-{os.getuid()}')
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f'fastdds_localhost_domain{domain}_{transport}.xml')
