@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
 """Wall time of the lockstep reference drive, as ratios against baselines in this process.
 
-Baselines, run in this process: the lesson's listing (``run_simulation`` of section 9, loaded
-from the seed text beside the checkout when it is there) and the offline closed loop (the
-same cores as the graph, no ROS).  Measured: the node graph in one process and with a process
-per node, recorded as ``acc-run`` records by default, and the variants that show what a
-choice costs: ``/clock`` every sample (``clock_period_samples: 1``, the graph before it went
-to every 10th), not recorded, and a process per node over UDP on loopback instead of shared
-memory.  The cases are interleaved round by round and medians reported (the machine is
-shared).  For the graph, the drive time is the simulator's own measurement from publishing
-t_0 to the last sample (start-up and discovery excluded; the whole process time is the last
-column).
+Baselines, run in this process: the lesson's listing (``run_simulation`` of section 9,
+loaded from the seed text beside the checkout when it is there), the offline closed loop
+(the same cores as the graph, no ROS), and a bare rclpy ring of the graph's message pattern
+with none of the project's code (bench/ring.py: what the transport alone costs). Measured:
+the node graph in one process and with a process per node, recorded as ``acc-run`` records
+by default, and the variants that show what a choice costs: ``/clock`` every sample
+(``clock_period_samples: 1``, the graph before it went to every 10th), not recorded, and a
+process per node over UDP on loopback instead of shared memory. The cases are interleaved
+round by round and medians reported (the machine is shared). For the graph, the drive time
+is the simulator's own measurement from publishing t_0 to the last sample (start-up and
+discovery excluded; the whole process time is the last column).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
 Prints a table; nothing here is asserted (speed is never a test).
@@ -36,6 +37,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sweep import lesson_listing  # noqa: E402
+import ring  # noqa: E402
 
 from acc_bringup.closed_loop import simulate  # noqa: E402
 from acc_bringup.run import Run, build_parser  # noqa: E402
@@ -99,6 +101,8 @@ def main() -> int:
             lambda: listing.run_simulation(listing.SimulationConfig()))))
     cases += [
         ('offline closed loop, no ROS (baseline)', lambda: timed(lambda: simulate(scenario))),
+        ('bare rclpy ring, the same messages, one process (baseline)',
+         lambda: (ring.drive(steps), 0.0)),
         ('one process, recorded', lambda: graph_in_process(duration, [])),
         ('one process, recorded, /clock every sample',
          lambda: graph_in_process(duration, ['--params', str(clock_params)])),
@@ -120,8 +124,10 @@ def main() -> int:
     res = time.get_clock_info('perf_counter').resolution
     print(f'reference drive: {steps} samples, {sim_s:.2f} s sim; {opts.repeat} interleaved '
           f'rounds, medians; timer resolution {res:.0e} s; python {sys.version.split()[0]}')
-    print('| case | drive time (min) | x real time | per sample | / offline | process |')
-    print('|---|---|---|---|---|---|')
+    ring_s = statistics.median(
+        t for t, _ in timings['bare rclpy ring, the same messages, one process (baseline)'])
+    print('| case | drive time (min) | x real time | per sample | / offline | / ring | process |')
+    print('|---|---|---|---|---|---|---|')
     for name, _ in cases:
         drives = [t for t, _ in timings[name]]
         med = statistics.median(drives)
@@ -129,7 +135,7 @@ def main() -> int:
         per = med / steps * 1e6
         per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
         print(f'| {name} | {med:.2f} s ({min(drives):.2f}) | {sim_s / med:.1f} | {per_text} | '
-              f'{med / base:.2f} | {total:.1f} s |')
+              f'{med / base:.2f} | {med / ring_s:.2f} | {total:.1f} s |')
     return 0
 
 

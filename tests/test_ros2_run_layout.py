@@ -127,3 +127,54 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     # The code that ran is the colcon-installed copy (its scenario file), not the source tree.
     assert f"({workspace}/vehicle_sim/lib/python3.11/site-packages/vehicle_sim/scenarios/" \
         "reference.yaml)" in sim_log
+
+
+def test_a_platoon_started_like_ros2_run_with_a_namespace_per_car(workspace, tmp_path):
+    """``ros2 run vehicle_sim vehicle_sim`` with ``platoon_vehicles:=2``, and each follower's
+    stack ``ros2 run <pkg> <exe> --ros-args -r __ns:=/car<i>`` (found through the ament index):
+    both cars drive 2 s in lockstep, every node publishing in its car's namespace."""
+    from acc_bringup.graph import platoon_node_params, platoon_start_condition
+    env = sourced_env(workspace)
+    executables = resolve(env)['executables']
+    wiring = platoon_start_condition(2)
+    sim_args = [arg for key, value in {**wiring, 'duration_s': 2.0}.items() if value
+                for arg in ('-p', f'{key}:={value}')]
+    car_params = platoon_node_params()
+    procs = {}
+    try:
+        for car in ('car1', 'car2'):
+            for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor'):
+                name = f'{car}.{pkg}'
+                log = open(tmp_path / f'{name}.log', 'w')
+                trusted = car_params[pkg]['trusted_writers']
+                procs[name] = subprocess.Popen(
+                    [executables[pkg], '--ros-args', '-r', f'__ns:=/{car}',
+                     '-p', f'report_path:={tmp_path / name}.json',
+                     '-p', f'trusted_writers:={trusted}'],
+                    env=env, stdout=log, stderr=subprocess.STDOUT)
+        log = open(tmp_path / 'vehicle_sim.log', 'w')
+        procs['vehicle_sim'] = subprocess.Popen(
+            [executables['vehicle_sim'], '--ros-args', '-p',
+             f'report_path:={tmp_path / "vehicle_sim"}.json', *sim_args],
+            env=env, stdout=log, stderr=subprocess.STDOUT)
+        procs['vehicle_sim'].wait(timeout=120)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = {}
+        for name, proc in procs.items():
+            try:
+                codes[name] = proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                codes[name] = proc.wait(timeout=20)
+    logs = {name: (tmp_path / f'{name}.log').read_text() for name in procs}
+    assert codes == dict.fromkeys(procs, 0), logs
+    assert "drive 'reference_platoon_2' complete: 202 samples" in logs['vehicle_sim'], logs
+    for car in ('car1', 'car2'):  # 201 control samples and the final state, per car
+        published = {pkg: json.loads((tmp_path / f'{car}.{pkg}.json').read_text())['published']
+                     for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor')}
+        assert published['acc_outer'][f'/{car}{topics.ACCEL_REF}'] == 202
+        assert published['adaptive_inner'][f'/{car}{topics.TORQUE_CMD}'] == 202
+        assert published['rls_monitor'][f'/{car}{topics.RLS_ESTIMATE}'] == 202

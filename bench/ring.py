@@ -1,0 +1,161 @@
+"""A bare rclpy ring with the graph's message pattern and none of the project's code.
+
+The baseline that says what the transport alone costs: the simulator's eight per-sample
+topics (and ``/clock`` every 10th sample), acc_outer's two, adaptive_inner's two and the RLS's
+one, with the same message types and QoS, each consumer waiting for the inputs the real node
+joins and answering with its real outputs; a ninth node takes every topic in serialized, as
+the recorder does (and writes nothing).  Messages carry the stamp and nothing computed.  In
+lockstep like the graph: the simulator publishes sample k+1 when the command of sample k is in.
+
+Used by bench/bench_drive.py; ``python bench/ring.py [samples]`` runs it alone.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import defaultdict
+
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+SIM = {'lead/pose': PoseStamped, 'lead/twist': TwistStamped, 'ego/pose': PoseStamped,
+       'ego/twist': TwistStamped, 'ego/accel': AccelStamped,
+       'powertrain/status': Float64MultiArray, 'vehicle_sim/truth': Float64MultiArray}
+#: node: (inputs it joins per sample, outputs it publishes per sample)
+CONSUMERS = {
+    'acc_outer': (('lead/pose', 'lead/twist', 'ego/pose', 'ego/twist'),
+                  {'acc/accel_ref': AccelStamped, 'acc_outer/state': Float64MultiArray}),
+    'adaptive_inner': (('acc/accel_ref', 'ego/twist', 'ego/pose'),
+                       {'powertrain/torque_cmd': WrenchStamped,
+                        'adaptive_inner/state': Float64MultiArray}),
+    'rls_monitor': (('ego/twist', 'ego/accel', 'ego/pose', 'powertrain/torque_cmd'),
+                    {'rls/estimate': Float64MultiArray}),
+}
+TYPES = {**SIM, **{t: k for _, outs in CONSUMERS.values() for t, k in outs.items()},
+         'clock': Clock}
+DT_NS = 10_000_000
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _ns(msg) -> int:
+    if isinstance(msg, Float64MultiArray):
+        return round(msg.data[0] * 1e9)
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _message(kind, ns: int):
+    msg = kind()
+    if kind is Float64MultiArray:
+        msg.data = [ns * 1e-9, 0.0, 0.0, 0.0, 0.0, 0.0]
+    else:
+        msg.header.stamp = _stamp(ns)
+    return msg
+
+
+class Consumer(Node):
+    def __init__(self, name: str, context) -> None:
+        super().__init__(name, context=context)
+        inputs, outputs = CONSUMERS[name]
+        self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in outputs.items()]
+        self.need = len(inputs)
+        self.have: defaultdict[int, int] = defaultdict(int)
+        for topic in inputs:
+            self.create_subscription(TYPES[topic], topic, self.receive, QOS)
+
+    def receive(self, msg) -> None:
+        ns = _ns(msg)
+        self.have[ns] += 1
+        if self.have[ns] == self.need:
+            del self.have[ns]
+            for pub, kind in self.pubs:
+                pub.publish(_message(kind, ns))
+
+
+class Simulator(Node):
+    def __init__(self, samples: int, context) -> None:
+        super().__init__('vehicle_sim', context=context)
+        self.samples, self.k = samples, 0
+        self.clock = self.create_publisher(Clock, 'clock', QOS)
+        self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in SIM.items()]
+        self.create_subscription(WrenchStamped, 'powertrain/torque_cmd', self.command, QOS)
+        self.done = Future()
+        self.start = self.end = 0.0
+
+    def publish_sample(self) -> None:
+        ns = self.k * DT_NS
+        if self.k % 10 == 0 or self.k == self.samples - 1:
+            self.clock.publish(Clock(clock=_stamp(ns)))
+        for pub, kind in self.pubs:
+            pub.publish(_message(kind, ns))
+
+    def command(self, msg: WrenchStamped) -> None:
+        if _ns(msg) != self.k * DT_NS:
+            return
+        self.k += 1
+        if self.k == self.samples:
+            self.end = time.perf_counter()
+            self.done.set_result(True)
+            return
+        self.publish_sample()
+
+
+class Recorder(Node):
+    """Every topic taken in serialized (no deserialization), counted."""
+
+    def __init__(self, context) -> None:
+        super().__init__('recorder', context=context)
+        self.count = 0
+        for topic, kind in TYPES.items():
+            self.create_subscription(kind, topic, self.receive, QOS, raw=True)
+
+    def receive(self, data: bytes) -> None:
+        self.count += 1
+
+
+def drive(samples: int, record: bool = True) -> float:
+    """Wall time of ``samples`` lockstep samples of the ring (discovery excluded) [s]."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        executor = EventsExecutor(context=context)
+        sim = Simulator(samples, context)
+        nodes = [sim, *(Consumer(name, context) for name in CONSUMERS)]
+        if record:
+            nodes.append(Recorder(context))
+        for node in nodes:
+            executor.add_node(node)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:  # discovery: every writer matched (in-process)
+            executor.spin_once(timeout_sec=0.05)
+            if all(pub.get_subscription_count() > 0 for pub, _ in sim.pubs):
+                break
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.01)
+        sim.start = time.perf_counter()
+        sim.publish_sample()
+        while not sim.done.done():  # the executor's own loop, as the graph's drive
+            executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
+        for node in nodes:
+            node.destroy_node()
+        return sim.end - sim.start
+    finally:
+        rclpy.shutdown(context=context)
+
+
+if __name__ == '__main__':
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 8002
+    took = drive(n)
+    print(f'bare ring: {n} samples in {took:.2f} s, {took / n * 1e6:.0f} us per sample')
