@@ -97,6 +97,8 @@ class WriterCheck:
         self._lookup = lookup
         self.namespace = namespace
         self._names: dict[tuple[str, bytes], tuple[str, str]] = {}
+        #: a writer once judged stays judged (its GID names one endpoint of one node)
+        self._verdicts: dict[tuple[str, bytes], tuple[str, str]] = {}
         self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
 
     def writer(self, topic: str, gid: bytes) -> tuple[str, str] | None:
@@ -113,6 +115,9 @@ class WriterCheck:
     def verdict(self, topic: str, gid: bytes) -> tuple[str, str]:
         """``('trusted' | 'foreign' | 'unknown', writer)``: ``unknown`` while the graph does not
         know the writer's node yet (the caller holds the message a little and asks again)."""
+        known = self._verdicts.get((topic, gid))
+        if known is not None:
+            return known
         allowed = None if self.allowed is None else self.allowed.get(topic)
         if allowed is None:
             return 'trusted', ''
@@ -121,8 +126,11 @@ class WriterCheck:
             return 'unknown', f'an unidentified writer (GID {gid.hex()})'
         if found[1] in allowed or (found[0] in allowed
                                    and namespace_of(found[1]) == self.namespace):
-            return 'trusted', found[1]
-        return 'foreign', found[1]
+            judged = 'trusted', found[1]
+        else:
+            judged = 'foreign', found[1]
+        self._verdicts[(topic, gid)] = judged
+        return judged
 
     def accepts(self, topic: str, gid: bytes) -> tuple[bool, str]:
         """``(accepted, writer)`` now: an unidentified writer is not accepted."""

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
 from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
@@ -31,6 +33,10 @@ from rls_monitor.rls import GearRls, RlsConfig, covariance_health
 
 #: Fields of /rls/estimate after stamp_s.
 ESTIMATE_FIELDS = LABELLED_FIELDS[topics.RLS_ESTIMATE]
+#: The covariance's condition number (an eigen-decomposition, the node's costliest figure per
+#: sample) is worked out at every ``HEALTH_EVERY_UPDATES``-th update and held between; its
+#: trace at every update.
+HEALTH_EVERY_UPDATES = 10
 
 
 class RlsMonitorNode(CountedNode):
@@ -122,7 +128,10 @@ class RlsMonitorNode(CountedNode):
             updated = self.estimator.update(torque_prev, v, accel, grade_prev,
                                             int(gear_prev)) is not None
             if updated:
-                self._trace, self._cond = covariance_health(self.estimator.covariance)
+                if self._updates % HEALTH_EVERY_UPDATES == 0:
+                    self._trace, self._cond = covariance_health(self.estimator.covariance)
+                else:
+                    self._trace = np.trace(self.estimator.covariance)
                 self._updates += 1
         self._previous = (torque, grade, gear)
         self._publish(ns, updated)
