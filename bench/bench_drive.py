@@ -46,6 +46,12 @@ from vehicle_sim.scenario import load_scenario  # noqa: E402
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
+def ring_case(steps: int) -> tuple[float, float]:
+    start = time.perf_counter()
+    drive = ring.drive(steps)
+    return drive, time.perf_counter() - start
+
+
 def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
     out = tempfile.mkdtemp(prefix='acc-bench-')
     args = build_parser().parse_args(['--in-process', '--quiet', '--duration', str(duration),
@@ -102,7 +108,7 @@ def main() -> int:
     cases += [
         ('offline closed loop, no ROS (baseline)', lambda: timed(lambda: simulate(scenario))),
         ('bare rclpy ring, the same messages, one process (baseline)',
-         lambda: (ring.drive(steps), 0.0)),
+         lambda: ring_case(steps)),
         ('one process, recorded', lambda: graph_in_process(duration, [])),
         ('one process, recorded, /clock every sample',
          lambda: graph_in_process(duration, ['--params', str(clock_params)])),

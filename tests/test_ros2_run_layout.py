@@ -65,6 +65,38 @@ def resolve(env: dict) -> dict:
     return json.loads(proc.stdout)
 
 
+def run_graph(commands: dict[str, list[str]], env: dict, logs: Path) -> tuple[dict, dict]:
+    """Start each command (name: argv, in order; the simulator last) with its output in
+    ``logs/<name>.log``, wait for the simulator to end the drive, stop the rest; returns the
+    exit codes and the logs by name."""
+    procs = {}
+    try:
+        for name, argv in commands.items():
+            with open(logs / f'{name}.log', 'w') as log:
+                procs[name] = subprocess.Popen(argv, env=env, stdout=log,
+                                               stderr=subprocess.STDOUT)
+        procs['vehicle_sim'].wait(timeout=120)
+    finally:
+        codes = stop_all(procs)
+    return codes, {name: (logs / f'{name}.log').read_text() for name in procs}
+
+
+def stop_all(procs: dict) -> dict:
+    """SIGINT to every process still running, then their exit codes (one that does not stop
+    within 20 s is killed: never leave a node behind)."""
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    codes = {}
+    for name, proc in procs.items():
+        try:
+            codes[name] = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            codes[name] = proc.wait(timeout=20)
+    return codes
+
+
 def test_packages_are_in_the_ament_index_with_their_executables(workspace):
     env = sourced_env(workspace)
     index = resolve(env)
@@ -92,31 +124,14 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     # duration_s is the simulator's (a node refuses a parameter it does not have)
     sim_args = [arg for key, value in {**wiring, 'duration_s': 3.0}.items() if value
                 for arg in ('-p', f'{key}:={value}')]
-    procs = {}
-    try:
-        for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim'):
-            log = open(tmp_path / f'{pkg}.log', 'w')
-            extra = sim_args if pkg == 'vehicle_sim' else []
-            procs[pkg] = subprocess.Popen(
-                [executables[pkg], '--ros-args', '-p', f'report_path:={tmp_path / pkg}.json',
-                 *extra],
-                env=env, stdout=log, stderr=subprocess.STDOUT)
-        procs['vehicle_sim'].wait(timeout=120)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        codes = {}
-        for pkg, proc in procs.items():
-            try:
-                codes[pkg] = proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:  # never leave a node behind
-                proc.kill()
-                codes[pkg] = proc.wait(timeout=20)
-    logs = {pkg: (tmp_path / f'{pkg}.log').read_text() for pkg in procs}
-    assert codes == dict.fromkeys(procs, 0), logs
+    pkgs = ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim')
+    codes, logs = run_graph({pkg: [executables[pkg], '--ros-args', '-p',
+                                   f'report_path:={tmp_path / pkg}.json',
+                                   *(sim_args if pkg == 'vehicle_sim' else [])]
+                             for pkg in pkgs}, env, tmp_path)
+    assert codes == dict.fromkeys(pkgs, 0), logs
     published = {pkg: json.loads((tmp_path / f'{pkg}.json').read_text())['published']
-                 for pkg in procs}
+                 for pkg in pkgs}
     # 301 control samples and the final state, on every per-sample topic of every node.
     assert published['rls_monitor'][topics.RLS_ESTIMATE] == 302
     assert published['adaptive_inner'][topics.TORQUE_CMD] == 302
@@ -140,37 +155,15 @@ def test_a_platoon_started_like_ros2_run_with_a_namespace_per_car(workspace, tmp
     sim_args = [arg for key, value in {**wiring, 'duration_s': 2.0}.items() if value
                 for arg in ('-p', f'{key}:={value}')]
     car_params = platoon_node_params()
-    procs = {}
-    try:
-        for car in ('car1', 'car2'):
-            for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor'):
-                name = f'{car}.{pkg}'
-                log = open(tmp_path / f'{name}.log', 'w')
-                trusted = car_params[pkg]['trusted_writers']
-                procs[name] = subprocess.Popen(
-                    [executables[pkg], '--ros-args', '-r', f'__ns:=/{car}',
-                     '-p', f'report_path:={tmp_path / name}.json',
-                     '-p', f'trusted_writers:={trusted}'],
-                    env=env, stdout=log, stderr=subprocess.STDOUT)
-        log = open(tmp_path / 'vehicle_sim.log', 'w')
-        procs['vehicle_sim'] = subprocess.Popen(
-            [executables['vehicle_sim'], '--ros-args', '-p',
-             f'report_path:={tmp_path / "vehicle_sim"}.json', *sim_args],
-            env=env, stdout=log, stderr=subprocess.STDOUT)
-        procs['vehicle_sim'].wait(timeout=120)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        codes = {}
-        for name, proc in procs.items():
-            try:
-                codes[name] = proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                codes[name] = proc.wait(timeout=20)
-    logs = {name: (tmp_path / f'{name}.log').read_text() for name in procs}
-    assert codes == dict.fromkeys(procs, 0), logs
+    commands = {f'{car}.{pkg}': [executables[pkg], '--ros-args', '-r', f'__ns:=/{car}',
+                                 '-p', f'report_path:={tmp_path / car}.{pkg}.json',
+                                 '-p', f'trusted_writers:={car_params[pkg]["trusted_writers"]}']
+                for car in ('car1', 'car2') for pkg in ('acc_outer', 'adaptive_inner',
+                                                       'rls_monitor')}
+    commands['vehicle_sim'] = [executables['vehicle_sim'], '--ros-args', '-p',
+                               f'report_path:={tmp_path / "vehicle_sim"}.json', *sim_args]
+    codes, logs = run_graph(commands, env, tmp_path)
+    assert codes == dict.fromkeys(commands, 0), logs
     assert "drive 'reference_platoon_2' complete: 202 samples" in logs['vehicle_sim'], logs
     for car in ('car1', 'car2'):  # 201 control samples and the final state, per car
         published = {pkg: json.loads((tmp_path / f'{car}.{pkg}.json').read_text())['published']
