@@ -45,6 +45,20 @@ TYPES = {**SIM, **{t: k for _, outs in CONSUMERS.values() for t, k in outs.items
          'clock': Clock}
 DT_NS = 10_000_000
 
+#: The lean pattern planned for the graph: one state message per vehicle from the simulator
+#: (besides its truth, for the recorder), one message per controller (the command carries the
+#: inner loop's state).
+LEAN_SIM = {'vehicle_sim/state': Float64MultiArray, 'vehicle_sim/truth': Float64MultiArray}
+LEAN_CONSUMERS = {
+    'acc_outer': (('vehicle_sim/state',), {'acc_outer/state': Float64MultiArray}),
+    'adaptive_inner': (('acc_outer/state', 'vehicle_sim/state'),
+                       {'powertrain/torque_cmd': Float64MultiArray}),
+    'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
+                    {'rls/estimate': Float64MultiArray}),
+}
+PATTERNS = {'today': (SIM, CONSUMERS, WrenchStamped),
+            'lean': (LEAN_SIM, LEAN_CONSUMERS, Float64MultiArray)}
+
 
 def _stamp(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -66,14 +80,16 @@ def _message(kind, ns: int):
 
 
 class Consumer(Node):
-    def __init__(self, name: str, context) -> None:
+    def __init__(self, name: str, context, consumers: dict = CONSUMERS) -> None:
         super().__init__(name, context=context)
-        inputs, outputs = CONSUMERS[name]
+        inputs, outputs = consumers[name]
+        types = {**TYPES, **{t: k for _, outs in consumers.values() for t, k in outs.items()},
+                 **LEAN_SIM}
         self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in outputs.items()]
         self.need = len(inputs)
         self.have: defaultdict[int, int] = defaultdict(int)
         for topic in inputs:
-            self.create_subscription(TYPES[topic], topic, self.receive, QOS)
+            self.create_subscription(types[topic], topic, self.receive, QOS)
 
     def receive(self, msg) -> None:
         ns = _ns(msg)
@@ -85,12 +101,13 @@ class Consumer(Node):
 
 
 class Simulator(Node):
-    def __init__(self, samples: int, context) -> None:
+    def __init__(self, samples: int, context, pattern: str = 'today') -> None:
         super().__init__('vehicle_sim', context=context)
+        sim, _, command = PATTERNS[pattern]
         self.samples, self.k = samples, 0
         self.clock = self.create_publisher(Clock, 'clock', QOS)
-        self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in SIM.items()]
-        self.create_subscription(WrenchStamped, 'powertrain/torque_cmd', self.command, QOS)
+        self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in sim.items()]
+        self.create_subscription(command, 'powertrain/torque_cmd', self.command, QOS)
         self.done = Future()
         self.start = self.end = 0.0
 
@@ -101,7 +118,7 @@ class Simulator(Node):
         for pub, kind in self.pubs:
             pub.publish(_message(kind, ns))
 
-    def command(self, msg: WrenchStamped) -> None:
+    def command(self, msg) -> None:
         if _ns(msg) != self.k * DT_NS:
             return
         self.k += 1
@@ -115,26 +132,31 @@ class Simulator(Node):
 class Recorder(Node):
     """Every topic taken in serialized (no deserialization), counted."""
 
-    def __init__(self, context) -> None:
+    def __init__(self, context, pattern: str = 'today') -> None:
         super().__init__('recorder', context=context)
         self.count = 0
-        for topic, kind in TYPES.items():
+        sim, consumers, _ = PATTERNS[pattern]
+        types = {**sim, **{t: k for _, outs in consumers.values() for t, k in outs.items()},
+                 'clock': Clock}
+        for topic, kind in types.items():
             self.create_subscription(kind, topic, self.receive, QOS, raw=True)
 
     def receive(self, data: bytes) -> None:
         self.count += 1
 
 
-def drive(samples: int, record: bool = True) -> float:
-    """Wall time of ``samples`` lockstep samples of the ring (discovery excluded) [s]."""
+def drive(samples: int, record: bool = True, pattern: str = 'today') -> float:
+    """Wall time of ``samples`` lockstep samples of the ring (discovery excluded) [s];
+    ``pattern``: the graph's messages of ``'today'``, or the planned ``'lean'`` ones."""
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         executor = EventsExecutor(context=context)
-        sim = Simulator(samples, context)
-        nodes = [sim, *(Consumer(name, context) for name in CONSUMERS)]
+        consumers = PATTERNS[pattern][1]
+        sim = Simulator(samples, context, pattern)
+        nodes = [sim, *(Consumer(name, context, consumers) for name in consumers)]
         if record:
-            nodes.append(Recorder(context))
+            nodes.append(Recorder(context, pattern))
         for node in nodes:
             executor.add_node(node)
         deadline = time.monotonic() + 5.0
@@ -157,5 +179,7 @@ def drive(samples: int, record: bool = True) -> float:
 
 if __name__ == '__main__':
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 8002
-    took = drive(n)
-    print(f'bare ring: {n} samples in {took:.2f} s, {took / n * 1e6:.0f} us per sample')
+    for kind in PATTERNS:
+        took = drive(n, pattern=kind)
+        print(f'bare ring, {kind} pattern: {n} samples in {took:.2f} s, '
+              f'{took / n * 1e6:.0f} us per sample')
