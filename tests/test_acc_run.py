@@ -154,3 +154,47 @@ def test_the_simulator_says_how_a_drive_ended_by_exit_code_and_report(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == EXIT_START_FAILED, proc.stdout + proc.stderr
     assert json.loads(report.read_text())['ended'] == START_FAILED
+
+
+def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_path):
+    """What ``ros2 topic echo /ego/twist`` and ``ros2 topic hz`` see: a process outside the
+    graph subscribes (reliable, as deep as the sample topics: with a depth of 10 a slow
+    echo drops samples, as it would from any publisher) while acc-run drives with a process
+    per node; from the first message it gets on, it gets every sample, 0.01 s of sim time
+    apart, on /ego/twist and /lead/pose, and /clock at every 10th sample and the last."""
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from rosgraph_msgs.msg import Clock
+
+    from acc_common.conversions import header_ns
+    from rostools import ros_context, spin_until
+
+    got: dict[str, list[int]] = {'/ego/twist': [], '/lead/pose': [], '/clock': []}
+    proc = subprocess.Popen(ACC_RUN + ['--duration', '10', '--out', str(tmp_path), '--quiet',
+                                       '--no-record'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with ros_context('events') as (ctx, executor):
+            from rclpy.node import Node
+            node = Node('echo', context=ctx)
+            node.create_subscription(TwistStamped, '/ego/twist',
+                                     lambda m: got['/ego/twist'].append(header_ns(m)), 1000)
+            node.create_subscription(PoseStamped, '/lead/pose',
+                                     lambda m: got['/lead/pose'].append(header_ns(m)), 1000)
+            node.create_subscription(
+                Clock, '/clock',
+                lambda m: got['/clock'].append(m.clock.sec * 10**9 + m.clock.nanosec), 1000)
+            executor.add_node(node)
+            spin_until(executor, lambda: proc.poll() is not None, 200.0)
+            node.destroy_node()
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, output
+    last = 1001 * 10_000_000  # 1001 control samples of 10 s, then the final state
+    for topic in ('/ego/twist', '/lead/pose'):
+        stamps = got[topic]
+        assert len(stamps) > 500 and stamps[-1] == last, (topic, len(stamps))
+        assert stamps == list(range(stamps[0], last + 1, 10_000_000)), topic  # no gap
+    clock = got['/clock']
+    assert clock and clock[-1] == last and all(s % 100_000_000 == 0 for s in clock[:-1])
