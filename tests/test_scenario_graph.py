@@ -101,9 +101,13 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     assert metrics['node_exit_codes']['adaptive_inner'] == -9
     topics_ = metrics['recording']['topics']
     hang_s = metrics['injected_faults'][0]['injected_at_sim_s']
-    for topic in ('/adaptive_inner/state', '/powertrain/torque_request'):
+    # The simulator reached the hang's sample only with the command of the one before, so that
+    # torque request is out; the SIGSTOP may land before the same callback's state went out.
+    hang_k = round(hang_s / 0.01)
+    for topic, at_least in (('/adaptive_inner/state', hang_k - 1),
+                            ('/powertrain/torque_request', hang_k)):
         assert topics_[topic]['published'] is None and topics_[topic]['gaps_before_hang'] == 0
-        assert round(hang_s / 0.01) <= topics_[topic]['recorded'] <= round(hang_s / 0.01) + 20
+        assert at_least <= topics_[topic]['recorded'] <= hang_k + 20, topic
     assert topics_['/diagnostics']['published'] == topics_['/diagnostics']['recorded']
     assert topics_['/diagnostics']['recorded_from_killed']['adaptive_inner'] >= 15
 
