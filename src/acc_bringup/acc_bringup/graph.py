@@ -202,15 +202,21 @@ def platoon_node_params(supervised: bool = False,
     out: dict[str, dict] = {}
     for spec in platoon_stack(supervised):
         own = dict(base.get(spec.name, {}))
-        if supervised:
-            own.update({k: v for k, v in SUPERVISED_WIRING.get(spec.name, {}).items()
-                        if k != 'trusted_writers'})
+        wiring = dict(SUPERVISED_WIRING.get(spec.name, {})) if supervised else {}
+        supervisor_trust = wiring.pop('trusted_writers', '')  # the command from the supervisor
+        own.update(wiring)
         inputs = spec.cls.io(own)[0]
-        trusted = [platoon_trusted_writers(inputs)]
-        if supervised and topics.TORQUE_CMD in inputs:
-            trusted.append(f'{topics.TORQUE_CMD}=safety_supervisor')
-        own['trusted_writers'] = ','.join(filter(None, trusted))
+        own['trusted_writers'] = ','.join(filter(None, [platoon_trusted_writers(inputs),
+                                                        supervisor_trust]))
         if spec.name == SUPERVISOR.name:  # lockstep: the simulator waits, so may it
             own.setdefault('request_wait_s', 2.0)
         out[spec.name] = own
     return out
+
+
+def platoon_sim_params(supervised: bool = False,
+                       base: dict[str, dict] | None = None) -> dict[str, Any]:
+    """The platoon simulator's parameters beyond its wiring: ``base``'s for ``vehicle_sim``,
+    and with ``supervised`` each car's command from that car's supervisor."""
+    return {**(base or {}).get('vehicle_sim', {}),
+            **(SUPERVISED_WIRING['vehicle_sim'] if supervised else {})}

@@ -48,9 +48,8 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     from rclpy.parameter import Parameter
 
     from acc_bringup.graph import (NODES, RECORDER, graph_nodes, platoon_node_params,
-                                   platoon_recorder_params, platoon_stack,
+                                   platoon_recorder_params, platoon_sim_params, platoon_stack,
                                    platoon_start_condition, platoon_trusted_writers)
-    from acc_common import topics
     from acc_bringup.monitor import RunMonitor
     from acc_common.runtime import ensure_loopback, make_executor
     from vehicle_sim.platoon import load_platoon
@@ -70,10 +69,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             params={**car_params, 'recorder': recorder_params},
             extra_subscriptions=RunMonitor.WATCHED_TOPICS if watch else ())
         sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s),
-                      **((params or {}).get('vehicle_sim', {}))}
-        if supervised:  # each car's command comes from its supervisor
-            sim_params['trusted_writers'] = f'{topics.TORQUE_CMD}=safety_supervisor'
-
+                      **platoon_sim_params(supervised, params)}
         sim = NODES[0].cls(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_params.items()])
         nodes.append(sim)
@@ -108,16 +104,9 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             executor.spin_once(timeout_sec=0.05)
         recorded: dict[str, int] = {}
         if recorder is not None:  # everything published is in before the file is closed
-            from collections import Counter
-
-            def published_now() -> Counter:
-                counts: Counter = Counter()
-                for node in nodes:
-                    if node is not recorder:
-                        counts.update(getattr(node, 'published', {}))
-                return counts
-            recorder.catch_up(published_now, lambda: executor.spin_once(timeout_sec=0.05),
-                              timeout_s=30.0)
+            from acc_bringup.recorder import published_by
+            recorder.catch_up(lambda: published_by(n for n in nodes if n is not recorder),
+                              lambda: executor.spin_once(timeout_sec=0.05), timeout_s=30.0)
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}

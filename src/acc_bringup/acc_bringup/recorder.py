@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import importlib
 import time
-from typing import Any, Callable, Mapping
+from collections import Counter
+from typing import Any, Callable, Iterable, Mapping
 
 from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
@@ -78,6 +79,15 @@ def message_class(type_name: str) -> Any:
     """``pkg/msg/Type`` -> the Python message class."""
     package, _, name = type_name.split('/')
     return getattr(importlib.import_module(f'{package}.msg'), name)
+
+
+def published_by(nodes: Iterable[Any]) -> Counter:
+    """What ``nodes`` published, per topic (each CountedNode's counts; a node without any
+    adds nothing)."""
+    counts: Counter = Counter()
+    for node in nodes:
+        counts.update(getattr(node, 'published', {}))
+    return counts
 
 
 #: How far ahead of the latest /clock a sample's stamp may set its log time [ns].

@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -110,14 +109,10 @@ class Launching(RunParts):
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
             if self.record and not self.interrupted:
+                from acc_bringup.recorder import published_by
                 recorder = nodes[-1]
-
-                def published_now() -> Counter:
-                    counts: Counter = Counter()
-                    for node in nodes:
-                        counts.update(node.published)
-                    return counts
-                recorder.catch_up(published_now, lambda: executor.spin_once(timeout_sec=0.05))
+                recorder.catch_up(lambda: published_by(n for n in nodes if n is not recorder),
+                                  lambda: executor.spin_once(timeout_sec=0.05))
         finally:
             self.wall_time_s = sim.wall_time_s or (time.monotonic() - start)
             self.sim_ended = sim.ended

@@ -30,7 +30,6 @@ import yaml
 from acc_bringup.run_common import EXIT_COLLISION, EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
 
-
 def refusal(args: Any) -> str | None:
     """Why ``args`` cannot drive a platoon (None: they can)."""
     if not 1 <= args.platoon <= 100:
@@ -103,7 +102,7 @@ def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     """One parameters file for every process: the simulator by its name, each car's nodes by
     their fully qualified names (``/car1/acc_outer``)."""
     from acc_bringup.graph import (graph_nodes, platoon_node_params, platoon_recorder_params,
-                                   platoon_start_condition)
+                                   platoon_sim_params, platoon_start_condition)
     n = args.platoon
     reports = (out / 'reports').resolve()
     car_params = platoon_node_params(args.supervisor, args.base_params)
@@ -116,9 +115,7 @@ def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
         'command_timeout_s': float(args.command_timeout),
         'start_timeout_s': float(args.startup_timeout),
         'report_path': str(reports / 'vehicle_sim.json'),
-        **args.base_params.get('vehicle_sim', {}),
-        **({'trusted_writers': '/powertrain/torque_cmd=safety_supervisor'}
-           if args.supervisor else {})}}}
+        **platoon_sim_params(args.supervisor, args.base_params)}}}
     for i in range(1, n + 1):
         for name, own in car_params.items():
             params[f'/car{i}/{name}'] = {'ros__parameters': {

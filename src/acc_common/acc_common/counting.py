@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,7 @@ MATCH_POLL_S = 0.1
 #: one process spent ~2 % of its time here).
 MATCH_IDLE_AFTER_S = 3.0
 MATCH_POLL_IDLE_S = 1.0
+_POLL_NS, _POLL_IDLE_NS = round(MATCH_POLL_S * 1e9), round(MATCH_POLL_IDLE_S * 1e9)
 #: How long a node being destroyed waits for its readers to acknowledge its last messages [s].
 FLUSH_TIMEOUT_S = 2.0
 
@@ -162,19 +164,18 @@ class CountedNode(Node):
         return {t: pub.get_subscription_count() for t, pub in self._writers.items()}
 
     def _report_matches(self) -> None:
-        import time
         counts = self.writers_matched()
         now = time.monotonic()
-        timer = self._matched_timer
-        if counts == self._matched_last:
-            if (now - self._matched_since > MATCH_IDLE_AFTER_S
-                    and timer.timer_period_ns != round(MATCH_POLL_IDLE_S * 1e9)):
-                timer.timer_period_ns = round(MATCH_POLL_IDLE_S * 1e9)
+        changed = counts != self._matched_last
+        if changed:
+            self._matched_since = now
+        idle = now - self._matched_since > MATCH_IDLE_AFTER_S
+        period = _POLL_IDLE_NS if idle else _POLL_NS
+        if self._matched_timer.timer_period_ns != period:
+            self._matched_timer.timer_period_ns = period
+        if not changed:
             return
         from diagnostic_msgs.msg import KeyValue
-        self._matched_since = now
-        if timer.timer_period_ns != round(MATCH_POLL_S * 1e9):
-            timer.timer_period_ns = round(MATCH_POLL_S * 1e9)
         self._matched_last = counts
         self._matched_msg.values = [KeyValue(key=t, value=str(n)) for t, n in counts.items()]
         self._matched_pub.publish(self._matched_msg)

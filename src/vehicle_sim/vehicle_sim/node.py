@@ -279,8 +279,9 @@ class VehicleSimNode(CountedNode):
         meas = self.world.measure()  # what the sensors report (the truth goes on TRUTH)
         ns = obs.stamp_ns
         sc = self.scenario
+        collided = bool(np.any(self.world.collided))  # a platoon's first contact ends it too
         k = self.stats['samples_published']
-        if k % self.clock_period == 0 or self.world.finished or np.any(self.world.collided):
+        if k % self.clock_period == 0 or collided or self.world.finished:
             set_time(self._clock_msg.clock, ns)
             self._clock_pub.publish(self._clock_msg)
         for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
@@ -312,7 +313,7 @@ class VehicleSimNode(CountedNode):
                 'gear': pick(obs.gear, i), 'gap_m': pick(obs.gap_m, i),
                 'collision_speed_mps': pick(obs.collision_speed_mps, i)}))
         self.stats['samples_published'] += 1
-        if self.collision is None and bool(np.any(self.world.collided)):
+        if self.collision is None and collided:
             self._collided(obs)
         self.diagnostics.tick(ns)
         return ns
