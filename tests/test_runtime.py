@@ -79,3 +79,52 @@ def test_sigusr1_prints_where_a_running_node_is_then_it_still_stops_on_sigint(tm
     tail = log_tail(text)
     assert tail[0].startswith(('Thread 0x', 'Current thread 0x')), text
     assert any('spin_until' in row for row in tail), text
+
+
+HANGS_IN_TEARDOWN = """
+import sys, threading
+import rclpy.node
+from acc_common import runtime
+from acc_common.counting import CountedNode
+runtime.TEARDOWN_LIMIT_S = float(sys.argv[1])
+
+class HangsAfterItsReport(CountedNode):
+    def destroy_node(self):
+        super().destroy_node()  # the report is written
+        threading.Event().wait()  # and then rclpy's part never returns, as CI saw
+
+raise SystemExit(runtime.run_node(lambda: HangsAfterItsReport('teardown_probe'),
+                                  ['--ros-args', '-p', f'report_path:={sys.argv[2]}']))
+"""
+
+
+@pytest.mark.ros
+def test_a_node_hung_in_its_teardown_ends_itself_and_acc_run_says_so(tmp_path):
+    """rclpy can hang for good while destroying a node (CI: the supervisor, after its report,
+    stuck 15 s until SIGKILL).  The node ends itself after its teardown limit, with its stacks in
+    the log, and acc-run tells that apart from a node that failed: its report is there."""
+    from acc_bringup.run_launch import teardown_hung
+    log, report = tmp_path / 'probe.log', tmp_path / 'teardown_probe.json'
+    with open(log, 'w', encoding='utf-8') as handle:
+        proc = subprocess.Popen([sys.executable, '-c', HANGS_IN_TEARDOWN, '1.5', str(report)],
+                                stdout=handle, stderr=subprocess.STDOUT, env=os.environ.copy())
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(signal.SIGINT)
+        started = time.monotonic()
+        code = proc.wait(timeout=20)
+        took_s = time.monotonic() - started
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text()
+    assert code == 1 and 1.0 < took_s < 10.0, (code, took_s, text)
+    assert report.is_file(), text
+    assert teardown_hung(code, text, report), text
+    assert any('destroy_node' in row for row in log_tail(text)), text  # where it hung
+    # not for a node that failed without a report, nor for one that just exited with 1
+    assert not teardown_hung(code, text, tmp_path / 'missing.json')
+    assert not teardown_hung(code, 'Traceback (most recent call last):', report)
+    assert not teardown_hung(0, text, report)

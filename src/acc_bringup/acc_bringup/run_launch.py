@@ -16,6 +16,7 @@ from typing import Any
 
 
 from acc_common.config import ConfigError
+from acc_common.runtime import TEARDOWN_LIMIT_S, TEARDOWN_MARK
 
 from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts, die_with_parent
 
@@ -24,11 +25,18 @@ def log_tail(text: str, lines: int = 5, dump_lines: int = 40) -> list[str]:
     """The last ``lines`` of a node's log, or, when it holds the stack dump acc-run asked for
     before killing the node (``faulthandler``: "Thread 0x..."), the dump from its start."""
     rows = text.splitlines()
-    starts = [i for i, row in enumerate(rows) if row.startswith(('Thread 0x',
-                                                                  'Current thread 0x'))]
+    starts = [i for i, row in enumerate(rows)
+              if row.startswith(('Thread 0x', 'Current thread 0x', TEARDOWN_MARK))]
     if starts:
         return rows[starts[0]:starts[0] + dump_lines]
     return rows[-lines:]
+
+
+def teardown_hung(code: int | None, log: str, report: Path) -> bool:
+    """Whether a node ended by its own teardown limit (``acc_common.runtime.tear_down``)
+    after writing its report: exit code 1, faulthandler's timeout line in its log."""
+    return (code == 1 and report.is_file()
+            and any(row.startswith(TEARDOWN_MARK) for row in log.splitlines()))
 
 
 class Launching(RunParts):
@@ -229,10 +237,17 @@ class Launching(RunParts):
             elif name == 'vehicle_sim' and proc.returncode == EXIT_COLLISION:
                 pass  # the drive ended in a collision: the summary says so (from its report)
             elif proc.returncode not in (0, None):
-                tail = log_tail((logs / f'{name}.log').read_text(errors='replace'))
+                log = (logs / f'{name}.log').read_text(errors='replace')
+                tail = log_tail(log)
                 text = (f'{name} exited with code {proc.returncode}; last lines:\n    '
                         + '\n    '.join(tail))
-                if name in self.hung:  # hung on purpose: how it ends is not the drive's result
+                if teardown_hung(proc.returncode, log, workdir / 'reports' / f'{name}.json'):
+                    # its work was done and reported: how rclpy let it go is not the drive's
+                    self.warnings.append(
+                        f'{name} hung in rclpy\'s teardown after writing its report and ended '
+                        f'itself after {TEARDOWN_LIMIT_S:.0f} s; its stacks are in '
+                        f'{logs / name}.log')
+                elif name in self.hung:  # hung on purpose: how it ends is not the drive's result
                     self.warnings.append(f'(hung by the scenario) {text}')
                 else:
                     self.errors.append(text)

@@ -207,6 +207,13 @@ def _shutting_down(context, wait_s: float = 1.0) -> bool:
     return True
 
 
+#: How long a node may take to leave (report, acknowledgements, rclpy's teardown); under
+#: acc-run's SIGINT grace of 10 s.  See :func:`tear_down`.
+TEARDOWN_LIMIT_S = 8.0
+#: The first line faulthandler writes when the limit is reached.
+TEARDOWN_MARK = 'Timeout ('
+
+
 def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node, spin until shutdown (Ctrl-C, SIGTERM or the node's wish).
 
@@ -221,6 +228,7 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=list(args) if args is not None else None)
     node = None
+    executor = None
     code = 0
     try:
         try:
@@ -247,7 +255,27 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
             raise
     finally:
         if node is not None:
-            node.destroy_node()
+            tear_down(node, executor)
         if rclpy.ok():
             rclpy.shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return code
+
+
+def tear_down(node: 'rclpy.node.Node', executor) -> None:
+    """Take the node off its executor, then destroy it (a counting node writes its report
+    first), within ``TEARDOWN_LIMIT_S``.
+
+    The order is rclpy's own (``rclpy.spin`` removes the node before anyone destroys it).  Even
+    so, rclpy 9.1 with Fast DDS can hang for good while destroying the entities of a node whose
+    peer was just killed (seen in CI: the supervisor, after its report, stuck in an event
+    handler's ``__exit__`` for 15 s, until SIGKILL).  The limit is kept by faulthandler's own
+    thread, which needs no GIL: it dumps every thread's stack into the log, under a line
+    ``Timeout (h:mm:ss)!``, and exits with code 1.  acc-run tells that apart (``TEARDOWN_MARK``).
+    """
+    faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+    try:
+        if executor is not None:
+            executor.remove_node(node)
+    finally:
+        node.destroy_node()
