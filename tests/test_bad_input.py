@@ -4,12 +4,13 @@ import math
 import time
 
 import pytest
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
-from acc_common.conversions import as_dict, stamp_ns, to_time
+from acc_common.conversions import as_dict, fill, labelled_array, stamp_ns, to_time
+from acc_common.derived import STATE_FIELDS
 from acc_outer.node import AccOuterNode
 from adaptive_inner.node import AdaptiveInnerNode
 from rls_monitor.node import RlsMonitorNode
@@ -55,19 +56,11 @@ class Harness:
         return spin_until(self.executor, lambda: len(self.received[topic]) >= n, timeout)
 
 
-def twist(ns, v):
-    msg = TwistStamped()
-    msg.header.stamp = to_time(ns)
-    msg.twist.linear.x = v
-    return msg
-
-
-def pose(ns, x=0.0):
-    msg = PoseStamped()
-    msg.header.stamp = to_time(ns)
-    msg.pose.position.x = x
-    msg.pose.orientation.w = 1.0
-    return msg
+def state(ns, lead_x=200.0, lead_v=30.0, ego_x=0.0, ego_v=20.0, ego_a=0.0, pitch=0.0,
+          gear=1.0, applied=0.0):
+    """The simulator's /vehicle_sim/state of one sample."""
+    return fill(labelled_array(STATE_FIELDS), ns,
+                (lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied))
 
 
 def accel(ns, a):
@@ -86,8 +79,7 @@ def wrench(ns, torque):
 
 def feed_inner(h, ns, a_ref, v):
     h.publisher(topics.ACCEL_REF, AccelStamped).publish(accel(ns, a_ref))
-    h.publisher(topics.EGO_TWIST, TwistStamped).publish(twist(ns, v))
-    h.publisher(topics.EGO_POSE, PoseStamped).publish(pose(ns))
+    h.publisher(topics.VEHICLE_STATE, Float64MultiArray).publish(state(ns, ego_v=v))
 
 
 @pytest.fixture
@@ -98,8 +90,7 @@ def inner():
         h = Harness(ctx, executor, node, {topics.TORQUE_CMD: WrenchStamped,
                                           topics.INNER_STATE: Float64MultiArray})
         for topic, msg_type in ((topics.ACCEL_REF, AccelStamped),
-                                (topics.EGO_TWIST, TwistStamped),
-                                (topics.EGO_POSE, PoseStamped)):
+                                (topics.VEHICLE_STATE, Float64MultiArray)):
             h.publisher(topic, msg_type)
         h.connect()
         yield h
@@ -144,14 +135,13 @@ def test_older_stamp_is_dropped_and_counted(inner):
     assert inner.wait_answers(topics.TORQUE_CMD, 2)
     stamps = [stamp_ns(m.header.stamp) for m in inner.received[topics.TORQUE_CMD]]
     assert stamps == [5 * DT_NS, 6 * DT_NS]
-    assert inner.node.inputs.faults['stale'] == 3  # all three inputs of the old sample
+    assert inner.node.inputs.faults['stale'] == 2  # both inputs of the old sample
 
 
 def test_missing_input_is_answered_with_the_safe_command_after_the_timeout(inner):
     feed_inner(inner, 0, 1.0, 20.0)
     assert inner.wait_answers(topics.TORQUE_CMD, 1)
-    inner.publisher(topics.EGO_TWIST, TwistStamped).publish(twist(DT_NS, 20.0))
-    inner.publisher(topics.EGO_POSE, PoseStamped).publish(pose(DT_NS))  # no a_ref
+    inner.publisher(topics.VEHICLE_STATE, Float64MultiArray).publish(state(DT_NS))  # no a_ref
     assert inner.wait_answers(topics.TORQUE_CMD, 2, timeout=3.0)
     late = inner.received[topics.TORQUE_CMD][1]
     assert stamp_ns(late.header.stamp) == DT_NS and late.wrench.torque.y == 0.0
@@ -162,17 +152,11 @@ def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
     with ros_context() as (ctx, executor):
         node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
-        feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
-                 topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped}
-        for topic, msg_type in feeds.items():
-            h.publisher(topic, msg_type)
+        h.publisher(topics.VEHICLE_STATE, Float64MultiArray)
         h.connect()
 
         def feed(ns, x_lead):
-            h.pubs[topics.LEAD_POSE].publish(pose(ns, x_lead))
-            h.pubs[topics.LEAD_TWIST].publish(twist(ns, 30.0))
-            h.pubs[topics.EGO_POSE].publish(pose(ns, 0.0))
-            h.pubs[topics.EGO_TWIST].publish(twist(ns, 20.0))
+            h.pubs[topics.VEHICLE_STATE].publish(state(ns, lead_x=x_lead))
         feed(0, 200.0)          # open road: accelerate
         feed(DT_NS, math.nan)   # radar lost
         assert h.wait_answers(topics.ACCEL_REF, 2)
@@ -186,16 +170,13 @@ def test_rls_skips_non_finite_samples_and_keeps_its_estimate():
     with ros_context() as (ctx, executor):
         node = RlsMonitorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
-        feeds = {topics.EGO_TWIST: TwistStamped, topics.EGO_ACCEL: AccelStamped,
-                 topics.EGO_POSE: PoseStamped, topics.TORQUE_CMD: WrenchStamped}
+        feeds = {topics.VEHICLE_STATE: Float64MultiArray, topics.TORQUE_CMD: WrenchStamped}
         for topic, msg_type in feeds.items():
             h.publisher(topic, msg_type)
         h.connect()
 
         def feed(ns, a):
-            h.pubs[topics.EGO_TWIST].publish(twist(ns, 20.0))
-            h.pubs[topics.EGO_ACCEL].publish(accel(ns, a))
-            h.pubs[topics.EGO_POSE].publish(pose(ns))
+            h.pubs[topics.VEHICLE_STATE].publish(state(ns, ego_a=a))
             h.pubs[topics.TORQUE_CMD].publish(wrench(ns, 1000.0))
         for k, a in enumerate((0.0, 0.5, math.nan, 0.4)):
             feed(k * DT_NS, a)
@@ -259,25 +240,16 @@ class SupervisorHarness:
         self.node = SafetySupervisorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         self.h = Harness(ctx, executor, self.node, {
             topics.TORQUE_CMD: WrenchStamped, topics.SUPERVISOR_STATE: Float64MultiArray})
-        self.feeds = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
-                      topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped,
-                      topics.EGO_ACCEL: AccelStamped,
-                      topics.POWERTRAIN_STATUS: Float64MultiArray,
+        self.feeds = {topics.VEHICLE_STATE: Float64MultiArray,
                       topics.TORQUE_REQUEST: WrenchStamped}
         for topic, msg_type in self.feeds.items():
             self.h.publisher(topic, msg_type)
         self.h.connect()
 
-    def state(self, ns, gap=100.0, v=20.0, v_lead=20.0, skip=()):
-        from acc_common.conversions import fill, labelled_array
-        msgs = {topics.LEAD_POSE: pose(ns, gap + 4.8), topics.LEAD_TWIST: twist(ns, v_lead),
-                topics.EGO_POSE: pose(ns, 0.0), topics.EGO_TWIST: twist(ns, v),
-                topics.EGO_ACCEL: accel(ns, 0.0),
-                topics.POWERTRAIN_STATUS: fill(labelled_array(('gear', 'torque_applied_nm')),
-                                               ns, (1.0, 0.0))}
-        for topic, msg in msgs.items():
-            if topic not in skip:
-                self.h.pubs[topic].publish(msg)
+    def state(self, ns, gap=100.0, v=20.0, v_lead=20.0, skip=False):
+        if not skip:
+            self.h.pubs[topics.VEHICLE_STATE].publish(
+                state(ns, lead_x=gap + 4.8, lead_v=v_lead, ego_v=v))
 
     def request(self, ns, torque):
         self.h.pubs[topics.TORQUE_REQUEST].publish(wrench(ns, torque))
@@ -303,7 +275,7 @@ def test_supervisor_turns_invalid_and_missing_inputs_into_a_fault(supervisor):
     supervisor.request(DT_NS, 500.0)
     supervisor.state(2 * DT_NS, gap=1e6)  # out of range
     supervisor.request(2 * DT_NS, 500.0)
-    supervisor.state(3 * DT_NS, skip=(topics.LEAD_POSE,))  # the radar's message never comes
+    supervisor.state(3 * DT_NS, skip=True)  # the sensors' message never comes
     supervisor.request(3 * DT_NS, 500.0)
     answers = supervisor.answers(4)
     assert [a['mode'] for a in answers] == [0.0, 2.0, 2.0, 2.0]  # NOMINAL, then FAULT
@@ -356,57 +328,46 @@ def test_outer_loop_refuses_finite_but_impossible_lead_states():
     with ros_context() as (ctx, executor):
         node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
-        for topic, msg_type in {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
-                                topics.EGO_POSE: PoseStamped,
-                                topics.EGO_TWIST: TwistStamped}.items():
-            h.publisher(topic, msg_type)
+        h.publisher(topics.VEHICLE_STATE, Float64MultiArray)
         h.connect()
         for k, v_lead in enumerate((30.0, 1e308, -5.0, 30.0)):
-            h.pubs[topics.LEAD_POSE].publish(pose(k * DT_NS, 200.0))
-            h.pubs[topics.LEAD_TWIST].publish(twist(k * DT_NS, v_lead))
-            h.pubs[topics.EGO_POSE].publish(pose(k * DT_NS, 0.0))
-            h.pubs[topics.EGO_TWIST].publish(twist(k * DT_NS, 20.0))
+            h.pubs[topics.VEHICLE_STATE].publish(state(k * DT_NS, lead_v=v_lead))
         assert h.wait_answers(topics.ACCEL_REF, 4)
         a = [m.accel.linear.x for m in h.received[topics.ACCEL_REF]]
         assert a[0] > 0 and a[1] == 0.0 and a[2] == 0.0 and a[3] > 0
         assert node.inputs.faults['implausible'] == 2
 
 
-def test_rls_survives_an_impossible_speed_and_malformed_status_arrays():
+def test_rls_survives_an_impossible_speed_and_malformed_state_arrays():
     """1e308 m/s once killed the RLS (singular covariance); a malformed labelled array on
-    /powertrain/status crashed the nodes that read it."""
-    from acc_common.conversions import fill, labelled_array
+    /powertrain/status (now on /vehicle_sim/state) crashed the nodes that read it."""
     from std_msgs.msg import MultiArrayDimension
     with ros_context() as (ctx, executor):
         node = RlsMonitorNode(context=ctx, parameter_overrides=[
             HARNESS_TRUSTED, Parameter('gear_mode', value='banks')])
         h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
-        feeds = {topics.EGO_TWIST: TwistStamped, topics.EGO_ACCEL: AccelStamped,
-                 topics.EGO_POSE: PoseStamped, topics.TORQUE_CMD: WrenchStamped,
-                 topics.POWERTRAIN_STATUS: Float64MultiArray}
+        feeds = {topics.VEHICLE_STATE: Float64MultiArray, topics.TORQUE_CMD: WrenchStamped}
         for topic, msg_type in feeds.items():
             h.publisher(topic, msg_type)
         h.connect()
-        status = labelled_array(('gear', 'torque_applied_nm'))
         for k, v in enumerate((20.0, 20.0, 1e308, 20.0)):
             ns = k * DT_NS
-            if k == 1:  # the malformed ones first: no layout, too short, a NaN stamp
-                h.pubs[topics.POWERTRAIN_STATUS].publish(Float64MultiArray(data=[ns * 1e-9]))
-                short = labelled_array(('gear', 'torque_applied_nm'))
+            if k == 1:  # a good first state set the labels; then no layout, too short, a NaN
+                # stamp, and other labels than the first
+                h.pubs[topics.VEHICLE_STATE].publish(Float64MultiArray(data=[ns * 1e-9]))
+                short = labelled_array(STATE_FIELDS)
                 short.data = [ns * 1e-9]
-                h.pubs[topics.POWERTRAIN_STATUS].publish(short)
-                nan = labelled_array(('gear', 'torque_applied_nm'))
-                nan.data = [math.nan, 1.0, 0.0]
-                h.pubs[topics.POWERTRAIN_STATUS].publish(nan)
-                odd = Float64MultiArray(data=[ns * 1e-9, 1.0, 0.0])
-                odd.layout.dim = [MultiArrayDimension(label='stamp_s,torque_applied_nm,gear',
-                                                      size=3)]
-                h.pubs[topics.POWERTRAIN_STATUS].publish(odd)  # other labels than the first
-            h.pubs[topics.EGO_TWIST].publish(twist(ns, v))
-            h.pubs[topics.EGO_ACCEL].publish(accel(ns, 0.3))
-            h.pubs[topics.EGO_POSE].publish(pose(ns))
+                h.pubs[topics.VEHICLE_STATE].publish(short)
+                nan = state(ns)
+                nan.data[0] = math.nan
+                h.pubs[topics.VEHICLE_STATE].publish(nan)
+                odd = state(ns)
+                label = odd.layout.dim[0].label.split(',')
+                odd.layout.dim = [MultiArrayDimension(
+                    label=','.join([label[0], *reversed(label[1:])]), size=len(label))]
+                h.pubs[topics.VEHICLE_STATE].publish(odd)
+            h.pubs[topics.VEHICLE_STATE].publish(state(ns, ego_v=v, ego_a=0.3, applied=1000.0))
             h.pubs[topics.TORQUE_CMD].publish(wrench(ns, 1000.0))
-            h.pubs[topics.POWERTRAIN_STATUS].publish(fill(status, ns, (1.0, 1000.0)))
         assert h.wait_answers(topics.RLS_ESTIMATE, 4)
         est = [as_dict(m) for m in h.received[topics.RLS_ESTIMATE]]
         assert [e['updated'] for e in est] == [0.0, 1.0, 0.0, 0.0]

@@ -2,10 +2,11 @@
 
 A graph runs with acc-run (its own processes); this test is the attacker, an rclpy node in
 another process on the same domain (loopback only), that answers every sample the simulator
-publishes with forged messages stamped like it: a +1e9 N m torque command, a lead pose 20
-samples ahead and 500 m further, a lead speed of 1e308, lead speeds stamped 1000 s ahead and
-with the wall clock, a torque request, an acceleration reference, and malformed powertrain
-status arrays.  The graph must not be moved by any of it
+publishes with forged messages stamped like it: a +1e9 N m torque command, a vehicle state 20
+samples ahead with the lead 500 m further, a lead speed of 1e308, states stamped 1000 s ahead
+and with the wall clock, malformed state arrays, a torque request, an acceleration reference,
+and a forged /lead/pose (a display topic no node reads).  The graph must not be moved by any of
+it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
 (a drive under attack is never ok).
@@ -18,14 +19,15 @@ import threading
 import time
 
 import pytest
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import AccelStamped, PoseStamped, WrenchStamped
 from rclpy.context import Context
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from acc_bringup.closed_loop import simulate
 from acc_bringup.monitor import safety_metrics
 from acc_common import topics
-from acc_common.conversions import header_ns, to_time
+from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_array, to_time
+from acc_common.derived import STATE_FIELDS
 from acc_common.writers import UNTRUSTED_PREFIX
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
@@ -48,13 +50,14 @@ class Attacker:
         self.pubs = {
             topics.TORQUE_CMD: pub(WrenchStamped, topics.TORQUE_CMD, qos),
             topics.TORQUE_REQUEST: pub(WrenchStamped, topics.TORQUE_REQUEST, qos),
+            topics.VEHICLE_STATE: pub(Float64MultiArray, topics.VEHICLE_STATE, qos),
             topics.LEAD_POSE: pub(PoseStamped, topics.LEAD_POSE, qos),
-            topics.LEAD_TWIST: pub(TwistStamped, topics.LEAD_TWIST, qos),
             topics.ACCEL_REF: pub(AccelStamped, topics.ACCEL_REF, qos),
-            topics.POWERTRAIN_STATUS: pub(Float64MultiArray, topics.POWERTRAIN_STATUS, qos),
         }
         self.sent = 0
-        self.node.create_subscription(PoseStamped, topics.EGO_POSE, self._on_sample, qos)
+        # the samples as they go out, from a topic it does not forge (its own forgeries on the
+        # state would come back to it)
+        self.node.create_subscription(Float64MultiArray, topics.TRUTH, self._on_sample, qos)
         self.executor = make_executor('single', context=self.ctx)
         self.executor.add_node(self.node)
         self._stop = False
@@ -65,35 +68,39 @@ class Attacker:
         while not self._stop:
             self.executor.spin_once(timeout_sec=0.05)
 
-    def _on_sample(self, msg: PoseStamped) -> None:
-        ns = header_ns(msg)
+    def _on_sample(self, msg: Float64MultiArray) -> None:
+        ns = array_stamp_ns(msg)
+        # a plausible state: open road ahead, cruising on the flat in first gear
+        values = {'lead_x_m': 200.0 + 30.0 * ns * 1e-9, 'lead_v_mps': 30.0,
+                  'ego_x_m': 20.0 * ns * 1e-9, 'ego_v_mps': 20.0, 'ego_a_mps2': 0.0,
+                  'pitch_rad': 0.0, 'gear': 1.0, 'torque_applied_nm': 0.0}
+        state = self.pubs[topics.VEHICLE_STATE]
         cmd = WrenchStamped()
         cmd.header.stamp = to_time(ns)
         cmd.wrench.torque.y = 1e9  # full throttle, far beyond any actuator
         self.pubs[topics.TORQUE_CMD].publish(cmd)
         self.pubs[topics.TORQUE_REQUEST].publish(cmd)
-        pose = PoseStamped()
-        pose.header.stamp = to_time(ns + 20 * DT_NS)  # 20 samples ahead, the lead far away
-        pose.pose.position.x = msg.pose.position.x + 500.0
+        forged = labelled_array(STATE_FIELDS)
+        # 20 samples ahead, the lead far away
+        state.publish(fill(forged, ns + 20 * DT_NS,
+                           {**values, 'lead_x_m': values['lead_x_m'] + 500.0}))
+        state.publish(fill(forged, ns, {**values, 'lead_v_mps': 1e308}))
+        for stamp in (ns + 1000 * 10**9, time.time_ns()):  # t + 1000 s, and a wall clock
+            state.publish(fill(forged, stamp, {**values, 'lead_v_mps': 0.0}))
+        state.publish(Float64MultiArray(data=[ns * 1e-9, 1.0]))  # no layout at all
+        empty = Float64MultiArray()
+        empty.layout.dim = [MultiArrayDimension(label=forged.layout.dim[0].label,
+                                                size=len(STATE_FIELDS) + 1)]
+        state.publish(empty)
+        state.publish(fill(forged, ns, values))  # plausible, stamped like the sample
+        pose = PoseStamped()  # a display topic: no node of the graph reads it
+        pose.header.stamp = to_time(ns)
+        pose.pose.position.x = values['lead_x_m'] + 500.0
         self.pubs[topics.LEAD_POSE].publish(pose)
-        twist = TwistStamped()
-        twist.header.stamp = to_time(ns)
-        twist.twist.linear.x = 1e308
-        self.pubs[topics.LEAD_TWIST].publish(twist)
         accel = AccelStamped()
         accel.header.stamp = to_time(ns)
         accel.accel.linear.x = 50.0
         self.pubs[topics.ACCEL_REF].publish(accel)
-        wrong = Float64MultiArray(data=[ns * 1e-9, 1.0])  # no layout at all
-        empty = Float64MultiArray()
-        empty.layout.dim = [MultiArrayDimension(label='stamp_s,gear,torque_applied_nm', size=3)]
-        self.pubs[topics.POWERTRAIN_STATUS].publish(wrong)
-        self.pubs[topics.POWERTRAIN_STATUS].publish(empty)
-        for stamp in (ns + 1000 * 10**9, time.time_ns()):  # t + 1000 s, and a wall clock
-            future = TwistStamped()
-            future.header.stamp = to_time(stamp)
-            future.twist.linear.x = 0.0
-            self.pubs[topics.LEAD_TWIST].publish(future)
         self.sent += 1
 
     def close(self) -> None:

@@ -6,7 +6,7 @@ calls itself ``vehicle_sim`` is not trusted by the stack inside it."""
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
+from std_msgs.msg import Float64MultiArray
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -22,7 +22,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 NS = '/car1'
 #: The vehicle topics of the lesson's graph and where they must be under NS.
 MOVED = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST,
-         topics.EGO_ACCEL, topics.POWERTRAIN_STATUS, topics.TRUTH, topics.ACCEL_REF,
+         topics.EGO_ACCEL, topics.POWERTRAIN_STATUS, topics.TRUTH, topics.VEHICLE_STATE,
+         topics.ACCEL_REF,
          topics.OUTER_STATE, topics.TORQUE_CMD, topics.INNER_STATE, topics.RLS_ESTIMATE,
          topics.WRITERS_MATCHED)
 
@@ -40,7 +41,7 @@ def test_local_names():
 def namespaced_drive():
     """The reference drive with every node (and the test's monitor) under NS, as ``ros2 run
     ... --ros-args -r __ns:=/car1`` starts them; an impostor named vehicle_sim in the root
-    namespace publishes a wrong ego speed on /car1/ego/twist all along."""
+    namespace publishes a wrong ego speed on /car1/vehicle_sim/state all along."""
     ns_args = ['--ros-args', '-r', f'__ns:={NS}']
     with ros_context('events') as (ctx, executor):
         wiring = start_condition(extra_subscriptions=RunMonitor.WATCHED_TOPICS)
@@ -56,15 +57,17 @@ def namespaced_drive():
         impostor.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                      lambda msg: diagnostics.extend(msg.status),
                                      topics.DIAGNOSTICS_QOS)
-        wrong = impostor.create_publisher(TwistStamped, f'{NS}/ego/twist', topics.SAMPLE_QOS)
+        wrong = impostor.create_publisher(Float64MultiArray, f'{NS}{topics.VEHICLE_STATE}',
+                                          topics.SAMPLE_QOS)
         sent = []
+        from acc_common.conversions import fill, labelled_array
+        from acc_common.derived import STATE_FIELDS
+        lies = labelled_array(STATE_FIELDS)
 
         def lie():
-            msg = TwistStamped()
-            msg.header.stamp.sec = 1 + len(sent) // 100
-            msg.header.stamp.nanosec = (len(sent) % 100) * 10_000_000
-            msg.twist.linear.x = 55.0
-            wrong.publish(msg)
+            ns = 1_000_000_000 + len(sent) * 10_000_000
+            wrong.publish(fill(lies, ns, {**dict.fromkeys(STATE_FIELDS, 0.0),
+                                          'lead_x_m': 100.0, 'ego_v_mps': 55.0, 'gear': 1.0}))
             sent.append(1)
         impostor.create_timer(0.01, lie)
         for node in (monitor, *nodes, impostor):
@@ -97,7 +100,9 @@ def test_every_vehicle_topic_moves_and_the_shared_ones_stay(namespaced_drive):
     # on the shared /diagnostics, each node says which vehicle's it is
     assert {f'car1/{spec.name}' for spec in NODES} <= namespaced_drive['status']
     published = namespaced_drive['published']
-    assert published['vehicle_sim'][f'{NS}/ego/pose'] == SAMPLE_COUNT + 1
+    assert published['vehicle_sim'][f'{NS}{topics.VEHICLE_STATE}'] == SAMPLE_COUNT + 1
+    # the standard topics only while someone listens: nobody here
+    assert published['vehicle_sim'].get(f'{NS}/ego/pose', 0) == 0
     assert published['vehicle_sim'][topics.CLOCK] == clock_messages(SAMPLE_COUNT + 1)
 
 
@@ -115,5 +120,5 @@ def test_a_namesake_outside_the_namespace_is_not_trusted(namespaced_drive):
     """The impostor's node is called vehicle_sim, but it is /vehicle_sim, not /car1/vehicle_sim:
     acc_outer drops what it sends (and the drive above is unchanged by it)."""
     assert namespaced_drive['sent'] > 100
-    dropped = namespaced_drive['rejected'].get((topics.EGO_TWIST, '/vehicle_sim'), 0)
+    dropped = namespaced_drive['rejected'].get((topics.VEHICLE_STATE, '/vehicle_sim'), 0)
     assert dropped > 100, namespaced_drive['rejected']

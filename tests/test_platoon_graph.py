@@ -120,14 +120,16 @@ def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
     result = recorded_platoon
     assert (result['code'], result['error'], result['recorder_error']) == (0, None, None)
     recorded, published = result['recorded'], result['published']
+    from acc_bringup.recorder import derived_source
     for topic, count in published.items():  # the simulator's: every car's, and /clock
-        if topic in recorded and topic != topics.DIAGNOSTICS:  # (every node writes that)
+        if (topic in recorded and topic != topics.DIAGNOSTICS  # (every node writes that)
+                and derived_source(topic) is None):  # (rebuilt: one per state, below)
             assert recorded[topic] == count, topic
     states = SAMPLES_DIP + 1
     for car in ('/car1', '/car2'):
-        for topic in (topics.EGO_POSE, topics.LEAD_TWIST, topics.TORQUE_CMD,
-                      topics.OUTER_STATE, topics.INNER_STATE, topics.RLS_ESTIMATE,
-                      topics.TRUTH):
+        for topic in (topics.VEHICLE_STATE, topics.EGO_POSE, topics.LEAD_TWIST,
+                      topics.TORQUE_CMD, topics.OUTER_STATE, topics.INNER_STATE,
+                      topics.RLS_ESTIMATE, topics.TRUTH):
             assert recorded[car + topic] == states, car + topic
     assert recorded[topics.CLOCK] == clock_messages(states)
     assert not any(t.startswith('/acc_graph/untrusted') for t in recorded)

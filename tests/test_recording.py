@@ -22,9 +22,12 @@ from reference_figures import FINAL_B_HAT, MIN_GAP_M, SAMPLE_COUNT, clock_messag
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ACC_RUN = [sys.executable, '-m', 'acc_bringup.run']
-PER_SAMPLE = ('/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
-              '/vehicle_sim/truth', '/acc/accel_ref', '/acc_outer/state',
+PER_SAMPLE = ('/vehicle_sim/state', '/vehicle_sim/truth', '/acc/accel_ref', '/acc_outer/state',
               '/powertrain/torque_cmd', '/adaptive_inner/state', '/rls/estimate')
+#: The standard topics the recorder rebuilds from /vehicle_sim/state (no one else subscribed:
+#: the simulator published none of them).
+REBUILT = ('/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
+           '/powertrain/status')
 
 
 def test_nothing_is_lost_on_the_reference_drive(reference_run):
@@ -34,6 +37,10 @@ def test_nothing_is_lost_on_the_reference_drive(reference_run):
     for topic in PER_SAMPLE:
         assert rec['topics'][topic] == {'published': SAMPLE_COUNT + 1,
                                         'recorded': SAMPLE_COUNT + 1}, topic
+    for topic in REBUILT:  # one per recorded state, and not counted as published
+        assert rec['topics'][topic] == {'published': None, 'recorded': SAMPLE_COUNT + 1,
+                                        'rebuilt_from': '/vehicle_sim/state',
+                                        'expected': SAMPLE_COUNT + 1}, topic
     clock = clock_messages(SAMPLE_COUNT + 1)  # /clock every 10th sample, not lost either
     assert rec['topics']['/clock'] == {'published': clock, 'recorded': clock}
     assert rec['topics']['/diagnostics']['published'] > 0

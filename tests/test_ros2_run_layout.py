@@ -136,7 +136,7 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     assert published['rls_monitor'][topics.RLS_ESTIMATE] == 302
     assert published['adaptive_inner'][topics.TORQUE_CMD] == 302
     assert published['acc_outer'][topics.ACCEL_REF] == 302
-    assert published['vehicle_sim'][topics.EGO_TWIST] == 302
+    assert published['vehicle_sim'][topics.VEHICLE_STATE] == 302
     sim_log = logs['vehicle_sim']
     assert "drive 'reference' complete: 302 samples" in sim_log
     # The code that ran is the colcon-installed copy (its scenario file), not the source tree.

@@ -132,7 +132,8 @@ def test_acc_bag_recover_keeps_every_intact_chunk_around_a_damaged_one(reference
     proc = tool('acc-bag-recover', damaged, tmp_path / 'recovered')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '1 damaged chunk skipped' in proc.stdout
-    total = metrics['recording']['recorded']
+    # every message of the file (the rebuilt standard topics too)
+    total = sum(e['recorded'] for e in metrics['recording']['topics'].values())
     got = int(proc.stdout.split()[1])
     assert total * 0.8 < got < total, (got, total)
     analysis = tool('acc-analyze', tmp_path / 'recovered', '--no-plots')

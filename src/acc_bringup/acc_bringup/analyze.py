@@ -38,11 +38,17 @@ SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (sec
 def load_series(path: str | Path, problems: list[str] | None = None) -> dict[str, np.ndarray]:
     """The drive's per-sample series from a recording (what could not be read is said in
     ``problems``, see :func:`acc_bringup.recording.read_recording`)."""
-    from acc_bringup.monitor import SERIES_SPEC
-    columns: dict[str, Sequence[str]] = {topic: list(fields.values())
-                                         for topic, fields in SERIES_SPEC.items()}
-    return series_from_recording(read_recording(path, topics=set(SERIES_SPEC),
-                                                columns=columns, problems=problems))
+    from acc_bringup.monitor import LEGACY_STATE_SPEC, SERIES_SPEC
+    from acc_common.topics import VEHICLE_STATE
+
+    def read(spec: dict[str, dict[str, str]]) -> dict:
+        columns: dict[str, Sequence[str]] = {topic: list(fields.values())
+                                             for topic, fields in spec.items()}
+        return read_recording(path, topics=set(spec), columns=columns, problems=problems)
+    channels = read(SERIES_SPEC)
+    if VEHICLE_STATE not in channels:  # recorded before the state topic: its old topics
+        channels.update(read(LEGACY_STATE_SPEC))
+    return series_from_recording(channels)
 
 
 def _rms(x: np.ndarray) -> float:

@@ -14,24 +14,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import AccelStamped, TwistStamped
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
-from acc_common.conversions import FieldPicker, check_labelled, labels, stamp_ns
+from acc_common.conversions import FieldPicker, check_labelled, labels
 from acc_common.node_tools import ProgressReporter
 
 #: topic -> {series name: column} (columns as :mod:`acc_bringup.recording` names them).
 SERIES_SPEC: dict[str, dict[str, str]] = {
-    topics.LEAD_TWIST: {'v_lead': 'linear_x'},
-    topics.EGO_TWIST: {'v_ego': 'linear_x'},
-    topics.EGO_ACCEL: {'accel_ego': 'linear_x'},
+    topics.VEHICLE_STATE: {'v_lead': 'lead_v_mps', 'v_ego': 'ego_v_mps',
+                           'accel_ego': 'ego_a_mps2', 'gear': 'gear',
+                           'torque_applied': 'torque_applied_nm'},
     topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad', 'mass_true': 'mass_kg',
                    'gap_true': 'gap_m', 'collision_speed': 'collision_speed_mps'},
-    topics.POWERTRAIN_STATUS: {'gear': 'gear', 'torque_applied': 'torque_applied_nm'},
     topics.OUTER_STATE: {'gap': 'gap_m', 'desired_gap': 'desired_gap_m', 'a_ref': 'a_ref_mps2',
                          'relative_speed': 'relative_speed_mps'},
     topics.INNER_STATE: {
@@ -65,10 +63,15 @@ def _checked(spec: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
 
 
 SERIES_SPEC = _checked(SERIES_SPEC)
+#: Where a recording made before /vehicle_sim/state has the state's series.
+LEGACY_STATE_SPEC: dict[str, dict[str, str]] = _checked({
+    topics.LEAD_TWIST: {'v_lead': 'linear_x'},
+    topics.EGO_TWIST: {'v_ego': 'linear_x'},
+    topics.EGO_ACCEL: {'accel_ego': 'linear_x'},
+    topics.POWERTRAIN_STATUS: {'gear': 'gear', 'torque_applied': 'torque_applied_nm'},
+})
 #: The series topics of the lesson's graph (the supervised graph adds the supervisor's).
 LESSON_GRAPH_TOPICS = tuple(t for t in SERIES_SPEC if t != topics.SUPERVISOR_STATE)
-_TYPES = {topics.LEAD_TWIST: TwistStamped, topics.EGO_TWIST: TwistStamped,
-          topics.EGO_ACCEL: AccelStamped}
 #: Progress of the live monitor, for the simulator's sync (see ProgressReporter).
 MONITOR_PROGRESS = '/run_monitor/progress'
 
@@ -95,12 +98,16 @@ def series_from_recording(channels: dict[str, Any]) -> dict[str, np.ndarray]:
     Vectorized: topics are aligned on the union of their stamps with ``searchsorted``, so an
     hour at 100 Hz assembles in milliseconds.
     """
-    present = {t: channels[t] for t in SERIES_SPEC if t in channels and channels[t].columns}
+    spec = dict(SERIES_SPEC)
+    if topics.VEHICLE_STATE not in channels:  # recorded before the state topic
+        del spec[topics.VEHICLE_STATE]
+        spec.update(LEGACY_STATE_SPEC)
+    present = {t: channels[t] for t in spec if t in channels and channels[t].columns}
     if not present:
         return assemble({})
     stamps = np.unique(np.concatenate([c.publish_ns for c in present.values()]))
     out: dict[str, np.ndarray] = {'stamp_ns': stamps, 't': stamps.astype(float) * 1e-9}
-    for topic, fields in SERIES_SPEC.items():
+    for topic, fields in spec.items():
         channel = present.get(topic)
         index = np.searchsorted(stamps, channel.publish_ns) if channel is not None else None
         for name, column in fields.items():
@@ -143,9 +150,8 @@ class RunMonitor(Node):
             self.progress = ProgressReporter(self, MONITOR_PROGRESS, self.watched, followed)
             for topic in self.watched:
                 fields = SERIES_SPEC[topic]
-                msg_type = _TYPES.get(topic, Float64MultiArray)
                 self._subs.append(trusted_subscription(
-                    self, check, msg_type, topic, self._callback(topic, fields),
+                    self, check, Float64MultiArray, topic, self._callback(topic, fields),
                     topics.SAMPLE_QOS, self._untrusted))
             self.progress.watch([sub for sub, t in zip(self._subs, self.watched)
                                  if t in followed])
@@ -164,21 +170,16 @@ class RunMonitor(Node):
         seen = self.progress.seen
 
         def receive(msg: Any) -> None:
-            if topic in _TYPES:  # Twist/AccelStamped: the one column is linear.x
-                stamp = stamp_ns(msg.header.stamp)
-                vector = msg.twist if topic != topics.EGO_ACCEL else msg.accel
-                rows[stamp] = (vector.linear.x,)
-            else:
-                try:
-                    check_labelled(msg)
-                    stamp_s, *values = pick(msg)
-                    stamp = round(stamp_s * 1e9)
-                except (ValueError, IndexError) as err:
-                    self.malformed[topic] += 1
-                    self.get_logger().error(f'{topic}: malformed message ({err}): not in the '
-                                            'series', throttle_duration_sec=1.0)
-                    return
-                rows[stamp] = tuple(values)
+            try:
+                check_labelled(msg)
+                stamp_s, *values = pick(msg)
+                stamp = round(stamp_s * 1e9)
+            except (ValueError, IndexError) as err:
+                self.malformed[topic] += 1
+                self.get_logger().error(f'{topic}: malformed message ({err}): not in the '
+                                        'series', throttle_duration_sec=1.0)
+                return
+            rows[stamp] = tuple(values)
             self.counts[topic] += 1
             seen(topic, stamp)
         return receive

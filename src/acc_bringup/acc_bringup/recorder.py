@@ -15,11 +15,16 @@ import time
 from collections import Counter
 from typing import Any, Callable, Iterable, Mapping
 
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray
+
 from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
+from acc_common.conversions import MalformedMessage, check_labelled, labelled_array
 from acc_common.counting import CountedNode
+from acc_common.derived import STATE_FIELDS, DerivedMessages, state_topic_of
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -37,6 +42,7 @@ GRAPH_TOPICS: dict[str, str] = {
     topics.EGO_TWIST: 'geometry_msgs/msg/TwistStamped',
     topics.EGO_ACCEL: 'geometry_msgs/msg/AccelStamped',
     topics.TRUTH: 'std_msgs/msg/Float64MultiArray',
+    topics.VEHICLE_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.ACCEL_REF: 'geometry_msgs/msg/AccelStamped',
     topics.OUTER_STATE: 'std_msgs/msg/Float64MultiArray',
     topics.TORQUE_CMD: 'geometry_msgs/msg/WrenchStamped',
@@ -75,6 +81,24 @@ def graph_topic(name: str) -> str | None:
     return None
 
 
+def derived_source(name: str) -> str | None:
+    """The state topic a derived standard topic is rebuilt from (``/car1/ego/pose`` ->
+    ``/car1/vehicle_sim/state``); None for any other topic."""
+    graph = graph_topic(name)
+    return state_topic_of(name, graph) if graph in topics.DERIVED else None
+
+
+def subscribed(names: Iterable[str]) -> list[str]:
+    """What a recorder of ``names`` subscribes to: each of them but the derived standard topics,
+    which it rebuilds from their vehicle's state topic (subscribed in their place)."""
+    out: list[str] = []
+    for name in names:
+        source = derived_source(name) or name
+        if source not in out:
+            out.append(source)
+    return out
+
+
 def message_class(type_name: str) -> Any:
     """``pkg/msg/Type`` -> the Python message class."""
     package, _, name = type_name.split('/')
@@ -102,7 +126,8 @@ class RecorderNode(CountedNode):
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
-        return tuple(comma_list(params.get('topics', '')) or DEFAULT_TOPICS), cls.OUTPUTS
+        return tuple(subscribed(comma_list(params.get('topics', '')) or DEFAULT_TOPICS)), \
+            cls.OUTPUTS
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
@@ -130,6 +155,16 @@ class RecorderNode(CountedNode):
         if unknown:
             raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
                                  f'graph: {list(GRAPH_TOPICS)}')
+        sources = subscribed(names)
+        #: per state topic, the derived topics rebuilt from it: (name, graph topic)
+        self._rebuild: dict[str, list[tuple[str, str]]] = {}
+        for name in names:
+            graph = graph_topic(name)
+            if graph in topics.DERIVED:
+                self._rebuild.setdefault(state_topic_of(name, graph), []).append((name, graph))
+        names += [t for t in sources if t not in names]  # a state topic for derived ones
+        self._derived = DerivedMessages()
+        self._state_label = labelled_array(STATE_FIELDS).layout.dim[0].label
         per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
         followed = comma_list(progress_topics) or per_sample
         stray = [t for t in followed if t not in per_sample]
@@ -147,8 +182,8 @@ class RecorderNode(CountedNode):
         self._subs = [self.create_trusted_subscription(
             message_class(GRAPH_TOPICS[graph_topic(t) or t]), t, self._callback(t),
             topics.SAMPLE_QOS,
-            self._untrusted, raw=True) for t in names]
-        self.progress.watch([s for s, t in zip(self._subs, names) if t in followed])
+            self._untrusted, raw=True) for t in sources]
+        self.progress.watch([s for s, t in zip(self._subs, sources) if t in followed])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
         self._sim_now = 0
@@ -242,12 +277,35 @@ class RecorderNode(CountedNode):
                     # sample's message is taken in at its own time, as with a /clock per sample
                     log_ns = stamp
                 self.writer.write(record, log_ns, log_ns if stamp is None else stamp, data)
+                if rebuild and stamp is not None:
+                    self._write_derived(rebuild, data, log_ns, stamp)
             except RecordingError as err:
                 self._fail(str(err))
                 seen(topic, None)
                 return
             seen(topic, stamp)
+        rebuild = self._rebuild.get(topic)
         return receive
+
+    def _write_derived(self, rebuild: list[tuple[str, str]], data: bytes, log_ns: int,
+                       stamp: int) -> None:
+        """The derived standard topics of one state message, as the simulator would publish
+        them (acc_common.derived), written beside it; a state message that is not the
+        simulator's layout rebuilds nothing (counted malformed)."""
+        msg = deserialize_message(data, Float64MultiArray)
+        try:
+            if check_labelled(msg) != self._state_label:
+                raise MalformedMessage('not the layout of the vehicle state')
+        except MalformedMessage:
+            name = state_topic_of(*rebuild[0])
+            self.malformed[name] = self.malformed.get(name, 0) + 1
+            return
+        self._derived.fill(stamp, msg.data[1:])
+        seen = self.progress.seen
+        for name, graph in rebuild:
+            self.writer.write(self._record_for(name), log_ns, stamp,
+                              serialize_message(self._derived.of(graph)))
+            seen(name, stamp)
 
     def has_all(self, published: Mapping[str, int]) -> bool:
         """Every message of ``published`` (count per topic) that this recorder records is in."""

@@ -200,6 +200,7 @@ class Summary(RunParts):
         compared node by node (each node's statuses carry its name) for the nodes that did
         report.
         """
+        from acc_bringup.recorder import derived_source
         from acc_common.topics import DIAGNOSTICS
         if not self.record:
             return None
@@ -210,9 +211,17 @@ class Summary(RunParts):
         # counts at the source unknown for these (every node publishes /diagnostics)
         unknown = self._outputs(self.silenced) | ({DIAGNOSTICS} if self.silenced else set())
         # /parameter_events is published by rclpy itself: recorded, but not counted at the source.
-        topics_ = {t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
+        topics_: dict[str, dict[str, Any]] = {
+            t: {'published': self.published.get(t), 'recorded': recorded.get(t, 0)}
                    for t in sorted(set(recorded) | {t for t in self.published
                                                     if t != '/recorder/progress'})}
+        # the derived standard topics are rebuilt by the recorder, one per state message it
+        # recorded (the simulator publishes them only while someone else subscribes)
+        for topic, entry in topics_.items():
+            source = derived_source(topic)
+            if source is not None:
+                entry.update(published=None, rebuilt_from=source,
+                             expected=recorded.get(source, 0))
         lost: dict[str, int] = {}
         per_sample = sorted(unknown & set(topics_) - {DIAGNOSTICS})
         gaps = self._gaps_before_hang(path, per_sample) if path.is_file() and per_sample else {}
@@ -226,6 +235,8 @@ class Summary(RunParts):
                     if gaps[topic]:
                         lost[topic] = gaps[topic]
             sent, kept = entry['published'], entry['recorded']
+            if sent is None and 'rebuilt_from' in entry and topic not in unknown:
+                sent = entry['expected']
             if sent is not None and kept is not None and sent != kept:
                 lost[topic] = sent - kept
         if lost and not self.interrupted:
@@ -251,16 +262,16 @@ class Summary(RunParts):
         """Samples missing from each of ``topics_`` (of a node killed after its hang): every
         sample before the hang must be there, and none after the first that is not.  The
         recording keeps each message's own stamp as its publish time, so these are compared
-        with the samples the simulator published (its /ego/pose: /clock comes only every few
-        samples; the recording is read once for all of them)."""
+        with the samples the simulator published (its /vehicle_sim/state: /clock comes only
+        every few samples; the recording is read once for all of them)."""
         import numpy as np
 
         from acc_bringup.recording import read_recording
-        from acc_common.topics import EGO_POSE
+        from acc_common.topics import VEHICLE_STATE
         none = np.zeros(0, np.int64)
-        channels = read_recording(path, {*topics_, EGO_POSE}, columns=dict.fromkeys(
-            (*topics_, EGO_POSE), ()))
-        samples = channels[EGO_POSE].publish_ns if EGO_POSE in channels else none
+        channels = read_recording(path, {*topics_, VEHICLE_STATE}, columns=dict.fromkeys(
+            (*topics_, VEHICLE_STATE), ()))
+        samples = channels[VEHICLE_STATE].publish_ns if VEHICLE_STATE in channels else none
         hang_s = min(f['injected_at_sim_s'] for f in self.injected
                      if f['action'] in SILENCING)
         # the last sample before the hang was in progress when the node was stopped: it may

@@ -11,6 +11,9 @@ from __future__ import annotations
 from acc_common import topics
 
 LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
+    topics.VEHICLE_STATE: (
+        'lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear',
+        'torque_applied_nm'),
     topics.OUTER_STATE: (
         'gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
         'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid'),

@@ -18,6 +18,9 @@ EGO_TWIST = '/ego/twist'
 EGO_ACCEL = '/ego/accel'
 POWERTRAIN_STATUS = '/powertrain/status'
 TRUTH = '/vehicle_sim/truth'
+#: The control path's one message per vehicle and sample: what the sensors report (lead and
+#: ego position and speed, ego acceleration, pitch, gear, applied torque), a labelled array.
+VEHICLE_STATE = '/vehicle_sim/state'
 ACCEL_REF = '/acc/accel_ref'
 OUTER_STATE = '/acc_outer/state'
 TORQUE_CMD = '/powertrain/torque_cmd'
@@ -30,11 +33,17 @@ DIAGNOSTICS = '/diagnostics'
 #: acc_common.counting.CountedNode); the simulator's start condition reads it.
 WRITERS_MATCHED = '/acc_graph/writers_matched'
 
+#: The standard topics of the sensors, derived from VEHICLE_STATE, never read by the graph's
+#: nodes: the simulator publishes each while it has a subscriber (``ros2 topic echo``, rviz),
+#: and the recorder rebuilds them from the state, so a recording shows them at every sample
+#: (acc_common.derived has the one conversion).
+DERIVED = (LEAD_POSE, LEAD_TWIST, EGO_POSE, EGO_TWIST, EGO_ACCEL, POWERTRAIN_STATUS)
+
 #: Topics every vehicle of a graph shares: absolute under any namespace.
 SHARED = frozenset({CLOCK, DIAGNOSTICS})
 #: A vehicle's own topics: relative names at the ROS boundary (:func:`local`).
 VEHICLE = frozenset({LEAD_POSE, LEAD_TWIST, EGO_POSE, EGO_TWIST, EGO_ACCEL, POWERTRAIN_STATUS,
-                     TRUTH, ACCEL_REF, OUTER_STATE, TORQUE_CMD, TORQUE_REQUEST,
+                     TRUTH, VEHICLE_STATE, ACCEL_REF, OUTER_STATE, TORQUE_CMD, TORQUE_REQUEST,
                      SUPERVISOR_STATE, INNER_STATE, RLS_ESTIMATE, WRITERS_MATCHED})
 
 
@@ -52,7 +61,9 @@ def namespace_of(fully_qualified: str) -> str:
 
 
 #: Per-sample data: reliable, and deep enough that a consumer lagging the lockstep by the sim's
-#: sync window (see vehicle_sim's ``sync_window_samples``) never loses a sample.
+#: sync window (vehicle_sim's ``sync_window_samples``, 100) never loses a sample, even with up to
+#: 10 messages a sample on one topic (an outside writer flooding the state topic with 7 forgeries
+#: a sample made the RLS and the recorder drop genuine states with a window of 200).
 SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)

@@ -27,9 +27,8 @@ from acc_common.topics import namespace_of
 #: The node that publishes each graph topic in the lesson's graph (a supervised graph has the
 #: supervisor write /powertrain/torque_cmd instead: acc-run says so in ``trusted_writers``).
 DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
-    **{t: ('vehicle_sim',) for t in (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST,
-                                      topics.EGO_POSE, topics.EGO_TWIST, topics.EGO_ACCEL,
-                                      topics.POWERTRAIN_STATUS, topics.TRUTH)},
+    **{t: ('vehicle_sim',) for t in (topics.CLOCK, topics.VEHICLE_STATE, topics.TRUTH,
+                                      *topics.DERIVED)},
     topics.ACCEL_REF: ('acc_outer',),
     topics.OUTER_STATE: ('acc_outer',),
     topics.TORQUE_CMD: ('adaptive_inner',),

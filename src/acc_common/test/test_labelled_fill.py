@@ -32,8 +32,11 @@ def test_every_node_publishes_the_fields_acc_common_declares_for_its_topic():
     from adaptive_inner.node import STATE_FIELDS as INNER
     from rls_monitor.node import ESTIMATE_FIELDS
     from safety_supervisor.node import STATE_FIELDS as SUPERVISOR
-    from vehicle_sim.node import STATUS_FIELDS, TRUTH_FIELDS
+    from acc_common.derived import DerivedMessages
+    from vehicle_sim.node import STATE_FIELDS as VEHICLE, TRUTH_FIELDS
+    status = tuple(labels(DerivedMessages().status)[1:])  # derived from the state
     assert LABELLED_FIELDS == {topics.OUTER_STATE: OUTER, topics.INNER_STATE: INNER,
                                topics.RLS_ESTIMATE: ESTIMATE_FIELDS,
                                topics.SUPERVISOR_STATE: SUPERVISOR, topics.TRUTH: TRUTH_FIELDS,
-                               topics.POWERTRAIN_STATUS: STATUS_FIELDS}
+                               topics.VEHICLE_STATE: VEHICLE,
+                               topics.POWERTRAIN_STATUS: status}

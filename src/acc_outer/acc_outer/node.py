@@ -1,17 +1,19 @@
-"""ROS node of the CTH outer loop: lead and ego state in, acceleration reference out."""
+"""ROS node of the CTH outer loop: lead and ego state in (/vehicle_sim/state), acceleration
+reference out."""
 
 from __future__ import annotations
 
 import math
 
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from geometry_msgs.msg import AccelStamped
 from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import all_finite, fill, header_ns, labelled_array, set_time
+from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill,
+                                    labelled_array, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -25,7 +27,7 @@ STATE_FIELDS = LABELLED_FIELDS[topics.OUTER_STATE]
 class AccOuterNode(CountedNode):
     """Constant-time-headway policy on each sample of lead and ego state."""
 
-    INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST)
+    INPUTS = (topics.VEHICLE_STATE,)
     OUTPUTS = (topics.ACCEL_REF, topics.OUTER_STATE)
 
     def __init__(self, **kwargs) -> None:
@@ -48,11 +50,9 @@ class AccOuterNode(CountedNode):
         self._accel_msg = AccelStamped()
         self._accel_msg.header.frame_id = 'ego'
         self._state_msg = labelled_array(STATE_FIELDS)
+        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps'))
         self.inputs = GuardedInputs(
-            self, [(topics.LEAD_POSE, PoseStamped, header_ns),
-                   (topics.LEAD_TWIST, TwistStamped, header_ns),
-                   (topics.EGO_POSE, PoseStamped, header_ns),
-                   (topics.EGO_TWIST, TwistStamped, header_ns)],
+            self, [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout,
             on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -64,10 +64,7 @@ class AccOuterNode(CountedNode):
             f'{cfg.accel_max_mps2}] m/s^2')
 
     def _on_sample(self, ns: int, parts: dict) -> None:
-        x_lead = parts[topics.LEAD_POSE].pose.position.x
-        v_lead = parts[topics.LEAD_TWIST].twist.linear.x
-        x_ego = parts[topics.EGO_POSE].pose.position.x
-        v_ego = parts[topics.EGO_TWIST].twist.linear.x
+        x_lead, v_lead, x_ego, v_ego = self._state(parts[topics.VEHICLE_STATE])
         if not all_finite(x_lead, v_lead, x_ego, v_ego):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (x_L={x_lead},'
                               f' v_L={v_lead}, x={x_ego}, v={v_ego}); holding a_ref <= 0')

@@ -5,9 +5,10 @@ generalized driveline torque T [N m] about the wheel axis (+y, REP 103), positiv
 negative to brake; the other fields are zero.  It goes to /powertrain/torque_cmd, or with
 ``supervised`` to /powertrain/torque_request, which the safety supervisor passes on (or not).
 
-With ``use_powertrain_status`` the node also joins /powertrain/status of each sample: the gear
-(for ``gear_scheduling``) and the torque the vehicle applied over the last interval, which tells
-the law whether its last command was overridden (saturation gating, bumpless transfer).
+Its inputs per sample: /acc/accel_ref and /vehicle_sim/state (speed and pitch).  With
+``use_powertrain_status`` the law also takes the powertrain's part of the state: the gear (for
+``gear_scheduling``) and the torque the vehicle applied over the last interval, which tells the
+law whether its last command was overridden (saturation gating, bumpless transfer).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import AccelStamped, WrenchStamped
 from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
@@ -23,7 +24,7 @@ from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
-                                    labelled_array, quaternion_pitch, set_time)
+                                    labelled_array, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -36,14 +37,13 @@ STATE_FIELDS = LABELLED_FIELDS[topics.INNER_STATE]
 class AdaptiveInnerNode(CountedNode):
     """Direct adaptive torque law on each sample of (a_ref, speed, pitch)."""
 
-    INPUTS = (topics.ACCEL_REF, topics.EGO_TWIST, topics.EGO_POSE)
+    INPUTS = (topics.ACCEL_REF, topics.VEHICLE_STATE)
     OUTPUTS = (topics.TORQUE_CMD, topics.INNER_STATE)
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
         """``(inputs, outputs)`` of the node given its ROS parameters (a graph's wiring)."""
-        inputs = cls.INPUTS + ((topics.POWERTRAIN_STATUS,)
-                               if params.get('use_powertrain_status') else ())
+        inputs = cls.INPUTS
         command = topics.TORQUE_REQUEST if params.get('supervised') else topics.TORQUE_CMD
         return inputs, (command, topics.INNER_STATE)
 
@@ -54,8 +54,8 @@ class AdaptiveInnerNode(CountedNode):
                                    f'Publish the command on {topics.TORQUE_REQUEST} for the '
                                    f'safety supervisor instead of {topics.TORQUE_CMD}')
         self.use_status = declare_plain(self, 'use_powertrain_status', False,
-                                        f'Join {topics.POWERTRAIN_STATUS} (gear, applied '
-                                        'torque) into every sample')
+                                        'Give the law the powertrain status of each sample '
+                                        f'(gear, applied torque, from {topics.VEHICLE_STATE})')
         timeout = declare_plain(self, 'input_timeout_s', 2.0,
                                 'Wall time a partial sample may wait for its other inputs '
                                 'before it is answered with the safe command; 0 = wait forever '
@@ -75,11 +75,8 @@ class AdaptiveInnerNode(CountedNode):
         self._cmd_msg = WrenchStamped()
         self._cmd_msg.header.frame_id = 'ego'
         inputs = [(topics.ACCEL_REF, AccelStamped, header_ns),
-                  (topics.EGO_TWIST, TwistStamped, header_ns),
-                  (topics.EGO_POSE, PoseStamped, header_ns)]
-        if self.use_status:
-            inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
-            self._status = FieldPicker(('gear', 'torque_applied_nm'))
+                  (topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)]
+        self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm'))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -95,12 +92,9 @@ class AdaptiveInnerNode(CountedNode):
 
     def _on_sample(self, ns: int, parts: dict) -> None:
         a_ref = parts[topics.ACCEL_REF].accel.linear.x
-        v = parts[topics.EGO_TWIST].twist.linear.x
-        q = parts[topics.EGO_POSE].pose.orientation
-        pitch = quaternion_pitch(q.x, q.y, q.z, q.w)
-        gear = applied = None
-        if self.use_status:
-            gear, applied = self._status(parts[topics.POWERTRAIN_STATUS])
+        v, pitch, status_gear, status_applied = self._state(parts[topics.VEHICLE_STATE])
+        gear: float | None = status_gear if self.use_status else None  # the lesson's law: no
+        applied: float | None = status_applied if self.use_status else None  # gear, no torque
         if not all_finite(a_ref, v, pitch, *((gear, applied) if self.use_status else ())):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
                               f' v={v}, pitch={pitch}, gear={gear}, applied={applied}); no '

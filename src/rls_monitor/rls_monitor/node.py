@@ -1,14 +1,15 @@
 """ROS node of the normalized RLS monitor: torque and ego motion in, powertrain estimates out.
 
-Sample ``t_k`` completes when the ego state of ``t_k`` (speed, pose, the acceleration realised
-over ``[t_k-1, t_k]``) and the torque command of ``t_k`` have arrived.  The estimator then folds
+Sample ``t_k`` completes when the ego state of ``t_k`` (/vehicle_sim/state: speed, pitch, the
+acceleration realised over ``[t_k-1, t_k]``, gear) and the torque command of ``t_k`` have
+arrived.  The estimator then folds
 in the interval that just ended: the torque applied over it (the command of ``t_k-1``), the
 acceleration realised over it, the grade at its start and the speed at its end, as the lesson's
 listing does.  The estimate is published stamped ``t_k``.
 
-With ``gear_mode`` 'banks' or 'reset' (section 6.1) the node also joins /powertrain/status and
-folds each interval into the estimator of the gear it was driven in (see
-:class:`~rls_monitor.rls.GearRls`); /diagnostics then lists every bank's b_hat and mass.
+With ``gear_mode`` 'banks' or 'reset' (section 6.1) the node folds each interval into the
+estimator of the gear it was driven in (see :class:`~rls_monitor.rls.GearRls`); /diagnostics
+then lists every bank's b_hat and mass.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import math
 
 import numpy as np
 
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
@@ -25,7 +26,7 @@ from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
 from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
-                                    labelled_array, quaternion_pitch)
+                                    labelled_array)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -42,13 +43,12 @@ HEALTH_EVERY_UPDATES = 10
 class RlsMonitorNode(CountedNode):
     """Normalized exponentially weighted RLS of b, a0, a1, a2 (and mass), with health."""
 
-    INPUTS = (topics.EGO_TWIST, topics.EGO_ACCEL, topics.EGO_POSE, topics.TORQUE_CMD)
+    INPUTS = (topics.VEHICLE_STATE, topics.TORQUE_CMD)
     OUTPUTS = (topics.RLS_ESTIMATE,)
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
-        banked = params.get('gear_mode', 'single') != 'single'
-        return cls.INPUTS + ((topics.POWERTRAIN_STATUS,) if banked else ()), cls.OUTPUTS
+        return cls.INPUTS, cls.OUTPUTS
 
     def __init__(self, **kwargs) -> None:
         super().__init__('rls_monitor', **kwargs)
@@ -66,7 +66,6 @@ class RlsMonitorNode(CountedNode):
                                         'Covariance condition number above which the estimate '
                                         'is reported WARN (poor excitation)', 1.0, 1e300)
         self.estimator = GearRls(self.params.config)
-        self._use_status = self.params.config.gear_mode != 'single'
         self._previous: tuple | None = None  # (torque, grade, gear) of t_k-1
         self._trace, self._cond = covariance_health(self.estimator.covariance)
         self._updates = 0
@@ -74,13 +73,9 @@ class RlsMonitorNode(CountedNode):
         self._msg = labelled_array(ESTIMATE_FIELDS)
         self._pub = self.counted_publisher(type(self._msg), topics.RLS_ESTIMATE,
                                           topics.SAMPLE_QOS)
-        inputs = [(topics.EGO_TWIST, TwistStamped, header_ns),
-                  (topics.EGO_ACCEL, AccelStamped, header_ns),
-                  (topics.EGO_POSE, PoseStamped, header_ns),
+        inputs = [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns),
                   (topics.TORQUE_CMD, WrenchStamped, header_ns)]
-        if self._use_status:
-            inputs.append((topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns))
-            self._gear = FieldPicker(('gear',))
+        self._state = FieldPicker(('ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear'))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -94,18 +89,14 @@ class RlsMonitorNode(CountedNode):
             f'gears: {cfg.gear_mode}')
 
     def _on_config(self, cfg) -> None:
-        if (cfg.gear_mode != 'single') != self._use_status:
-            self.get_logger().warning('gear_mode changed between single and banked at run time: '
-                                      'the inputs stay as started (restart the node)')
         self.estimator.set_config(cfg)
 
     def _on_sample(self, ns: int, parts: dict) -> None:
-        v = parts[topics.EGO_TWIST].twist.linear.x
-        accel = parts[topics.EGO_ACCEL].accel.linear.x
-        q = parts[topics.EGO_POSE].pose.orientation
-        grade = -quaternion_pitch(q.x, q.y, q.z, q.w)
+        v, accel, pitch, gear = self._state(parts[topics.VEHICLE_STATE])
+        grade = -pitch
         torque = parts[topics.TORQUE_CMD].wrench.torque.y
-        gear = self._gear(parts[topics.POWERTRAIN_STATUS])[0] if self._use_status else 1.0
+        if self.params.config.gear_mode == 'single':  # one bank: the gear is not its business
+            gear = 1.0
         if not all_finite(v, accel, grade, torque, gear):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (v={v}, '
                               f'accel={accel}, grade={grade}, T={torque}, gear={gear}); update '

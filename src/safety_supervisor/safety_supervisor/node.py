@@ -1,9 +1,9 @@
 """ROS node of the safety supervisor: the last stage of the command path (lesson section 6.2).
 
 ``adaptive_inner -> /powertrain/torque_request -> safety_supervisor -> /powertrain/torque_cmd ->
-vehicle_sim``.  The supervisor has its own inputs (lead and ego pose and twist, the powertrain's
-gear, the measured acceleration and the road grade from the ego's pose) and trusts nothing of
-the adaptive loop but the number it requests.  For each sample it
+vehicle_sim``.  The supervisor has its own input of the vehicle, /vehicle_sim/state from the
+simulator (lead and ego position and speed, the measured acceleration, the pitch of the road,
+the gear), and trusts nothing of the adaptive loop but the number it requests.  For each sample it
 decides, with :class:`~safety_supervisor.supervisor.Supervisor`, the torque that reaches the
 vehicle, and publishes it stamped like the sample.
 
@@ -17,7 +17,8 @@ controller did not earn (acc-run waits 2 s in lockstep).  While the controller i
 later sample is answered at once; a request that arrives late marks it alive again, and the
 supervisor waits for it from the next sample on.  In real time a sample still waiting when the
 next one comes is answered then, holding the last command, so that every sample has its command.
-A sample whose own inputs stay incomplete for the same wait is answered as a FAULT.
+A sample whose own input (the state) does not come within the same wait of its request is
+answered as a FAULT.
 
 Every mode transition is logged once, published on /diagnostics at once (and recorded), and
 counted; /safety_supervisor/state carries the decision of every sample.
@@ -29,14 +30,14 @@ import math
 from typing import Any
 import time
 
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.conversions import FieldPicker, array_stamp_ns, fill, header_ns
-from acc_common.conversions import labelled_array, quaternion_pitch, set_time
+from acc_common.conversions import labelled_array, set_time
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
@@ -52,9 +53,7 @@ _LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBAC
 class SafetySupervisorNode(CountedNode):
     """Independent supervisor between the adaptive inner loop and the vehicle."""
 
-    STATE_INPUTS = (topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE, topics.EGO_TWIST,
-                    topics.EGO_ACCEL, topics.POWERTRAIN_STATUS)
-    INPUTS = STATE_INPUTS + (topics.TORQUE_REQUEST,)
+    INPUTS = (topics.VEHICLE_STATE, topics.TORQUE_REQUEST)
     OUTPUTS = (topics.TORQUE_CMD, topics.SUPERVISOR_STATE)
 
     def __init__(self, **kwargs) -> None:
@@ -80,19 +79,16 @@ class SafetySupervisorNode(CountedNode):
         self._state_pub = self.counted_publisher(type(self._state_msg), topics.SUPERVISOR_STATE,
                                                 topics.SAMPLE_QOS)
         self.inputs = GuardedInputs(
-            self, [(topics.LEAD_POSE, PoseStamped, header_ns),
-                   (topics.LEAD_TWIST, TwistStamped, header_ns),
-                   (topics.EGO_POSE, PoseStamped, header_ns),
-                   (topics.EGO_TWIST, TwistStamped, header_ns),
-                   (topics.EGO_ACCEL, AccelStamped, header_ns),
-                   (topics.POWERTRAIN_STATUS, Float64MultiArray, array_stamp_ns)],
+            self, [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)],
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s,
             on_restart=self._restart)
-        self._gear = FieldPicker(('gear',))
+        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps',
+                                   'ego_a_mps2', 'pitch_rad', 'gear'))
         self._request_sub = self.create_trusted_subscription(
             WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
             self.inputs.foreign)
         self._requests: dict[int, float] = {}
+        self._request_wall: dict[int, float] = {}  # when each request came (wall time)
         self._pending: tuple | None = None  # (ns, gap, v, v_lead, gear, accel, grade) waiting
         self._waiting_since: float | None = None  # wall time of the first unanswered state
         self._last_answered_ns = -1
@@ -129,14 +125,8 @@ class SafetySupervisorNode(CountedNode):
 
     # -- inputs -------------------------------------------------------------------------------
     def _on_state(self, ns: int, parts: dict) -> None:
-        x_lead = parts[topics.LEAD_POSE].pose.position.x
-        x_ego = parts[topics.EGO_POSE].pose.position.x
-        v_lead = parts[topics.LEAD_TWIST].twist.linear.x
-        v = parts[topics.EGO_TWIST].twist.linear.x
-        accel = parts[topics.EGO_ACCEL].accel.linear.x
-        q = parts[topics.EGO_POSE].pose.orientation
-        grade = -quaternion_pitch(q.x, q.y, q.z, q.w)  # REP 103: uphill is negative pitch
-        gear, = self._gear(parts[topics.POWERTRAIN_STATUS])
+        x_lead, v_lead, x_ego, v, accel, pitch, gear = self._state(parts[topics.VEHICLE_STATE])
+        grade = -pitch  # REP 103: uphill is negative pitch
         waiting_since = self._waiting_since
         if self._pending is not None:  # real time: a newer sample before the request came
             self._decide(None)           # answer the old one (hold), so none goes unanswered
@@ -160,6 +150,7 @@ class SafetySupervisorNode(CountedNode):
         self.core.reset()
         self._pending = None
         self._requests.clear()
+        self._request_wall.clear()
         self._waiting_since = None
         self._last_answered_ns = -1
         self._last_ns = None
@@ -182,6 +173,7 @@ class SafetySupervisorNode(CountedNode):
         if not math.isfinite(torque):
             self.stats['nonfinite_requests'] += 1
         self._requests[ns] = torque
+        self._request_wall[ns] = time.monotonic()
         self._try_answer()
 
     def _try_answer(self) -> None:
@@ -196,10 +188,27 @@ class SafetySupervisorNode(CountedNode):
             self._decide(None)
 
     def _watchdog(self) -> None:
-        if self._pending is None or self._waiting_since is None:
+        now = time.monotonic()
+        if self._pending is None:
+            self._requests_without_state(now)
             return
-        if time.monotonic() - self._waiting_since > self.wait_s:
+        if self._waiting_since is not None and now - self._waiting_since > self.wait_s:
             self._decide(None)
+
+    def _requests_without_state(self, now: float) -> None:
+        """A request whose sample's state never came (the one message of the sample lost):
+        answered as a FAULT after the wait, as a sample whose inputs stay incomplete is, so no
+        sample goes without a command."""
+        arrived = self._request_wall
+        for ns in [k for k in arrived if k not in self._requests]:
+            del arrived[ns]
+        overdue = sorted(k for k, t in arrived.items()
+                         if now - t > self.wait_s and k > self._last_answered_ns)
+        for ns in overdue:
+            del arrived[ns]
+            self.inputs.fault('missing', f'sample at {ns * 1e-9:.3f} s: its request came, its '
+                              f'state not within {self.wait_s} s; answered as a fault')
+            self._on_state_missing(ns, {})
 
     # -- decision -----------------------------------------------------------------------------
     def _decide(self, request: float | None) -> None:

@@ -10,11 +10,14 @@ and, during the drive, keeps consumers that are outside the loop (``sync_topics`
 Real time: steps on a wall-clock timer at ``dt / real_time_factor`` and applies the latest
 command (zero-order hold), counting late commands.
 
-Per sample the node publishes (all stamped ``t_k``): /clock, /lead/pose, /lead/twist,
-/ego/pose (orientation carries the road pitch, REP 103: uphill is negative pitch), /ego/twist,
-/ego/accel (acceleration realised over ``[t_k-1, t_k]``), /powertrain/status (gear, applied
-torque) and /vehicle_sim/truth (with the true bumper gap and, from a contact on, the relative
-speed at contact).
+Per sample the node publishes (all stamped ``t_k``) /vehicle_sim/state, what the sensors report
+(lead and ego position and speed, the ego acceleration realised over ``[t_k-1, t_k]``, the road
+pitch (REP 103: uphill is negative pitch), the gear and the applied torque), the one input the
+controllers take of it, and /vehicle_sim/truth (with the true bumper gap and, from a contact on,
+the relative speed at contact); /clock every ``clock_period_samples``.  The standard topics of
+the same measurements, /lead/pose, /lead/twist, /ego/pose (orientation: the pitch), /ego/twist,
+/ego/accel and /powertrain/status, go out while they have a subscriber
+(:mod:`acc_common.derived`; the recorder rebuilds them from the state).
 
 A platoon (``platoon_vehicles`` N > 0, lockstep): the scenario's lead and N followers in a
 string (:mod:`vehicle_sim.platoon`), follower ``i`` under ``car<i>/``: ``car1/ego/pose``, ...,
@@ -35,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from acc_common.counting import CountedNode, matched_report
 from rclpy.task import Future
@@ -45,8 +48,9 @@ from std_msgs.msg import Float64MultiArray
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
+from acc_common.derived import TYPES as DERIVED_TYPES, DerivedMessages
 from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labelled_array,
-                                    pitch_quaternion, set_time, stamp_ns)
+                                    set_time, stamp_ns)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -59,9 +63,9 @@ from vehicle_sim.scenario import load_scenario
 #: Fields of /vehicle_sim/truth after stamp_s.
 TRUTH_FIELDS = LABELLED_FIELDS[topics.TRUTH]
 
-#: Fields of /powertrain/status after stamp_s: what the powertrain itself reports (a sensor):
-#: the gear engaged for [t_k, t_k+1] and the torque the actuator applied over [t_k-1, t_k].
-STATUS_FIELDS = LABELLED_FIELDS[topics.POWERTRAIN_STATUS]
+#: Fields of /vehicle_sim/state after stamp_s: what the sensors report.  The gear is the one
+#: engaged for [t_k, t_k+1], the torque the one the actuator applied over [t_k-1, t_k].
+STATE_FIELDS = LABELLED_FIELDS[topics.VEHICLE_STATE]
 
 MODES = ('lockstep', 'realtime')
 
@@ -94,8 +98,8 @@ class VehicleSimNode(CountedNode):
     """Lead and ego vehicles of one scenario, stepped in lockstep with the controller."""
 
     INPUTS = (topics.TORQUE_CMD,)
-    OUTPUTS = (topics.CLOCK, topics.LEAD_POSE, topics.LEAD_TWIST, topics.EGO_POSE,
-               topics.EGO_TWIST, topics.EGO_ACCEL, topics.POWERTRAIN_STATUS, topics.TRUTH)
+    #: /clock, the state and the truth; the derived standard topics on demand (see above).
+    OUTPUTS = (topics.CLOCK, topics.VEHICLE_STATE, topics.TRUTH, *topics.DERIVED)
     #: What each vehicle of a platoon has of them (under its car<i>/).
     PER_VEHICLE = OUTPUTS[1:]
 
@@ -144,8 +148,10 @@ class VehicleSimNode(CountedNode):
                               'run on their samples\' stamps, so this only sets how finely '
                               'sim-time clocks (timers, logs, diagnostics stamps) follow', 1,
                               1000)
-        self.sync_window = p('sync_window_samples', 200, 'How far (samples) a sync topic may '
-                             'lag the loop; keep below the sample QoS depth (1000)', 1, 999)
+        self.sync_window = p('sync_window_samples', 100, 'How far (samples) a sync topic may '
+                             'lag the loop; times the messages a sample brings on one topic '
+                             '(1, more under a flood of forgeries), keep below the sample QoS '
+                             'depth (1000)', 1, 999)
         platoon = p('platoon_vehicles', 0, 'Followers in a string behind the scenario\'s lead, '
                     'follower i under car<i>/ (lockstep); 0 = as many as the scenario\'s '
                     'platoon section says, or its one ego without one', 0, MAX_VEHICLES)
@@ -250,29 +256,23 @@ class VehicleSimNode(CountedNode):
     def _make_publishers(self) -> None:
         q = topics.SAMPLE_QOS
         self._clock_pub = self.counted_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
-        #: per vehicle: lead pose, lead twist, ego pose, ego twist, ego accel, status, truth
+        #: per vehicle: the state, the truth, and the derived topics by name
         self._pubs = []
         for car in self.vehicles:
-            self._pubs.append(tuple(self.counted_publisher(kind, self._topic(car, topic), q)
-                                    for kind, topic in (
-                (PoseStamped, topics.LEAD_POSE), (TwistStamped, topics.LEAD_TWIST),
-                (PoseStamped, topics.EGO_POSE), (TwistStamped, topics.EGO_TWIST),
-                (AccelStamped, topics.EGO_ACCEL),
-                (Float64MultiArray, topics.POWERTRAIN_STATUS),
-                (Float64MultiArray, topics.TRUTH))))
+            self._pubs.append((
+                self.counted_publisher(Float64MultiArray, self._topic(car, topics.VEHICLE_STATE),
+                                       q),
+                self.counted_publisher(Float64MultiArray, self._topic(car, topics.TRUTH), q),
+                tuple((topic, self.counted_publisher(DERIVED_TYPES[topic],
+                                                     self._topic(car, topic), q))
+                      for topic in topics.DERIVED)))
+        self._state_msg = labelled_array(STATE_FIELDS)
         self._truth_msg = labelled_array(TRUTH_FIELDS)
-        self._status_msg = labelled_array(STATUS_FIELDS)
+        self._derived = DerivedMessages()
         self._own_publishers = {pub.topic_name: pub for pub in (
-            self._clock_pub, *(pub for pubs in self._pubs for pub in pubs))}
+            self._clock_pub, *(pub for state, truth, derived in self._pubs
+                               for pub in (state, truth, *(p for _, p in derived))))}
         self._clock_msg = ClockMsg()
-        self._lead_pose, self._lead_twist = PoseStamped(), TwistStamped()
-        self._ego_pose, self._ego_twist, self._ego_accel = (PoseStamped(), TwistStamped(),
-                                                            AccelStamped())
-        for msg in (self._lead_pose, self._lead_twist):
-            msg.header.frame_id = 'road'
-        for msg in (self._ego_pose, self._ego_twist, self._ego_accel):
-            msg.header.frame_id = 'road'
-        self._lead_pose.pose.orientation.w = 1.0
 
     def _publish_state(self) -> int:
         obs = self.world.observe()
@@ -284,34 +284,28 @@ class VehicleSimNode(CountedNode):
         if k % self.clock_period == 0 or collided or self.world.finished:
             set_time(self._clock_msg.clock, ns)
             self._clock_pub.publish(self._clock_msg)
-        for msg in (self._lead_pose, self._lead_twist, self._ego_pose, self._ego_twist,
-                    self._ego_accel):
-            set_time(msg.header.stamp, ns)
         platoon = self.vehicles != ['']
         pick = _member if platoon else _whole
-        for i, pubs in enumerate(self._pubs):
-            self._lead_pose.pose.position.x = float(pick(meas.x_lead, i))
-            self._lead_twist.twist.linear.x = float(pick(meas.v_lead, i))
-            self._ego_pose.pose.position.x = float(pick(meas.x_ego, i))
-            o = self._ego_pose.pose.orientation
-            o.x, o.y, o.z, o.w = pitch_quaternion(float(pitch_from_grade(pick(obs.grade_rad, i))))
-            self._ego_twist.twist.linear.x = float(pick(meas.v_ego, i))
-            self._ego_accel.accel.linear.x = float(pick(meas.accel_ego, i))
-            lead_pose, lead_twist, ego_pose, ego_twist, ego_accel, status, truth = pubs
-            lead_pose.publish(self._lead_pose)
-            lead_twist.publish(self._lead_twist)
-            ego_pose.publish(self._ego_pose)
-            ego_twist.publish(self._ego_twist)
-            ego_accel.publish(self._ego_accel)
-            status.publish(fill(self._status_msg, ns, {
-                'gear': pick(obs.gear, i), 'torque_applied_nm': pick(obs.torque_applied, i)}))
-            truth.publish(fill(self._truth_msg, ns, {
+        for i, (state_pub, truth_pub, derived) in enumerate(self._pubs):
+            values = (float(pick(meas.x_lead, i)), float(pick(meas.v_lead, i)),
+                      float(pick(meas.x_ego, i)), float(pick(meas.v_ego, i)),
+                      float(pick(meas.accel_ego, i)),
+                      float(pitch_from_grade(pick(obs.grade_rad, i))),
+                      float(pick(obs.gear, i)), float(pick(obs.torque_applied, i)))
+            state_pub.publish(fill(self._state_msg, ns, values))
+            truth_pub.publish(fill(self._truth_msg, ns, {
                 'gain_true': pick(obs.gain, i), 'grade_rad': pick(obs.grade_rad, i),
                 'lead_accel_mps2': pick(obs.lead_accel, i), 'a0_mps2': pick(sc.a0_mps2, i),
                 'a1_per_s': pick(obs.a1_per_s, i), 'a2_per_m': pick(obs.a2_per_m, i),
                 'torque_applied_nm': pick(obs.torque_applied, i), 'mass_kg': pick(obs.mass_kg, i),
                 'gear': pick(obs.gear, i), 'gap_m': pick(obs.gap_m, i),
                 'collision_speed_mps': pick(obs.collision_speed_mps, i)}))
+            # the standard topics, for whoever listens (1 us a topic to ask DDS)
+            listened = [(topic, pub) for topic, pub in derived if pub.get_subscription_count()]
+            if listened:
+                self._derived.fill(ns, values)
+                for topic, pub in listened:
+                    pub.publish(self._derived.of(topic))
         self.stats['samples_published'] += 1
         if self.collision is None and collided:
             self._collided(obs)

@@ -1,0 +1,90 @@
+"""The standard topics derived from /vehicle_sim/state: one conversion, the messages ROS tools
+saw when they were the control path, and the recorder's wiring around them."""
+
+import math
+
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from acc_bringup.recorder import DEFAULT_TOPICS, RecorderNode, derived_source, subscribed
+from acc_common import topics
+from acc_common.conversions import as_dict, quaternion_pitch, stamp_ns
+from acc_common.derived import TYPES, DerivedMessages, state_topic_of
+
+VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5)  # the state fields, in order
+NS = 12_340_000_000
+
+
+def test_every_derived_topic_carries_its_field_of_the_state_at_its_stamp():
+    derived = DerivedMessages()
+    got = dict(derived.messages(NS, VALUES))
+    assert set(got) == set(topics.DERIVED) == set(TYPES)
+    for topic, msg in got.items():
+        assert isinstance(msg, TYPES[topic]), topic
+    lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied = VALUES
+    assert got[topics.LEAD_POSE].pose.position.x == lead_x
+    assert got[topics.LEAD_POSE].pose.orientation.w == 1.0
+    assert got[topics.LEAD_TWIST].twist.linear.x == lead_v
+    assert got[topics.EGO_POSE].pose.position.x == ego_x
+    o = got[topics.EGO_POSE].pose.orientation
+    assert quaternion_pitch(o.x, o.y, o.z, o.w) == pytest.approx(pitch, abs=1e-15)
+    assert got[topics.EGO_TWIST].twist.linear.x == ego_v
+    assert got[topics.EGO_ACCEL].accel.linear.x == ego_a
+    assert as_dict(got[topics.POWERTRAIN_STATUS]) == {
+        'stamp_s': NS * 1e-9, 'gear': gear, 'torque_applied_nm': applied}
+    for topic in topics.DERIVED[:-1]:
+        assert stamp_ns(got[topic].header.stamp) == NS, topic
+        assert got[topic].header.frame_id == 'road', topic
+
+
+def test_the_messages_survive_serialization_and_are_refilled_not_reallocated():
+    derived = DerivedMessages()
+    first = {t: serialize_message(m) for t, m in derived.messages(NS, VALUES)}
+    pose = derived.of(topics.EGO_POSE)
+    derived.fill(NS + 10_000_000, (0.0,) * 5 + (0.0, 1.0, 0.0))
+    assert derived.of(topics.EGO_POSE) is pose  # the same object, refilled
+    back = deserialize_message(first[topics.EGO_TWIST], TYPES[topics.EGO_TWIST])
+    assert back.twist.linear.x == VALUES[3] and stamp_ns(back.header.stamp) == NS
+    assert not math.isnan(derived.of(topics.POWERTRAIN_STATUS).data[0])
+
+
+@pytest.mark.parametrize('name, graph, state', [
+    ('/ego/pose', topics.EGO_POSE, '/vehicle_sim/state'),
+    ('/car3/lead/twist', topics.LEAD_TWIST, '/car3/vehicle_sim/state'),
+    ('/car1/powertrain/status', topics.POWERTRAIN_STATUS, '/car1/vehicle_sim/state'),
+])
+def test_a_derived_topic_comes_from_its_own_vehicle_s_state(name, graph, state):
+    assert state_topic_of(name, graph) == state
+    assert derived_source(name) == state
+
+
+def test_the_recorder_subscribes_to_the_state_in_place_of_the_derived_topics():
+    assert derived_source('/acc/accel_ref') is None and derived_source('/clock') is None
+    wanted = subscribed(DEFAULT_TOPICS)
+    assert not set(wanted) & set(topics.DERIVED)
+    assert wanted.count(topics.VEHICLE_STATE) == 1
+    assert subscribed(['/car2/ego/pose', '/car2/ego/twist']) == ['/car2/vehicle_sim/state']
+    assert RecorderNode.io({})[0] == tuple(wanted)  # what the start condition waits for
+
+
+def test_a_recording_made_before_the_state_topic_still_gives_its_series(tmp_path):
+    """acc-analyze of an older recording, which has the standard topics and no state: its
+    speeds, acceleration and gear come from those, as they did."""
+    from acc_bringup.analyze import load_series
+    from acc_bringup.bag import BagWriter
+    from acc_bringup.recorder import GRAPH_TOPICS
+    writer = BagWriter(tmp_path / 'old', compression='none')
+    derived = DerivedMessages()
+    records = {t: writer.add_topic(t, GRAPH_TOPICS[t], [], '') for t in topics.DERIVED}
+    for k in range(5):
+        ns = k * 10_000_000
+        values = (100.0 + k, 25.0 + k, float(k), 20.0 + k, 0.5 * k, 0.0, 2.0, 100.0 * k)
+        for topic, msg in derived.messages(ns, values):
+            writer.write(records[topic], ns, ns, serialize_message(msg))
+    writer.close()
+    series = load_series(tmp_path / 'old')
+    assert list(series['v_lead']) == [25.0 + k for k in range(5)]
+    assert list(series['v_ego']) == [20.0 + k for k in range(5)]
+    assert list(series['accel_ego']) == [0.5 * k for k in range(5)]
+    assert list(series['gear']) == [2.0] * 5
+    assert list(series['torque_applied']) == [100.0 * k for k in range(5)]
