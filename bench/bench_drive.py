@@ -4,14 +4,15 @@
 Baselines, run in this process: the lesson's listing (``run_simulation`` of section 9,
 loaded from the seed text beside the checkout when it is there), the offline closed loop
 (the same cores as the graph, no ROS), and a bare rclpy ring of the graph's message pattern
-with none of the project's code (bench/ring.py: what the transport alone costs). Measured:
+with none of the project's code (bench/ring.py: what the transport alone costs; also its
+pattern before /vehicle_sim/state, the simulator's seven standard topics). Measured:
 the node graph in one process and with a process per node, recorded as ``acc-run`` records
 by default, and the variants that show what a choice costs: ``/clock`` every sample
 (``clock_period_samples: 1``, the graph before it went to every 10th), not recorded, and a
-process per node over UDP on loopback instead of shared memory. The cases are interleaved
-round by round and medians reported (the machine is shared). For the graph, the drive time
-is the simulator's own measurement from publishing t_0 to the last sample (start-up and
-discovery excluded; the whole process time is the last column).
+process per node over shared memory instead of UDP on loopback (the default). The cases are
+interleaved round by round and medians reported (the machine is shared). For the graph, the
+drive time is the simulator's own measurement from publishing t_0 to the last sample (start-up
+and discovery excluded; the whole process time is the last column).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
 Prints a table; nothing here is asserted (speed is never a test).
@@ -46,9 +47,9 @@ from vehicle_sim.scenario import load_scenario  # noqa: E402
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
-def ring_case(steps: int) -> tuple[float, float]:
+def ring_case(steps: int, pattern: str = 'graph') -> tuple[float, float]:
     start = time.perf_counter()
-    drive = ring.drive(steps)
+    drive = ring.drive(steps, pattern=pattern)
     return drive, time.perf_counter() - start
 
 
@@ -109,6 +110,8 @@ def main() -> int:
         ('offline closed loop, no ROS (baseline)', lambda: timed(lambda: simulate(scenario))),
         ('bare rclpy ring, the same messages, one process (baseline)',
          lambda: ring_case(steps)),
+        ('bare rclpy ring, the messages before /vehicle_sim/state',
+         lambda: ring_case(steps, 'before')),
         ('one process, recorded', lambda: graph_in_process(duration, [])),
         ('one process, recorded, /clock every sample',
          lambda: graph_in_process(duration, ['--params', str(clock_params)])),
@@ -117,8 +120,8 @@ def main() -> int:
     if not opts.no_processes:
         cases += [
             ('process per node, recorded', lambda: graph_processes(duration, [])),
-            ('process per node, recorded, UDP loopback',
-             lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'udp'})),
+            ('process per node, recorded, shared memory',
+             lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'shm'})),
         ]
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
     for k in range(opts.repeat):  # interleaved: every case once per round

@@ -1,11 +1,14 @@
 """A bare rclpy ring with the graph's message pattern and none of the project's code.
 
-The baseline that says what the transport alone costs: the simulator's eight per-sample
-topics (and ``/clock`` every 10th sample), acc_outer's two, adaptive_inner's two and the RLS's
-one, with the same message types and QoS, each consumer waiting for the inputs the real node
-joins and answering with its real outputs; a ninth node takes every topic in serialized, as
-the recorder does (and writes nothing).  Messages carry the stamp and nothing computed.  In
-lockstep like the graph: the simulator publishes sample k+1 when the command of sample k is in.
+The baseline that says what the transport alone costs.  Pattern ``graph`` is the graph's: the
+simulator's two per-sample topics (its state and truth, and ``/clock`` every 10th sample),
+acc_outer's two, adaptive_inner's two and the RLS's one, with the same message types and QoS,
+each consumer waiting for the inputs the real node joins and answering with its real outputs;
+one more node takes every topic in serialized, as the recorder does (and writes nothing).
+Messages carry the stamp and nothing computed.  In lockstep like the graph: the simulator
+publishes sample k+1 when the command of sample k is in.  ``before`` is the graph's pattern
+before /vehicle_sim/state (the simulator's seven standard topics, joined by each consumer),
+``lean`` the next step (one message per controller).
 
 Used by bench/bench_drive.py; ``python bench/ring.py [samples]`` runs it alone.
 """
@@ -56,7 +59,19 @@ LEAN_CONSUMERS = {
     'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
                     {'rls/estimate': Float64MultiArray}),
 }
-PATTERNS = {'today': (SIM, CONSUMERS, WrenchStamped),
+#: The graph's pattern now: the simulator's state (and truth); the controllers' outputs as
+#: before.
+STATE_CONSUMERS = {
+    'acc_outer': (('vehicle_sim/state',),
+                  {'acc/accel_ref': AccelStamped, 'acc_outer/state': Float64MultiArray}),
+    'adaptive_inner': (('acc/accel_ref', 'vehicle_sim/state'),
+                       {'powertrain/torque_cmd': WrenchStamped,
+                        'adaptive_inner/state': Float64MultiArray}),
+    'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
+                    {'rls/estimate': Float64MultiArray}),
+}
+PATTERNS = {'graph': (LEAN_SIM, STATE_CONSUMERS, WrenchStamped),
+            'before': (SIM, CONSUMERS, WrenchStamped),
             'lean': (LEAN_SIM, LEAN_CONSUMERS, Float64MultiArray)}
 
 
@@ -101,7 +116,7 @@ class Consumer(Node):
 
 
 class Simulator(Node):
-    def __init__(self, samples: int, context, pattern: str = 'today') -> None:
+    def __init__(self, samples: int, context, pattern: str = 'graph') -> None:
         super().__init__('vehicle_sim', context=context)
         sim, _, command = PATTERNS[pattern]
         self.samples, self.k = samples, 0
@@ -132,7 +147,7 @@ class Simulator(Node):
 class Recorder(Node):
     """Every topic taken in serialized (no deserialization), counted."""
 
-    def __init__(self, context, pattern: str = 'today') -> None:
+    def __init__(self, context, pattern: str = 'graph') -> None:
         super().__init__('recorder', context=context)
         self.count = 0
         sim, consumers, _ = PATTERNS[pattern]
@@ -145,9 +160,9 @@ class Recorder(Node):
         self.count += 1
 
 
-def drive(samples: int, record: bool = True, pattern: str = 'today') -> float:
+def drive(samples: int, record: bool = True, pattern: str = 'graph') -> float:
     """Wall time of ``samples`` lockstep samples of the ring (discovery excluded) [s];
-    ``pattern``: the graph's messages of ``'today'``, or the planned ``'lean'`` ones."""
+    ``pattern``: one of :data:`PATTERNS` (the graph's messages, as they were, or the next step)."""
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
