@@ -128,3 +128,7 @@ def test_a_node_hung_in_its_teardown_ends_itself_and_acc_run_says_so(tmp_path):
     assert not teardown_hung(code, text, tmp_path / 'missing.json')
     assert not teardown_hung(code, 'Traceback (most recent call last):', report)
     assert not teardown_hung(0, text, report)
+    from acc_bringup.run_launch import teardown_warning  # acc-run's and the platoon's line
+    assert teardown_warning('car1.rls_monitor', log) == (
+        f"car1.rls_monitor hung in rclpy's teardown after writing its report and ended itself "
+        f"after 8 s; its stacks are in {log}")

@@ -39,6 +39,12 @@ def teardown_hung(code: int | None, log: str, report: Path) -> bool:
             and any(row.startswith(TEARDOWN_MARK) for row in log.splitlines()))
 
 
+def teardown_warning(name: str, log: Path) -> str:
+    """What the summary says of a node that :func:`teardown_hung`."""
+    return (f'{name} hung in rclpy\'s teardown after writing its report and ended itself '
+            f'after {TEARDOWN_LIMIT_S:.0f} s; its stacks are in {log}')
+
+
 class Launching(RunParts):
     """The launch part of a drive (see the module notes); ``Run`` holds the state."""
 
@@ -243,10 +249,7 @@ class Launching(RunParts):
                         + '\n    '.join(tail))
                 if teardown_hung(proc.returncode, log, workdir / 'reports' / f'{name}.json'):
                     # its work was done and reported: how rclpy let it go is not the drive's
-                    self.warnings.append(
-                        f'{name} hung in rclpy\'s teardown after writing its report and ended '
-                        f'itself after {TEARDOWN_LIMIT_S:.0f} s; its stacks are in '
-                        f'{logs / name}.log')
+                    self.warnings.append(teardown_warning(name, logs / f'{name}.log'))
                 elif name in self.hung:  # hung on purpose: how it ends is not the drive's result
                     self.warnings.append(f'(hung by the scenario) {text}')
                 else:

@@ -187,12 +187,17 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             recorder.destroy_node()
         executor.shutdown()
         rclpy.shutdown()
+    from acc_bringup.run_launch import teardown_hung, teardown_warning
     report = _read(out / 'reports' / 'vehicle_sim.json')
+    warnings: list[str] = []
     for label, proc in procs.items():
         if label == 'vehicle_sim':
             if proc.returncode not in (EXIT_OK, EXIT_COLLISION):
                 errors.append(f'vehicle_sim exited with code {proc.returncode}: '
                               f'{report.get("error")}')
+        elif teardown_hung(proc.returncode, (logs / f'{label}.log').read_text(errors='replace'),
+                           out / 'reports' / f'{label}.json'):
+            warnings.append(teardown_warning(label, logs / f'{label}.log'))
         elif proc.returncode not in (0, None):
             errors.append(f'{label} exited with code {proc.returncode}')
     series: list[dict[str, np.ndarray]] = []
@@ -213,7 +218,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             'stats': stats, 'collision': report.get('collision'), 'series': series,
             'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
             'recording': str(recorder.writer.path) if recorder is not None else None,
-            'errors': errors, 'published_by_node': published}
+            'errors': errors, 'warnings': warnings, 'published_by_node': published}
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -304,7 +309,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     verdict = 'COLLISION' if collision else ('FAILED' if errors else 'ok')
     wall = result.get('wall_time_s')
     metrics = {'vehicles': args.platoon, 'scenario': args.scenario, 'cars': cars,
-               'collision': collision, 'errors': errors, 'result': verdict,
+               'collision': collision, 'errors': errors,
+               'warnings': result.get('warnings', []), 'result': verdict,
                'wall_time_s': wall, 'stats': result.get('stats', {}),
                'recording': result.get('recording'), 'recorded': recorded, 'lost': lost}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=1))
@@ -323,6 +329,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
               f'({sum(lost.values())} lost) in {result.get("recording")}')
     if collision:
         print(f'  COLLISION               {collision}')
+    for warning in result.get('warnings', []):
+        print(f'  WARNING: {warning}')
     for error in errors:
         print(f'  ERROR: {error}')
     print(f'  result                  {verdict}')
