@@ -61,16 +61,18 @@ def namespace_of(fully_qualified: str) -> str:
 
 
 #: Per-sample data: reliable, and deep enough that a consumer lagging the lockstep by the sim's
-#: sync window (vehicle_sim's ``sync_window_samples``, 100) never loses a sample, even with up to
-#: 10 messages a sample on one topic (an outside writer flooding the state topic with 7 forgeries
-#: a sample made the RLS and the recorder drop genuine states with a window of 200).
-SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+#: sync window (vehicle_sim's ``sync_window_samples``, 100, plus the 50 samples between two
+#: progress reports) never loses a sample, even with 30 messages a sample on one topic.  A
+#: reader's history is shared by every writer of its topic: an outside writer sending 7 forged
+#: states a sample pushed genuine ones out of the lagging RLS's and recorder's histories at depth
+#: 1000 (CI).  Memory is taken only by messages waiting (measured: no change at creation).
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
 #: /clock: reliable (serves best-effort subscribers too) and as deep as the sample topics, so
 #: a recorder lagging by the sync window loses no clock message either.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                        reliability=ReliabilityPolicy.RELIABLE)
 
 #: /diagnostics, the ROS convention (timed, a monitor may join late).

@@ -151,7 +151,7 @@ class VehicleSimNode(CountedNode):
         self.sync_window = p('sync_window_samples', 100, 'How far (samples) a sync topic may '
                              'lag the loop; times the messages a sample brings on one topic '
                              '(1, more under a flood of forgeries), keep below the sample QoS '
-                             'depth (1000)', 1, 999)
+                             'depth (5000)', 1, 999)
         platoon = p('platoon_vehicles', 0, 'Followers in a string behind the scenario\'s lead, '
                     'follower i under car<i>/ (lockstep); 0 = as many as the scenario\'s '
                     'platoon section says, or its one ego without one', 0, MAX_VEHICLES)
