@@ -74,6 +74,8 @@ def test_out_of_range_parameter_is_refused_at_start_up(tmp_path):
     assert proc.returncode == 1
     assert 'refused configuration' in proc.stdout
     assert 'time_headway_s out of range Min: 0.1, Max: 5.0, value: 9.0' in proc.stdout
+    # the one error, said once: no "recording unreadable" for a drive that never began
+    assert proc.stdout.count('ERROR:') == 1, proc.stdout
 
 
 @pytest.mark.parametrize('command', ['acc-run', 'acc-sweep', 'acc-analyze', 'acc-replay',

@@ -113,7 +113,10 @@ class Summary(RunParts):
         try:  # the same reading as acc-analyze: the two agree by construction
             series = load_series(self.out)
         except RecordingReadError as err:
-            self.errors.append(f'recording unreadable: {err}')
+            # no file at all after an error that stopped the drive before it began (a refused
+            # configuration): that error says why, a second one would only repeat it
+            if not (self.errors and not any(self.out.glob('*.mcap'))):
+                self.errors.append(f'recording unreadable: {err}')
             return self.monitor.series(), {}
         counts = {t: int(np.count_nonzero(np.isfinite(series[next(iter(fields))])))
                   for t, fields in SERIES_SPEC.items()}
