@@ -22,9 +22,9 @@ from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
-from acc_common.conversions import MalformedMessage, check_labelled, labelled_array
+from acc_common.conversions import MalformedMessage, check_labelled
 from acc_common.counting import CountedNode
-from acc_common.derived import STATE_FIELDS, DerivedMessages, state_topic_of
+from acc_common.derived import STATE_LABEL, DerivedMessages, state_topic_of
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -164,7 +164,6 @@ class RecorderNode(CountedNode):
                 self._rebuild.setdefault(state_topic_of(name, graph), []).append((name, graph))
         names += [t for t in sources if t not in names]  # a state topic for derived ones
         self._derived = DerivedMessages()
-        self._state_label = labelled_array(STATE_FIELDS).layout.dim[0].label
         per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
         followed = comma_list(progress_topics) or per_sample
         stray = [t for t in followed if t not in per_sample]
@@ -278,7 +277,7 @@ class RecorderNode(CountedNode):
                     log_ns = stamp
                 self.writer.write(record, log_ns, log_ns if stamp is None else stamp, data)
                 if rebuild and stamp is not None:
-                    self._write_derived(rebuild, data, log_ns, stamp)
+                    self._write_derived(topic, rebuild, data, log_ns, stamp)
             except RecordingError as err:
                 self._fail(str(err))
                 seen(topic, None)
@@ -287,18 +286,17 @@ class RecorderNode(CountedNode):
         rebuild = self._rebuild.get(topic)
         return receive
 
-    def _write_derived(self, rebuild: list[tuple[str, str]], data: bytes, log_ns: int,
-                       stamp: int) -> None:
+    def _write_derived(self, state_topic: str, rebuild: list[tuple[str, str]], data: bytes,
+                       log_ns: int, stamp: int) -> None:
         """The derived standard topics of one state message, as the simulator would publish
         them (acc_common.derived), written beside it; a state message that is not the
         simulator's layout rebuilds nothing (counted malformed)."""
         msg = deserialize_message(data, Float64MultiArray)
         try:
-            if check_labelled(msg) != self._state_label:
+            if check_labelled(msg) != STATE_LABEL:
                 raise MalformedMessage('not the layout of the vehicle state')
         except MalformedMessage:
-            name = state_topic_of(*rebuild[0])
-            self.malformed[name] = self.malformed.get(name, 0) + 1
+            self.malformed[state_topic] = self.malformed.get(state_topic, 0) + 1
             return
         self._derived.fill(stamp, msg.data[1:])
         seen = self.progress.seen

@@ -22,6 +22,8 @@ from acc_common.fields import LABELLED_FIELDS
 
 #: The fields of the state message after stamp_s, in order.
 STATE_FIELDS = LABELLED_FIELDS[topics.VEHICLE_STATE]
+#: The layout label of every state message (``stamp_s`` and the fields).
+STATE_LABEL = labelled_array(STATE_FIELDS).layout.dim[0].label
 #: The message type of each derived topic.
 TYPES = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
          topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped,

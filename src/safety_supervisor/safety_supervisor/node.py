@@ -87,8 +87,8 @@ class SafetySupervisorNode(CountedNode):
         self._request_sub = self.create_trusted_subscription(
             WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
             self.inputs.foreign)
-        self._requests: dict[int, float] = {}
-        self._request_wall: dict[int, float] = {}  # when each request came (wall time)
+        #: the requests waiting for their sample: stamp -> (torque, wall time it came)
+        self._requests: dict[int, tuple[float, float]] = {}
         self._pending: tuple | None = None  # (ns, gap, v, v_lead, gear, accel, grade) waiting
         self._waiting_since: float | None = None  # wall time of the first unanswered state
         self._last_answered_ns = -1
@@ -140,7 +140,8 @@ class SafetySupervisorNode(CountedNode):
         if ns <= self._last_answered_ns:
             return
         self._pending = (ns, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
-        self._decide(self._requests.pop(ns, None))
+        request = self._requests.pop(ns, None)
+        self._decide(None if request is None else request[0])
 
     def _restart(self) -> None:
         """A new drive (the simulator back at t = 0): the supervisor starts afresh (once, whether
@@ -150,7 +151,6 @@ class SafetySupervisorNode(CountedNode):
         self.core.reset()
         self._pending = None
         self._requests.clear()
-        self._request_wall.clear()
         self._waiting_since = None
         self._last_answered_ns = -1
         self._last_ns = None
@@ -162,7 +162,7 @@ class SafetySupervisorNode(CountedNode):
         if ns == 0 and self._last_answered_ns > 0:  # a new drive's first request
             self.get_logger().warning('request at t = 0 after a drive: a new drive, state reset')
             self._restart()
-        self._last_request_wall = time.monotonic()
+        now = self._last_request_wall = time.monotonic()
         if ns <= self._last_answered_ns:
             self.stats['late_requests'] += 1
             self.get_logger().warning(
@@ -172,8 +172,7 @@ class SafetySupervisorNode(CountedNode):
             return
         if not math.isfinite(torque):
             self.stats['nonfinite_requests'] += 1
-        self._requests[ns] = torque
-        self._request_wall[ns] = time.monotonic()
+        self._requests[ns] = (torque, now)
         self._try_answer()
 
     def _try_answer(self) -> None:
@@ -183,7 +182,7 @@ class SafetySupervisorNode(CountedNode):
         for old in [k for k in self._requests if k < ns]:  # superseded (real time) or stale
             del self._requests[old]
         if ns in self._requests:
-            self._decide(self._requests.pop(ns))
+            self._decide(self._requests.pop(ns)[0])
         elif self._controller_silent:
             self._decide(None)
 
@@ -199,13 +198,9 @@ class SafetySupervisorNode(CountedNode):
         """A request whose sample's state never came (the one message of the sample lost):
         answered as a FAULT after the wait, as a sample whose inputs stay incomplete is, so no
         sample goes without a command."""
-        arrived = self._request_wall
-        for ns in [k for k in arrived if k not in self._requests]:
-            del arrived[ns]
-        overdue = sorted(k for k, t in arrived.items()
-                         if now - t > self.wait_s and k > self._last_answered_ns)
+        overdue = sorted(k for k, (_, came) in self._requests.items()
+                         if now - came > self.wait_s and k > self._last_answered_ns)
         for ns in overdue:
-            del arrived[ns]
             self.inputs.fault('missing', f'sample at {ns * 1e-9:.3f} s: its request came, its '
                               f'state not within {self.wait_s} s; answered as a fault')
             self._on_state_missing(ns, {})
