@@ -86,7 +86,7 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     # killed peer can leave a port locked, and a surviving node hung at shutdown)
     assert metrics['dds_transport'] == 'udp'
     assert metrics['injected_faults'][0]['node'] == 'adaptive_inner'
-    # SIGSTOP goes out when acc-run's monitor sees /clock reach 15 s, and the monitor may lag
+    # SIGSTOP goes out when acc-run sees /clock reach 15 s (on a thread of its own), and may lag
     # the loop by a few samples: the controller hangs after the last sample it published
     # (checked gap-free below), and the offline loop silenced from there agrees to a sample.
     published = metrics['recording']['topics']['/powertrain/torque_request']['recorded']
@@ -107,7 +107,7 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     for topic, at_least in (('/adaptive_inner/state', hang_k - 1),
                             ('/powertrain/torque_request', hang_k)):
         assert topics_[topic]['published'] is None and topics_[topic]['gaps_before_hang'] == 0
-        assert at_least <= topics_[topic]['recorded'] <= hang_k + 20, topic
+        assert at_least <= topics_[topic]['recorded'] <= hang_k + 8, topic
     assert topics_['/diagnostics']['published'] == topics_['/diagnostics']['recorded']
     assert topics_['/diagnostics']['recorded_from_killed']['adaptive_inner'] >= 15
 

@@ -157,6 +157,7 @@ class Run(Wiring, Launching, Summary):
                                   f'{[n for n in names if n != "vehicle_sim"]})')
         self.pending_faults = list(self.scenario.faults)
         self.injected: list[dict[str, Any]] = []
+        self._close_fault_follower: Any = None  # set while a thread follows /clock for faults
         self.published_by: dict[str, dict[str, int]] = {}  # node -> topic -> count
         self.faults: dict[str, dict[str, int]] = {}
         self.recorded: dict[str, int] | None = None

@@ -48,11 +48,19 @@ def teardown_warning(name: str, log: Path) -> str:
 class Launching(RunParts):
     """The launch part of a drive (see the module notes); ``Run`` holds the state."""
 
-    def _follow_clock(self, inject: Any) -> None:
-        """With faults to inject, follow /clock in the monitor and ``inject(fault)`` each fault
-        once the drive's sim time has reached it."""
+    def _follow_clock(self, inject: Any, own_thread: bool = False) -> None:
+        """With faults to inject, follow /clock and ``inject(fault)`` each fault once the
+        drive's sim time has reached it.
+
+        In one process the monitor follows it, in the executor that runs the node to hang (the
+        hang removes it there). With a process per node a small node of its own follows it, on
+        a thread of its own (``own_thread``): in the monitor's executor /clock would wait behind
+        the recorder's backlog (up to the sync window), and the SIGSTOP would land that many
+        samples late (seen: 21 samples).
+        """
         if not self.pending_faults:
             return
+        import rclpy
         from rosgraph_msgs.msg import Clock as ClockMsg
 
         from acc_common import topics
@@ -62,8 +70,32 @@ class Launching(RunParts):
             if self.pending_faults:
                 for fault in self._due_faults(stamp_ns(msg.clock) * 1e-9):
                     inject(fault)
-        self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
-                                                           topics.CLOCK_QOS)
+        if not own_thread:
+            self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
+                                                               topics.CLOCK_QOS)
+            return
+        import threading
+
+        from rclpy.executors import SingleThreadedExecutor
+        node = rclpy.create_node('acc_run_faults')
+        node.create_subscription(ClockMsg, '/clock', on_clock, topics.CLOCK_QOS)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        stop = threading.Event()
+
+        def follow() -> None:
+            while self.pending_faults and not stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+
+        thread = threading.Thread(target=follow, name='acc-run faults', daemon=True)
+        thread.start()
+
+        def close() -> None:
+            stop.set()
+            thread.join()
+            executor.shutdown()
+            node.destroy_node()
+        self._close_fault_follower = close
 
     def _due_faults(self, sim_time_s: float) -> list:
         due = [f for f in self.pending_faults if f.at_s <= sim_time_s]
@@ -193,7 +225,7 @@ class Launching(RunParts):
             # hang: the process stays alive but is stopped, so it publishes nothing more
             self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP
                                                      if fault.action == 'hang'
-                                                     else signal.SIGKILL))
+                                                     else signal.SIGKILL), own_thread=True)
             while not self.interrupted:
                 spin(0.05)
                 if sim.poll() is not None:
@@ -219,6 +251,8 @@ class Launching(RunParts):
                 published = self._published_counts(workdir / 'reports', exclude='recorder')
                 recorder.catch_up(lambda: published, lambda: spin(0.05))
         finally:
+            if self._close_fault_follower is not None:
+                self._close_fault_follower()
             self._stop(procs)
             for handle in handles:
                 handle.close()
