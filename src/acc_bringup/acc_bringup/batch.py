@@ -110,8 +110,8 @@ class RunningFigures:
                 'nominal_s': self.in_mode[Mode.NOMINAL],
                 'override_s': self.in_mode[Mode.OVERRIDE], 'fault_s': self.in_mode[Mode.FAULT],
                 'fallback_s': self.in_mode[Mode.FALLBACK], 'transitions': self.transitions,
-                'collision': collided.copy(), 'collision_t_s': world.collision_t.copy(),
-                'collision_speed_mps': world.collision_speed.copy(),
+                'collision': collided.copy(), 'collision_t_s': np.array(world.collision_t),
+                'collision_speed_mps': np.array(world.collision_speed),
                 'final_speed_mps': self.final_speed}
 
 

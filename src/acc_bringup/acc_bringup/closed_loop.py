@@ -203,8 +203,8 @@ def simulate(scenario: Scenario, configs: LoopConfigs | None = None,
     while not loop.finished:
         values = loop.step()
         for name in SERIES:
-            log[name].append(np.array(values[name], dtype=float))
-    result = {name: np.array(values) for name, values in log.items()}
+            log[name].append(values[name])  # converted once at the end, not per sample
+    result = {name: np.array(values, dtype=float) for name, values in log.items()}
     assert len(result['t']) == scenario.sample_count + 1 or np.all(loop.world.collided)
     return result
 

@@ -21,7 +21,10 @@ _SCALARS = (float, int, bool, np.floating, np.integer, np.bool_)
 
 def scalar(*values: Any) -> bool:
     """True when every value is a plain number (not an array)."""
-    return all(isinstance(v, _SCALARS) for v in values)
+    for v in values:  # a loop, not all(<generator>): this runs several times per sample
+        if not isinstance(v, _SCALARS):
+            return False
+    return True
 
 
 def where(condition: Any, a: Any, b: Any) -> Any:
@@ -79,6 +82,16 @@ def logical_not(x: Any) -> Any:
     if scalar(x):
         return not x
     return ~np.asarray(x, dtype=bool)
+
+
+def any_of(x: Any) -> bool:
+    """``bool(np.any(x))``, without a numpy call for a plain number."""
+    return bool(x) if scalar(x) else bool(np.any(x))
+
+
+def all_of(x: Any) -> bool:
+    """``bool(np.all(x))``, without a numpy call for a plain number."""
+    return bool(x) if scalar(x) else bool(np.all(x))
 
 
 def select(conditions: list, choices: list, default: Any) -> Any:

@@ -2,7 +2,8 @@
 
 ``dv/dt = b T - a0 - a1 v - a2 v^2 - g sin(alpha) + d(t)``, integrated with semi-implicit Euler
 (speed first, then position with the new speed) and ``v >= 0``, exactly as the lesson listing
-does.  All functions broadcast, so arrays simulate many scenarios at once.
+does.  All functions broadcast, so arrays simulate many scenarios at once; on plain floats (one
+vehicle) they compute with floats (:mod:`acc_common.elementwise`), the same bits.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from acc_common import elementwise as ew
 from acc_common.types import Real
 
 
@@ -34,15 +36,15 @@ def ego_step(x: Real, v: Real, accel: Real, dt: float) -> EgoStep:
     which case it is the speed change actually made, ``(v_next - v) / dt``.
     """
     v_free = v + dt * accel
-    v_next = np.maximum(0.0, v_free)
-    realised = np.where(v_free < 0.0, (v_next - v) / dt, accel)
+    v_next = ew.maximum(0.0, v_free)  # plain floats for one vehicle, arrays for a batch
+    realised = ew.where(v_free < 0.0, (v_next - v) / dt, accel)
     return EgoStep(x + dt * v_next, v_next, realised)
 
 
 def lead_step(x: Real, v: Real, accel: Real, dt: float,
               v_min: float) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic lead vehicle: ``v = max(v_min, v + dt a)``, then ``x += dt v``."""
-    v_next = np.maximum(v_min, v + dt * accel)
+    v_next = ew.maximum(v_min, v + dt * accel)
     return x + dt * v_next, v_next
 
 

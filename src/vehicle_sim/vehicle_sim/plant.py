@@ -25,10 +25,11 @@ there, and a drive of one vehicle is over (:attr:`WorldSim.finished`).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from acc_common import elementwise as ew
 from acc_common.types import Real
 
 from vehicle_sim.dynamics import ego_acceleration, ego_step, lead_step
@@ -97,7 +98,10 @@ class WorldSim:
 
     def reset(self) -> None:
         sc = self.scenario
-        full = lambda value: np.full(self.batch_shape, value, dtype=float)  # noqa: E731
+        if self.batch_shape == ():  # one vehicle: plain floats, no numpy call per operation
+            full: Any = float
+        else:
+            full = lambda value: np.full(self.batch_shape, value, dtype=float)  # noqa: E731
         self.k = 0
         self.x_lead, self.v_lead = full(sc.lead_x0_m), full(sc.lead_v0_mps)
         self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
@@ -123,13 +127,13 @@ class WorldSim:
     @property
     def collided(self) -> Real:
         """Which vehicles have touched their lead."""
-        return np.isfinite(self.collision_t)
+        return ew.isfinite(self.collision_t)
 
     @property
     def finished(self) -> bool:
         """True once every control sample has been applied, or every vehicle has collided
         (the final state is observable)."""
-        return self.k >= self.scenario.sample_count or bool(np.all(self.collided))
+        return self.k >= self.scenario.sample_count or ew.all_of(self.collided)
 
     def _advance_lead(self) -> None:
         sc = self.scenario
@@ -209,7 +213,7 @@ class WorldSim:
         sc = self.scenario
         here = self._here
         # the actuator: its dynamics (scenario faults), then its range
-        torque = np.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
+        torque = ew.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
         accel = ego_acceleration(here.gain, torque, self.v_ego, here.grade_rad, here.a0, here.a1,
                                  here.a2, sc.gravity_mps2, sc.disturbance(self.t))
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
@@ -225,12 +229,12 @@ class WorldSim:
         """Detect contact with the lead; a vehicle that touched it stays at the contact point
         and moves with the lead from then on."""
         gap = self.x_lead - self.x_ego - self.lead_length
-        new = (gap <= 0.0) & ~self.collided
-        if np.any(new):
-            self.collision_t = np.where(new, self.t, self.collision_t)
-            self.collision_speed = np.where(new, self.v_ego - self.v_lead,
+        new = ew.logical_and(gap <= 0.0, ew.logical_not(self.collided))
+        if ew.any_of(new):
+            self.collision_t = ew.where(new, self.t, self.collision_t)
+            self.collision_speed = ew.where(new, self.v_ego - self.v_lead,
                                             self.collision_speed)
         stuck = self.collided
-        if np.any(stuck):
-            self.x_ego = np.where(stuck, self.x_lead - self.lead_length, self.x_ego)
-            self.v_ego = np.where(stuck, self.v_lead, self.v_ego)
+        if ew.any_of(stuck):
+            self.x_ego = ew.where(stuck, self.x_lead - self.lead_length, self.x_ego)
+            self.v_ego = ew.where(stuck, self.v_lead, self.v_ego)

@@ -126,7 +126,8 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
         hold = world.holding_torque()
         world.advance((1.0 - share) * hold + share * scenario.torque_min_nm)
     margin = np.maximum(margin, 0.0)
-    return Preventability(~world.collided, margin, hazard, brake, world.collision_t.copy())
+    return Preventability(np.logical_not(world.collided), margin, hazard, brake,
+                          np.array(world.collision_t))
 
 
 def judge(scenario: Scenario, driver: ReferenceDriver | None = None) -> dict:

@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from acc_common.elementwise import scalar
 from acc_common.types import Real
 
 from acc_common.config import ConfigError
@@ -43,6 +44,8 @@ class Constant:
     value: float
 
     def __call__(self, t: Real) -> Real:
+        if scalar(t, self.value):  # one vehicle at one time: the number itself
+            return self.value
         return np.full(np.broadcast_shapes(np.shape(t), np.shape(self.value)), self.value)
 
 
@@ -52,6 +55,11 @@ class Piecewise:
     segments: tuple  # ((t0, t1, value), ...)
 
     def __call__(self, t: Real) -> Real:
+        if scalar(t, self.default) and all(scalar(*row) for row in self.segments):
+            for t0, t1, value in self.segments:  # one time, numbers: the first window holds
+                if t0 <= t < t1:
+                    return value
+            return self.default
         t = np.asarray(t, dtype=float)
         conditions = [(t0 <= t) & (t < t1) for t0, t1, _ in self.segments]
         return np.select(conditions, [v for _, _, v in self.segments], self.default)
