@@ -149,9 +149,10 @@ def rls_update(beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: Rea
 
 def unscale(beta: Real, torque_scale: float, speed_scale: float) -> Real:
     """``[b, a0, a1, a2]`` from the scaled estimate (problem 5)."""
-    beta = np.asarray(beta, dtype=float)
-    return np.stack([beta[..., 0] / torque_scale, beta[..., 1], beta[..., 2] / speed_scale,
-                     beta[..., 3] / (speed_scale * speed_scale)], axis=-1)
+    # one division per element (by 1 for a0, which is exact): the same bits as dividing the
+    # components one by one, for a vector and a batch alike
+    return np.asarray(beta, dtype=float) / np.array(
+        [torque_scale, 1.0, speed_scale, speed_scale * speed_scale])
 
 
 def mass_from_gain(b: Real, efficiency: float, gear_ratio: float,
@@ -519,13 +520,22 @@ class GearRls:
 
     def _index(self, gear: Real) -> Real:
         """The bank of ``gear`` (0-based; one bank unless 'banks')."""
-        return gear - 1 if self.cfg.gear_mode == 'banks' else np.zeros_like(gear)
+        if self.cfg.gear_mode == 'banks':
+            return gear - 1
+        return 0 if self.batch_shape == () else np.zeros_like(gear)
 
     def update(self, torque, v, accel, grade_rad, gear=1) -> RlsStep | None:
         """Fold in an interval driven in ``gear``.  One vehicle: the step, or None when no
         update was made; a batch: None (the state tells)."""
         cfg = self.cfg
         shape = self.batch_shape
+        if shape == () and cfg.gear_mode == 'single':  # one vehicle, one estimator: numbers
+            self._started = True
+            if v <= cfg.standstill_speed_mps:
+                self._skipped = self._skipped + 1
+                return None
+            return self.bank.update_one(0, float(torque), float(v), float(accel),
+                                        float(grade_rad))
         gear = np.broadcast_to(np.asarray(gear, dtype=int), shape).copy()
         if cfg.gear_mode == 'banks' and int(gear.max()) > self._has.shape[-1]:
             self._grow(int(gear.max()))
@@ -567,7 +577,7 @@ class GearRls:
         """Flat rows of the banks' arrays: bank ``index`` of each vehicle."""
         gears = self._has.shape[-1]
         if self.batch_shape == ():
-            return np.asarray(index).reshape(())
+            return int(index)
         return np.arange(index.size).reshape(index.shape) * gears + index
 
     def _move_bank(self, source: int, index: Real) -> None:
@@ -580,6 +590,8 @@ class GearRls:
     def _pick(self, array: Real, index: Real, tail: int) -> Real:
         """Bank ``index`` of each vehicle from an array of shape batch + (gears,) + tail."""
         rest = array.shape[array.ndim - tail:]
+        if self.batch_shape == ():  # one vehicle: its bank's row
+            return array.reshape((-1,) + rest)[self._rows(index)]
         flat = array.reshape((-1,) + rest).take(self._rows(index).reshape(-1), axis=0)
         return flat.reshape(index.shape + rest)
 
@@ -643,9 +655,9 @@ class GearRls:
 
     def mass_kg(self):
         cfg = self.cfg
-        b = self.physical[..., 0]
         if not cfg.mass_known:
-            return self._scalar(np.full(np.shape(b), np.nan), float)
+            return self._scalar(np.full(self.batch_shape, np.nan), float)
+        b = self._active(self.bank.beta, 1)[..., 0] / cfg.torque_scale_nm  # unscale's b
         ratios = np.asarray(cfg.gear_ratios, dtype=float)
         ratio = ratios[np.clip(self._gear, 1, len(ratios)) - 1]
         return self._scalar(mass_from_gain(b, cfg.driveline_efficiency, ratio,
