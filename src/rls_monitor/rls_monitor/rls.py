@@ -227,6 +227,26 @@ class ExcitationWindow:
             updated[renew] = (np.swapaxes(full, -1, -2) @ full).reshape(-1, n * n)
         information[rows] = updated
 
+    def add_one(self, phi: np.ndarray, row: int) -> None:
+        """:meth:`add` of one vector ``phi`` (shape ``(n,)``) to the window of flat ``row``:
+        the same arithmetic without the batch's gathering (one vehicle's path)."""
+        n = self._buffer.shape[-1]
+        samples = self._buffer.reshape(self.size, -1, n)
+        count = self._count.reshape(-1)
+        information = self.information.reshape(-1, n * n)
+        seen = int(count[row])
+        slot = seen % self.size
+        old = samples[slot, row].copy()
+        samples[slot, row] = phi
+        count[row] = seen + 1
+        first, second = _OUTER[n]
+        if (seen + 1) % self.size == 0:  # renewed as :meth:`add` does, one member's stack
+            full = samples[:, row][None]
+            information[row] = (np.swapaxes(full, -1, -2) @ full).reshape(n * n)
+        else:
+            information[row] = (information[row] + phi[first] * phi[second]
+                                - old[first] * old[second])
+
     @property
     def full(self):
         full = self._count >= self.size
@@ -384,10 +404,10 @@ class RlsEstimator:
                    grade_rad: float) -> RlsStep:
         """:meth:`update` of the one estimator in flat row ``row``, with numbers: the same law
         (:func:`rls_update`) and the same refusals, without the batch's gathering and
-        scattering (one vehicle's path: a node's, ~4x faster).  Without an excitation window
-        and with one forgetting factor; otherwise it is :meth:`update` itself."""
+        scattering (one vehicle's path: a node's, ~4x faster).  Without excitation gating and
+        with one forgetting factor; otherwise it is :meth:`update` itself."""
         cfg = self.cfg
-        if self.excitation is not None or np.ndim(cfg.forgetting_factor):
+        if cfg.excitation_gating or np.ndim(cfg.forgetting_factor):
             step = self.update(np.array([torque]), np.array([v]), np.array([accel]),
                                np.array([grade_rad]), rows=np.array([row]))
             assert step is not None
@@ -396,6 +416,8 @@ class RlsEstimator:
         covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
         phi = scaled_regressor(torque, v, cfg.torque_scale_nm, cfg.speed_scale_mps)
         y = measured_output(accel, grade_rad, cfg.gravity_mps2)
+        if self.excitation is not None:  # kept for the health figures (no gating here)
+            self.excitation.add_one(phi, row)
         lam = float(cfg.forgetting_factor)
         step = rls_update(beta[row], covariance[row], phi, y, lam)
         if (cfg.covariance_trace_max > 0 and lam < 1.0

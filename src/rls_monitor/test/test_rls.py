@@ -182,3 +182,19 @@ def test_a_shift_is_validated_before_it_is_used_and_rest_is_skipped():
     assert np.array_equal(est.covariance, fresh.covariance)  # reset to P0, then this update
     skipped = est.skipped
     assert est.update(-800.0, 0.0, 0.0, 0.0, 2) is None and est.skipped == skipped + 1
+
+
+def test_one_vehicles_window_add_equals_the_batch_add_bit_for_bit():
+    """ExcitationWindow.add_one (a node's path) keeps the same information matrix as add on
+    the same row, through several renewals of the window (every ``size`` samples)."""
+    from rls_monitor.rls import ExcitationWindow
+    rng = np.random.default_rng(7)
+    one, batch = ExcitationWindow(7, batch_shape=(3,)), ExcitationWindow(7, batch_shape=(3,))
+    for _ in range(30):
+        phi = rng.normal(size=4) * np.array([3.0, 1.0, 0.5, 0.25])
+        one.add_one(phi, 1)
+        batch.add(phi[None], np.array([1]))
+        assert np.array_equal(one.information, batch.information)
+        assert np.array_equal(one._count, batch._count)
+    assert np.array_equal(one._buffer, batch._buffer)
+    assert not np.any(one.information[[0, 2]])  # the other rows untouched
