@@ -128,3 +128,22 @@ def test_shipped_section_6_scenarios_load():
         sc = load_scenario(name)
         assert sc.gearbox is not None and sc.gearbox.gear_count == 3, name
     assert load_scenario('controller_stops').faults[0].node == 'adaptive_inner'
+
+
+@pytest.mark.parametrize('spec', [
+    {'type': 'constant', 'value': -0.7},
+    {'type': 'piecewise', 'default': 0.1, 'segments': [[1.0, 2.0, -1.5], [1.5, 3.0, 2.0]]},
+    {'type': 'steps', 'initial': 9e-4, 'steps': [[1.0, 7.2e-4], [2.5, 8e-4]]},
+    {'type': 'linear', 'points': [[0.0, 0.0], [2.0, 0.03]]},
+    {'type': 'sine', 'amplitude': 0.03, 'omega_radps': 0.08, 'phase_rad': 0.3, 'offset': 0.01},
+    {'type': 'sum', 'terms': [0.2, {'type': 'sine', 'amplitude': 1.0, 'omega_radps': 2.0}]},
+], ids=lambda spec: spec['type'])
+def test_a_profile_at_one_time_equals_its_value_in_an_array_of_times(spec):
+    """One vehicle evaluates its profiles at a float (plain numbers, no array), a sweep at
+    arrays of times: the same bits, including at window edges and step times."""
+    from vehicle_sim.profiles import profile_from_spec
+    profile = profile_from_spec(spec)
+    times = np.array([0.0, 0.99, 1.0, 1.5, 1.999, 2.0, 2.5, 2.75, 3.0, 10.0])
+    batch = np.asarray(profile(times), dtype=float)
+    one = np.array([profile(float(t)) for t in times], dtype=float)
+    assert np.array_equal(one, batch)

@@ -25,6 +25,7 @@ nothing more from them).  ``linear`` takes scalars only.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
@@ -53,9 +54,15 @@ class Constant:
 class Piecewise:
     default: float
     segments: tuple  # ((t0, t1, value), ...)
+    #: every number a plain one (not one per member): set in __post_init__
+    _numbers: bool = field(init=False, repr=False, compare=False, default=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, '_numbers', scalar(self.default)
+                           and all(scalar(*row) for row in self.segments))
 
     def __call__(self, t: Real) -> Real:
-        if scalar(t, self.default) and all(scalar(*row) for row in self.segments):
+        if self._numbers and scalar(t):
             for t0, t1, value in self.segments:  # one time, numbers: the first window holds
                 if t0 <= t < t1:
                     return value
@@ -80,14 +87,20 @@ class Steps:
     _batched: bool = field(init=False, repr=False, compare=False, default=False)
     _times: Any = field(init=False, repr=False, compare=False, default=None)
     _values: Any = field(init=False, repr=False, compare=False, default=None)
+    _time_list: Any = field(init=False, repr=False, compare=False, default=None)
+    _value_list: Any = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         batched = any(np.ndim(x) for row in self.steps for x in row) or np.ndim(self.initial)
         object.__setattr__(self, '_batched', bool(batched))
         if not batched:
             _columns(self, self.steps, (self.initial,))
+            object.__setattr__(self, '_time_list', self._times.tolist())
+            object.__setattr__(self, '_value_list', self._values.tolist())
 
     def __call__(self, t: Real) -> Real:
+        if not self._batched and scalar(t):  # one time: bisect, as searchsorted does
+            return self._value_list[bisect.bisect_right(self._time_list, t)]
         t = np.asarray(t, dtype=float)
         if not self._batched:
             return self._values[np.searchsorted(self._times, t, side='right')]
@@ -118,8 +131,9 @@ class Sine:
     offset: float = 0.0
 
     def __call__(self, t: Real) -> Real:
-        return self.amplitude * np.sin(self.omega_radps * np.asarray(t, float)
-                                       + self.phase_rad) + self.offset
+        if not scalar(t):
+            t = np.asarray(t, float)
+        return self.amplitude * np.sin(self.omega_radps * t + self.phase_rad) + self.offset
 
 
 @dataclass(frozen=True)
