@@ -15,7 +15,7 @@ import time
 from collections import Counter
 from typing import Any, Callable, Iterable, Mapping
 
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.graph import NODES
@@ -24,7 +24,7 @@ from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dic
 from acc_common import topics
 from acc_common.conversions import MalformedMessage, check_labelled
 from acc_common.counting import CountedNode
-from acc_common.derived import STATE_LABEL, DerivedMessages, state_topic_of
+from acc_common.derived import STATE_LABEL, SerializedDerived, state_topic_of
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -163,7 +163,7 @@ class RecorderNode(CountedNode):
             if graph in topics.DERIVED:
                 self._rebuild.setdefault(state_topic_of(name, graph), []).append((name, graph))
         names += [t for t in sources if t not in names]  # a state topic for derived ones
-        self._derived = DerivedMessages()
+        self._derived = SerializedDerived()
         per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
         followed = comma_list(progress_topics) or per_sample
         stray = [t for t in followed if t not in per_sample]
@@ -291,18 +291,22 @@ class RecorderNode(CountedNode):
         """The derived standard topics of one state message, as the simulator would publish
         them (acc_common.derived), written beside it; a state message that is not the
         simulator's layout rebuilds nothing (counted malformed)."""
-        msg = deserialize_message(data, Float64MultiArray)
-        try:
-            if check_labelled(msg) != STATE_LABEL:
-                raise MalformedMessage('not the layout of the vehicle state')
-        except MalformedMessage:
-            self.malformed[state_topic] = self.malformed.get(state_topic, 0) + 1
-            return
-        self._derived.fill(stamp, msg.data[1:])
+        derived = self._derived
+        values = derived.state.unpack(data)  # the simulator's bytes, read without rclpy
+        if values is None:  # other bytes: read and judged as any message
+            msg = deserialize_message(data, Float64MultiArray)
+            try:
+                if check_labelled(msg) != STATE_LABEL:
+                    raise MalformedMessage('not the layout of the vehicle state')
+            except MalformedMessage:
+                self.malformed[state_topic] = self.malformed.get(state_topic, 0) + 1
+                return
+            values = tuple(msg.data)
+        fields = values[1:]
         seen = self.progress.seen
         for name, graph in rebuild:
             self.writer.write(self._record_for(name), log_ns, stamp,
-                              serialize_message(self._derived.of(graph)))
+                              derived.of(graph, stamp, fields))
             seen(name, stamp)
 
     def has_all(self, published: Mapping[str, int]) -> bool:

@@ -17,6 +17,7 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
+from acc_common.cdr import LabelledLayout, StampedLayout
 from acc_common.conversions import fill, labelled_array, pitch_quaternion, set_time
 from acc_common.fields import LABELLED_FIELDS
 
@@ -80,3 +81,41 @@ class DerivedMessages:
     def of(self, topic: str) -> object:
         """The message of ``topic`` as last filled."""
         return self._by_topic[topic]
+
+
+class SerializedDerived:
+    """The derived topics of a state sample as CDR bytes: what ``serialize_message`` writes of
+    :class:`DerivedMessages`' messages filled from it, built without message objects
+    (:mod:`acc_common.cdr`; the recorder's path, ~6x cheaper). :attr:`state` reads a state
+    message of the simulator's layout back to its numbers."""
+
+    def __init__(self) -> None:
+        pose, vector = StampedLayout(FRAME_ID, 7), StampedLayout(FRAME_ID, 6)
+        status = LabelledLayout(labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
+                                .layout.dim[0].label, 3)
+        self.state = LabelledLayout(STATE_LABEL, 1 + len(STATE_FIELDS))
+        zero = 0.0
+
+        def lead_pose(ns: int, v: Sequence[float]) -> bytes:
+            return pose.pack(ns, (v[0], zero, zero, zero, zero, zero, 1.0))
+
+        def ego_pose(ns: int, v: Sequence[float]) -> bytes:
+            return pose.pack(ns, (v[2], zero, zero, *pitch_quaternion(v[5])))
+
+        def twist(index: int):
+            return lambda ns, v: vector.pack(ns, (v[index], zero, zero, zero, zero, zero))
+        #: the layout of each derived topic (its padding: :attr:`acc_common.cdr.LabelledLayout
+        #: .pads`)
+        self.layouts = {topics.LEAD_POSE: pose, topics.LEAD_TWIST: vector, topics.EGO_POSE: pose,
+                        topics.EGO_TWIST: vector, topics.EGO_ACCEL: vector,
+                        topics.POWERTRAIN_STATUS: status}
+        self._build = {topics.LEAD_POSE: lead_pose, topics.LEAD_TWIST: twist(1),
+                       topics.EGO_POSE: ego_pose, topics.EGO_TWIST: twist(3),
+                       topics.EGO_ACCEL: twist(4),
+                       topics.POWERTRAIN_STATUS: lambda ns, v: status.pack(
+                           (ns * 1e-9, float(v[6]), float(v[7])))}
+
+    def of(self, topic: str, ns: int, values: Sequence[float]) -> bytes:
+        """The derived ``topic`` of the sample at ``ns`` whose state fields are ``values`` (in
+        the order of :data:`STATE_FIELDS`)."""
+        return self._build[topic](ns, values)
