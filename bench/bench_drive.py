@@ -4,8 +4,9 @@
 Baselines, run in this process: the lesson's listing (``run_simulation`` of section 9,
 loaded from the seed text beside the checkout when it is there), the offline closed loop
 (the same cores as the graph, no ROS), and a bare rclpy ring of the graph's message pattern
-with none of the project's code (bench/ring.py: what the transport alone costs; also its
-pattern before /vehicle_sim/state, the simulator's seven standard topics). Measured:
+with none of the project's code (bench/ring.py: what the transport alone costs, in one process
+and with a process per node; also its pattern before /vehicle_sim/state, the simulator's seven
+standard topics). Measured:
 the node graph in one process and with a process per node, recorded as ``acc-run`` records
 by default, and the variants that show what a choice costs: ``/clock`` every sample
 (``clock_period_samples: 1``, the graph before it went to every 10th), not recorded, and a
@@ -44,12 +45,14 @@ from acc_bringup.closed_loop import simulate  # noqa: E402
 from acc_bringup.run import Run, build_parser  # noqa: E402
 from vehicle_sim.scenario import load_scenario  # noqa: E402
 
+RING_PROCESSES = 'bare rclpy ring, the same messages, a process per node (baseline)'
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
-def ring_case(steps: int, pattern: str = 'graph') -> tuple[float, float]:
+def ring_case(steps: int, pattern: str = 'graph',
+              processes: bool = False) -> tuple[float, float]:
     start = time.perf_counter()
-    drive = ring.drive(steps, pattern=pattern)
+    drive = (ring.drive_processes if processes else ring.drive)(steps, pattern=pattern)
     return drive, time.perf_counter() - start
 
 
@@ -119,6 +122,7 @@ def main() -> int:
     ]
     if not opts.no_processes:
         cases += [
+            (RING_PROCESSES, lambda: ring_case(steps, processes=True)),
             ('process per node, recorded', lambda: graph_processes(duration, [])),
             ('process per node, recorded, shared memory',
              lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'shm'})),
@@ -145,6 +149,11 @@ def main() -> int:
         per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
         print(f'| {name} | {med:.2f} s ({min(drives):.2f}) | {sim_s / med:.1f} | {per_text} | '
               f'{med / base:.2f} | {med / ring_s:.2f} | {total:.1f} s |')
+    if RING_PROCESSES in timings:
+        ring_pp = statistics.median(t for t, _ in timings[RING_PROCESSES])
+        graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])
+        print(f'process per node, recorded / the ring with a process per node: '
+              f'{graph_pp / ring_pp:.2f}')
     return 0
 
 

@@ -10,7 +10,9 @@ publishes sample k+1 when the command of sample k is in.  ``before`` is the grap
 before /vehicle_sim/state (the simulator's seven standard topics, joined by each consumer),
 ``lean`` the next step (one message per controller).
 
-Used by bench/bench_drive.py; ``python bench/ring.py [samples]`` runs it alone.
+In one process (:func:`drive`) or with a process per node (:func:`drive_processes`, as
+``acc-run`` runs the graph). Used by bench/bench_drive.py; ``python bench/ring.py [samples]
+[--processes]`` runs it alone.
 """
 
 from __future__ import annotations
@@ -192,9 +194,98 @@ def drive(samples: int, record: bool = True, pattern: str = 'graph') -> float:
         rclpy.shutdown(context=context)
 
 
+def _expected(pattern: str, record: bool) -> dict[str, tuple[int, int]]:
+    """Per topic: (publishers, subscribers) of the whole ring once discovery is done."""
+    sim, consumers, _ = PATTERNS[pattern]
+    outputs = {t for _, outs in consumers.values() for t in outs}
+    topics = [*sim, 'clock', *outputs]
+    subs = {t: sum(t in inputs for inputs, _ in consumers.values()) + int(record)
+            for t in topics}
+    subs['powertrain/torque_cmd'] += 1  # the simulator
+    return {t: (1, subs[t]) for t in topics}
+
+
+def serve(name: str, pattern: str) -> None:
+    """One node of the ring alone in this process, until SIGINT (``drive_processes``)."""
+    from acc_common.runtime import ensure_loopback
+    ensure_loopback()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = EventsExecutor(context=context)
+    node = (Recorder(context, pattern) if name == 'recorder'
+            else Consumer(name, context, PATTERNS[pattern][1]))
+    executor.add_node(node)
+    never: Future = Future()
+    try:
+        while context.ok():
+            executor.spin_until_future_complete(never, timeout_sec=0.2)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+
+
+def drive_processes(samples: int, record: bool = True, pattern: str = 'graph') -> float:
+    """:func:`drive` with each node in a process of its own, as ``acc-run`` runs the graph: the
+    consumers and the recorder in child processes, the simulator here (discovery on 127.0.0.1,
+    UDP, as the graph: acc_common.runtime.ensure_loopback)."""
+    import signal
+    import subprocess
+    from acc_common.runtime import ensure_loopback
+    ensure_loopback()
+    names = [*PATTERNS[pattern][1], *(['recorder'] if record else [])]
+    procs = [subprocess.Popen([sys.executable, __file__, '--node', name, '--pattern', pattern])
+             for name in names]
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        executor = EventsExecutor(context=context)
+        sim = Simulator(samples, context, pattern)
+        executor.add_node(sim)
+        expected = _expected(pattern, record)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:  # discovery: every writer and reader of the ring
+            executor.spin_once(timeout_sec=0.05)
+            if all(sim.count_publishers(t) >= p and sim.count_subscribers(t) >= n
+                   for t, (p, n) in expected.items()):
+                break
+        else:
+            raise RuntimeError('the ring did not connect within 30 s')
+        settle = time.monotonic() + 1.0  # the readers matched to the writers on both sides
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.05)
+        sim.start = time.perf_counter()
+        sim.publish_sample()
+        while not sim.done.done():
+            executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError('a ring process ended during the drive')
+        sim.destroy_node()
+        return sim.end - sim.start
+    finally:
+        rclpy.shutdown(context=context)
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
 if __name__ == '__main__':
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 8002
+    import argparse
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('samples', nargs='?', type=int, default=8002)
+    parser.add_argument('--processes', action='store_true', help='a process per node')
+    parser.add_argument('--node', help=argparse.SUPPRESS)  # a child of --processes
+    parser.add_argument('--pattern', default='graph', choices=sorted(PATTERNS))
+    opts = parser.parse_args()
+    if opts.node:
+        serve(opts.node, opts.pattern)
+        sys.exit(0)
     for kind in PATTERNS:
-        took = drive(n, pattern=kind)
-        print(f'bare ring, {kind} pattern: {n} samples in {took:.2f} s, '
-              f'{took / n * 1e6:.0f} us per sample')
+        run = drive_processes if opts.processes else drive
+        took = run(opts.samples, pattern=kind)
+        print(f'bare ring, {kind} pattern{", a process per node" if opts.processes else ""}: '
+              f'{opts.samples} samples in {took:.2f} s, {took / opts.samples * 1e6:.0f} us per '
+              'sample')

@@ -8,6 +8,7 @@ integer-nanosecond stamp exactly for any drive shorter than 104 days.
 
 from __future__ import annotations
 
+import array
 import functools
 import math
 from typing import Any, Iterable, Mapping, Sequence
@@ -78,9 +79,11 @@ def fill(msg: Float64MultiArray, ns: int,
             missing = [f for f in fields if f not in values]
             extra = [k for k in values if k not in fields]
             raise ValueError(f'labelled array {label!r}: missing {missing}, unknown {extra}')
-        msg.data = [ns * 1e-9, *(float(values[f]) for f in fields)]
+        # an array.array of doubles: the message takes it as it is (a list has every value
+        # type- and range-checked by the generated setter, 1-10 us a message)
+        msg.data = array.array('d', [ns * 1e-9, *(float(values[f]) for f in fields)])
         return msg
-    data = [ns * 1e-9, *map(float, values)]
+    data = array.array('d', [ns * 1e-9, *map(float, values)])
     if len(data) != len(fields) + 1:
         raise ValueError(f'labelled array {label!r}: {len(data) - 1} values for '
                          f'{len(fields)} fields')
