@@ -13,7 +13,8 @@ by default, and the variants that show what a choice costs: ``/clock`` every sam
 process per node over shared memory instead of UDP on loopback (the default). The cases are
 interleaved round by round and medians reported (the machine is shared). For the graph, the
 drive time is the simulator's own measurement from publishing t_0 to the last sample (start-up
-and discovery excluded; the whole process time is the last column).
+and discovery excluded; the whole process time is the next to last column), and CPU the
+core-seconds the whole case used, every process of it (start-up included; 2 cores here).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
 Prints a table; nothing here is asserted (speed is never a test).
@@ -26,6 +27,7 @@ import contextlib
 import io
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -47,6 +49,14 @@ from vehicle_sim.scenario import load_scenario  # noqa: E402
 
 RING_PROCESSES = 'bare rclpy ring, the same messages, a process per node (baseline)'
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
+
+
+def cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its children waited for so far
+    (acc-run waits for its nodes, so a drive's children count whole)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def ring_case(steps: int, pattern: str = 'graph',
@@ -128,9 +138,12 @@ def main() -> int:
              lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'shm'})),
         ]
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
+    cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
     for k in range(opts.repeat):  # interleaved: every case once per round
         for name, fn in cases:
+            before = cpu_s()
             timings[name].append(fn())
+            cpu[name].append(cpu_s() - before)
         print(f'  round {k + 1}/{opts.repeat} done', file=sys.stderr, flush=True)
     base_name = 'offline closed loop, no ROS (baseline)'
     base = statistics.median(t for t, _ in timings[base_name])
@@ -139,8 +152,9 @@ def main() -> int:
           f'rounds, medians; timer resolution {res:.0e} s; python {sys.version.split()[0]}')
     ring_s = statistics.median(
         t for t, _ in timings['bare rclpy ring, the same messages, one process (baseline)'])
-    print('| case | drive time (min) | x real time | per sample | / offline | / ring | process |')
-    print('|---|---|---|---|---|---|---|')
+    print('| case | drive time (min) | x real time | per sample | / offline | / ring | process '
+          '| CPU |')
+    print('|---|---|---|---|---|---|---|---|')
     for name, _ in cases:
         drives = [t for t, _ in timings[name]]
         med = statistics.median(drives)
@@ -148,7 +162,8 @@ def main() -> int:
         per = med / steps * 1e6
         per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
         print(f'| {name} | {med:.2f} s ({min(drives):.2f}) | {sim_s / med:.1f} | {per_text} | '
-              f'{med / base:.2f} | {med / ring_s:.2f} | {total:.1f} s |')
+              f'{med / base:.2f} | {med / ring_s:.2f} | {total:.1f} s | '
+              f'{statistics.median(cpu[name]):.1f} s |')
     if RING_PROCESSES in timings:
         ring_pp = statistics.median(t for t, _ in timings[RING_PROCESSES])
         graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])

@@ -270,6 +270,7 @@ def drive_processes(samples: int, record: bool = True, pattern: str = 'graph') -
                 proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 proc.kill()
+                proc.wait()  # reaped: its CPU time counts in the caller's RUSAGE_CHILDREN
 
 
 if __name__ == '__main__':
