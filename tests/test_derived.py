@@ -88,3 +88,34 @@ def test_a_recording_made_before_the_state_topic_still_gives_its_series(tmp_path
     assert list(series['accel_ego']) == [0.5 * k for k in range(5)]
     assert list(series['gear']) == [2.0] * 5
     assert list(series['torque_applied']) == [100.0 * k for k in range(5)]
+
+
+def test_the_recorder_rebuilds_from_the_state_bytes_and_judges_a_bad_one_as_before():
+    """The recorder reads the state's bytes without rclpy (acc_common.cdr) whatever rmw left in
+    their padding, and rebuilds the six topics; a state whose stamp is not a sample time or
+    whose layout is another is counted malformed and rebuilds nothing, as the slow path did."""
+    from types import SimpleNamespace
+
+    from acc_common.conversions import fill, labelled_array
+    from acc_common.derived import STATE_FIELDS, SerializedDerived
+    written: list = []
+    fake = SimpleNamespace(
+        _derived=SerializedDerived(), malformed={},
+        writer=SimpleNamespace(write=lambda record, log, stamp, data: written.append(
+            (record, stamp, data))),
+        _record_for=lambda name: name, progress=SimpleNamespace(seen=lambda name, stamp: None))
+    rebuild = [(t, t) for t in topics.DERIVED]
+    state = labelled_array(STATE_FIELDS)
+    good = serialize_message(fill(state, NS, VALUES))
+    RecorderNode._write_derived(fake, topics.VEHICLE_STATE, rebuild, good, NS, NS)
+    assert [(r, s) for r, s, _ in written] == [(t, NS) for t in topics.DERIVED]
+    for topic, _, data in written:
+        assert data == fake._derived.of(topic, NS, VALUES)
+    bad = [serialize_message(fill(state, ns, VALUES)) for ns in (round(2e16), -5_000_000_000)]
+    state.data[0] = math.nan
+    bad.append(serialize_message(state))
+    bad.append(serialize_message(fill(labelled_array(STATE_FIELDS[:-1]), NS, VALUES[:-1])))
+    written.clear()
+    for data in bad:
+        RecorderNode._write_derived(fake, topics.VEHICLE_STATE, rebuild, data, NS, NS)
+    assert written == [] and fake.malformed == {topics.VEHICLE_STATE: len(bad)}

@@ -22,7 +22,7 @@ from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
-from acc_common.conversions import MalformedMessage, check_labelled
+from acc_common.conversions import MalformedMessage, check_labelled, is_sample_time
 from acc_common.counting import CountedNode
 from acc_common.derived import STATE_LABEL, SerializedDerived, state_topic_of
 from acc_common.node_tools import ProgressReporter
@@ -293,7 +293,7 @@ class RecorderNode(CountedNode):
         simulator's layout rebuilds nothing (counted malformed)."""
         derived = self._derived
         values = derived.state.unpack(data)  # the simulator's bytes, read without rclpy
-        if values is None:  # other bytes: read and judged as any message
+        if values is None or not is_sample_time(values[0]):  # judged as any message
             msg = deserialize_message(data, Float64MultiArray)
             try:
                 if check_labelled(msg) != STATE_LABEL:

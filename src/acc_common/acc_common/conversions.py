@@ -120,9 +120,15 @@ def check_labelled(msg: Float64MultiArray) -> str:
         raise MalformedMessage(f'first label {first!r}, not stamp_s')
     if len(msg.data) != count:
         raise MalformedMessage(f'{len(msg.data)} values for {count} labels')
-    if not math.isfinite(msg.data[0]) or not -1.0 <= msg.data[0] < 1e7:  # -1 ns: 'none yet'
+    if not is_sample_time(msg.data[0]):
         raise MalformedMessage(f'stamp {msg.data[0]!r} s is not a sample time')
     return label
+
+
+def is_sample_time(stamp_s: float) -> bool:
+    """A labelled array's ``stamp_s`` is a sample time: finite, in [-1 ns, 1e7 s) (-1 ns is
+    'none yet')."""
+    return math.isfinite(stamp_s) and -1.0 <= stamp_s < 1e7
 
 
 def array_stamp_ns(msg: Float64MultiArray) -> int:
