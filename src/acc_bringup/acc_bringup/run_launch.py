@@ -84,8 +84,11 @@ class Launching(RunParts):
         stop = threading.Event()
 
         def follow() -> None:
-            while self.pending_faults and not stop.is_set():
-                executor.spin_once(timeout_sec=0.05)
+            try:
+                while self.pending_faults and not stop.is_set():
+                    executor.spin_once(timeout_sec=0.05)
+            except Exception as err:  # noqa: BLE001 - said, not lost with the thread
+                self.errors.append(f'fault injection failed: {type(err).__name__}: {err}')
 
         thread = threading.Thread(target=follow, name='acc-run faults', daemon=True)
         thread.start()
