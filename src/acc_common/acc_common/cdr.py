@@ -20,6 +20,8 @@ from typing import Sequence
 
 #: little-endian CDR (what rmw_fastrtps writes on this machine's little-endian CPU)
 ENCAPSULATION = b'\x00\x01\x00\x00'
+#: a std_msgs/Header's stamp: int32 sec, uint32 nanosec
+_STAMP = struct.Struct('<iI')
 
 
 class _Builder:
@@ -67,7 +69,7 @@ class StampedLayout:
     def pack(self, ns: int, values: Sequence[float]) -> bytes:
         """The message stamped ``ns`` (as :func:`acc_common.conversions.set_time` splits it)
         with ``values`` in field order."""
-        return (ENCAPSULATION + struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000)
+        return (ENCAPSULATION + _STAMP.pack(ns // 1_000_000_000, ns % 1_000_000_000)
                 + self._frame + self._numbers.pack(*values))
 
 
@@ -87,7 +89,6 @@ class LabelledLayout:
         # what a reader compares: the prefix but its padding
         cuts = [0] + [x for pad in self.pads for x in pad] + [len(self.prefix)]
         self._checked = [(a, b) for a, b in zip(cuts[::2], cuts[1::2]) if b > a]
-        self.n = n
         self._numbers = struct.Struct(f'<{n}d')
         self.size = len(self.prefix) + self._numbers.size
 

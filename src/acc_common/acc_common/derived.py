@@ -11,7 +11,9 @@ both show the same messages, at every sample, as when they were the control path
 
 from __future__ import annotations
 
-from typing import Iterable, Iterator, Sequence
+import functools
+
+from typing import Callable, Iterable, Iterator, Sequence
 
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from std_msgs.msg import Float64MultiArray
@@ -39,37 +41,59 @@ def state_topic_of(name: str, derived: str) -> str:
     return name[:len(name) - len(derived)] + topics.VEHICLE_STATE
 
 
+#: Per derived topic, its message's numbers in field order, from a state sample's fields ``v``
+#: (in the order of :data:`STATE_FIELDS`): the one conversion, which both the messages of
+#: :class:`DerivedMessages` and the bytes of :class:`SerializedDerived` are made of.  A pose is
+#: position x, y, z and orientation x, y, z, w; a twist or an accel is linear x, y, z and
+#: angular x, y, z; the powertrain status is its labelled fields after ``stamp_s``.
+NUMBERS = {
+    topics.LEAD_POSE: lambda v: (v[0], 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+    topics.LEAD_TWIST: lambda v: (v[1], 0.0, 0.0, 0.0, 0.0, 0.0),
+    topics.EGO_POSE: lambda v: (v[2], 0.0, 0.0, *pitch_quaternion(v[5])),
+    topics.EGO_TWIST: lambda v: (v[3], 0.0, 0.0, 0.0, 0.0, 0.0),
+    topics.EGO_ACCEL: lambda v: (v[4], 0.0, 0.0, 0.0, 0.0, 0.0),
+    topics.POWERTRAIN_STATUS: lambda v: (v[6], v[7]),
+}
+
+
+def _set_pose(msg: PoseStamped, numbers: Sequence[float]) -> None:
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = numbers
+
+
+def _set_vector(vector) -> Callable[[object, Sequence[float]], None]:
+    def set_numbers(msg, numbers: Sequence[float]) -> None:
+        linear, angular = getattr(msg, vector).linear, getattr(msg, vector).angular
+        linear.x, linear.y, linear.z, angular.x, angular.y, angular.z = numbers
+    return set_numbers
+
+
+_SETTERS = {PoseStamped: _set_pose, TwistStamped: _set_vector('twist'),
+            AccelStamped: _set_vector('accel')}
+
+
 class DerivedMessages:
-    """Preallocated standard messages, filled from a state sample (no allocation per sample)."""
+    """Preallocated standard messages, filled from a state sample (no allocation per sample):
+    the derived topics as ROS messages (tools and tests; the simulator and the recorder send
+    :class:`SerializedDerived`'s bytes of the same :data:`NUMBERS`)."""
 
     def __init__(self) -> None:
-        self.lead_pose, self.ego_pose = PoseStamped(), PoseStamped()
-        self.lead_twist, self.ego_twist = TwistStamped(), TwistStamped()
-        self.ego_accel = AccelStamped()
-        self.status = labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
-        self._stamped = (self.lead_pose, self.lead_twist, self.ego_pose, self.ego_twist,
-                         self.ego_accel)
-        for msg in self._stamped:
+        self._by_topic = {topic: kind() for topic, kind in TYPES.items()
+                          if kind is not Float64MultiArray}
+        for msg in self._by_topic.values():
             msg.header.frame_id = FRAME_ID
-        self.lead_pose.pose.orientation.w = 1.0
-        self._by_topic = {topics.LEAD_POSE: self.lead_pose, topics.LEAD_TWIST: self.lead_twist,
-                          topics.EGO_POSE: self.ego_pose, topics.EGO_TWIST: self.ego_twist,
-                          topics.EGO_ACCEL: self.ego_accel, topics.POWERTRAIN_STATUS: self.status}
+        self.status = labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
+        self._by_topic[topics.POWERTRAIN_STATUS] = self.status
 
     def fill(self, ns: int, values: Sequence[float]) -> None:
         """Set every message to the sample at ``ns`` whose state fields are ``values`` (in the
         order of :data:`STATE_FIELDS`)."""
-        lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied = values
-        for msg in self._stamped:
-            set_time(msg.header.stamp, ns)
-        self.lead_pose.pose.position.x = lead_x
-        self.lead_twist.twist.linear.x = lead_v
-        self.ego_pose.pose.position.x = ego_x
-        o = self.ego_pose.pose.orientation
-        o.x, o.y, o.z, o.w = pitch_quaternion(pitch)
-        self.ego_twist.twist.linear.x = ego_v
-        self.ego_accel.accel.linear.x = ego_a
-        fill(self.status, ns, (gear, applied))
+        for topic, msg in self._by_topic.items():
+            if msg is self.status:
+                fill(msg, ns, NUMBERS[topic](values))
+            else:
+                set_time(msg.header.stamp, ns)
+                _SETTERS[type(msg)](msg, NUMBERS[topic](values))
 
     def messages(self, ns: int, values: Sequence[float],
                  wanted: Iterable[str] = topics.DERIVED) -> Iterator[tuple[str, object]]:
@@ -83,37 +107,38 @@ class DerivedMessages:
         return self._by_topic[topic]
 
 
+def _stamped_bytes(layout: StampedLayout, numbers: Callable, ns: int,
+                   v: Sequence[float]) -> bytes:
+    return layout.pack(ns, numbers(v))
+
+
+def _labelled_bytes(layout: LabelledLayout, numbers: Callable, ns: int,
+                    v: Sequence[float]) -> bytes:
+    return layout.pack((ns * 1e-9, *numbers(v)))  # stamp_s first, then the fields
+
+
 class SerializedDerived:
     """The derived topics of a state sample as CDR bytes: what ``serialize_message`` writes of
-    :class:`DerivedMessages`' messages filled from it, built without message objects
-    (:mod:`acc_common.cdr`; the recorder's path, ~6x cheaper). :attr:`state` reads a state
-    message of the simulator's layout back to its numbers."""
+    :class:`DerivedMessages`' messages filled from it (padding aside, zeros here), built from
+    :data:`NUMBERS` without message objects (:mod:`acc_common.cdr`, ~6x cheaper): what the
+    simulator publishes and the recorder rebuilds.  :attr:`state` reads a state message of the
+    simulator's layout back to its numbers."""
 
     def __init__(self) -> None:
         pose, vector = StampedLayout(FRAME_ID, 7), StampedLayout(FRAME_ID, 6)
         status = LabelledLayout(labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
                                 .layout.dim[0].label, 3)
         self.state = LabelledLayout(STATE_LABEL, 1 + len(STATE_FIELDS))
-        zero = 0.0
-
-        def lead_pose(ns: int, v: Sequence[float]) -> bytes:
-            return pose.pack(ns, (v[0], zero, zero, zero, zero, zero, 1.0))
-
-        def ego_pose(ns: int, v: Sequence[float]) -> bytes:
-            return pose.pack(ns, (v[2], zero, zero, *pitch_quaternion(v[5])))
-
-        def twist(index: int):
-            return lambda ns, v: vector.pack(ns, (v[index], zero, zero, zero, zero, zero))
-        #: the layout of each derived topic (its padding: :attr:`acc_common.cdr.LabelledLayout
-        #: .pads`)
-        self.layouts = {topics.LEAD_POSE: pose, topics.LEAD_TWIST: vector, topics.EGO_POSE: pose,
-                        topics.EGO_TWIST: vector, topics.EGO_ACCEL: vector,
-                        topics.POWERTRAIN_STATUS: status}
-        self._build = {topics.LEAD_POSE: lead_pose, topics.LEAD_TWIST: twist(1),
-                       topics.EGO_POSE: ego_pose, topics.EGO_TWIST: twist(3),
-                       topics.EGO_ACCEL: twist(4),
-                       topics.POWERTRAIN_STATUS: lambda ns, v: status.pack(
-                           (ns * 1e-9, float(v[6]), float(v[7])))}
+        stamped = {topic: pose if kind is PoseStamped else vector
+                   for topic, kind in TYPES.items() if kind is not Float64MultiArray}
+        self._build: dict[str, Callable[[int, Sequence[float]], bytes]] = {
+            topic: functools.partial(_stamped_bytes, layout, NUMBERS[topic])
+            for topic, layout in stamped.items()}
+        self._build[topics.POWERTRAIN_STATUS] = functools.partial(
+            _labelled_bytes, status, NUMBERS[topics.POWERTRAIN_STATUS])
+        #: the layout of each derived topic (its padding: ``.pads``)
+        self.layouts: dict[str, StampedLayout | LabelledLayout] = {
+            **stamped, topics.POWERTRAIN_STATUS: status}
 
     def of(self, topic: str, ns: int, values: Sequence[float]) -> bytes:
         """The derived ``topic`` of the sample at ``ns`` whose state fields are ``values`` (in

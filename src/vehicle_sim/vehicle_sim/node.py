@@ -48,7 +48,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
-from acc_common.derived import TYPES as DERIVED_TYPES, DerivedMessages
+from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
 from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labelled_array,
                                     set_time, stamp_ns)
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
@@ -268,7 +268,7 @@ class VehicleSimNode(CountedNode):
                       for topic in topics.DERIVED)))
         self._state_msg = labelled_array(STATE_FIELDS)
         self._truth_msg = labelled_array(TRUTH_FIELDS)
-        self._derived = DerivedMessages()
+        self._derived = SerializedDerived()  # their bytes, as the recorder rebuilds them
         self._own_publishers = {pub.topic_name: pub for pub in (
             self._clock_pub, *(pub for state, truth, derived in self._pubs
                                for pub in (state, truth, *(p for _, p in derived))))}
@@ -301,11 +301,9 @@ class VehicleSimNode(CountedNode):
                 'gear': pick(obs.gear, i), 'gap_m': pick(obs.gap_m, i),
                 'collision_speed_mps': pick(obs.collision_speed_mps, i)}))
             # the standard topics, for whoever listens (1 us a topic to ask DDS)
-            listened = [(topic, pub) for topic, pub in derived if pub.get_subscription_count()]
-            if listened:
-                self._derived.fill(ns, values)
-                for topic, pub in listened:
-                    pub.publish(self._derived.of(topic))
+            for topic, pub in derived:
+                if pub.get_subscription_count():
+                    pub.publish(self._derived.of(topic, ns, values))
         self.stats['samples_published'] += 1
         if self.collision is None and collided:
             self._collided(obs)
