@@ -22,7 +22,7 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
-from acc_common.elementwise import scalar
+from acc_common.elementwise import all_of, scalar
 from acc_common.linalg import dot, matvec, vecmat
 
 N_BETA = 4
@@ -551,18 +551,12 @@ class GearRls:
         update was made; a batch: None (the state tells)."""
         cfg = self.cfg
         shape = self.batch_shape
-        if shape == () and cfg.gear_mode == 'single':  # one vehicle, one estimator: numbers
-            self._started = True
-            if v <= cfg.standstill_speed_mps:
-                self._skipped = self._skipped + 1
-                return None
-            return self.bank.update_one(0, float(torque), float(v), float(accel),
-                                        float(grade_rad))
-        gear = np.broadcast_to(np.asarray(gear, dtype=int), shape).copy()
-        if cfg.gear_mode == 'banks' and int(gear.max()) > self._has.shape[-1]:
-            self._grow(int(gear.max()))
-        validating = np.zeros(shape, dtype=bool)
-        if cfg.gear_mode != 'single':
+        one = shape == ()  # one vehicle: numbers, no array built for its flags
+        validating: Real = False if one else np.zeros(shape, dtype=bool)
+        if cfg.gear_mode != 'single':  # the gear picks the bank (the lesson's: one, no gear)
+            gear = np.broadcast_to(np.asarray(gear, dtype=int), shape).copy()
+            if cfg.gear_mode == 'banks' and int(gear.max()) > self._has.shape[-1]:
+                self._grow(int(gear.max()))
             if not self._started:  # the first gear's bank is the one made at reset
                 index = self._index(gear)
                 self._move_bank(0, index)
@@ -578,12 +572,12 @@ class GearRls:
                 self._switch(switch, gear)
             self._validating = validating
         self._started = True
-        still = np.asarray(v, dtype=float) <= cfg.standstill_speed_mps
+        still = (v if one else np.asarray(v, dtype=float)) <= cfg.standstill_speed_mps
         skip = validating | still
         self._skipped = self._skipped + skip
-        if np.asarray(skip).all():
+        if all_of(skip):
             return None
-        if shape == ():  # one vehicle: its engaged bank, with numbers
+        if one:  # its engaged bank, with numbers
             row = int(self._rows(self._index(self._gear)))
             return self.bank.update_one(row, float(torque), float(v), float(accel),
                                         float(grade_rad))
