@@ -5,8 +5,8 @@ Baselines, run in this process: the lesson's listing (``run_simulation`` of sect
 loaded from the seed text beside the checkout when it is there), the offline closed loop
 (the same cores as the graph, no ROS), and a bare rclpy ring of the graph's message pattern
 with none of the project's code (bench/ring.py: what the transport alone costs, in one process
-and with a process per node; also its pattern before /vehicle_sim/state, the simulator's seven
-standard topics). Measured:
+and with a process per node; also its pattern before acc_outer's one message, when it also
+published /acc/accel_ref for adaptive_inner). Measured:
 the node graph in one process and with a process per node, recorded as ``acc-run`` records
 by default, and the variants that show what a choice costs: ``/clock`` every sample
 (``clock_period_samples: 1``, the graph before it went to every 10th), not recorded, and a
@@ -123,8 +123,8 @@ def main() -> int:
         ('offline closed loop, no ROS (baseline)', lambda: timed(lambda: simulate(scenario))),
         ('bare rclpy ring, the same messages, one process (baseline)',
          lambda: ring_case(steps)),
-        ('bare rclpy ring, the messages before /vehicle_sim/state',
-         lambda: ring_case(steps, 'before')),
+        ("bare rclpy ring, the messages before acc_outer's one message",
+         lambda: ring_case(steps, 'state')),
         ('one process, recorded', lambda: graph_in_process(duration, [])),
         ('one process, recorded, /clock every sample',
          lambda: graph_in_process(duration, ['--params', str(clock_params)])),

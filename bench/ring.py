@@ -2,13 +2,15 @@
 
 The baseline that says what the transport alone costs.  Pattern ``graph`` is the graph's: the
 simulator's two per-sample topics (its state and truth, and ``/clock`` every 10th sample),
-acc_outer's two, adaptive_inner's two and the RLS's one, with the same message types and QoS,
-each consumer waiting for the inputs the real node joins and answering with its real outputs;
-one more node takes every topic in serialized, as the recorder does (and writes nothing).
-Messages carry the stamp and nothing computed.  In lockstep like the graph: the simulator
-publishes sample k+1 when the command of sample k is in.  ``before`` is the graph's pattern
-before /vehicle_sim/state (the simulator's seven standard topics, joined by each consumer),
-``lean`` the next step (one message per controller).
+acc_outer's one (its state), adaptive_inner's two (the command and its state) and the RLS's
+one, with the same message types and QoS, each consumer waiting for the inputs the real node
+joins and answering with its real outputs; one more node takes every topic in serialized, as
+the recorder does (and writes nothing).  Messages carry the stamp and nothing computed.  In
+lockstep like the graph: the simulator publishes sample k+1 when the command of sample k is
+in.  ``state`` is the graph's pattern before acc_outer's one message (its /acc/accel_ref too,
+which adaptive_inner joined), ``before`` the one before /vehicle_sim/state (the simulator's
+seven standard topics, joined by each consumer), ``lean`` a further step (the command a
+labelled array that carries the inner loop's state).
 
 In one process (:func:`drive`) or with a process per node (:func:`drive_processes`, as
 ``acc-run`` runs the graph). Used by bench/bench_drive.py; ``python bench/ring.py [samples]
@@ -50,9 +52,9 @@ TYPES = {**SIM, **{t: k for _, outs in CONSUMERS.values() for t, k in outs.items
          'clock': Clock}
 DT_NS = 10_000_000
 
-#: The lean pattern planned for the graph: one state message per vehicle from the simulator
-#: (besides its truth, for the recorder), one message per controller (the command carries the
-#: inner loop's state).
+#: A further step: one state message per vehicle from the simulator (besides its truth, for the
+#: recorder), one message per controller (the command, a labelled array, carries the inner
+#: loop's state).
 LEAN_SIM = {'vehicle_sim/state': Float64MultiArray, 'vehicle_sim/truth': Float64MultiArray}
 LEAN_CONSUMERS = {
     'acc_outer': (('vehicle_sim/state',), {'acc_outer/state': Float64MultiArray}),
@@ -61,8 +63,7 @@ LEAN_CONSUMERS = {
     'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
                     {'rls/estimate': Float64MultiArray}),
 }
-#: The graph's pattern now: the simulator's state (and truth); the controllers' outputs as
-#: before.
+#: The graph's pattern after the simulator's state and before acc_outer's one message.
 STATE_CONSUMERS = {
     'acc_outer': (('vehicle_sim/state',),
                   {'acc/accel_ref': AccelStamped, 'acc_outer/state': Float64MultiArray}),
@@ -72,7 +73,19 @@ STATE_CONSUMERS = {
     'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
                     {'rls/estimate': Float64MultiArray}),
 }
-PATTERNS = {'graph': (LEAN_SIM, STATE_CONSUMERS, WrenchStamped),
+#: The graph's pattern now: acc_outer's one message (the inner loop reads ``a_ref_mps2`` of
+#: /acc_outer/state; the standard /acc/accel_ref is derived from it); adaptive_inner's command
+#: and state.
+FOLDED_CONSUMERS = {
+    'acc_outer': (('vehicle_sim/state',), {'acc_outer/state': Float64MultiArray}),
+    'adaptive_inner': (('acc_outer/state', 'vehicle_sim/state'),
+                       {'powertrain/torque_cmd': WrenchStamped,
+                        'adaptive_inner/state': Float64MultiArray}),
+    'rls_monitor': (('vehicle_sim/state', 'powertrain/torque_cmd'),
+                    {'rls/estimate': Float64MultiArray}),
+}
+PATTERNS = {'graph': (LEAN_SIM, FOLDED_CONSUMERS, WrenchStamped),
+            'state': (LEAN_SIM, STATE_CONSUMERS, WrenchStamped),
             'before': (SIM, CONSUMERS, WrenchStamped),
             'lean': (LEAN_SIM, LEAN_CONSUMERS, Float64MultiArray)}
 

@@ -163,14 +163,16 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
     graph subscribes (reliable, as deep as the sample topics: with a depth of 10 a slow
     echo drops samples, as it would from any publisher) while acc-run drives with a process
     per node; from the first message it gets on, it gets every sample, 0.01 s of sim time
-    apart, on /ego/twist and /lead/pose, and /clock at every 10th sample and the last."""
-    from geometry_msgs.msg import PoseStamped, TwistStamped
+    apart, on /ego/twist and /lead/pose (the simulator's) and /acc/accel_ref (acc_outer's),
+    and /clock at every 10th sample and the last."""
+    from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
     from rosgraph_msgs.msg import Clock
 
     from acc_common.conversions import header_ns
     from rostools import ros_context, spin_until
 
-    got: dict[str, list[int]] = {'/ego/twist': [], '/lead/pose': [], '/clock': []}
+    got: dict[str, list[int]] = {'/ego/twist': [], '/lead/pose': [], '/acc/accel_ref': [],
+                                 '/clock': []}
     proc = subprocess.Popen(ACC_RUN + ['--duration', '10', '--out', str(tmp_path), '--quiet',
                                        '--no-record'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -182,6 +184,8 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
                                      lambda m: got['/ego/twist'].append(header_ns(m)), 1000)
             node.create_subscription(PoseStamped, '/lead/pose',
                                      lambda m: got['/lead/pose'].append(header_ns(m)), 1000)
+            node.create_subscription(AccelStamped, '/acc/accel_ref',
+                                     lambda m: got['/acc/accel_ref'].append(header_ns(m)), 1000)
             node.create_subscription(
                 Clock, '/clock',
                 lambda m: got['/clock'].append(m.clock.sec * 10**9 + m.clock.nanosec), 1000)
@@ -194,7 +198,7 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
             proc.kill()
     assert proc.returncode == 0, output
     last = 1001 * 10_000_000  # 1001 control samples of 10 s, then the final state
-    for topic in ('/ego/twist', '/lead/pose'):
+    for topic in ('/ego/twist', '/lead/pose', '/acc/accel_ref'):
         stamps = got[topic]
         assert len(stamps) > 500 and stamps[-1] == last, (topic, len(stamps))
         assert stamps == list(range(stamps[0], last + 1, 10_000_000)), topic  # no gap

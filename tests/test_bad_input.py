@@ -10,7 +10,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.conversions import as_dict, fill, labelled_array, stamp_ns, to_time
-from acc_common.derived import STATE_FIELDS
+from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_outer.node import AccOuterNode
 from adaptive_inner.node import AdaptiveInnerNode
 from rls_monitor.node import RlsMonitorNode
@@ -63,11 +63,10 @@ def state(ns, lead_x=200.0, lead_v=30.0, ego_x=0.0, ego_v=20.0, ego_a=0.0, pitch
                 (lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied))
 
 
-def accel(ns, a):
-    msg = AccelStamped()
-    msg.header.stamp = to_time(ns)
-    msg.accel.linear.x = a
-    return msg
+def outer_state(ns, a_ref):
+    """acc_outer's /acc_outer/state of one sample, asking for ``a_ref``."""
+    return fill(labelled_array(OUTER_FIELDS), ns,
+                {**dict.fromkeys(OUTER_FIELDS, 0.0), 'a_ref_mps2': a_ref, 'valid': 1.0})
 
 
 def wrench(ns, torque):
@@ -78,7 +77,7 @@ def wrench(ns, torque):
 
 
 def feed_inner(h, ns, a_ref, v):
-    h.publisher(topics.ACCEL_REF, AccelStamped).publish(accel(ns, a_ref))
+    h.publisher(topics.OUTER_STATE, Float64MultiArray).publish(outer_state(ns, a_ref))
     h.publisher(topics.VEHICLE_STATE, Float64MultiArray).publish(state(ns, ego_v=v))
 
 
@@ -89,7 +88,7 @@ def inner():
             Parameter('input_timeout_s', value=0.3), HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.TORQUE_CMD: WrenchStamped,
                                           topics.INNER_STATE: Float64MultiArray})
-        for topic, msg_type in ((topics.ACCEL_REF, AccelStamped),
+        for topic, msg_type in ((topics.OUTER_STATE, Float64MultiArray),
                                 (topics.VEHICLE_STATE, Float64MultiArray)):
             h.publisher(topic, msg_type)
         h.connect()
@@ -146,6 +145,29 @@ def test_missing_input_is_answered_with_the_safe_command_after_the_timeout(inner
     late = inner.received[topics.TORQUE_CMD][1]
     assert stamp_ns(late.header.stamp) == DT_NS and late.wrench.torque.y == 0.0
     assert inner.node.inputs.faults['missing'] == 1
+
+
+def test_inner_loop_refuses_a_reference_of_another_layout_even_as_its_first(inner):
+    """The reference comes in /acc_outer/state, whose labels are known from the start: a
+    first message with other labels (or a short one) is malformed, dropped and counted, never
+    the layout the node reads later ones by; the sample is answered safely and the next good
+    one is driven as usual."""
+    other = fill(labelled_array(('a_ref_mps2', 'gap_m')), 0, (2.5, 10.0))
+    inner.publisher(topics.OUTER_STATE, Float64MultiArray).publish(other)
+    short = fill(labelled_array(OUTER_FIELDS[:-1]), 0, (0.0,) * (len(OUTER_FIELDS) - 1))
+    inner.pubs[topics.OUTER_STATE].publish(short)
+    inner.publisher(topics.VEHICLE_STATE, Float64MultiArray).publish(state(0))
+    assert inner.wait_answers(topics.TORQUE_CMD, 1, timeout=3.0)
+    first = inner.received[topics.TORQUE_CMD][0]
+    assert stamp_ns(first.header.stamp) == 0 and first.wrench.torque.y == 0.0  # missing: safe
+    assert inner.node.inputs.faults['malformed'] == 2
+    feed_inner(inner, DT_NS, 1.5, 20.0)
+    assert inner.wait_answers(topics.TORQUE_CMD, 2)
+    assert inner.received[topics.TORQUE_CMD][1].wrench.torque.y > 0
+    feed_inner(inner, 2 * DT_NS, 1e6, 20.0)  # finite, impossible
+    assert inner.wait_answers(topics.TORQUE_CMD, 3)
+    assert inner.received[topics.TORQUE_CMD][2].wrench.torque.y == 0.0
+    assert inner.node.inputs.faults['implausible'] == 1
 
 
 def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():

@@ -1,5 +1,6 @@
-"""The standard topics derived from /vehicle_sim/state: one conversion, the messages ROS tools
-saw when they were the control path, and the recorder's wiring around them."""
+"""The standard topics derived from /vehicle_sim/state and /acc_outer/state: one conversion,
+the messages ROS tools saw when they were the control path, and the recorder's wiring around
+them."""
 
 import math
 
@@ -9,7 +10,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from acc_bringup.recorder import DEFAULT_TOPICS, RecorderNode, derived_source, subscribed
 from acc_common import topics
 from acc_common.conversions import as_dict, quaternion_pitch, stamp_ns
-from acc_common.derived import TYPES, DerivedMessages, state_topic_of
+from acc_common.derived import OUTER_FIELDS, TYPES, DerivedMessages, source_of
 
 VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5)  # the state fields, in order
 NS = 12_340_000_000
@@ -18,7 +19,7 @@ NS = 12_340_000_000
 def test_every_derived_topic_carries_its_field_of_the_state_at_its_stamp():
     derived = DerivedMessages()
     got = dict(derived.messages(NS, VALUES))
-    assert set(got) == set(topics.DERIVED) == set(TYPES)
+    assert set(got) == set(topics.DERIVED) == set(TYPES) - {topics.ACCEL_REF}
     for topic, msg in got.items():
         assert isinstance(msg, TYPES[topic]), topic
     lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied = VALUES
@@ -48,21 +49,38 @@ def test_the_messages_survive_serialization_and_are_refilled_not_reallocated():
     assert not math.isnan(derived.of(topics.POWERTRAIN_STATUS).data[0])
 
 
+def test_the_acceleration_reference_is_the_outer_state_s_a_ref_in_the_ego_frame():
+    """/acc/accel_ref as acc_outer published it when it was the control path: AccelStamped,
+    frame 'ego', a_ref in linear.x, the rest 0, at the state's stamp."""
+    values = tuple(float(i) + 0.5 for i in range(len(OUTER_FIELDS)))
+    derived = DerivedMessages(topics.OUTER_STATE)
+    got = dict(derived.messages(NS, values))
+    assert list(got) == [topics.ACCEL_REF]
+    msg = got[topics.ACCEL_REF]
+    assert isinstance(msg, TYPES[topics.ACCEL_REF]) and msg.header.frame_id == 'ego'
+    assert stamp_ns(msg.header.stamp) == NS
+    assert msg.accel.linear.x == values[OUTER_FIELDS.index('a_ref_mps2')]
+    a = msg.accel
+    assert (a.linear.y, a.linear.z, a.angular.x, a.angular.y, a.angular.z) == (0.0,) * 5
+
+
 @pytest.mark.parametrize('name, graph, state', [
     ('/ego/pose', topics.EGO_POSE, '/vehicle_sim/state'),
     ('/car3/lead/twist', topics.LEAD_TWIST, '/car3/vehicle_sim/state'),
     ('/car1/powertrain/status', topics.POWERTRAIN_STATUS, '/car1/vehicle_sim/state'),
+    ('/acc/accel_ref', topics.ACCEL_REF, '/acc_outer/state'),
+    ('/car2/acc/accel_ref', topics.ACCEL_REF, '/car2/acc_outer/state'),
 ])
-def test_a_derived_topic_comes_from_its_own_vehicle_s_state(name, graph, state):
-    assert state_topic_of(name, graph) == state
+def test_a_derived_topic_comes_from_its_own_vehicle_s_message(name, graph, state):
+    assert source_of(name, graph) == state
     assert derived_source(name) == state
 
 
-def test_the_recorder_subscribes_to_the_state_in_place_of_the_derived_topics():
-    assert derived_source('/acc/accel_ref') is None and derived_source('/clock') is None
+def test_the_recorder_subscribes_to_the_sources_in_place_of_the_derived_topics():
+    assert derived_source('/acc_outer/state') is None and derived_source('/clock') is None
     wanted = subscribed(DEFAULT_TOPICS)
-    assert not set(wanted) & set(topics.DERIVED)
-    assert wanted.count(topics.VEHICLE_STATE) == 1
+    assert not set(wanted) & set(topics.DERIVED_FROM)
+    assert wanted.count(topics.VEHICLE_STATE) == 1 and wanted.count(topics.OUTER_STATE) == 1
     assert subscribed(['/car2/ego/pose', '/car2/ego/twist']) == ['/car2/vehicle_sim/state']
     assert RecorderNode.io({})[0] == tuple(wanted)  # what the start condition waits for
 
@@ -107,7 +125,8 @@ def test_the_recorder_rebuilds_from_the_state_bytes_and_judges_a_bad_one_as_befo
     rebuild = [(t, t) for t in topics.DERIVED]
     state = labelled_array(STATE_FIELDS)
     good = serialize_message(fill(state, NS, VALUES))
-    RecorderNode._write_derived(fake, topics.VEHICLE_STATE, rebuild, good, NS, NS)
+    RecorderNode._write_derived(fake, topics.VEHICLE_STATE, topics.VEHICLE_STATE, rebuild,
+                                good, NS, NS)
     assert [(r, s) for r, s, _ in written] == [(t, NS) for t in topics.DERIVED]
     for topic, _, data in written:
         assert data == fake._derived.of(topic, NS, VALUES)
@@ -117,5 +136,21 @@ def test_the_recorder_rebuilds_from_the_state_bytes_and_judges_a_bad_one_as_befo
     bad.append(serialize_message(fill(labelled_array(STATE_FIELDS[:-1]), NS, VALUES[:-1])))
     written.clear()
     for data in bad:
-        RecorderNode._write_derived(fake, topics.VEHICLE_STATE, rebuild, data, NS, NS)
+        RecorderNode._write_derived(fake, topics.VEHICLE_STATE, topics.VEHICLE_STATE, rebuild,
+                                    data, NS, NS)
     assert written == [] and fake.malformed == {topics.VEHICLE_STATE: len(bad)}
+    # the outer loop's state the same way, under a namespace; and a vehicle state on its
+    # topic is not its layout
+    from acc_common.derived import OUTER_FIELDS
+    outer = labelled_array(OUTER_FIELDS)
+    values = tuple(0.25 * i for i in range(len(OUTER_FIELDS)))
+    written.clear()
+    fake.malformed.clear()
+    RecorderNode._write_derived(fake, '/car2/acc_outer/state', topics.OUTER_STATE,
+                                [('/car2/acc/accel_ref', topics.ACCEL_REF)],
+                                serialize_message(fill(outer, NS, values)), NS, NS)
+    assert written == [('/car2/acc/accel_ref', NS,
+                        fake._derived.of(topics.ACCEL_REF, NS, values))]
+    RecorderNode._write_derived(fake, '/car2/acc_outer/state', topics.OUTER_STATE,
+                                [('/car2/acc/accel_ref', topics.ACCEL_REF)], good, NS, NS)
+    assert len(written) == 1 and fake.malformed == {'/car2/acc_outer/state': 1}

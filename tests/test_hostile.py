@@ -4,8 +4,9 @@ A graph runs with acc-run (its own processes); this test is the attacker, an rcl
 another process on the same domain (loopback only), that answers every sample the simulator
 publishes with forged messages stamped like it: a +1e9 N m torque command, a vehicle state 20
 samples ahead with the lead 500 m further, a lead speed of 1e308, states stamped 1000 s ahead
-and with the wall clock, malformed state arrays, a torque request, an acceleration reference,
-and a forged /lead/pose (a display topic no node reads).  The graph must not be moved by any of
+and with the wall clock, malformed state arrays, a torque request, an outer-loop state asking
+for 50 m/s^2 (adaptive_inner's reference), and a forged /lead/pose and /acc/accel_ref (display
+topics no node reads).  The graph must not be moved by any of
 it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
@@ -27,7 +28,7 @@ from acc_bringup.closed_loop import simulate
 from acc_bringup.monitor import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_array, to_time
-from acc_common.derived import STATE_FIELDS
+from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_common.writers import UNTRUSTED_PREFIX
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
@@ -53,6 +54,7 @@ class Attacker:
             topics.VEHICLE_STATE: pub(Float64MultiArray, topics.VEHICLE_STATE, qos),
             topics.LEAD_POSE: pub(PoseStamped, topics.LEAD_POSE, qos),
             topics.ACCEL_REF: pub(AccelStamped, topics.ACCEL_REF, qos),
+            topics.OUTER_STATE: pub(Float64MultiArray, topics.OUTER_STATE, qos),
         }
         self.sent = 0
         # the samples as they go out, from a topic it does not forge (its own forgeries on the
@@ -101,6 +103,8 @@ class Attacker:
         accel.header.stamp = to_time(ns)
         accel.accel.linear.x = 50.0
         self.pubs[topics.ACCEL_REF].publish(accel)
+        self.pubs[topics.OUTER_STATE].publish(fill(labelled_array(OUTER_FIELDS), ns, {
+            **dict.fromkeys(OUTER_FIELDS, 0.0), 'a_ref_mps2': 50.0, 'valid': 1.0}))
         self.sent += 1
 
     def close(self) -> None:
@@ -154,6 +158,7 @@ def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_pa
     assert rec['lost'] == 0
     untrusted = {t: e for t, e in rec['topics'].items() if t.startswith(UNTRUSTED_PREFIX)}
     assert f'{UNTRUSTED_PREFIX}{topics.TORQUE_CMD}' in untrusted
+    assert f'{UNTRUSTED_PREFIX}{topics.OUTER_STATE}' in untrusted
     assert all(e['published'] is None and e['recorded'] > 0 for e in untrusted.values())
 
 

@@ -22,12 +22,13 @@ from reference_figures import FINAL_B_HAT, MIN_GAP_M, SAMPLE_COUNT, clock_messag
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ACC_RUN = [sys.executable, '-m', 'acc_bringup.run']
-PER_SAMPLE = ('/vehicle_sim/state', '/vehicle_sim/truth', '/acc/accel_ref', '/acc_outer/state',
+PER_SAMPLE = ('/vehicle_sim/state', '/vehicle_sim/truth', '/acc_outer/state',
               '/powertrain/torque_cmd', '/adaptive_inner/state', '/rls/estimate')
-#: The standard topics the recorder rebuilds from /vehicle_sim/state (no one else subscribed:
-#: the simulator published none of them).
-REBUILT = ('/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
-           '/powertrain/status')
+#: The standard topics the recorder rebuilds, from /vehicle_sim/state and /acc_outer/state (no
+#: one else subscribed: the simulator and acc_outer published none of them).
+REBUILT = {**dict.fromkeys(('/lead/pose', '/lead/twist', '/ego/pose', '/ego/twist', '/ego/accel',
+                            '/powertrain/status'), '/vehicle_sim/state'),
+           '/acc/accel_ref': '/acc_outer/state'}
 
 
 def test_nothing_is_lost_on_the_reference_drive(reference_run):
@@ -37,9 +38,9 @@ def test_nothing_is_lost_on_the_reference_drive(reference_run):
     for topic in PER_SAMPLE:
         assert rec['topics'][topic] == {'published': SAMPLE_COUNT + 1,
                                         'recorded': SAMPLE_COUNT + 1}, topic
-    for topic in REBUILT:  # one per recorded state, and not counted as published
+    for topic, source in REBUILT.items():  # one per recorded source, not counted as published
         assert rec['topics'][topic] == {'published': None, 'recorded': SAMPLE_COUNT + 1,
-                                        'rebuilt_from': '/vehicle_sim/state',
+                                        'rebuilt_from': source,
                                         'expected': SAMPLE_COUNT + 1}, topic
     clock = clock_messages(SAMPLE_COUNT + 1)  # /clock every 10th sample, not lost either
     assert rec['topics']['/clock'] == {'published': clock, 'recorded': clock}
@@ -99,12 +100,24 @@ def test_every_message_decodes_with_mcap_ros2_from_the_schema_in_the_file(refere
     out, metrics = reference_run
     counts = Counter()
     last = {}
+    a_ref: dict[str, dict] = {'/acc/accel_ref': {}, '/acc_outer/state': {}}
     with open(out / f'{out.name}_0.mcap', 'rb') as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
         for _, channel, message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] += 1
             last[channel.topic] = (message, decoded)
+            if channel.topic == '/acc/accel_ref':
+                stamp = decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec
+                a_ref[channel.topic][stamp] = (decoded.accel.linear.x, message.log_time,
+                                               decoded.header.frame_id)
+            elif channel.topic == '/acc_outer/state':
+                i = decoded.layout.dim[0].label.split(',').index('a_ref_mps2')
+                a_ref[channel.topic][round(decoded.data[0] * 1e9)] = (
+                    decoded.data[i], message.log_time, 'ego')
     assert dict(counts) == {t: c['recorded'] for t, c in metrics['recording']['topics'].items()}
+    # the rebuilt reference is the outer loop's, at its stamp and log time, every sample
+    assert len(a_ref['/acc/accel_ref']) == SAMPLE_COUNT + 1
+    assert a_ref['/acc/accel_ref'] == a_ref['/acc_outer/state']
     message, estimate = last['/rls/estimate']
     names = estimate.layout.dim[0].label.split(',')
     assert estimate.data[names.index('b_hat')] == pytest.approx(FINAL_B_HAT, rel=1e-3)

@@ -135,7 +135,7 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     # 301 control samples and the final state, on every per-sample topic of every node.
     assert published['rls_monitor'][topics.RLS_ESTIMATE] == 302
     assert published['adaptive_inner'][topics.TORQUE_CMD] == 302
-    assert published['acc_outer'][topics.ACCEL_REF] == 302
+    assert published['acc_outer'][topics.OUTER_STATE] == 302
     assert published['vehicle_sim'][topics.VEHICLE_STATE] == 302
     sim_log = logs['vehicle_sim']
     assert "drive 'reference' complete: 302 samples" in sim_log
@@ -168,6 +168,6 @@ def test_a_platoon_started_like_ros2_run_with_a_namespace_per_car(workspace, tmp
     for car in ('car1', 'car2'):  # 201 control samples and the final state, per car
         published = {pkg: json.loads((tmp_path / f'{car}.{pkg}.json').read_text())['published']
                      for pkg in ('acc_outer', 'adaptive_inner', 'rls_monitor')}
-        assert published['acc_outer'][f'/{car}{topics.ACCEL_REF}'] == 202
+        assert published['acc_outer'][f'/{car}{topics.OUTER_STATE}'] == 202
         assert published['adaptive_inner'][f'/{car}{topics.TORQUE_CMD}'] == 202
         assert published['rls_monitor'][f'/{car}{topics.RLS_ESTIMATE}'] == 202

@@ -24,7 +24,7 @@ from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dic
 from acc_common import topics
 from acc_common.conversions import MalformedMessage, check_labelled, is_sample_time
 from acc_common.counting import CountedNode
-from acc_common.derived import STATE_LABEL, SerializedDerived, state_topic_of
+from acc_common.derived import SerializedDerived, source_of
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -82,15 +82,16 @@ def graph_topic(name: str) -> str | None:
 
 
 def derived_source(name: str) -> str | None:
-    """The state topic a derived standard topic is rebuilt from (``/car1/ego/pose`` ->
-    ``/car1/vehicle_sim/state``); None for any other topic."""
+    """The topic a derived standard topic is rebuilt from (``/car1/ego/pose`` ->
+    ``/car1/vehicle_sim/state``, ``/acc/accel_ref`` -> ``/acc_outer/state``); None for any
+    other topic."""
     graph = graph_topic(name)
-    return state_topic_of(name, graph) if graph in topics.DERIVED else None
+    return source_of(name, graph) if graph in topics.DERIVED_FROM else None
 
 
 def subscribed(names: Iterable[str]) -> list[str]:
     """What a recorder of ``names`` subscribes to: each of them but the derived standard topics,
-    which it rebuilds from their vehicle's state topic (subscribed in their place)."""
+    which it rebuilds from the topic they come from (subscribed in their place)."""
     out: list[str] = []
     for name in names:
         source = derived_source(name) or name
@@ -156,13 +157,13 @@ class RecorderNode(CountedNode):
             raise RecordingError(f'recorder: no known type for {unknown}; record topics of the '
                                  f'graph: {list(GRAPH_TOPICS)}')
         sources = subscribed(names)
-        #: per state topic, the derived topics rebuilt from it: (name, graph topic)
+        #: per source topic, the derived topics rebuilt from it: (name, graph topic)
         self._rebuild: dict[str, list[tuple[str, str]]] = {}
         for name in names:
             graph = graph_topic(name)
-            if graph in topics.DERIVED:
-                self._rebuild.setdefault(state_topic_of(name, graph), []).append((name, graph))
-        names += [t for t in sources if t not in names]  # a state topic for derived ones
+            if graph in topics.DERIVED_FROM:
+                self._rebuild.setdefault(source_of(name, graph), []).append((name, graph))
+        names += [t for t in sources if t not in names]  # a source topic for derived ones
         self._derived = SerializedDerived()
         per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
         followed = comma_list(progress_topics) or per_sample
@@ -277,29 +278,31 @@ class RecorderNode(CountedNode):
                     log_ns = stamp
                 self.writer.write(record, log_ns, log_ns if stamp is None else stamp, data)
                 if rebuild and stamp is not None:
-                    self._write_derived(topic, rebuild, data, log_ns, stamp)
+                    self._write_derived(topic, source, rebuild, data, log_ns, stamp)
             except RecordingError as err:
                 self._fail(str(err))
                 seen(topic, None)
                 return
             seen(topic, stamp)
         rebuild = self._rebuild.get(topic)
+        source = graph_topic(topic) or topic
         return receive
 
-    def _write_derived(self, state_topic: str, rebuild: list[tuple[str, str]], data: bytes,
-                       log_ns: int, stamp: int) -> None:
-        """The derived standard topics of one state message, as the simulator would publish
-        them (acc_common.derived), written beside it; a state message that is not the
-        simulator's layout rebuilds nothing (counted malformed)."""
+    def _write_derived(self, topic: str, source: str, rebuild: list[tuple[str, str]],
+                       data: bytes, log_ns: int, stamp: int) -> None:
+        """The derived standard topics of one message of ``topic`` (graph topic ``source``,
+        a key of acc_common.derived.SOURCE_FIELDS), as its node would publish them, written
+        beside it; a message that is not its node's layout rebuilds nothing (counted
+        malformed)."""
         derived = self._derived
-        values = derived.state.unpack(data)  # the simulator's bytes, read without rclpy
+        values = derived.sources[source].unpack(data)  # the node's bytes, read without rclpy
         if values is None or not is_sample_time(values[0]):  # judged as any message
             msg = deserialize_message(data, Float64MultiArray)
             try:
-                if check_labelled(msg) != STATE_LABEL:
-                    raise MalformedMessage('not the layout of the vehicle state')
+                if check_labelled(msg) != derived.labels[source]:
+                    raise MalformedMessage(f'not the layout of {source}')
             except MalformedMessage:
-                self.malformed[state_topic] = self.malformed.get(state_topic, 0) + 1
+                self.malformed[topic] = self.malformed.get(topic, 0) + 1
                 return
             values = tuple(msg.data)
         fields = values[1:]

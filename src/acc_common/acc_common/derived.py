@@ -1,12 +1,14 @@
-"""The standard sensor topics of a vehicle, derived from its state message.
+"""The standard topics of a vehicle, derived from the one message per sample of their node.
 
-The control path carries one labelled array per vehicle and sample,
-:data:`acc_common.topics.VEHICLE_STATE`; the graph's nodes read nothing else of the simulator.
-The standard topics ROS tools expect (``PoseStamped`` on ``/ego/pose``, ``TwistStamped`` on
-``/ego/twist``, ... :data:`acc_common.topics.DERIVED`) are derived from it here, in one place:
-the simulator publishes each of them while it has a subscriber (``ros2 topic echo``, rviz,
-Foxglove live) and the recorder rebuilds them into the recording from the state it records, so
-both show the same messages, at every sample, as when they were the control path.
+The control path carries one labelled array per vehicle and sample from the simulator,
+:data:`acc_common.topics.VEHICLE_STATE`, and one from the outer loop,
+:data:`acc_common.topics.OUTER_STATE`; the graph's nodes read nothing else of either.  The
+standard topics ROS tools expect (``PoseStamped`` on ``/ego/pose``, ``TwistStamped`` on
+``/ego/twist``, ... :data:`acc_common.topics.DERIVED`, and the outer loop's ``AccelStamped`` on
+``/acc/accel_ref``) are derived from those here, in one place (:data:`NUMBERS`): their node
+publishes each while it has a subscriber (``ros2 topic echo``, rviz, Foxglove live) and the
+recorder rebuilds them into the recording from the message it records, so both show the same
+messages, at every sample, as when they were the control path.
 """
 
 from __future__ import annotations
@@ -27,25 +29,35 @@ from acc_common.fields import LABELLED_FIELDS
 STATE_FIELDS = LABELLED_FIELDS[topics.VEHICLE_STATE]
 #: The layout label of every state message (``stamp_s`` and the fields).
 STATE_LABEL = labelled_array(STATE_FIELDS).layout.dim[0].label
+#: The fields of the outer loop's state after stamp_s, in order.
+OUTER_FIELDS = LABELLED_FIELDS[topics.OUTER_STATE]
+#: The fields (after stamp_s) of each topic others are derived from.
+SOURCE_FIELDS = {topics.VEHICLE_STATE: STATE_FIELDS, topics.OUTER_STATE: OUTER_FIELDS}
 #: The message type of each derived topic.
 TYPES = {topics.LEAD_POSE: PoseStamped, topics.LEAD_TWIST: TwistStamped,
          topics.EGO_POSE: PoseStamped, topics.EGO_TWIST: TwistStamped,
-         topics.EGO_ACCEL: AccelStamped, topics.POWERTRAIN_STATUS: Float64MultiArray}
-#: The frame of every derived message (x along the road).
+         topics.EGO_ACCEL: AccelStamped, topics.POWERTRAIN_STATUS: Float64MultiArray,
+         topics.ACCEL_REF: AccelStamped}
+#: The frame of the simulator's derived messages (x along the road).
 FRAME_ID = 'road'
+#: The frame of each stamped derived message: the acceleration reference is the ego's.
+FRAMES = {**{t: FRAME_ID for t in topics.DERIVED}, topics.ACCEL_REF: 'ego'}
+_A_REF = OUTER_FIELDS.index('a_ref_mps2')
 
 
-def state_topic_of(name: str, derived: str) -> str:
-    """The state topic the derived topic ``name`` (graph topic ``derived``, under whatever
-    prefix) comes from: ``/car1/ego/pose`` -> ``/car1/vehicle_sim/state``."""
-    return name[:len(name) - len(derived)] + topics.VEHICLE_STATE
+def source_of(name: str, derived: str) -> str:
+    """The topic the derived topic ``name`` (graph topic ``derived``, under whatever prefix)
+    comes from: ``/car1/ego/pose`` -> ``/car1/vehicle_sim/state``, ``/acc/accel_ref`` ->
+    ``/acc_outer/state``."""
+    return name[:len(name) - len(derived)] + topics.DERIVED_FROM[derived]
 
 
-#: Per derived topic, its message's numbers in field order, from a state sample's fields ``v``
-#: (in the order of :data:`STATE_FIELDS`): the one conversion, which both the messages of
-#: :class:`DerivedMessages` and the bytes of :class:`SerializedDerived` are made of.  A pose is
-#: position x, y, z and orientation x, y, z, w; a twist or an accel is linear x, y, z and
-#: angular x, y, z; the powertrain status is its labelled fields after ``stamp_s``.
+#: Per derived topic, its message's numbers in field order, from a sample's fields ``v`` of the
+#: topic it comes from (in the order of :data:`SOURCE_FIELDS`): the one conversion, which both
+#: the messages of :class:`DerivedMessages` and the bytes of :class:`SerializedDerived` are
+#: made of.  A pose is position x, y, z and orientation x, y, z, w; a twist or an accel is
+#: linear x, y, z and angular x, y, z; the powertrain status is its labelled fields after
+#: ``stamp_s``.
 NUMBERS = {
     topics.LEAD_POSE: lambda v: (v[0], 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
     topics.LEAD_TWIST: lambda v: (v[1], 0.0, 0.0, 0.0, 0.0, 0.0),
@@ -53,6 +65,7 @@ NUMBERS = {
     topics.EGO_TWIST: lambda v: (v[3], 0.0, 0.0, 0.0, 0.0, 0.0),
     topics.EGO_ACCEL: lambda v: (v[4], 0.0, 0.0, 0.0, 0.0, 0.0),
     topics.POWERTRAIN_STATUS: lambda v: (v[6], v[7]),
+    topics.ACCEL_REF: lambda v: (v[_A_REF], 0.0, 0.0, 0.0, 0.0, 0.0),
 }
 
 
@@ -73,33 +86,35 @@ _SETTERS = {PoseStamped: _set_pose, TwistStamped: _set_vector('twist'),
 
 
 class DerivedMessages:
-    """Preallocated standard messages, filled from a state sample (no allocation per sample):
-    the derived topics as ROS messages (tools and tests; the simulator and the recorder send
-    :class:`SerializedDerived`'s bytes of the same :data:`NUMBERS`)."""
+    """Preallocated standard messages, filled from a sample of ``source`` (no allocation per
+    sample): the topics derived from it as ROS messages (tools and tests; the nodes and the
+    recorder send :class:`SerializedDerived`'s bytes of the same :data:`NUMBERS`)."""
 
-    def __init__(self) -> None:
-        self._by_topic = {topic: kind() for topic, kind in TYPES.items()
-                          if kind is not Float64MultiArray}
-        for msg in self._by_topic.values():
-            msg.header.frame_id = FRAME_ID
-        self.status = labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
-        self._by_topic[topics.POWERTRAIN_STATUS] = self.status
+    def __init__(self, source: str = topics.VEHICLE_STATE) -> None:
+        self.topics = tuple(t for t, s in topics.DERIVED_FROM.items() if s == source)
+        self._by_topic = {topic: TYPES[topic]() for topic in self.topics
+                          if TYPES[topic] is not Float64MultiArray}
+        for topic, msg in self._by_topic.items():
+            msg.header.frame_id = FRAMES[topic]
+        if topics.POWERTRAIN_STATUS in self.topics:
+            self.status = labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
+            self._by_topic[topics.POWERTRAIN_STATUS] = self.status
 
     def fill(self, ns: int, values: Sequence[float]) -> None:
-        """Set every message to the sample at ``ns`` whose state fields are ``values`` (in the
-        order of :data:`STATE_FIELDS`)."""
+        """Set every message to the sample at ``ns`` whose fields are ``values`` (in the
+        order of the source's :data:`SOURCE_FIELDS`)."""
         for topic, msg in self._by_topic.items():
-            if msg is self.status:
+            if isinstance(msg, Float64MultiArray):
                 fill(msg, ns, NUMBERS[topic](values))
             else:
                 set_time(msg.header.stamp, ns)
                 _SETTERS[type(msg)](msg, NUMBERS[topic](values))
 
     def messages(self, ns: int, values: Sequence[float],
-                 wanted: Iterable[str] = topics.DERIVED) -> Iterator[tuple[str, object]]:
-        """``(derived topic, message)`` for each of ``wanted``, filled from the sample."""
+                 wanted: Iterable[str] | None = None) -> Iterator[tuple[str, object]]:
+        """``(derived topic, message)`` for each of ``wanted`` (all), filled from the sample."""
         self.fill(ns, values)
-        for topic in wanted:
+        for topic in self.topics if wanted is None else wanted:
             yield topic, self._by_topic[topic]
 
     def of(self, topic: str) -> object:
@@ -118,18 +133,22 @@ def _labelled_bytes(layout: LabelledLayout, numbers: Callable, ns: int,
 
 
 class SerializedDerived:
-    """The derived topics of a state sample as CDR bytes: what ``serialize_message`` writes of
+    """The derived topics of a sample as CDR bytes: what ``serialize_message`` writes of
     :class:`DerivedMessages`' messages filled from it (padding aside, zeros here), built from
     :data:`NUMBERS` without message objects (:mod:`acc_common.cdr`, ~6x cheaper): what the
-    simulator publishes and the recorder rebuilds.  :attr:`state` reads a state message of the
-    simulator's layout back to its numbers."""
+    simulator and acc_outer publish and the recorder rebuilds.  :attr:`sources` reads a message
+    of a source topic's layout back to its numbers (:attr:`state`: the simulator's);
+    :attr:`labels` is each source's layout label."""
 
     def __init__(self) -> None:
-        pose, vector = StampedLayout(FRAME_ID, 7), StampedLayout(FRAME_ID, 6)
         status = LabelledLayout(labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
                                 .layout.dim[0].label, 3)
-        self.state = LabelledLayout(STATE_LABEL, 1 + len(STATE_FIELDS))
-        stamped = {topic: pose if kind is PoseStamped else vector
+        self.labels = {source: labelled_array(fields).layout.dim[0].label
+                       for source, fields in SOURCE_FIELDS.items()}
+        self.sources = {source: LabelledLayout(self.labels[source], 1 + len(fields))
+                        for source, fields in SOURCE_FIELDS.items()}
+        self.state = self.sources[topics.VEHICLE_STATE]
+        stamped = {topic: StampedLayout(FRAMES[topic], 7 if kind is PoseStamped else 6)
                    for topic, kind in TYPES.items() if kind is not Float64MultiArray}
         self._build: dict[str, Callable[[int, Sequence[float]], bytes]] = {
             topic: functools.partial(_stamped_bytes, layout, NUMBERS[topic])
@@ -141,6 +160,6 @@ class SerializedDerived:
             **stamped, topics.POWERTRAIN_STATUS: status}
 
     def of(self, topic: str, ns: int, values: Sequence[float]) -> bytes:
-        """The derived ``topic`` of the sample at ``ns`` whose state fields are ``values`` (in
-        the order of :data:`STATE_FIELDS`)."""
+        """The derived ``topic`` of the sample at ``ns`` whose source's fields are ``values``
+        (in the order of its :data:`SOURCE_FIELDS`)."""
         return self._build[topic](ns, values)

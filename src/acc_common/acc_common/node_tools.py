@@ -19,7 +19,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from acc_common import topics
-from acc_common.conversions import MalformedMessage, check_labelled, to_time
+from acc_common.conversions import MalformedMessage, check_labelled, labelled_array, to_time
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.joiner import StampJoiner
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -55,8 +56,8 @@ class GuardedInputs:
         Stamps further ahead of the last sample are refused (``future``).
 
     A node with a writer check (``CountedNode.create_trusted_subscription``) takes only the
-    messages of the writers it trusts; labelled arrays must keep the labels of the first one
-    on their topic.
+    messages of the writers it trusts; labelled arrays must have the labels of their graph
+    topic (acc_common.fields; on any other topic, those of the first message on it).
     """
 
     def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],
@@ -73,7 +74,10 @@ class GuardedInputs:
                                   max_ahead_ns=round(max_ahead_s * 1e9),
                                   on_restart=self._restart)
         self.timeout_s = timeout_s
-        self._labels: dict[str, str] = {}
+        self._labels: dict[str, str] = {  # known from the start: a first bad one is refused
+            topic: labelled_array(LABELLED_FIELDS[topic]).layout.dim[0].label
+            for topic, msg_type, _ in inputs
+            if hasattr(msg_type, 'layout') and topic in LABELLED_FIELDS}
         self._foreign_seen: set = set()
         trusted = getattr(node, 'create_trusted_subscription', None)
         self.subscriptions = []
@@ -96,7 +100,7 @@ class GuardedInputs:
 
         def receive(msg: Any) -> None:
             try:
-                if labelled:  # a labelled array: the first one sets the labels
+                if labelled:  # a labelled array: its topic's labels, or the first one's
                     label = check_labelled(msg)
                     if labels.setdefault(topic, label) != label:
                         raise MalformedMessage(f'labels {label!r}, not {labels[topic]!r}')

@@ -38,6 +38,12 @@ WRITERS_MATCHED = '/acc_graph/writers_matched'
 #: and the recorder rebuilds them from the state, so a recording shows them at every sample
 #: (acc_common.derived has the one conversion).
 DERIVED = (LEAD_POSE, LEAD_TWIST, EGO_POSE, EGO_TWIST, EGO_ACCEL, POWERTRAIN_STATUS)
+#: acc_outer's standard topic, derived in the same way from its one message per sample,
+#: OUTER_STATE (``a_ref_mps2``), which is what adaptive_inner reads.
+OUTER_DERIVED = (ACCEL_REF,)
+#: Every derived topic and the topic it is derived from (both under the same namespace).
+DERIVED_FROM = {**dict.fromkeys(DERIVED, VEHICLE_STATE), **dict.fromkeys(OUTER_DERIVED,
+                                                                        OUTER_STATE)}
 
 #: Topics every vehicle of a graph shares: absolute under any namespace.
 SHARED = frozenset({CLOCK, DIAGNOSTICS})

@@ -12,7 +12,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from acc_common import topics  # noqa: E402
 from acc_common.conversions import fill, labelled_array  # noqa: E402
-from acc_common.derived import (STATE_FIELDS, DerivedMessages,  # noqa: E402
+from acc_common.derived import (OUTER_FIELDS, STATE_FIELDS, DerivedMessages,  # noqa: E402
                                 SerializedDerived)
 
 pytestmark = pytest.mark.ros
@@ -51,6 +51,21 @@ def test_derived_bytes_equal_rclpy_serialization_of_the_filled_messages():
             back = deserialize_message(ours, type(messages.of(topic)))
             assert (serialize_message(back) == serialize_message(messages.of(topic))
                     or unpadded(serialize_message(back), pads) == ours), topic
+
+
+def test_accel_ref_bytes_equal_rclpy_serialization_of_the_filled_message():
+    """acc_outer's /acc/accel_ref from its state (frame 'ego', another prefix length)."""
+    messages, fast = DerivedMessages(topics.OUTER_STATE), SerializedDerived()
+    pads = fast.layouts[topics.ACCEL_REF].pads
+    for ns, values in samples():
+        outer = (values * 2)[:len(OUTER_FIELDS)]
+        messages.fill(ns, outer)
+        ours = fast.of(topics.ACCEL_REF, ns, outer)
+        theirs = serialize_message(messages.of(topics.ACCEL_REF))
+        assert ours == unpadded(ours, pads) and ours == unpadded(theirs, pads)
+        back = fast.sources[topics.OUTER_STATE].unpack(
+            serialize_message(fill(labelled_array(OUTER_FIELDS), ns, outer)))
+        assert np.array_equal(np.array(back[1:]), np.array(outer), equal_nan=True)
 
 
 def test_state_bytes_are_read_back_to_their_numbers_and_other_bytes_are_not():

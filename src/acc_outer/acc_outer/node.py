@@ -1,5 +1,10 @@
 """ROS node of the CTH outer loop: lead and ego state in (/vehicle_sim/state), acceleration
-reference out."""
+reference out.
+
+One message per sample, /acc_outer/state: the reference ``a_ref_mps2`` (what adaptive_inner
+reads) with how it came about.  The standard ``AccelStamped`` on /acc/accel_ref is derived from
+it (acc_common.derived): published while it has a subscriber, rebuilt by the recorder.
+"""
 
 from __future__ import annotations
 
@@ -12,8 +17,8 @@ from acc_common.counting import CountedNode
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill,
-                                    labelled_array, set_time)
+from acc_common.conversions import FieldPicker, all_finite, array_stamp_ns, fill, labelled_array
+from acc_common.derived import SerializedDerived
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -28,7 +33,8 @@ class AccOuterNode(CountedNode):
     """Constant-time-headway policy on each sample of lead and ego state."""
 
     INPUTS = (topics.VEHICLE_STATE,)
-    OUTPUTS = (topics.ACCEL_REF, topics.OUTER_STATE)
+    #: the state every sample; /acc/accel_ref derived from it, on demand (see above)
+    OUTPUTS = (topics.OUTER_STATE, topics.ACCEL_REF)
 
     def __init__(self, **kwargs) -> None:
         super().__init__('acc_outer', **kwargs)
@@ -43,12 +49,11 @@ class AccOuterNode(CountedNode):
         self._last_a_ref = 0.0
         stable, line = describe_string_stability(self.params.config)
         (self.get_logger().info if stable else self.get_logger().warning)(line)
-        self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
-                                                topics.SAMPLE_QOS)
         self._state_pub = self.counted_publisher(Float64MultiArray, topics.OUTER_STATE,
                                                 topics.SAMPLE_QOS)
-        self._accel_msg = AccelStamped()
-        self._accel_msg.header.frame_id = 'ego'
+        self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
+                                                topics.SAMPLE_QOS)
+        self._derived = SerializedDerived()  # its bytes, as the recorder rebuilds them
         self._state_msg = labelled_array(STATE_FIELDS)
         self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps'))
         self.inputs = GuardedInputs(
@@ -82,7 +87,7 @@ class AccOuterNode(CountedNode):
         out = accel_reference(cfg, s, v_ego, v_lead)
         a_ref = float(out.a_ref)
         self._last_a_ref = a_ref
-        self._publish(ns, a_ref, {
+        self._publish(ns, {
             'gap_m': s, 'desired_gap_m': out.desired_gap, 'gap_error_m': out.gap_error,
             'relative_speed_mps': out.relative_speed, 'a_gap_mps2': out.a_gap,
             'a_speed_mps2': out.a_speed, 'a_ref_mps2': a_ref, 'mode': out.mode,
@@ -100,14 +105,14 @@ class AccOuterNode(CountedNode):
         a_ref = min(self._last_a_ref, 0.0)
         self._last_a_ref = a_ref
         nan = math.nan
-        self._publish(ns, a_ref, {**dict.fromkeys(STATE_FIELDS, nan), 'a_ref_mps2': a_ref,
+        self._publish(ns, {**dict.fromkeys(STATE_FIELDS, nan), 'a_ref_mps2': a_ref,
                                   'saturated': 0.0, 'valid': 0.0})
 
-    def _publish(self, ns: int, a_ref: float, state: dict) -> None:
-        set_time(self._accel_msg.header.stamp, ns)
-        self._accel_msg.accel.linear.x = a_ref
-        self._accel_pub.publish(self._accel_msg)
-        self._state_pub.publish(fill(self._state_msg, ns, state))
+    def _publish(self, ns: int, state: dict) -> None:
+        msg = fill(self._state_msg, ns, state)
+        self._state_pub.publish(msg)
+        if self._accel_pub.get_subscription_count():  # the standard topic, for who listens
+            self._accel_pub.publish(self._derived.of(topics.ACCEL_REF, ns, msg.data[1:]))
         self.diagnostics.tick(ns)
 
     def _report(self):

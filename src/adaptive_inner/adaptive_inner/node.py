@@ -5,7 +5,8 @@ generalized driveline torque T [N m] about the wheel axis (+y, REP 103), positiv
 negative to brake; the other fields are zero.  It goes to /powertrain/torque_cmd, or with
 ``supervised`` to /powertrain/torque_request, which the safety supervisor passes on (or not).
 
-Its inputs per sample: /acc/accel_ref and /vehicle_sim/state (speed and pitch).  With
+Its inputs per sample: /acc_outer/state (the reference ``a_ref_mps2``, the outer loop's one
+message) and /vehicle_sim/state (speed and pitch).  With
 ``use_powertrain_status`` the law also takes the powertrain's part of the state: the gear (for
 ``gear_scheduling``) and the torque the vehicle applied over the last interval, which tells the
 law whether its last command was overridden (saturation gating, bumpless transfer).
@@ -16,14 +17,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from geometry_msgs.msg import AccelStamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from std_msgs.msg import Float64MultiArray
 from acc_common.counting import CountedNode
 
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
+from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill,
                                     labelled_array, set_time)
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
@@ -37,7 +38,7 @@ STATE_FIELDS = LABELLED_FIELDS[topics.INNER_STATE]
 class AdaptiveInnerNode(CountedNode):
     """Direct adaptive torque law on each sample of (a_ref, speed, pitch)."""
 
-    INPUTS = (topics.ACCEL_REF, topics.VEHICLE_STATE)
+    INPUTS = (topics.OUTER_STATE, topics.VEHICLE_STATE)
     OUTPUTS = (topics.TORQUE_CMD, topics.INNER_STATE)
 
     @classmethod
@@ -74,8 +75,9 @@ class AdaptiveInnerNode(CountedNode):
                                                 topics.SAMPLE_QOS)
         self._cmd_msg = WrenchStamped()
         self._cmd_msg.header.frame_id = 'ego'
-        inputs = [(topics.ACCEL_REF, AccelStamped, header_ns),
+        inputs = [(topics.OUTER_STATE, Float64MultiArray, array_stamp_ns),
                   (topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)]
+        self._outer = FieldPicker(('a_ref_mps2',))
         self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm'))
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
@@ -91,7 +93,7 @@ class AdaptiveInnerNode(CountedNode):
             self.loop.set_config(cfg)
 
     def _on_sample(self, ns: int, parts: dict) -> None:
-        a_ref = parts[topics.ACCEL_REF].accel.linear.x
+        a_ref, = self._outer(parts[topics.OUTER_STATE])
         v, pitch, status_gear, status_applied = self._state(parts[topics.VEHICLE_STATE])
         gear: float | None = status_gear if self.use_status else None  # the lesson's law: no
         applied: float | None = status_applied if self.use_status else None  # gear, no torque
