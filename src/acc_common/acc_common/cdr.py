@@ -65,12 +65,33 @@ class StampedLayout:
         self._frame = bytes(head.data[len(ENCAPSULATION) + 8:])
         self.pads = head.pads
         self._numbers = struct.Struct(f'<{n}d')
+        self._at = len(head.data)  # where the numbers start
+        self.size = self._at + self._numbers.size
+        # what a reader compares: the encapsulation and the frame id, not the stamp or padding
+        frame = len(ENCAPSULATION) + 8
+        cuts = [frame] + [x for pad in self.pads for x in pad] + [self._at]
+        self._checked = [(a, b, bytes(head.data[a:b]))
+                         for a, b in zip(cuts[::2], cuts[1::2]) if b > a]
 
     def pack(self, ns: int, values: Sequence[float]) -> bytes:
         """The message stamped ``ns`` (as :func:`acc_common.conversions.set_time` splits it)
         with ``values`` in field order."""
         return (ENCAPSULATION + _STAMP.pack(ns // 1_000_000_000, ns % 1_000_000_000)
                 + self._frame + self._numbers.pack(*values))
+
+    def unpack(self, data: bytes) -> tuple[int, tuple[float, ...]] | None:
+        """``(stamp [ns], numbers)`` of a message of exactly this layout, its frame id
+        included (padding not looked at); None for any other bytes, a stamp whose nanoseconds
+        are not below 1e9 too (the caller reads those the slow way and judges them)."""
+        if len(data) != self.size or data[:4] != ENCAPSULATION:
+            return None
+        for a, b, expected in self._checked:
+            if data[a:b] != expected:
+                return None
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        if nanosec >= 1_000_000_000:
+            return None
+        return sec * 1_000_000_000 + nanosec, self._numbers.unpack_from(data, self._at)
 
 
 class LabelledLayout:

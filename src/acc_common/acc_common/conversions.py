@@ -70,7 +70,16 @@ def fill(msg: Float64MultiArray, ns: int,
     never land under another field's name.  A sequence of values (the fields in order) must
     have exactly as many values as the label has fields.
     """
-    label = msg.layout.dim[0].label
+    # an array.array of doubles: the message takes it as it is (a list has every value
+    # type- and range-checked by the generated setter, 1-10 us a message)
+    msg.data = labelled_numbers(msg.layout.dim[0].label, ns, values)
+    return msg
+
+
+def labelled_numbers(label: str, ns: int,
+                     values: Mapping[str, Any] | Iterable[Any]) -> array.array:
+    """The data of the labelled array ``label`` stamped ``ns`` with ``values`` (see
+    :func:`fill`, which sets it; acc_common.wire packs it as bytes), checked as fill says."""
     fields = _FIELDS_OF_LABEL.get(label)
     if fields is None:
         fields = _FIELDS_OF_LABEL.setdefault(label, tuple(label.split(',')[1:]))
@@ -79,16 +88,12 @@ def fill(msg: Float64MultiArray, ns: int,
             missing = [f for f in fields if f not in values]
             extra = [k for k in values if k not in fields]
             raise ValueError(f'labelled array {label!r}: missing {missing}, unknown {extra}')
-        # an array.array of doubles: the message takes it as it is (a list has every value
-        # type- and range-checked by the generated setter, 1-10 us a message)
-        msg.data = array.array('d', [ns * 1e-9, *(float(values[f]) for f in fields)])
-        return msg
+        return array.array('d', [ns * 1e-9, *(float(values[f]) for f in fields)])
     data = array.array('d', [ns * 1e-9, *map(float, values)])
     if len(data) != len(fields) + 1:
         raise ValueError(f'labelled array {label!r}: {len(data) - 1} values for '
                          f'{len(fields)} fields')
-    msg.data = data
-    return msg
+    return data
 
 
 def labels(msg: Float64MultiArray) -> list[str]:
@@ -146,18 +151,25 @@ class FieldPicker:
 
     The positions are looked up once, from the first message's labels: a topic of the graph
     keeps its layout, so the per-message cost is indexing only (``as_dict`` splits the labels
-    and builds a dict every time).
+    and builds a dict every time).  Given the array's ``fields`` (after ``stamp_s``, as
+    acc_common.fields declares them), it picks from the numbers of the array (``stamp_s``
+    first: what an acc_common.wire input gives) instead of from a message.
     """
 
-    def __init__(self, names: Sequence[str]) -> None:
+    def __init__(self, names: Sequence[str], fields: Sequence[str] | None = None) -> None:
         self.names = tuple(names)
         self._index: tuple[int, ...] | None = None
+        self._numbers = fields is not None
+        if fields is not None:
+            order = ('stamp_s', *fields)
+            self._index = tuple(order.index(name) for name in self.names)
 
-    def __call__(self, msg: Float64MultiArray) -> tuple[float, ...]:
+    def __call__(self, msg: Any) -> tuple[float, ...]:
+        """The fields of ``msg``: a labelled array, or with ``fields`` its numbers."""
         if self._index is None:
             order = labels(msg)
             self._index = tuple(order.index(name) for name in self.names)
-        data = msg.data
+        data = msg if self._numbers else msg.data
         return tuple(data[i] for i in self._index)
 
 

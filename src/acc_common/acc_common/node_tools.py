@@ -44,7 +44,9 @@ class GuardedInputs:
     node
         Owner of the subscriptions and of the expiry timer.
     inputs
-        ``(topic, msg_type, stamp_of)`` triples; ``stamp_of(msg)`` gives integer nanoseconds.
+        ``(topic, msg_type, stamp_of)`` triples; ``stamp_of(msg)`` gives integer nanoseconds,
+        or ``stamp_of`` is a decoder of :mod:`acc_common.wire`: the input is then taken
+        as bytes and its part is the message's numbers (``decode(data)``).
     on_sample
         ``on_sample(stamp_ns, parts)`` with ``parts`` keyed by topic, for complete samples.
     on_missing
@@ -60,7 +62,7 @@ class GuardedInputs:
     topic (acc_common.fields; on any other topic, those of the first message on it).
     """
 
-    def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Callable[[Any], int]]],
+    def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Any]],
                  on_sample: Callable[[int, dict], None],
                  on_missing: Callable[[int, dict], None], qos: Any,
                  timeout_s: float, max_ahead_s: float = 10.0,
@@ -82,10 +84,14 @@ class GuardedInputs:
         trusted = getattr(node, 'create_trusted_subscription', None)
         self.subscriptions = []
         for topic, msg_type, stamp_of in inputs:
-            callback = self._callback(topic, stamp_of, hasattr(msg_type, 'layout'))
+            raw = getattr(stamp_of, 'raw', False)  # a decoder (acc_common.wire): bytes
+            callback = (self._raw_callback(topic, stamp_of) if raw else
+                        self._callback(topic, stamp_of, hasattr(msg_type, 'layout')))
             self.subscriptions.append(
-                trusted(msg_type, topic, callback, qos, self.foreign) if trusted is not None
-                else node.create_subscription(msg_type, topics.local(topic), callback, qos))
+                trusted(msg_type, topic, callback, qos, self.foreign, raw=raw)
+                if trusted is not None
+                else node.create_subscription(msg_type, topics.local(topic), callback, qos,
+                                              raw=raw))
         self._timer = None
         if timeout_s > 0:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -109,6 +115,23 @@ class GuardedInputs:
                 self.fault('malformed', f'malformed message on {topic}: {err}; dropped')
                 return
             verdict = add(topic, stamp, msg)
+            if verdict != 'ok':
+                self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
+                           f'last sample {self.joiner.last_stamp_ns} ns): dropped')
+        return receive
+
+    def _raw_callback(self, topic: str, decoder: Any) -> Callable[[bytes], None]:
+        """An input taken as bytes: the node gets its numbers (``decoder.decode``), judged as
+        the messages of :meth:`_callback` are."""
+        add, decode = self.joiner.add, decoder.decode
+
+        def receive(data: bytes) -> None:
+            try:
+                stamp, numbers = decode(data)
+            except (MalformedMessage, ValueError, IndexError, TypeError, OverflowError) as err:
+                self.fault('malformed', f'malformed message on {topic}: {err}; dropped')
+                return
+            verdict = add(topic, stamp, numbers)
             if verdict != 'ok':
                 self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
                            f'last sample {self.joiner.last_stamp_ns} ns): dropped')

@@ -17,7 +17,8 @@ from acc_common.counting import CountedNode
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import FieldPicker, all_finite, array_stamp_ns, fill, labelled_array
+from acc_common.conversions import FieldPicker, all_finite
+from acc_common.wire import LabelledInput, LabelledOutput
 from acc_common.derived import SerializedDerived
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
@@ -54,10 +55,12 @@ class AccOuterNode(CountedNode):
         self._accel_pub = self.counted_publisher(AccelStamped, topics.ACCEL_REF,
                                                 topics.SAMPLE_QOS)
         self._derived = SerializedDerived()  # its bytes, as the recorder rebuilds them
-        self._state_msg = labelled_array(STATE_FIELDS)
-        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps'))
+        self._state_out = LabelledOutput(STATE_FIELDS)
+        state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])  # read from its bytes
+        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps'),
+                                  state.fields)
         self.inputs = GuardedInputs(
-            self, [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)],
+            self, [(topics.VEHICLE_STATE, Float64MultiArray, state)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout,
             on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -109,10 +112,10 @@ class AccOuterNode(CountedNode):
                                   'saturated': 0.0, 'valid': 0.0})
 
     def _publish(self, ns: int, state: dict) -> None:
-        msg = fill(self._state_msg, ns, state)
-        self._state_pub.publish(msg)
+        self._state_pub.publish(self._state_out.pack(ns, state))
         if self._accel_pub.get_subscription_count():  # the standard topic, for who listens
-            self._accel_pub.publish(self._derived.of(topics.ACCEL_REF, ns, msg.data[1:]))
+            self._accel_pub.publish(self._derived.of(
+                topics.ACCEL_REF, ns, [float(state[f]) for f in STATE_FIELDS]))
         self.diagnostics.tick(ns)
 
     def _report(self):

@@ -24,8 +24,8 @@ from acc_common.counting import CountedNode
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill,
-                                    labelled_array, set_time)
+from acc_common.conversions import FieldPicker, all_finite
+from acc_common.wire import LabelledInput, LabelledOutput, WrenchOutput
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -70,15 +70,16 @@ class AdaptiveInnerNode(CountedNode):
         self._samples = 0
         command_topic = topics.TORQUE_REQUEST if supervised else topics.TORQUE_CMD
         self._cmd_pub = self.counted_publisher(WrenchStamped, command_topic, topics.SAMPLE_QOS)
-        self._state_msg = labelled_array(STATE_FIELDS)
-        self._state_pub = self.counted_publisher(type(self._state_msg), topics.INNER_STATE,
+        self._state_pub = self.counted_publisher(Float64MultiArray, topics.INNER_STATE,
                                                 topics.SAMPLE_QOS)
-        self._cmd_msg = WrenchStamped()
-        self._cmd_msg.header.frame_id = 'ego'
-        inputs = [(topics.OUTER_STATE, Float64MultiArray, array_stamp_ns),
-                  (topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)]
-        self._outer = FieldPicker(('a_ref_mps2',))
-        self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm'))
+        self._state_out, self._cmd_out = LabelledOutput(STATE_FIELDS), WrenchOutput()  # bytes
+        outer = LabelledInput(LABELLED_FIELDS[topics.OUTER_STATE])  # both read from bytes
+        state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])
+        inputs = [(topics.OUTER_STATE, Float64MultiArray, outer),
+                  (topics.VEHICLE_STATE, Float64MultiArray, state)]
+        self._outer = FieldPicker(('a_ref_mps2',), outer.fields)
+        self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm'),
+                                  state.fields)
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -151,10 +152,8 @@ class AdaptiveInnerNode(CountedNode):
             **{f'theta_{i}': theta[i] for i in range(5)}, 'gated': 1.0, 'gear': nan})
 
     def _publish(self, ns: int, torque: float, state: dict) -> None:
-        set_time(self._cmd_msg.header.stamp, ns)
-        self._cmd_msg.wrench.torque.y = torque
-        self._cmd_pub.publish(self._cmd_msg)
-        self._state_pub.publish(fill(self._state_msg, ns, state))
+        self._cmd_pub.publish(self._cmd_out.pack(ns, torque))
+        self._state_pub.publish(self._state_out.pack(ns, state))
         self.diagnostics.tick(ns)
 
     def _report(self):

@@ -25,8 +25,8 @@ from acc_common.counting import CountedNode
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.plausible import implausible
-from acc_common.conversions import (FieldPicker, all_finite, array_stamp_ns, fill, header_ns,
-                                    labelled_array)
+from acc_common.conversions import FieldPicker, all_finite
+from acc_common.wire import TORQUE_Y, LabelledInput, LabelledOutput, wrench_input
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
@@ -70,12 +70,14 @@ class RlsMonitorNode(CountedNode):
         self._trace, self._cond = covariance_health(self.estimator.covariance)
         self._updates = 0
         self._last_updated = False
-        self._msg = labelled_array(ESTIMATE_FIELDS)
-        self._pub = self.counted_publisher(type(self._msg), topics.RLS_ESTIMATE,
+        self._out = LabelledOutput(ESTIMATE_FIELDS)  # its bytes
+        self._pub = self.counted_publisher(Float64MultiArray, topics.RLS_ESTIMATE,
                                           topics.SAMPLE_QOS)
-        inputs = [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns),
-                  (topics.TORQUE_CMD, WrenchStamped, header_ns)]
-        self._state = FieldPicker(('ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear'))
+        state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])  # both read from bytes
+        inputs = [(topics.VEHICLE_STATE, Float64MultiArray, state),
+                  (topics.TORQUE_CMD, WrenchStamped, wrench_input())]
+        self._state = FieldPicker(('ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear'),
+                                  state.fields)
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
         self.diagnostics = DiagnosticsTimer(self, diag_period, self._report)
@@ -94,7 +96,7 @@ class RlsMonitorNode(CountedNode):
     def _on_sample(self, ns: int, parts: dict) -> None:
         v, accel, pitch, gear = self._state(parts[topics.VEHICLE_STATE])
         grade = -pitch
-        torque = parts[topics.TORQUE_CMD].wrench.torque.y
+        torque = parts[topics.TORQUE_CMD][TORQUE_Y]
         if self.params.config.gear_mode == 'single':  # one bank: the gear is not its business
             gear = 1.0
         if not all_finite(v, accel, grade, torque, gear):
@@ -147,7 +149,7 @@ class RlsMonitorNode(CountedNode):
         rank, econd = excitation.health() if excitation is not None and excitation.full else (
             0, math.inf)
         frozen = updated and self.estimator.frozen
-        self._pub.publish(fill(self._msg, ns, {
+        self._pub.publish(self._out.pack(ns, {
             'b_hat': b, 'a0_hat_mps2': a0, 'a1_hat_per_s': a1, 'a2_hat_per_m': a2,
             'mass_hat_kg': mass, 'residual_mps2': residual, 'covariance_trace': self._trace,
             'covariance_condition': self._cond, 'updated': updated and not frozen,

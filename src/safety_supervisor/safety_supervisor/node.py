@@ -36,8 +36,8 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
-from acc_common.conversions import FieldPicker, array_stamp_ns, fill, header_ns
-from acc_common.conversions import labelled_array, set_time
+from acc_common.conversions import FieldPicker, header_ns
+from acc_common.wire import LabelledInput, LabelledOutput, WrenchOutput
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
@@ -71,19 +71,18 @@ class SafetySupervisorNode(CountedNode):
                                     'reported at once); 0 = only transitions [s]', 0.0, 3600.0)
         self.core = Supervisor(self.params.config)
         cfg = self.params.config
-        self._cmd_msg = WrenchStamped()
-        self._cmd_msg.header.frame_id = 'ego'
+        self._cmd_out, self._state_out = WrenchOutput(), LabelledOutput(STATE_FIELDS)  # bytes
         self._cmd_pub = self.counted_publisher(WrenchStamped, topics.TORQUE_CMD,
                                               topics.SAMPLE_QOS)
-        self._state_msg = labelled_array(STATE_FIELDS)
-        self._state_pub = self.counted_publisher(type(self._state_msg), topics.SUPERVISOR_STATE,
+        self._state_pub = self.counted_publisher(Float64MultiArray, topics.SUPERVISOR_STATE,
                                                 topics.SAMPLE_QOS)
+        state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])  # read from its bytes
         self.inputs = GuardedInputs(
-            self, [(topics.VEHICLE_STATE, Float64MultiArray, array_stamp_ns)],
+            self, [(topics.VEHICLE_STATE, Float64MultiArray, state)],
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s,
             on_restart=self._restart)
         self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps',
-                                   'ego_a_mps2', 'pitch_rad', 'gear'))
+                                   'ego_a_mps2', 'pitch_rad', 'gear'), state.fields)
         self._request_sub = self.create_trusted_subscription(
             WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
             self.inputs.foreign)
@@ -229,10 +228,8 @@ class SafetySupervisorNode(CountedNode):
         self._last_answered_ns = ns
         self.stats['samples'] += 1
         self.time_in_mode_s[previous.name] += dt
-        set_time(self._cmd_msg.header.stamp, ns)
-        self._cmd_msg.wrench.torque.y = float(d.torque_nm)
-        self._cmd_pub.publish(self._cmd_msg)
-        self._state_pub.publish(fill(self._state_msg, ns, {
+        self._cmd_pub.publish(self._cmd_out.pack(ns, d.torque_nm))
+        self._state_pub.publish(self._state_out.pack(ns, {
             'mode': d.mode, 'torque_request_nm': math.nan if request is None else request,
             'torque_nm': d.torque_nm, 'accel_cmd_mps2': d.accel_cmd_mps2, 'gap_m': gap_m,
             'safe_gap_m': d.safe_gap_m, 'ttc_s': d.ttc_s, 'command_age_s': age, 'gear': gear,

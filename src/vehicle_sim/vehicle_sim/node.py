@@ -49,8 +49,8 @@ from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
 from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
-from acc_common.conversions import (array_stamp_ns, check_labelled, fill, labelled_array,
-                                    set_time, stamp_ns)
+from acc_common.conversions import (MalformedMessage, array_stamp_ns, check_labelled, set_time)
+from acc_common.wire import TORQUE_Y, LabelledOutput, wrench_input
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -176,7 +176,7 @@ class VehicleSimNode(CountedNode):
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
-                      'malformed_sync': 0, 'longest_stall_s': 0.0,
+                      'malformed_commands': 0, 'malformed_sync': 0, 'longest_stall_s': 0.0,
                       'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
@@ -207,9 +207,10 @@ class VehicleSimNode(CountedNode):
         self._make_publishers()
         if platoon:  # each car's command from that car's writer
             self._writer_check = self._platoon_check()
+        self._command = wrench_input()  # each command read from its bytes
         self._cmd_subs = [self.create_trusted_subscription(
             WrenchStamped, self._topic(car, topics.TORQUE_CMD), self._command_cb(i),
-            topics.SAMPLE_QOS, self._foreign) for i, car in enumerate(self.vehicles)]
+            topics.SAMPLE_QOS, self._foreign, raw=True) for i, car in enumerate(self.vehicles)]
         self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
                                                     topics.SAMPLE_QOS)
                            for t in self._sync_topics]
@@ -266,8 +267,8 @@ class VehicleSimNode(CountedNode):
                 tuple((topic, self.counted_publisher(DERIVED_TYPES[topic],
                                                      self._topic(car, topic), q))
                       for topic in topics.DERIVED)))
-        self._state_msg = labelled_array(STATE_FIELDS)
-        self._truth_msg = labelled_array(TRUTH_FIELDS)
+        self._state_out = LabelledOutput(STATE_FIELDS)  # their bytes
+        self._truth_out = LabelledOutput(TRUTH_FIELDS)
         self._derived = SerializedDerived()  # their bytes, as the recorder rebuilds them
         self._own_publishers = {pub.topic_name: pub for pub in (
             self._clock_pub, *(pub for state, truth, derived in self._pubs
@@ -292,8 +293,8 @@ class VehicleSimNode(CountedNode):
                       float(pick(meas.accel_ego, i)),
                       float(pitch_from_grade(pick(obs.grade_rad, i))),
                       float(pick(obs.gear, i)), float(pick(obs.torque_applied, i)))
-            state_pub.publish(fill(self._state_msg, ns, values))
-            truth_pub.publish(fill(self._truth_msg, ns, {
+            state_pub.publish(self._state_out.pack(ns, values))
+            truth_pub.publish(self._truth_out.pack(ns, {
                 'gain_true': pick(obs.gain, i), 'grade_rad': pick(obs.grade_rad, i),
                 'lead_accel_mps2': pick(obs.lead_accel, i), 'a0_mps2': pick(sc.a0_mps2, i),
                 'a1_per_s': pick(obs.a1_per_s, i), 'a2_per_m': pick(obs.a2_per_m, i),
@@ -390,11 +391,19 @@ class VehicleSimNode(CountedNode):
         return len(self._commands_in) == len(self.vehicles)
 
     def _command_cb(self, vehicle: int):
-        return lambda msg: self._on_command(msg, vehicle)
+        return lambda data: self._on_command(data, vehicle)
 
-    def _on_command(self, msg: WrenchStamped, vehicle: int = 0) -> None:
-        ns = stamp_ns(msg.header.stamp)
-        torque = msg.wrench.torque.y
+    def _on_command(self, data: bytes, vehicle: int = 0) -> None:
+        """A command's bytes (``WrenchStamped``, acc_common.wire): what is not one is
+        never applied (counted ``malformed_commands``)."""
+        try:
+            ns, numbers = self._command.decode(data)
+        except MalformedMessage as err:
+            self.stats['malformed_commands'] += 1
+            self.get_logger().error(f'malformed torque command ({err}): ignored',
+                                    throttle_duration_sec=1.0)
+            return
+        torque = numbers[TORQUE_Y]
         if self.mode == 'realtime':
             self._take_command(torque, ns, vehicle)
             self._rt_command_ns = ns
@@ -528,7 +537,8 @@ class VehicleSimNode(CountedNode):
             return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
                 'faults': {'foreign_writer': self.stats['foreign_commands'],
-                           'malformed': self.stats['malformed_sync']},
+                           'malformed': (self.stats['malformed_commands']
+                                         + self.stats['malformed_sync'])},
                 'collision': self.collision, 'error': self.error,
                 'wall_time_s': self.wall_time_s, 'ended': self.ended}
 
