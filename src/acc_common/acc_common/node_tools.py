@@ -85,8 +85,7 @@ class GuardedInputs:
         self.subscriptions = []
         for topic, msg_type, stamp_of in inputs:
             raw = getattr(stamp_of, 'raw', False)  # a decoder (acc_common.wire): bytes
-            callback = (self._raw_callback(topic, stamp_of) if raw else
-                        self._callback(topic, stamp_of, hasattr(msg_type, 'layout')))
+            callback = self._callback(topic, stamp_of, hasattr(msg_type, 'layout'))
             self.subscriptions.append(
                 trusted(msg_type, topic, callback, qos, self.foreign, raw=raw)
                 if trusted is not None
@@ -99,39 +98,32 @@ class GuardedInputs:
             # 1.25 timeouts, and a node with the default 2 s wakes 4 times a second for it
             self._timer = node.create_timer(min(0.25, timeout_s / 4), self._expire, clock=steady)
 
-    def _callback(self, topic: str, stamp_of: Callable[[Any], int],
-                  labelled: bool) -> Callable[[Any], None]:
-        add = self.joiner.add
+    def _reader(self, topic: str, stamp_of: Any, labelled: bool) -> Callable[[Any], tuple]:
+        """``read(msg) -> (stamp, part)`` of an input: a decoder's numbers for one taken as
+        bytes (acc_common.wire), else the message itself, a labelled array's labels checked
+        (its topic's, or the first one's); raises for a malformed one."""
+        if getattr(stamp_of, 'raw', False):
+            return stamp_of.decode
         labels = self._labels
+
+        def read(msg: Any) -> tuple[int, Any]:
+            if labelled:
+                label = check_labelled(msg)
+                if labels.setdefault(topic, label) != label:
+                    raise MalformedMessage(f'labels {label!r}, not {labels[topic]!r}')
+            return stamp_of(msg), msg
+        return read
+
+    def _callback(self, topic: str, stamp_of: Any, labelled: bool) -> Callable[[Any], None]:
+        add, read = self.joiner.add, self._reader(topic, stamp_of, labelled)
 
         def receive(msg: Any) -> None:
             try:
-                if labelled:  # a labelled array: its topic's labels, or the first one's
-                    label = check_labelled(msg)
-                    if labels.setdefault(topic, label) != label:
-                        raise MalformedMessage(f'labels {label!r}, not {labels[topic]!r}')
-                stamp = stamp_of(msg)
+                stamp, part = read(msg)
             except (MalformedMessage, ValueError, IndexError, TypeError, OverflowError) as err:
                 self.fault('malformed', f'malformed message on {topic}: {err}; dropped')
                 return
-            verdict = add(topic, stamp, msg)
-            if verdict != 'ok':
-                self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
-                           f'last sample {self.joiner.last_stamp_ns} ns): dropped')
-        return receive
-
-    def _raw_callback(self, topic: str, decoder: Any) -> Callable[[bytes], None]:
-        """An input taken as bytes: the node gets its numbers (``decoder.decode``), judged as
-        the messages of :meth:`_callback` are."""
-        add, decode = self.joiner.add, decoder.decode
-
-        def receive(data: bytes) -> None:
-            try:
-                stamp, numbers = decode(data)
-            except (MalformedMessage, ValueError, IndexError, TypeError, OverflowError) as err:
-                self.fault('malformed', f'malformed message on {topic}: {err}; dropped')
-                return
-            verdict = add(topic, stamp, numbers)
+            verdict = add(topic, stamp, part)
             if verdict != 'ok':
                 self.fault(verdict, f'{verdict} message on {topic} (stamp {stamp} ns, '
                            f'last sample {self.joiner.last_stamp_ns} ns): dropped')
