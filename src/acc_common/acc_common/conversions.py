@@ -84,11 +84,15 @@ def labelled_numbers(label: str, ns: int,
     if fields is None:
         fields = _FIELDS_OF_LABEL.setdefault(label, tuple(label.split(',')[1:]))
     if isinstance(values, Mapping):
-        if len(values) != len(fields) or any(f not in values for f in fields):
-            missing = [f for f in fields if f not in values]
-            extra = [k for k in values if k not in fields]
-            raise ValueError(f'labelled array {label!r}: missing {missing}, unknown {extra}')
-        return array.array('d', [ns * 1e-9, *(float(values[f]) for f in fields)])
+        if len(values) == len(fields):  # as many as the fields: all of them, or a KeyError
+            try:
+                return array.array('d', [ns * 1e-9, *map(float, map(values.__getitem__,
+                                                                    fields))])
+            except KeyError:
+                pass
+        missing = [f for f in fields if f not in values]
+        extra = [k for k in values if k not in fields]
+        raise ValueError(f'labelled array {label!r}: missing {missing}, unknown {extra}')
     data = array.array('d', [ns * 1e-9, *map(float, values)])
     if len(data) != len(fields) + 1:
         raise ValueError(f'labelled array {label!r}: {len(data) - 1} values for '
