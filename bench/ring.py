@@ -5,7 +5,9 @@ simulator's two per-sample topics (its state and truth, and ``/clock`` every 10t
 acc_outer's one (its state), adaptive_inner's two (the command and its state) and the RLS's
 one, with the same message types and QoS, each consumer waiting for the inputs the real node
 joins and answering with its real outputs; one more node takes every topic in serialized, as
-the recorder does (and writes nothing).  Messages carry the stamp and nothing computed.  In
+the recorder does (and writes nothing).  Messages carry the stamp and nothing computed, and
+are taken and published as CDR bytes, as the graph's nodes do (acc_common.wire): no Python
+message objects.  In
 lockstep like the graph: the simulator publishes sample k+1 when the command of sample k is
 in.  ``state`` is the graph's pattern before acc_outer's one message (its /acc/accel_ref too,
 which adaptive_inner joined), ``before`` the one before /vehicle_sim/state (the simulator's
@@ -19,6 +21,7 @@ In one process (:func:`drive`) or with a process per node (:func:`drive_processe
 
 from __future__ import annotations
 
+import struct
 import sys
 import time
 from collections import defaultdict
@@ -94,19 +97,30 @@ def _stamp(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _ns(msg) -> int:
-    if isinstance(msg, Float64MultiArray):
-        return round(msg.data[0] * 1e9)
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+#: How many float64 each message carries after its stamp (a labelled array: 6 numbers, the
+#: stamp first, no layout; a stamped message: its header with an empty frame id, then these).
+_NUMBERS = {PoseStamped: 7, TwistStamped: 6, AccelStamped: 6, WrenchStamped: 6,
+            Float64MultiArray: 6}
+_ARRAY = struct.Struct('<4s3I4x6d')     # encapsulation, dim count 0, data_offset, data count
+_STAMPED = {k: struct.Struct(f'<4siII4x{n}d') for k, n in _NUMBERS.items()}  # sec, nsec, ''
+_CDR_LE = b'\x00\x01\x00\x00'
 
 
-def _message(kind, ns: int):
-    msg = kind()
+def _ns(data: bytes, kind) -> int:
+    """The stamp of a ``kind`` message taken as bytes (the graph reads its inputs so: no
+    message objects)."""
     if kind is Float64MultiArray:
-        msg.data = [ns * 1e-9, 0.0, 0.0, 0.0, 0.0, 0.0]
-    else:
-        msg.header.stamp = _stamp(ns)
-    return msg
+        return round(struct.unpack_from('<d', data, 20)[0] * 1e9)
+    sec, nanosec = struct.unpack_from('<iI', data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _message(kind, ns: int) -> bytes:
+    """The CDR bytes of a ``kind`` message stamped ``ns`` (the graph publishes bytes too)."""
+    if kind is Float64MultiArray:
+        return _ARRAY.pack(_CDR_LE, 0, 0, 6, ns * 1e-9, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return _STAMPED[kind].pack(_CDR_LE, ns // 1_000_000_000, ns % 1_000_000_000, 1,
+                               *([0.0] * _NUMBERS[kind]))
 
 
 class Consumer(Node):
@@ -119,10 +133,12 @@ class Consumer(Node):
         self.need = len(inputs)
         self.have: defaultdict[int, int] = defaultdict(int)
         for topic in inputs:
-            self.create_subscription(types[topic], topic, self.receive, QOS)
+            self.create_subscription(types[topic], topic,
+                                     lambda data, kind=types[topic]: self.receive(data, kind),
+                                     QOS, raw=True)
 
-    def receive(self, msg) -> None:
-        ns = _ns(msg)
+    def receive(self, data: bytes, kind) -> None:
+        ns = _ns(data, kind)
         self.have[ns] += 1
         if self.have[ns] == self.need:
             del self.have[ns]
@@ -137,7 +153,9 @@ class Simulator(Node):
         self.samples, self.k = samples, 0
         self.clock = self.create_publisher(Clock, 'clock', QOS)
         self.pubs = [(self.create_publisher(k, t, QOS), k) for t, k in sim.items()]
-        self.create_subscription(command, 'powertrain/torque_cmd', self.command, QOS)
+        self.command_kind = command
+        self.create_subscription(command, 'powertrain/torque_cmd', self.command, QOS,
+                                 raw=True)
         self.done = Future()
         self.start = self.end = 0.0
 
@@ -149,7 +167,7 @@ class Simulator(Node):
             pub.publish(_message(kind, ns))
 
     def command(self, msg) -> None:
-        if _ns(msg) != self.k * DT_NS:
+        if _ns(msg, self.command_kind) != self.k * DT_NS:
             return
         self.k += 1
         if self.k == self.samples:
