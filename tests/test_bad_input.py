@@ -254,6 +254,33 @@ def test_sim_fails_the_drive_when_no_command_comes(sim):
     assert sim.node.error.startswith('no torque command for t=0.000 s within 0.5 s')
 
 
+def test_sim_never_applies_a_command_that_is_not_a_wrench(sim):
+    """The command is read from its bytes (acc_common.wire): bytes that are no WrenchStamped
+    are counted malformed and never applied; a wrench in another frame is a command as any."""
+    assert sim.wait_answers(topics.EGO_TWIST, 1)
+    sim.pubs[topics.TORQUE_CMD].publish(b'\x00\x01\x00\x00' + b'\x07' * 9)
+    sim.pubs[topics.TORQUE_CMD].publish(b'')
+    assert spin_until(sim.executor, lambda: sim.node.stats['malformed_commands'] == 2, 5.0)
+    assert len(sim.received[topics.TRUTH]) == 1  # nothing applied: still waiting for t_0's
+    other = wrench(0, 250.0)
+    other.header.frame_id = 'base_link'
+    sim.pubs[topics.TORQUE_CMD].publish(other)
+    assert sim.wait_answers(topics.TRUTH, 2)
+    assert as_dict(sim.received[topics.TRUTH][1])['torque_applied_nm'] == 250.0
+    assert sim.node.report_extra()['faults']['malformed'] == 2
+
+
+@pytest.mark.parametrize('holds, hold_s, message', [
+    ('15,x', 0.5, 'not a comma-separated list'), ('15', 0.5, 'below command_timeout_s')])
+def test_sim_refuses_holds_it_cannot_keep(holds, hold_s, message):
+    from acc_common.config import ConfigError
+    with ros_context() as (ctx, _):
+        with pytest.raises(ConfigError, match=message):
+            VehicleSimNode(context=ctx, parameter_overrides=[
+                Parameter('hold_at_s', value=holds), Parameter('hold_s', value=hold_s),
+                Parameter('command_timeout_s', value=0.5 if 'below' in message else 5.0)])
+
+
 class SupervisorHarness:
     """The safety supervisor fed by hand: the state of a sample, and (or not) a request."""
 

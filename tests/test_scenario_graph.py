@@ -86,9 +86,9 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     # killed peer can leave a port locked, and a surviving node hung at shutdown)
     assert metrics['dds_transport'] == 'udp'
     assert metrics['injected_faults'][0]['node'] == 'adaptive_inner'
-    # SIGSTOP goes out when acc-run sees /clock reach 15 s (on a thread of its own), and may lag
-    # the loop by a few samples: the controller hangs after the last sample it published
-    # (checked gap-free below), and the offline loop silenced from there agrees to a sample.
+    # The simulator holds at 15 s (hold_at_s) and SIGSTOP goes out inside the hold, so the
+    # controller hangs right after the sample of 15 s, whatever the machine's load (it lagged
+    # by up to 14 samples without the hold); the offline loop silenced from there agrees.
     published = metrics['recording']['topics']['/powertrain/torque_request']['recorded']
     offline = safety_metrics(simulate(load_scenario('controller_stops'), CONFIGS,
                                       hang_at_s=(published - 0.5) * 0.01))
@@ -103,11 +103,13 @@ def test_watchdog_catches_a_hung_controller_process(tmp_path):
     hang_s = metrics['injected_faults'][0]['injected_at_sim_s']
     # The simulator reached the hang's sample only with the command of the one before, so that
     # torque request is out; the SIGSTOP may land before the same callback's state went out.
+    # The hold starts once the hang's sample is answered, so that one is out too, unless the
+    # machine took the whole FAULT_SIGNAL_AFTER_S to answer it.
     hang_k = round(hang_s / 0.01)
     for topic, at_least in (('/adaptive_inner/state', hang_k - 1),
                             ('/powertrain/torque_request', hang_k)):
         assert topics_[topic]['published'] is None and topics_[topic]['gaps_before_hang'] == 0
-        assert at_least <= topics_[topic]['recorded'] <= hang_k + 8, topic
+        assert at_least <= topics_[topic]['recorded'] <= hang_k + 1, topic
     assert topics_['/diagnostics']['published'] == topics_['/diagnostics']['recorded']
     assert topics_['/diagnostics']['recorded_from_killed']['adaptive_inner'] >= 15
 

@@ -20,6 +20,14 @@ from acc_common.runtime import TEARDOWN_LIMIT_S, TEARDOWN_MARK
 
 from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts, die_with_parent
 
+#: With a process per node in lockstep the simulator holds for this wall time at each fault's
+#: time (vehicle_sim hold_at_s), once that sample is answered [s] ...
+FAULT_HOLD_S = 0.5
+#: ... and the fault is injected this long after /clock reached its time: inside the hold,
+#: when the graph has answered the sample and DDS has repaired what it dropped (heartbeats
+#: every 0.1 s), so the fault lands at its sample on a loaded machine too [s].
+FAULT_SIGNAL_AFTER_S = 0.25
+
 
 def log_tail(text: str, lines: int = 5, dump_lines: int = 40) -> list[str]:
     """The last ``lines`` of a node's log, or, when it holds the stack dump acc-run asked for
@@ -56,7 +64,12 @@ class Launching(RunParts):
         hang removes it there). With a process per node a small node of its own follows it, on
         a thread of its own (``own_thread``): in the monitor's executor /clock would wait behind
         the recorder's backlog (up to the sync window), and the SIGSTOP would land that many
-        samples late (seen: 21 samples).
+        samples late (seen: 21 samples).  Even there, a thread woken by /clock waited for the
+        CPU and the GIL while the graph ran on: up to 14 samples late on a loaded machine, and
+        the last messages of a process stopped so soon after it sent them could miss a reader
+        for good (dropped on the socket, never repaired). So in lockstep the simulator holds
+        at each fault's time (``FAULT_HOLD_S``) and the fault lands ``FAULT_SIGNAL_AFTER_S``
+        into the hold.
         """
         if not self.pending_faults:
             return
@@ -226,9 +239,12 @@ class Launching(RunParts):
                     preexec_fn=die_with_parent)  # ... and a SIGKILLed acc-run takes them along
             sim = procs['vehicle_sim']
             # hang: the process stays alive but is stopped, so it publishes nothing more
-            self._follow_clock(lambda fault: os.kill(procs[fault.node].pid, signal.SIGSTOP
-                                                     if fault.action == 'hang'
-                                                     else signal.SIGKILL), own_thread=True)
+            def inject(fault: Any) -> None:
+                if self.args.mode == 'lockstep':  # the simulator holds at the fault's time
+                    time.sleep(FAULT_SIGNAL_AFTER_S)
+                os.kill(procs[fault.node].pid,
+                        signal.SIGSTOP if fault.action == 'hang' else signal.SIGKILL)
+            self._follow_clock(inject, own_thread=True)
             while not self.interrupted:
                 spin(0.05)
                 if sim.poll() is not None:

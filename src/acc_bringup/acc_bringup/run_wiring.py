@@ -25,6 +25,12 @@ class Wiring(RunParts):
                **start_condition(extra_subscriptions=monitor_topics, nodes=self.graph,
                                  record=self.record,
                                  params={**self.node_params, 'recorder': recorder})}
+        if self.scenario.faults and not args.in_process and args.mode == 'lockstep':
+            # the simulator holds at each fault's time, and the fault lands in the hold
+            # (Launching._follow_clock): at its sample, whatever the machine's load
+            from acc_bringup.run_launch import FAULT_HOLD_S
+            sim.update(hold_at_s=','.join(str(f.at_s) for f in self.scenario.faults),
+                       hold_s=FAULT_HOLD_S)
         if monitor_topics:  # the live monitor is out of the loop too: keep it in step
             from acc_bringup.monitor import MONITOR_PROGRESS
             sim['sync_topics'] += f',{MONITOR_PROGRESS}'

@@ -143,6 +143,12 @@ class VehicleSimNode(CountedNode):
                     'comma-separated')
         ready = p('start_ready_topics', '', 'Sync topics whose first message (a consumer saying '
                   'all its inputs are matched) must arrive before t_0: comma-separated')
+        holds = p('hold_at_s', '', 'Lockstep: sim times at which the drive holds for hold_s of '
+                  'wall time once the sample there is answered, before it steps on (acc-run '
+                  'sets its fault times, so that a fault injected from outside lands at its '
+                  'sample): comma-separated [s]')
+        self.hold_s = p('hold_s', 0.5, 'Wall time of each hold of hold_at_s; below '
+                        'command_timeout_s [s]', 0.0, 60.0)
         self.clock_period = p('clock_period_samples', 10, 'Publish /clock at t_0, every N-th '
                               'sample and the last one (1 = every sample). The controllers '
                               'run on their samples\' stamps, so this only sets how finely '
@@ -158,6 +164,15 @@ class VehicleSimNode(CountedNode):
         platoon = platoon or section_vehicles(scenario_name)
         if self.mode not in MODES:
             raise ConfigError(f'vehicle_sim: mode={self.mode!r} is not one of {MODES}')
+        try:
+            self._holds_ns = sorted(round(float(t) * 1e9) for t in comma_list(holds))
+        except ValueError:
+            raise ConfigError(f'vehicle_sim: hold_at_s={holds!r} is not a comma-separated list '
+                              'of times [s]') from None
+        if self._holds_ns and self.hold_s >= self.command_timeout_s:
+            raise ConfigError(f'vehicle_sim: hold_s={self.hold_s} must be below '
+                              f'command_timeout_s={self.command_timeout_s}')
+        self._holding: Any = None  # the timer of a hold under way
         if platoon and self.mode != 'lockstep':
             raise ConfigError('vehicle_sim: a platoon runs in lockstep only')
         self.scenario = (load_platoon(scenario_name, platoon) if platoon
@@ -472,9 +487,27 @@ class VehicleSimNode(CountedNode):
             return
         if not self._sync_ok(ns, self.sync_window):
             return
+        if self._holding is not None:
+            return
+        if self._holds_ns and ns >= self._holds_ns[0] and self.mode == 'lockstep':
+            while self._holds_ns and self._holds_ns[0] <= ns:
+                self._holds_ns.pop(0)
+            self.get_logger().info(f'holding at t={ns * 1e-9:.3f} s for {self.hold_s} s of '
+                                   'wall time (hold_at_s)')
+            self._holding = self.create_timer(self.hold_s, self._end_hold,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            return
         self.world.advance(self._applied())
         self.stats['commands_applied'] += 1
         self._await(self._publish_state())
+
+    def _end_hold(self) -> None:
+        timer, self._holding = self._holding, None
+        if timer is not None:
+            timer.cancel()
+            self.destroy_timer(timer)
+        self._wait_since = time.monotonic()  # the command wait starts again after the hold
+        self._maybe_step()
 
     # -- real time ----------------------------------------------------------------------------
     def _realtime_step(self) -> None:
