@@ -15,14 +15,12 @@ import time
 from collections import Counter
 from typing import Any, Callable, Iterable, Mapping
 
-from rclpy.serialization import deserialize_message
-from std_msgs.msg import Float64MultiArray
 
 from acc_bringup.graph import NODES
 from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
-from acc_common.conversions import MalformedMessage, check_labelled, is_sample_time
+from acc_common.conversions import MalformedMessage
 from acc_common.counting import CountedNode
 from acc_common.derived import SerializedDerived, source_of
 from acc_common.node_tools import ProgressReporter
@@ -295,16 +293,11 @@ class RecorderNode(CountedNode):
         beside it; a message that is not its node's layout rebuilds nothing (counted
         malformed)."""
         derived = self._derived
-        values = derived.sources[source].unpack(data)  # the node's bytes, read without rclpy
-        if values is None or not is_sample_time(values[0]):  # judged as any message
-            msg = deserialize_message(data, Float64MultiArray)
-            try:
-                if check_labelled(msg) != derived.labels[source]:
-                    raise MalformedMessage(f'not the layout of {source}')
-            except MalformedMessage:
-                self.malformed[topic] = self.malformed.get(topic, 0) + 1
-                return
-            values = tuple(msg.data)
+        try:  # the node's bytes, read as its consumers read them (acc_common.wire)
+            _, values = derived.inputs[source].decode(data)
+        except MalformedMessage:
+            self.malformed[topic] = self.malformed.get(topic, 0) + 1
+            return
         fields = values[1:]
         seen = self.progress.seen
         for name, graph in rebuild:

@@ -22,6 +22,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.cdr import LabelledLayout, StampedLayout
+from acc_common.wire import LabelledInput, LabelledOutput
 from acc_common.conversions import fill, labelled_array, pitch_quaternion, set_time
 from acc_common.fields import LABELLED_FIELDS
 
@@ -127,26 +128,24 @@ def _stamped_bytes(layout: StampedLayout, numbers: Callable, ns: int,
     return layout.pack(ns, numbers(v))
 
 
-def _labelled_bytes(layout: LabelledLayout, numbers: Callable, ns: int,
+def _labelled_bytes(out: LabelledOutput, numbers: Callable, ns: int,
                     v: Sequence[float]) -> bytes:
-    return layout.pack((ns * 1e-9, *numbers(v)))  # stamp_s first, then the fields
+    return out.pack(ns, numbers(v))
 
 
 class SerializedDerived:
     """The derived topics of a sample as CDR bytes: what ``serialize_message`` writes of
     :class:`DerivedMessages`' messages filled from it (padding aside, zeros here), built from
     :data:`NUMBERS` without message objects (:mod:`acc_common.cdr`, ~6x cheaper): what the
-    simulator and acc_outer publish and the recorder rebuilds.  :attr:`sources` reads a message
-    of a source topic's layout back to its numbers (:attr:`state`: the simulator's);
-    :attr:`labels` is each source's layout label."""
+    simulator and acc_outer publish and the recorder rebuilds.  :attr:`inputs` reads a
+    message of a source topic back to its numbers, judged as a node's input is
+    (acc_common.wire); :attr:`sources` is each source's layout (:attr:`state`: the
+    simulator's)."""
 
     def __init__(self) -> None:
-        status = LabelledLayout(labelled_array(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
-                                .layout.dim[0].label, 3)
-        self.labels = {source: labelled_array(fields).layout.dim[0].label
-                       for source, fields in SOURCE_FIELDS.items()}
-        self.sources = {source: LabelledLayout(self.labels[source], 1 + len(fields))
-                        for source, fields in SOURCE_FIELDS.items()}
+        status = LabelledOutput(LABELLED_FIELDS[topics.POWERTRAIN_STATUS])
+        self.inputs = {source: LabelledInput(fields) for source, fields in SOURCE_FIELDS.items()}
+        self.sources = {source: read.layout for source, read in self.inputs.items()}
         self.state = self.sources[topics.VEHICLE_STATE]
         stamped = {topic: StampedLayout(FRAMES[topic], 7 if kind is PoseStamped else 6)
                    for topic, kind in TYPES.items() if kind is not Float64MultiArray}
@@ -157,7 +156,7 @@ class SerializedDerived:
             _labelled_bytes, status, NUMBERS[topics.POWERTRAIN_STATUS])
         #: the layout of each derived topic (its padding: ``.pads``)
         self.layouts: dict[str, StampedLayout | LabelledLayout] = {
-            **stamped, topics.POWERTRAIN_STATUS: status}
+            **stamped, topics.POWERTRAIN_STATUS: status.layout}
 
     def of(self, topic: str, ns: int, values: Sequence[float]) -> bytes:
         """The derived ``topic`` of the sample at ``ns`` whose source's fields are ``values``

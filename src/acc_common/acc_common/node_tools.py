@@ -20,7 +20,6 @@ from rclpy.node import Node
 
 from acc_common import topics
 from acc_common.conversions import MalformedMessage, check_labelled, labelled_array, to_time
-from acc_common.fields import LABELLED_FIELDS
 from acc_common.joiner import StampJoiner
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -58,8 +57,8 @@ class GuardedInputs:
         Stamps further ahead of the last sample are refused (``future``).
 
     A node with a writer check (``CountedNode.create_trusted_subscription``) takes only the
-    messages of the writers it trusts; labelled arrays must have the labels of their graph
-    topic (acc_common.fields; on any other topic, those of the first message on it).
+    messages of the writers it trusts; a labelled array taken as a message must keep the labels
+    of the first one on its topic (a decoder knows its topic's labels from the start).
     """
 
     def __init__(self, node: Node, inputs: Sequence[tuple[str, Any, Any]],
@@ -76,16 +75,15 @@ class GuardedInputs:
                                   max_ahead_ns=round(max_ahead_s * 1e9),
                                   on_restart=self._restart)
         self.timeout_s = timeout_s
-        self._labels: dict[str, str] = {  # known from the start: a first bad one is refused
-            topic: labelled_array(LABELLED_FIELDS[topic]).layout.dim[0].label
-            for topic, msg_type, _ in inputs
-            if hasattr(msg_type, 'layout') and topic in LABELLED_FIELDS}
+        self._labels: dict[str, str] = {}
         self._foreign_seen: set = set()
         trusted = getattr(node, 'create_trusted_subscription', None)
         self.subscriptions = []
         for topic, msg_type, stamp_of in inputs:
             raw = getattr(stamp_of, 'raw', False)  # a decoder (acc_common.wire): bytes
-            callback = self._callback(topic, stamp_of, hasattr(msg_type, 'layout'))
+            callback = self._callback(topic, stamp_of.decode if raw else
+                                      self._reader(topic, stamp_of,
+                                                   hasattr(msg_type, 'layout')))
             self.subscriptions.append(
                 trusted(msg_type, topic, callback, qos, self.foreign, raw=raw)
                 if trusted is not None
@@ -98,12 +96,11 @@ class GuardedInputs:
             # 1.25 timeouts, and a node with the default 2 s wakes 4 times a second for it
             self._timer = node.create_timer(min(0.25, timeout_s / 4), self._expire, clock=steady)
 
-    def _reader(self, topic: str, stamp_of: Any, labelled: bool) -> Callable[[Any], tuple]:
-        """``read(msg) -> (stamp, part)`` of an input: a decoder's numbers for one taken as
-        bytes (acc_common.wire), else the message itself, a labelled array's labels checked
-        (its topic's, or the first one's); raises for a malformed one."""
-        if getattr(stamp_of, 'raw', False):
-            return stamp_of.decode
+    def _reader(self, topic: str, stamp_of: Callable[[Any], int],
+                labelled: bool) -> Callable[[Any], tuple]:
+        """``read(msg) -> (stamp, msg)`` of an input taken as a message, a labelled array's
+        labels checked (the first one's on its topic); raises for a malformed one (an input
+        taken as bytes is read by its decoder's ``decode`` instead)."""
         labels = self._labels
 
         def read(msg: Any) -> tuple[int, Any]:
@@ -114,8 +111,9 @@ class GuardedInputs:
             return stamp_of(msg), msg
         return read
 
-    def _callback(self, topic: str, stamp_of: Any, labelled: bool) -> Callable[[Any], None]:
-        add, read = self.joiner.add, self._reader(topic, stamp_of, labelled)
+    def _callback(self, topic: str, read: Callable[[Any], tuple]) -> Callable[[Any], None]:
+        """What a subscription calls: ``read(msg) -> (stamp, part)``, then the joiner."""
+        add = self.joiner.add
 
         def receive(msg: Any) -> None:
             try:
@@ -234,7 +232,7 @@ class ProgressReporter:
 
     def __init__(self, node: Node, topic: str, counted: Sequence[str],
                  per_sample: Sequence[str], every_samples_ns: int = 500_000_000) -> None:
-        from acc_common.conversions import fill, labelled_array
+        from acc_common.conversions import fill
         self._fill = fill
         self.received: dict[str, int] = dict.fromkeys(counted, 0)
         self._latest: dict[str, int] = {t: -1 for t in per_sample}

@@ -41,19 +41,23 @@ def _deserialize(data: bytes, msg_type: Any) -> Any:
         raise MalformedMessage(f'not a {msg_type.__name__}: {err}') from None
 
 
-class LabelledInput:
+class _Labelled:
     """A labelled array of ``fields`` (after ``stamp_s``), as acc_common.fields declares a
-    graph topic's."""
-
-    raw = True
+    graph topic's: its label and its bytes' :attr:`layout`."""
 
     def __init__(self, fields: Sequence[str]) -> None:
         self.fields = tuple(fields)
         self.label = labelled_array(self.fields).layout.dim[0].label
-        self._layout = LabelledLayout(self.label, 1 + len(self.fields))
+        self.layout = LabelledLayout(self.label, 1 + len(self.fields))
+
+
+class LabelledInput(_Labelled):
+    """Reads a labelled array of ``fields`` from its bytes."""
+
+    raw = True
 
     def decode(self, data: bytes) -> tuple[int, tuple[float, ...]]:
-        values = self._layout.unpack(data)
+        values = self.layout.unpack(data)
         if values is None or not is_sample_time(values[0]):  # judged as any message
             msg = _deserialize(data, Float64MultiArray)
             label = check_labelled(msg)
@@ -61,6 +65,10 @@ class LabelledInput:
                 raise MalformedMessage(f'labels {label!r}, not {self.label!r}')
             values = tuple(msg.data)
         return round(values[0] * 1e9), values
+
+
+#: The frame of the graph's torque command and request (the ego's).
+COMMAND_FRAME = 'ego'
 
 
 class StampedInput:
@@ -96,21 +104,20 @@ TORQUE_Y = 4
 def wrench_input() -> StampedInput:
     """The graph's torque command or request: ``WrenchStamped`` in the frame ``ego``."""
     from geometry_msgs.msg import WrenchStamped
-    return StampedInput(WrenchStamped, 'ego', 6, wrench_numbers)
+    return StampedInput(WrenchStamped, COMMAND_FRAME, 6, wrench_numbers)
 
 
-class LabelledOutput:
+class LabelledOutput(_Labelled):
     """The bytes of a labelled array of ``fields``: ``pack(ns, values)`` with ``values`` as
     :func:`acc_common.conversions.fill` takes them (and checks them: by field name, or every
-    field in order)."""
+    field in order); :meth:`numbers` and ``layout.pack`` are its two halves."""
 
-    def __init__(self, fields: Sequence[str]) -> None:
-        self.fields = tuple(fields)
-        self.label = labelled_array(self.fields).layout.dim[0].label
-        self._layout = LabelledLayout(self.label, 1 + len(self.fields))
+    def numbers(self, ns: int, values: Any) -> Sequence[float]:
+        """The array's numbers, ``stamp_s`` first, checked."""
+        return labelled_numbers(self.label, ns, values)
 
     def pack(self, ns: int, values: Any) -> bytes:
-        return self._layout.pack(labelled_numbers(self.label, ns, values))
+        return self.layout.pack(self.numbers(ns, values))
 
 
 class WrenchOutput:
@@ -118,7 +125,7 @@ class WrenchOutput:
     torque about y, every other field 0."""
 
     def __init__(self) -> None:
-        self._layout = StampedLayout('ego', 6)
+        self._layout = StampedLayout(COMMAND_FRAME, 6)
 
     def pack(self, ns: int, torque_y: float) -> bytes:
         return self._layout.pack(ns, (0.0, 0.0, 0.0, 0.0, float(torque_y), 0.0))

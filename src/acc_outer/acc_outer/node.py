@@ -112,10 +112,10 @@ class AccOuterNode(CountedNode):
                                   'saturated': 0.0, 'valid': 0.0})
 
     def _publish(self, ns: int, state: dict) -> None:
-        self._state_pub.publish(self._state_out.pack(ns, state))
+        numbers = self._state_out.numbers(ns, state)
+        self._state_pub.publish(self._state_out.layout.pack(numbers))
         if self._accel_pub.get_subscription_count():  # the standard topic, for who listens
-            self._accel_pub.publish(self._derived.of(
-                topics.ACCEL_REF, ns, [float(state[f]) for f in STATE_FIELDS]))
+            self._accel_pub.publish(self._derived.of(topics.ACCEL_REF, ns, numbers[1:]))
         self.diagnostics.tick(ns)
 
     def _report(self):
