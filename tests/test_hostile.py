@@ -5,8 +5,9 @@ another process on the same domain (loopback only), that answers every sample th
 publishes with forged messages stamped like it: a +1e9 N m torque command, a vehicle state 20
 samples ahead with the lead 500 m further, a lead speed of 1e308, states stamped 1000 s ahead
 and with the wall clock, malformed state arrays, a torque request, an outer-loop state asking
-for 50 m/s^2 (adaptive_inner's reference), and a forged /lead/pose and /acc/accel_ref (display
-topics no node reads).  The graph must not be moved by any of
+for 50 m/s^2 (adaptive_inner's reference), the RLS's estimate and the recorder's progress 1000 s
+ahead (which would let the lockstep simulator stop waiting for them), and a forged /lead/pose
+and /acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
 it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
@@ -29,12 +30,14 @@ from acc_bringup.monitor import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_array, to_time
 from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
+from acc_common.fields import LABELLED_FIELDS
 from acc_common.writers import UNTRUSTED_PREFIX
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 DT_NS = 10_000_000
+ESTIMATE_FIELDS = LABELLED_FIELDS[topics.RLS_ESTIMATE]
 
 
 class Attacker:
@@ -55,6 +58,8 @@ class Attacker:
             topics.LEAD_POSE: pub(PoseStamped, topics.LEAD_POSE, qos),
             topics.ACCEL_REF: pub(AccelStamped, topics.ACCEL_REF, qos),
             topics.OUTER_STATE: pub(Float64MultiArray, topics.OUTER_STATE, qos),
+            topics.RLS_ESTIMATE: pub(Float64MultiArray, topics.RLS_ESTIMATE, qos),
+            topics.RECORDER_PROGRESS: pub(Float64MultiArray, topics.RECORDER_PROGRESS, qos),
         }
         self.sent = 0
         # the samples as they go out, from a topic it does not forge (its own forgeries on the
@@ -105,6 +110,12 @@ class Attacker:
         self.pubs[topics.ACCEL_REF].publish(accel)
         self.pubs[topics.OUTER_STATE].publish(fill(labelled_array(OUTER_FIELDS), ns, {
             **dict.fromkeys(OUTER_FIELDS, 0.0), 'a_ref_mps2': 50.0, 'valid': 1.0}))
+        # the out-of-loop consumers "ahead" by 1000 s: the simulator would stop waiting for them
+        ahead = ns + 1000 * 10**9
+        self.pubs[topics.RLS_ESTIMATE].publish(fill(labelled_array(ESTIMATE_FIELDS), ahead, {
+            **dict.fromkeys(ESTIMATE_FIELDS, 0.0), 'b_hat': 1.0}))
+        self.pubs[topics.RECORDER_PROGRESS].publish(fill(labelled_array(
+            (topics.VEHICLE_STATE,)), ahead, {topics.VEHICLE_STATE: 1e6}))
         self.sent += 1
 
     def close(self) -> None:
@@ -151,6 +162,10 @@ def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_pa
     for node in ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor',
                  'safety_supervisor', observer):
         assert faults.get(node, {}).get('foreign_writer', 0) > 0, (node, faults)
+    # the forged progress of the out-of-loop consumers did not pace the simulator
+    sim = json.loads((out / 'reports' / 'vehicle_sim.json').read_text())['stats']
+    assert sim['foreign_sync'] >= attacker.sent, sim
+    assert sim['malformed_sync'] == 0, sim
     if not recorded:
         return
     # the recording keeps the forgeries apart from the drive's own channels

@@ -73,7 +73,7 @@ LEGACY_STATE_SPEC: dict[str, dict[str, str]] = _checked({
 #: The series topics of the lesson's graph (the supervised graph adds the supervisor's).
 LESSON_GRAPH_TOPICS = tuple(t for t in SERIES_SPEC if t != topics.SUPERVISOR_STATE)
 #: Progress of the live monitor, for the simulator's sync (see ProgressReporter).
-MONITOR_PROGRESS = '/run_monitor/progress'
+MONITOR_PROGRESS = topics.MONITOR_PROGRESS
 
 
 def assemble(rows: dict[str, dict[int, tuple]]) -> dict[str, np.ndarray]:

@@ -28,7 +28,7 @@ from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
 from acc_common.writers import UNTRUSTED_PREFIX
 
-PROGRESS = '/recorder/progress'
+PROGRESS = topics.RECORDER_PROGRESS
 PARAMETER_EVENTS = '/parameter_events'
 
 #: Topics of the graph and their types (recorded by default).

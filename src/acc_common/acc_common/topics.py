@@ -32,6 +32,11 @@ DIAGNOSTICS = '/diagnostics'
 #: Each node's writers and how many readers DDS has matched to each (see
 #: acc_common.counting.CountedNode); the simulator's start condition reads it.
 WRITERS_MATCHED = '/acc_graph/writers_matched'
+#: How far the out-of-loop consumers of acc-run have got (acc_common.node_tools.ProgressReporter):
+#: the recorder's and the live monitor's.  With /rls/estimate, what keeps the lockstep simulator
+#: in step (its ``sync_topics``).
+RECORDER_PROGRESS = '/recorder/progress'
+MONITOR_PROGRESS = '/run_monitor/progress'
 
 #: The standard topics of the sensors, derived from VEHICLE_STATE, never read by the graph's
 #: nodes: the simulator publishes each while it has a subscriber (``ros2 topic echo``, rviz),

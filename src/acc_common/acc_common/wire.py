@@ -67,6 +67,23 @@ class LabelledInput(_Labelled):
         return round(values[0] * 1e9), values
 
 
+class AnyLabelledInput:
+    """Reads a well-formed labelled array of any labels from its bytes (rclpy's way: for
+    topics whose layout is not fixed, such as a progress report's per-topic counts)."""
+
+    raw = True
+
+    def decode(self, data: bytes) -> tuple[int, tuple[float, ...]]:
+        msg = _deserialize(data, Float64MultiArray)
+        check_labelled(msg)
+        return round(msg.data[0] * 1e9), tuple(msg.data)
+
+
+def labelled_input(fields: Sequence[str] | None) -> LabelledInput | AnyLabelledInput:
+    """The reader of a labelled array of ``fields``, or of any labels (None)."""
+    return AnyLabelledInput() if fields is None else LabelledInput(fields)
+
+
 #: The frame of the graph's torque command and request (the ego's).
 COMMAND_FRAME = 'ego'
 

@@ -36,6 +36,8 @@ DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
     topics.INNER_STATE: ('adaptive_inner',),
     topics.RLS_ESTIMATE: ('rls_monitor',),
     topics.SUPERVISOR_STATE: ('safety_supervisor',),
+    topics.RECORDER_PROGRESS: ('recorder',),
+    topics.MONITOR_PROGRESS: ('run_monitor',),
 }
 
 #: The node name the ROS graph gives a writer whose node it does not know yet.

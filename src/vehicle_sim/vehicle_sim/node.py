@@ -40,7 +40,7 @@ import numpy as np
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from acc_common.counting import CountedNode, matched_report
+from acc_common.counting import CountedNode, matched_report, trusted_subscription
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -49,8 +49,8 @@ from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
 from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
-from acc_common.conversions import (MalformedMessage, array_stamp_ns, check_labelled, set_time)
-from acc_common.wire import TORQUE_Y, LabelledOutput, wrench_input
+from acc_common.conversions import MalformedMessage, set_time
+from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -191,7 +191,8 @@ class VehicleSimNode(CountedNode):
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
-                      'malformed_commands': 0, 'malformed_sync': 0, 'longest_stall_s': 0.0,
+                      'malformed_commands': 0, 'malformed_sync': 0, 'foreign_sync': 0,
+                      'longest_stall_s': 0.0,
                       'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
@@ -226,9 +227,13 @@ class VehicleSimNode(CountedNode):
         self._cmd_subs = [self.create_trusted_subscription(
             WrenchStamped, self._topic(car, topics.TORQUE_CMD), self._command_cb(i),
             topics.SAMPLE_QOS, self._foreign, raw=True) for i, car in enumerate(self.vehicles)]
-        self._sync_subs = [self.create_subscription(Float64MultiArray, t, self._sync_cb(t),
-                                                    topics.SAMPLE_QOS)
-                           for t in self._sync_topics]
+        # the out-of-loop consumers' stamps, read from their bytes, and only from the node the
+        # graph has write each (a forged stamp ahead would let the drive leave them behind)
+        sync_check = self._sync_check(comma_list(sync))
+        self._sync_subs = [trusted_subscription(
+            self, sync_check, Float64MultiArray, t, self._sync_cb(t, labelled_input(
+                LABELLED_FIELDS.get(base))), topics.SAMPLE_QOS, self._foreign_sync, raw=True)
+            for t, base in zip(self._sync_topics, map(self._graph_topic, comma_list(sync)))]
         if self._matched_nodes:  # a platoon: each car's nodes report in its namespace
             from diagnostic_msgs.msg import DiagnosticStatus
             self._matched_subs = [self.create_subscription(
@@ -457,12 +462,48 @@ class VehicleSimNode(CountedNode):
         """The commands to apply: a number for the one ego, an array for a platoon."""
         return np.array(self._torque) if self.vehicles != [''] else self._torque[0]
 
-    def _sync_cb(self, topic: str):
-        def receive(msg: Float64MultiArray) -> None:
+    def _graph_topic(self, topic: str) -> str:
+        """``/rls/estimate`` of ``/car1/rls/estimate`` in a platoon; ``topic`` otherwise."""
+        for car in self.vehicles:
+            if car and topic.startswith(f'/{car}/'):
+                return topic[len(car) + 1:]
+        return topic
+
+    def _sync_check(self, names: list[str]):
+        """The writer check of the sync topics (given as ``names``; resolved in
+        ``_sync_topics``): each from the node the graph has write it (acc_common.writers, with
+        the overrides of ``trusted_writers``), a platoon car's from that car's node; a topic
+        the graph does not know is taken from any writer."""
+        from acc_common.counting import writers_of
+        from acc_common.writers import WriterCheck, trusted_writers
+        ns = self.get_namespace().rstrip('/')
+        table: dict[str, list[str]] = {}
+        for name, resolved in zip(names, self._sync_topics):
+            base = self._graph_topic(name)
+            allowed = trusted_writers(self._trusted_text, [base])
+            if allowed is None:  # "*": every writer
+                return WriterCheck(None, lambda t: writers_of(self, t), self.get_namespace())
+            if base not in allowed:
+                continue
+            car = name[1:len(name) - len(base)] if base != name else ''
+            table[resolved] = [w if w.startswith('/') or not car else f'{ns}/{car}/{w}'
+                               for w in allowed[base]]
+        return WriterCheck(table, lambda t: writers_of(self, t), self.get_namespace())
+
+    def _foreign_sync(self, topic: str, writer: str, msg=None) -> None:
+        """A sync message from a writer the simulator does not trust: it never moves the
+        drive on."""
+        self.stats['foreign_sync'] += 1
+        if writer not in self._foreign_seen:
+            self._foreign_seen.add(writer)
+            self.get_logger().error(f'{topic}: message from {writer}, which is not a trusted '
+                                    'writer: ignored (and every further one)')
+
+    def _sync_cb(self, topic: str, reader):
+        def receive(data: bytes) -> None:
             try:
-                check_labelled(msg)
-                stamp = array_stamp_ns(msg)
-            except ValueError as err:
+                stamp = reader.decode(data)[0]
+            except MalformedMessage as err:
                 self.stats['malformed_sync'] += 1
                 self.get_logger().error(f'{topic}: malformed message ({err}): ignored',
                                         throttle_duration_sec=1.0)
@@ -569,7 +610,8 @@ class VehicleSimNode(CountedNode):
         if not hasattr(self, 'stats'):  # refused its configuration while being built
             return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
-                'faults': {'foreign_writer': self.stats['foreign_commands'],
+                'faults': {'foreign_writer': (self.stats['foreign_commands']
+                                              + self.stats['foreign_sync']),
                            'malformed': (self.stats['malformed_commands']
                                          + self.stats['malformed_sync'])},
                 'collision': self.collision, 'error': self.error,
@@ -612,8 +654,9 @@ class VehicleSimNode(CountedNode):
                            f'{c["relative_speed_mps"]:.2f} m/s'), {
                 **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
                 'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
-        if self.stats['foreign_commands']:
-            return ERROR, (f'{self.stats["foreign_commands"]} commands from untrusted writers '
+        if self.stats['foreign_commands'] or self.stats['foreign_sync']:
+            return ERROR, (f'{self.stats["foreign_commands"]} commands and '
+                           f'{self.stats["foreign_sync"]} sync messages from untrusted writers '
                            'ignored'), {**self.stats, 't_s': f'{self.world.t:.3f}'}
         faults = self.stats['late_commands'] + self.stats['stale_commands'] + self.stats[
             'nonfinite_commands']
