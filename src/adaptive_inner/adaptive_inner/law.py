@@ -120,7 +120,7 @@ class InnerOutput(NamedTuple):
     in_dead_zone: np.ndarray  #: bool: |e| <= epsilon
     overridden: np.ndarray   #: bool: the last command was not what the vehicle got
     rate_limited: np.ndarray  #: bool: the torque rate limit held this command
-    gear: np.ndarray         #: gear the scheduling used (1 without scheduling)
+    gear: Real               #: gear the scheduling used (1 without scheduling)
     holding: np.ndarray      #: bool: the standstill hold brakes the car
 
 
@@ -313,7 +313,8 @@ class AdaptiveInnerLoop:
         self.v_c = v_c
         self.theta_hat = theta_next
         self.torque_prev = torque
-        used_gear = self.gear if self.gear is not None else np.ones(np.shape(v), dtype=int)
+        used_gear = (self.gear if self.gear is not None
+                     else np.ones(np.shape(v), dtype=int) if np.ndim(v) else 1)
         return InnerOutput(v_c, a_c, e, phi, theta, torque_raw, torque, saturated, theta_next,
                            at_bound, np.asarray(gated), np.asarray(in_dead_zone),
                            np.asarray(overridden), np.asarray(rate_limited), used_gear,

@@ -59,7 +59,7 @@ class RlsMonitorNode(CountedNode):
                                 '(the default: out of the loop, the monitor may lag the drive '
                                 'by the sync window, and a wall-clock limit would skip samples '
                                 'of a loaded machine) [s]', 0.0, 3600.0)
-        diag_period = declare_plain(self, 'diagnostics_period_s', 0.1,
+        diag_period = declare_plain(self, 'diagnostics_period_s', 1.0,
                                     'Sim-time period of /diagnostics reports; 0 = off [s]',
                                     0.0, 3600.0)
         self._cond_warn = declare_plain(self, 'condition_warn', 1.0e8,

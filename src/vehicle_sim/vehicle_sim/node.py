@@ -49,6 +49,7 @@ from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.config import ConfigError
 from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
+from acc_common.elementwise import any_of
 from acc_common.conversions import MalformedMessage, set_time
 from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
@@ -300,7 +301,7 @@ class VehicleSimNode(CountedNode):
         meas = self.world.measure()  # what the sensors report (the truth goes on TRUTH)
         ns = obs.stamp_ns
         sc = self.scenario
-        collided = bool(np.any(self.world.collided))  # a platoon's first contact ends it too
+        collided = any_of(self.world.collided)  # a platoon's first contact ends it too
         k = self.stats['samples_published']
         if k % self.clock_period == 0 or collided or self.world.finished:
             set_time(self._clock_msg.clock, ns)
