@@ -270,6 +270,66 @@ def test_sim_never_applies_a_command_that_is_not_a_wrench(sim):
     assert sim.node.report_extra()['faults']['malformed'] == 2
 
 
+def test_sim_is_paced_by_its_sync_topics_writers_only():
+    """An out-of-loop consumer's stamp keeps the lockstep simulator in step (sync_topics): once,
+    any writer could stamp /rls/estimate 1000 s ahead and the simulator stopped waiting for the
+    RLS.  Now only the node the graph has write it moves the simulator; the others are counted
+    and fail the drive (foreign_writer), and a malformed one from the right writer is counted
+    malformed."""
+    import rclpy
+    from acc_common.fields import LABELLED_FIELDS
+    fields = LABELLED_FIELDS[topics.RLS_ESTIMATE]
+    with ros_context() as (ctx, executor):
+        sim = VehicleSimNode(context=ctx, parameter_overrides=[
+            Parameter('sync_topics', value=topics.RLS_ESTIMATE)])
+        writers = {name: rclpy.create_node(name, context=ctx)
+                   for name in ('rls_monitor', 'intruder')}
+        pubs = {name: node.create_publisher(Float64MultiArray, topics.RLS_ESTIMATE,
+                                            topics.SAMPLE_QOS)
+                for name, node in writers.items()}
+        for node in (sim, *writers.values()):
+            executor.add_node(node)
+        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in
+                                                pubs.values()), 10.0)
+        estimate = lambda ns: fill(labelled_array(fields), ns, dict.fromkeys(fields, 0.0))  # noqa
+        latest = lambda: sim._sync_latest[sim.resolve_topic_name(topics.RLS_ESTIMATE)]  # noqa
+        pubs['intruder'].publish(estimate(1000 * 10**9))  # "the RLS is 1000 s ahead"
+        assert spin_until(executor, lambda: sim.stats['foreign_sync'] == 1, 5.0)
+        assert latest() == -1, 'a forged stamp paced the simulator'
+        pubs['rls_monitor'].publish(estimate(3 * DT_NS))
+        assert spin_until(executor, lambda: latest() == 3 * DT_NS, 5.0)
+        pubs['rls_monitor'].publish(Float64MultiArray(data=[0.05, 1.0]))  # no layout
+        assert spin_until(executor, lambda: sim.stats['malformed_sync'] == 1, 5.0)
+        assert latest() == 3 * DT_NS
+        faults = sim.report_extra()['faults']
+        assert faults == {'foreign_writer': 1, 'malformed': 1}, faults
+        for node in (sim, *writers.values()):
+            node.destroy_node()
+
+
+def test_a_platoon_simulator_trusts_each_cars_sync_topic_to_that_cars_node():
+    """In a platoon each car's /rls/estimate is that car's rls_monitor's, the recorder's
+    progress the recorder's beside the simulator; a topic the graph does not know is taken from
+    any writer, and trusted_writers "*" turns the check off (as on the control path)."""
+    sync = f'/car1{topics.RLS_ESTIMATE},/car2{topics.RLS_ESTIMATE},' \
+           f'{topics.RECORDER_PROGRESS},/someone/else'
+    with ros_context() as (ctx, _):
+        sim = VehicleSimNode(context=ctx, parameter_overrides=[
+            Parameter('platoon_vehicles', value=2), Parameter('scenario', value='platoon_dip'),
+            Parameter('sync_topics', value=sync)])
+        check = sim._sync_check(sync.split(','))
+        assert check.allowed == {'/car1/rls/estimate': {'/car1/rls_monitor'},
+                                 '/car2/rls/estimate': {'/car2/rls_monitor'},
+                                 topics.RECORDER_PROGRESS: {'recorder'}}
+        assert check.verdict('/someone/else', b'any') == ('trusted', '')
+        sim.destroy_node()
+        anyone = VehicleSimNode(context=ctx, parameter_overrides=[
+            Parameter('sync_topics', value=topics.RLS_ESTIMATE),
+            Parameter('trusted_writers', value='*')])
+        assert anyone._sync_check([topics.RLS_ESTIMATE]).allowed is None
+        anyone.destroy_node()
+
+
 @pytest.mark.parametrize('holds, hold_s, message', [
     ('15,x', 0.5, 'not a comma-separated list'), ('15', 0.5, 'below command_timeout_s')])
 def test_sim_refuses_holds_it_cannot_keep(holds, hold_s, message):
