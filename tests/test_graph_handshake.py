@@ -102,3 +102,31 @@ def test_the_sim_starts_once_every_writer_has_its_readers():
         assert 'graph not connected' not in (sim.error or '')
         for node in (talker, sim):
             node.destroy_node()
+
+
+def test_a_report_from_another_node_does_not_start_the_drive():
+    """Once, any writer on /acc_graph/writers_matched could report the talker's writer matched
+    for it: the simulator took the report (913041c: the start condition no longer named the
+    talker's writer, which had no reader), so a forgery could start a drive before DDS had
+    matched a writer.  A report counts only from the node it is about: the forgery is counted
+    (and fails the drive, foreign_writer), and the start condition still names the writer."""
+    from diagnostic_msgs.msg import KeyValue
+    from rclpy.node import Node
+    with ros_context() as (ctx, executor):
+        talker = Talker(context=ctx)
+        sim = sim_with(ctx, start_matched_nodes='talker', start_subscribers=f'{PROBE}=1',
+                       start_timeout_s=3.0)
+        intruder = Node('intruder', context=ctx)
+        forged = intruder.create_publisher(DiagnosticStatus, topics.WRITERS_MATCHED,
+                                           topics.MATCHED_QOS)
+        report = DiagnosticStatus(name='talker', values=[KeyValue(key=PROBE, value='1')])
+        intruder.create_timer(0.1, lambda: forged.publish(report))
+        for node in (talker, sim, intruder):
+            executor.add_node(node)
+        assert spin_until(executor, sim.done.done, 15.0)
+        assert sim.stats['samples_published'] == 0, 'the forged report started the drive'
+        assert "talker's writer on /handshake_probe has 0/1 readers matched" in sim.error
+        assert sim.stats['foreign_reports'] > 0
+        assert sim.report_extra()['faults']['foreign_writer'] == sim.stats['foreign_reports']
+        for node in (talker, sim, intruder):
+            node.destroy_node()

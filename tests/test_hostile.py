@@ -6,8 +6,9 @@ publishes with forged messages stamped like it: a +1e9 N m torque command, a veh
 samples ahead with the lead 500 m further, a lead speed of 1e308, states stamped 1000 s ahead
 and with the wall clock, malformed state arrays, a torque request, an outer-loop state asking
 for 50 m/s^2 (adaptive_inner's reference), the RLS's estimate and the recorder's progress 1000 s
-ahead (which would let the lockstep simulator stop waiting for them), and a forged /lead/pose
-and /acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
+ahead (which would let the lockstep simulator stop waiting for them), adaptive_inner's
+matched-readers report (the simulator's start condition), and a forged /lead/pose and
+/acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
 it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
@@ -62,6 +63,14 @@ class Attacker:
             topics.RECORDER_PROGRESS: pub(Float64MultiArray, topics.RECORDER_PROGRESS, qos),
         }
         self.sent = 0
+        # a report of adaptive_inner's writers, "all matched", ten times a second from the
+        # start: the simulator's start condition reads these
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+        report = DiagnosticStatus(name='adaptive_inner', values=[
+            KeyValue(key=topics.TORQUE_CMD, value='9'), KeyValue(key=topics.INNER_STATE,
+                                                                 value='9')])
+        reports = pub(DiagnosticStatus, topics.WRITERS_MATCHED, topics.MATCHED_QOS)
+        self.node.create_timer(0.1, lambda: reports.publish(report))
         # the samples as they go out, from a topic it does not forge (its own forgeries on the
         # state would come back to it)
         self.node.create_subscription(Float64MultiArray, topics.TRUTH, self._on_sample, qos)
@@ -165,6 +174,7 @@ def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_pa
     # the forged progress of the out-of-loop consumers did not pace the simulator
     sim = json.loads((out / 'reports' / 'vehicle_sim.json').read_text())['stats']
     assert sim['foreign_sync'] >= attacker.sent, sim
+    assert sim['foreign_reports'] > 0, sim  # the forged matched-readers reports
     assert sim['malformed_sync'] == 0, sim
     if not recorded:
         return

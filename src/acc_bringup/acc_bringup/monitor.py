@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from acc_bringup.closed_loop import LESSON_COLUMNS, lesson_table
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
-from acc_common.conversions import FieldPicker, check_labelled, labels
+from acc_common.conversions import FieldPicker, check_labelled
 from acc_common.node_tools import ProgressReporter
 
 #: topic -> {series name: column} (columns as :mod:`acc_bringup.recording` names them).
@@ -155,9 +155,6 @@ class RunMonitor(Node):
                     topics.SAMPLE_QOS, self._untrusted))
             self.progress.watch([sub for sub, t in zip(self._subs, self.watched)
                                  if t in followed])
-        self.recorder_counts: dict[str, float] = {}
-        self._progress_sub = self.create_subscription(
-            Float64MultiArray, '/recorder/progress', self._on_progress, topics.SAMPLE_QOS)
 
     @property
     def topics(self) -> tuple[str, ...]:
@@ -186,14 +183,6 @@ class RunMonitor(Node):
 
     def _untrusted(self, topic: str, writer: str, msg: Any) -> None:
         self.untrusted[topic] += 1
-
-    def _on_progress(self, msg: Float64MultiArray) -> None:
-        self.recorder_counts = {k: v for k, v in zip(labels(msg), msg.data) if k != 'stamp_s'}
-
-    def recorder_has(self, published: dict[str, int]) -> bool:
-        """True when the recorder reported every published message of the topics it records."""
-        counts = self.recorder_counts
-        return bool(counts) and all(counts.get(t, n) >= n for t, n in published.items())
 
     def has_all(self, n_samples: int, topics_: tuple[str, ...] | None = None) -> bool:
         """True when every watched topic (of ``topics_``, default all) delivered

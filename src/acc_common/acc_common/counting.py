@@ -226,11 +226,13 @@ def writers_of(node: Node, topic: str):
 
 
 def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, callback: Any,
-                         qos: Any, on_reject: Any, **kwargs: Any) -> Any:
+                         qos: Any, on_reject: Any, with_writer: bool = False,
+                         **kwargs: Any) -> Any:
     """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
     whose writer ``check`` (a :class:`~acc_common.writers.WriterCheck`) trusts, and calls
     ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
-    ``create_subscription`` (e.g. ``raw``).
+    ``create_subscription`` (e.g. ``raw``).  With ``with_writer`` it calls
+    ``callback(msg, writer)``, the writer's fully qualified node name.
 
     The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
     deliver a writer's first messages before the ROS graph knows the node that made it; those
@@ -253,7 +255,10 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
         if verdict == 'unknown' and now - since < IDENTIFY_TIMEOUT_S:
             return False
         if verdict == 'trusted':
-            callback(msg)
+            if with_writer:
+                callback(msg, who)
+            else:
+                callback(msg)
         else:
             check.rejected[(topic, who)] += 1
             on_reject(topic, who, msg)

@@ -44,7 +44,9 @@ DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 #: How long a message of an unidentified writer is held for its node to become known [s].
 IDENTIFY_TIMEOUT_S = 2.0
-#: ``trusted_writers`` value that turns the check off.
+#: ``trusted_writers`` value that turns the check off; in a :class:`WriterCheck`'s allowed set,
+#: every writer whose node the graph knows (a consumer that judges the writer by what it sends:
+#: a node's report about itself, checked against the node that wrote it).
 ANYONE = '*'
 #: The recorder keeps what untrusted writers sent, apart: on this prefix + the topic.
 UNTRUSTED_PREFIX = '/acc_graph/untrusted'
@@ -125,8 +127,8 @@ class WriterCheck:
         found = self.writer(topic, gid)
         if found is None:
             return 'unknown', f'an unidentified writer (GID {gid.hex()})'
-        if found[1] in allowed or (found[0] in allowed
-                                   and namespace_of(found[1]) == self.namespace):
+        if ANYONE in allowed or found[1] in allowed or (
+                found[0] in allowed and namespace_of(found[1]) == self.namespace):
             judged = 'trusted', found[1]
         else:
             judged = 'foreign', found[1]

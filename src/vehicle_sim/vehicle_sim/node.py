@@ -193,7 +193,7 @@ class VehicleSimNode(CountedNode):
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
                       'malformed_commands': 0, 'malformed_sync': 0, 'foreign_sync': 0,
-                      'longest_stall_s': 0.0,
+                      'foreign_reports': 0, 'longest_stall_s': 0.0,
                       'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
@@ -237,11 +237,20 @@ class VehicleSimNode(CountedNode):
             for t, base in zip(self._sync_topics, map(self._graph_topic, comma_list(sync)))]
         if self._matched_nodes:  # a platoon: each car's nodes report in its namespace
             from diagnostic_msgs.msg import DiagnosticStatus
-            self._matched_subs = [self.create_subscription(
-                DiagnosticStatus, (f'{car}{topics.WRITERS_MATCHED}' if car
-                                   else topics.local(topics.WRITERS_MATCHED)),
-                self._matched_cb(car), topics.MATCHED_READER_QOS)
-                for car in (self.vehicles + [''] if platoon else self.vehicles)]  # + a recorder
+            from acc_common.counting import writers_of
+            from acc_common.writers import ANYONE, WriterCheck
+            cars = self.vehicles + [''] if platoon else self.vehicles  # + a recorder
+            names = [f'{car}{topics.WRITERS_MATCHED}' if car else topics.WRITERS_MATCHED
+                     for car in cars]
+            # each report from the node it is about (an outside writer could otherwise report
+            # a node's writers matched for it and start the drive before they are)
+            reports = WriterCheck({t: [ANYONE] for t in names},
+                                  lambda t: writers_of(self, topics.local(t)),
+                                  self.get_namespace())
+            self._matched_subs = [trusted_subscription(
+                self, reports, DiagnosticStatus, t, self._matched_cb(car),
+                topics.MATCHED_READER_QOS, self._foreign_report, with_writer=True)
+                for t, car in zip(names, cars)]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watch = self.create_timer(0.05, self._watchdog, clock=steady)
         self._step_timer: Any = None
@@ -340,18 +349,30 @@ class VehicleSimNode(CountedNode):
         return own.get_subscription_count() if own is not None else self.count_subscribers(topic)
 
     def _matched_cb(self, car: str):
-        return lambda msg: self._on_matched(msg, car)
+        return lambda msg, writer: self._on_matched(msg, writer, car)
 
-    def _on_matched(self, msg, car: str = '') -> None:
-        """A node's report of its writers' matched readers; in a platoon its name is
-        ``car<i>/<node>`` (``start_matched_nodes`` names them so)."""
+    def _on_matched(self, msg, writer: str, car: str = '') -> None:
+        """A node's report of its writers' matched readers, taken from that node only; in a
+        platoon its name is ``car<i>/<node>`` (``start_matched_nodes`` names them so)."""
         try:
             node, counts = matched_report(msg)
         except ValueError as err:
             self.get_logger().error(f'malformed report on {topics.WRITERS_MATCHED}: {err}',
                                     throttle_duration_sec=1.0)
             return
-        self._matched[f'{car}/{node}' if car else node] = counts
+        name = f'{car}/{node}' if car else node
+        if writer != f'{self.get_namespace().rstrip("/")}/{name}':
+            self._foreign_report(topics.WRITERS_MATCHED, f'{writer} (a report for {name})')
+            return
+        self._matched[name] = counts
+
+    def _foreign_report(self, topic: str, writer: str, msg=None) -> None:
+        """A matched-readers report not written by the node it is about: never taken."""
+        self.stats['foreign_reports'] += 1
+        if writer not in self._foreign_seen:
+            self._foreign_seen.add(writer)
+            self.get_logger().error(f'{topic}: report from {writer}, not the node it is about: '
+                                    'ignored (and every further one)')
 
     def _unmatched_writers(self) -> list[str]:
         """What keeps ``start_matched_nodes`` from being connected, as readable reasons."""
@@ -612,7 +633,8 @@ class VehicleSimNode(CountedNode):
             return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
                 'faults': {'foreign_writer': (self.stats['foreign_commands']
-                                              + self.stats['foreign_sync']),
+                                              + self.stats['foreign_sync']
+                                              + self.stats['foreign_reports']),
                            'malformed': (self.stats['malformed_commands']
                                          + self.stats['malformed_sync'])},
                 'collision': self.collision, 'error': self.error,
@@ -655,10 +677,11 @@ class VehicleSimNode(CountedNode):
                            f'{c["relative_speed_mps"]:.2f} m/s'), {
                 **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
                 'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
-        if self.stats['foreign_commands'] or self.stats['foreign_sync']:
-            return ERROR, (f'{self.stats["foreign_commands"]} commands and '
-                           f'{self.stats["foreign_sync"]} sync messages from untrusted writers '
-                           'ignored'), {**self.stats, 't_s': f'{self.world.t:.3f}'}
+        foreign = (self.stats['foreign_commands'], self.stats['foreign_sync'],
+                   self.stats['foreign_reports'])
+        if any(foreign):
+            text = '{} commands, {} sync messages and {} reports from untrusted writers ignored'
+            return ERROR, text.format(*foreign), {**self.stats, 't_s': f'{self.world.t:.3f}'}
         faults = self.stats['late_commands'] + self.stats['stale_commands'] + self.stats[
             'nonfinite_commands']
         return (WARN if faults else OK), ('command faults' if faults else 'nominal'), {
