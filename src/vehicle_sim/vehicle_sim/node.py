@@ -368,11 +368,7 @@ class VehicleSimNode(CountedNode):
 
     def _foreign_report(self, topic: str, writer: str, msg=None) -> None:
         """A matched-readers report not written by the node it is about: never taken."""
-        self.stats['foreign_reports'] += 1
-        if writer not in self._foreign_seen:
-            self._foreign_seen.add(writer)
-            self.get_logger().error(f'{topic}: report from {writer}, not the node it is about: '
-                                    'ignored (and every further one)')
+        self._refuse('foreign_reports', topic, f'report from {writer}, not the node it is about')
 
     def _unmatched_writers(self) -> list[str]:
         """What keeps ``start_matched_nodes`` from being connected, as readable reasons."""
@@ -464,13 +460,20 @@ class VehicleSimNode(CountedNode):
 
     def _foreign(self, topic: str, writer: str, msg=None) -> None:
         """A command from a writer the simulator does not trust: never applied."""
-        self.stats['foreign_commands'] += 1
-        if writer not in self._foreign_seen:
-            self._foreign_seen.add(writer)
-            self.get_logger().error(f'{topic}: command from {writer}, which is not a trusted '
-                                    'writer: ignored (and every further one)')
-            if self._started:
-                self.diagnostics.publish(self.world.observe().stamp_ns)
+        if (self._refuse('foreign_commands', topic,
+                         f'command from {writer}, which is not a trusted writer')
+                and self._started):
+            self.diagnostics.publish(self.world.observe().stamp_ns)
+
+    def _refuse(self, stat: str, topic: str, what: str) -> bool:
+        """Count an input from an untrusted writer under ``stat``; log the first of each kind
+        (True then)."""
+        self.stats[stat] += 1
+        if what in self._foreign_seen:
+            return False
+        self._foreign_seen.add(what)
+        self.get_logger().error(f'{topic}: {what}: ignored (and every further one)')
+        return True
 
     def _take_command(self, torque: float, ns: int, vehicle: int = 0) -> None:
         if not math.isfinite(torque):
@@ -515,11 +518,8 @@ class VehicleSimNode(CountedNode):
     def _foreign_sync(self, topic: str, writer: str, msg=None) -> None:
         """A sync message from a writer the simulator does not trust: it never moves the
         drive on."""
-        self.stats['foreign_sync'] += 1
-        if writer not in self._foreign_seen:
-            self._foreign_seen.add(writer)
-            self.get_logger().error(f'{topic}: message from {writer}, which is not a trusted '
-                                    'writer: ignored (and every further one)')
+        self._refuse('foreign_sync', topic,
+                     f'message from {writer}, which is not a trusted writer')
 
     def _sync_cb(self, topic: str, reader):
         def receive(data: bytes) -> None:
