@@ -7,8 +7,8 @@ samples ahead with the lead 500 m further, a lead speed of 1e308, states stamped
 and with the wall clock, malformed state arrays, a torque request, an outer-loop state asking
 for 50 m/s^2 (adaptive_inner's reference), the RLS's estimate and the recorder's progress 1000 s
 ahead (which would let the lockstep simulator stop waiting for them), adaptive_inner's
-matched-readers report (the simulator's start condition), and a forged /lead/pose and
-/acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
+matched-readers report (the simulator's start condition), the supervisor "in emergency" on
+/diagnostics, and a forged /lead/pose and /acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
 it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
@@ -71,6 +71,11 @@ class Attacker:
                                                                  value='9')])
         reports = pub(DiagnosticStatus, topics.WRITERS_MATCHED, topics.MATCHED_QOS)
         self.node.create_timer(0.1, lambda: reports.publish(report))
+        # the supervisor "in emergency braking" on /diagnostics, which every node shares
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.status = pub(DiagnosticArray, topics.DIAGNOSTICS, topics.DIAGNOSTICS_QOS)
+        self.status_msg = DiagnosticArray(status=[DiagnosticStatus(
+            level=DiagnosticStatus.ERROR, name='safety_supervisor', message='EMERGENCY')])
         # the samples as they go out, from a topic it does not forge (its own forgeries on the
         # state would come back to it)
         self.node.create_subscription(Float64MultiArray, topics.TRUTH, self._on_sample, qos)
@@ -125,6 +130,9 @@ class Attacker:
             **dict.fromkeys(ESTIMATE_FIELDS, 0.0), 'b_hat': 1.0}))
         self.pubs[topics.RECORDER_PROGRESS].publish(fill(labelled_array(
             (topics.VEHICLE_STATE,)), ahead, {topics.VEHICLE_STATE: 1e6}))
+        if self.sent % 10 == 0:
+            self.status_msg.header.stamp = to_time(ns)
+            self.status.publish(self.status_msg)
         self.sent += 1
 
     def close(self) -> None:
@@ -186,6 +194,10 @@ def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_pa
     untrusted = {t: e for t, e in rec['topics'].items() if t.startswith(UNTRUSTED_PREFIX)}
     assert f'{UNTRUSTED_PREFIX}{topics.TORQUE_CMD}' in untrusted
     assert f'{UNTRUSTED_PREFIX}{topics.OUTER_STATE}' in untrusted
+    # the forged status is kept apart; every node's own is on /diagnostics, none lost
+    assert f'{UNTRUSTED_PREFIX}{topics.DIAGNOSTICS}' in untrusted
+    own = rec['topics'][topics.DIAGNOSTICS]
+    assert own['recorded'] == own['published'] > 0, own
     assert all(e['published'] is None and e['recorded'] > 0 for e in untrusted.values())
 
 

@@ -177,10 +177,11 @@ class RecorderNode(CountedNode):
         self.untrusted: dict[str, int] = {}  # topic -> messages of untrusted writers kept
         self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
-        self._subs = [self.create_trusted_subscription(
-            message_class(GRAPH_TOPICS[graph_topic(t) or t]), t, self._callback(t),
-            topics.SAMPLE_QOS,
-            self._untrusted, raw=True) for t in sources]
+        self._subs = [self._diagnostics_subscription() if t == topics.DIAGNOSTICS
+                      else self.create_trusted_subscription(
+                          message_class(GRAPH_TOPICS[graph_topic(t) or t]), t,
+                          self._callback(t), topics.SAMPLE_QOS, self._untrusted, raw=True)
+                      for t in sources]
         self.progress.watch([s for s, t in zip(self._subs, sources) if t in followed])
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
@@ -234,6 +235,39 @@ class RecorderNode(CountedNode):
             self.writer.write(record, log_ns, stamp, data)
         except RecordingError as err:
             self._fail(str(err))
+
+    def _diagnostics_subscription(self):
+        """/diagnostics, shared by every node of the graph: each status from the node it is
+        about (its name is the writer's, acc_common.node_tools.DiagnosticsTimer); an array
+        with a status of another name, or that does not parse, is kept apart, as an untrusted
+        writer's message is."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.serialization import deserialize_message
+
+        from acc_common.counting import trusted_subscription, writers_of
+        from acc_common.writers import ANYONE, WriterCheck
+        topic = topics.DIAGNOSTICS
+        record = self._callback(topic)
+        if self.writer_check.allowed is None:  # trusted_writers "*": every writer
+            return self.create_subscription(DiagnosticArray, topic, record, topics.SAMPLE_QOS,
+                                            raw=True)
+
+        def receive(data: bytes, writer: str) -> None:
+            try:
+                names = {status.name for status in deserialize_message(
+                    data, DiagnosticArray).status}
+            except Exception:  # noqa: BLE001 - bytes that do not parse: kept apart
+                names = {'(unreadable)'}
+            if names <= {writer.lstrip('/')}:
+                record(data)
+            else:
+                self._untrusted(topic, f'{writer} (statuses of {", ".join(sorted(names))})',
+                                data)
+        check = WriterCheck({topic: [ANYONE]}, lambda t: writers_of(self, t),
+                            self.get_namespace())
+        return trusted_subscription(self, check, DiagnosticArray, topic, receive,
+                                    topics.SAMPLE_QOS, self._untrusted, with_writer=True,
+                                    raw=True)
 
     def _record_for(self, topic: str, channel: str | None = None):
         channel = channel or topic
