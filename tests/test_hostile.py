@@ -8,8 +8,8 @@ and with the wall clock, malformed state arrays, a torque request, an outer-loop
 for 50 m/s^2 (adaptive_inner's reference), the RLS's estimate and the recorder's progress 1000 s
 ahead (which would let the lockstep simulator stop waiting for them), adaptive_inner's
 matched-readers report (the simulator's start condition), the supervisor "in emergency" on
-/diagnostics, and a forged /lead/pose and /acc/accel_ref (display topics no node reads).  The graph must not be moved by any of
-it
+/diagnostics, and a forged /lead/pose and /acc/accel_ref (display topics no node reads).  The
+graph must not be moved by any of it
 (the drive equals the unattacked one, to the sample), no node may die, every attack is counted
 by the node it was aimed at, the recording keeps the forgeries apart, and the verdict is FAILED
 (a drive under attack is never ok).
