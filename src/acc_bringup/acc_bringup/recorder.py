@@ -244,8 +244,8 @@ class RecorderNode(CountedNode):
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
 
-        from acc_common.counting import trusted_subscription, writers_of
-        from acc_common.writers import ANYONE, WriterCheck
+        from acc_common.counting import identifying_check, trusted_subscription
+        from acc_common.writers import is_own
         topic = topics.DIAGNOSTICS
         record = self._callback(topic)
         if self.writer_check.allowed is None:  # trusted_writers "*": every writer
@@ -258,14 +258,13 @@ class RecorderNode(CountedNode):
                     data, DiagnosticArray).status}
             except Exception:  # noqa: BLE001 - bytes that do not parse: kept apart
                 names = {'(unreadable)'}
-            if names <= {writer.lstrip('/')}:
+            if all(is_own(writer, name) for name in names):
                 record(data)
             else:
                 self._untrusted(topic, f'{writer} (statuses of {", ".join(sorted(names))})',
                                 data)
-        check = WriterCheck({topic: [ANYONE]}, lambda t: writers_of(self, t),
-                            self.get_namespace())
-        return trusted_subscription(self, check, DiagnosticArray, topic, receive,
+        return trusted_subscription(self, identifying_check(self, [topic]), DiagnosticArray,
+                                    topic, receive,
                                     topics.SAMPLE_QOS, self._untrusted, with_writer=True,
                                     raw=True)
 

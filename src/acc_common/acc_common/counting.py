@@ -225,6 +225,16 @@ def writers_of(node: Node, topic: str):
         yield info.node_name, f'{ns}/{info.node_name}', bytes(info.endpoint_gid)
 
 
+def identifying_check(node: Node, names: Any) -> Any:
+    """A :class:`~acc_common.writers.WriterCheck` that trusts every writer of the topics
+    ``names`` whose node the graph knows, and names it (for a consumer that judges a message
+    by its writer, with :func:`trusted_subscription`'s ``with_writer``)."""
+    from acc_common.topics import local
+    from acc_common.writers import ANYONE, WriterCheck
+    return WriterCheck({t: [ANYONE] for t in names}, lambda t: writers_of(node, local(t)),
+                       node.get_namespace())
+
+
 def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, callback: Any,
                          qos: Any, on_reject: Any, with_writer: bool = False,
                          **kwargs: Any) -> Any:

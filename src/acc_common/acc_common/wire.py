@@ -51,6 +51,13 @@ class _Labelled:
         self.layout = LabelledLayout(self.label, 1 + len(self.fields))
 
 
+def _labelled_slowly(data: bytes) -> tuple[str, tuple[float, ...]]:
+    """``(label, numbers)`` of a well-formed labelled array, read by rclpy (MalformedMessage
+    for anything else)."""
+    msg = _deserialize(data, Float64MultiArray)
+    return check_labelled(msg), tuple(msg.data)
+
+
 class LabelledInput(_Labelled):
     """Reads a labelled array of ``fields`` from its bytes."""
 
@@ -59,11 +66,9 @@ class LabelledInput(_Labelled):
     def decode(self, data: bytes) -> tuple[int, tuple[float, ...]]:
         values = self.layout.unpack(data)
         if values is None or not is_sample_time(values[0]):  # judged as any message
-            msg = _deserialize(data, Float64MultiArray)
-            label = check_labelled(msg)
+            label, values = _labelled_slowly(data)
             if label != self.label:
                 raise MalformedMessage(f'labels {label!r}, not {self.label!r}')
-            values = tuple(msg.data)
         return round(values[0] * 1e9), values
 
 
@@ -74,9 +79,8 @@ class AnyLabelledInput:
     raw = True
 
     def decode(self, data: bytes) -> tuple[int, tuple[float, ...]]:
-        msg = _deserialize(data, Float64MultiArray)
-        check_labelled(msg)
-        return round(msg.data[0] * 1e9), tuple(msg.data)
+        values = _labelled_slowly(data)[1]
+        return round(values[0] * 1e9), values
 
 
 def labelled_input(fields: Sequence[str] | None) -> LabelledInput | AnyLabelledInput:

@@ -52,6 +52,13 @@ ANYONE = '*'
 UNTRUSTED_PREFIX = '/acc_graph/untrusted'
 
 
+def is_own(writer: str, name: str, namespace: str = '/') -> bool:
+    """A report or status named ``name`` (a node's name relative to ``namespace``:
+    ``car1/acc_outer`` under ``/``) comes from that node itself: its writer ``writer`` (fully
+    qualified, as :meth:`WriterCheck.verdict` names it) is that node."""
+    return writer == f'{namespace.rstrip("/")}/{name}'
+
+
 class WritersError(ValueError):
     """A ``trusted_writers`` value that does not parse."""
 

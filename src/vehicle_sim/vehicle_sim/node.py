@@ -52,6 +52,7 @@ from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
 from acc_common.elementwise import any_of
 from acc_common.conversions import MalformedMessage, set_time
 from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
+from acc_common.writers import is_own
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -69,6 +70,9 @@ TRUTH_FIELDS = LABELLED_FIELDS[topics.TRUTH]
 STATE_FIELDS = LABELLED_FIELDS[topics.VEHICLE_STATE]
 
 MODES = ('lockstep', 'realtime')
+#: What the simulator counts of untrusted writers (their sum is its ``foreign_writer``): commands,
+#: sync messages (sync_topics) and matched-readers reports not of the node they name.
+FOREIGN = ('foreign_commands', 'foreign_sync', 'foreign_reports')
 
 #: Exit code of a drive that ended in a collision (vehicle_sim.ending has them all).
 EXIT_COLLISION = ending.EXIT_COLLISION
@@ -191,10 +195,9 @@ class VehicleSimNode(CountedNode):
         self.collision: dict | None = None  # {'t_s', 'relative_speed_mps'} of the contact
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
-                      'stale_commands': 0, 'nonfinite_commands': 0, 'foreign_commands': 0,
-                      'malformed_commands': 0, 'malformed_sync': 0, 'foreign_sync': 0,
-                      'foreign_reports': 0, 'longest_stall_s': 0.0,
-                      'longest_stall_wall_s': 0.0}
+                      'stale_commands': 0, 'nonfinite_commands': 0,
+                      'malformed_commands': 0, 'malformed_sync': 0, **dict.fromkeys(FOREIGN, 0),
+                      'longest_stall_s': 0.0, 'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
         self._torque = [0.0] * len(self.vehicles)  # commands being applied (zero-order hold)
@@ -234,19 +237,16 @@ class VehicleSimNode(CountedNode):
         self._sync_subs = [trusted_subscription(
             self, sync_check, Float64MultiArray, t, self._sync_cb(t, labelled_input(
                 LABELLED_FIELDS.get(base))), topics.SAMPLE_QOS, self._foreign_sync, raw=True)
-            for t, base in zip(self._sync_topics, map(self._graph_topic, comma_list(sync)))]
+            for t, (_, base) in zip(self._sync_topics, map(self._car_topic, comma_list(sync)))]
         if self._matched_nodes:  # a platoon: each car's nodes report in its namespace
             from diagnostic_msgs.msg import DiagnosticStatus
-            from acc_common.counting import writers_of
-            from acc_common.writers import ANYONE, WriterCheck
+            from acc_common.counting import identifying_check
             cars = self.vehicles + [''] if platoon else self.vehicles  # + a recorder
             names = [f'{car}{topics.WRITERS_MATCHED}' if car else topics.WRITERS_MATCHED
                      for car in cars]
             # each report from the node it is about (an outside writer could otherwise report
             # a node's writers matched for it and start the drive before they are)
-            reports = WriterCheck({t: [ANYONE] for t in names},
-                                  lambda t: writers_of(self, topics.local(t)),
-                                  self.get_namespace())
+            reports = identifying_check(self, names)
             self._matched_subs = [trusted_subscription(
                 self, reports, DiagnosticStatus, t, self._matched_cb(car),
                 topics.MATCHED_READER_QOS, self._foreign_report, with_writer=True)
@@ -277,11 +277,8 @@ class VehicleSimNode(CountedNode):
         if allowed is None:
             table = None
         else:
-            names = allowed[topics.TORQUE_CMD]
-            ns = self.get_namespace().rstrip('/')
-            table = {self._topic(car, topics.TORQUE_CMD): [
-                name if name.startswith('/') else f'{ns}/{car}/{name}' for name in names]
-                for car in self.vehicles}
+            table = {self._topic(car, topics.TORQUE_CMD):
+                     self._car_writers(car, allowed[topics.TORQUE_CMD]) for car in self.vehicles}
         return WriterCheck(table, lambda t: writers_of(self, t), self.get_namespace())
 
     def _make_publishers(self) -> None:
@@ -361,7 +358,7 @@ class VehicleSimNode(CountedNode):
                                     throttle_duration_sec=1.0)
             return
         name = f'{car}/{node}' if car else node
-        if writer != f'{self.get_namespace().rstrip("/")}/{name}':
+        if not is_own(writer, name, self.get_namespace()):
             self._foreign_report(topics.WRITERS_MATCHED, f'{writer} (a report for {name})')
             return
         self._matched[name] = counts
@@ -487,12 +484,19 @@ class VehicleSimNode(CountedNode):
         """The commands to apply: a number for the one ego, an array for a platoon."""
         return np.array(self._torque) if self.vehicles != [''] else self._torque[0]
 
-    def _graph_topic(self, topic: str) -> str:
-        """``/rls/estimate`` of ``/car1/rls/estimate`` in a platoon; ``topic`` otherwise."""
+    def _car_topic(self, topic: str) -> tuple[str, str]:
+        """``('car1', '/rls/estimate')`` of ``/car1/rls/estimate`` in a platoon; ``('',
+        topic)`` otherwise."""
         for car in self.vehicles:
             if car and topic.startswith(f'/{car}/'):
-                return topic[len(car) + 1:]
-        return topic
+                return car, topic[len(car) + 1:]
+        return '', topic
+
+    def _car_writers(self, car: str, names) -> list[str]:
+        """The writers ``names`` (as trusted_writers gives them) of vehicle ``car``: a relative
+        name is that car's node (``/car1/rls_monitor``), a fully qualified one itself."""
+        ns = self.get_namespace().rstrip('/')
+        return [n if n.startswith('/') or not car else f'{ns}/{car}/{n}' for n in names]
 
     def _sync_check(self, names: list[str]):
         """The writer check of the sync topics (given as ``names``; resolved in
@@ -501,18 +505,14 @@ class VehicleSimNode(CountedNode):
         the graph does not know is taken from any writer."""
         from acc_common.counting import writers_of
         from acc_common.writers import WriterCheck, trusted_writers
-        ns = self.get_namespace().rstrip('/')
         table: dict[str, list[str]] = {}
         for name, resolved in zip(names, self._sync_topics):
-            base = self._graph_topic(name)
+            car, base = self._car_topic(name)
             allowed = trusted_writers(self._trusted_text, [base])
             if allowed is None:  # "*": every writer
                 return WriterCheck(None, lambda t: writers_of(self, t), self.get_namespace())
-            if base not in allowed:
-                continue
-            car = name[1:len(name) - len(base)] if base != name else ''
-            table[resolved] = [w if w.startswith('/') or not car else f'{ns}/{car}/{w}'
-                               for w in allowed[base]]
+            if base in allowed:
+                table[resolved] = self._car_writers(car, allowed[base])
         return WriterCheck(table, lambda t: writers_of(self, t), self.get_namespace())
 
     def _foreign_sync(self, topic: str, writer: str, msg=None) -> None:
@@ -632,9 +632,7 @@ class VehicleSimNode(CountedNode):
         if not hasattr(self, 'stats'):  # refused its configuration while being built
             return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
-                'faults': {'foreign_writer': (self.stats['foreign_commands']
-                                              + self.stats['foreign_sync']
-                                              + self.stats['foreign_reports']),
+                'faults': {'foreign_writer': sum(self.stats[k] for k in FOREIGN),
                            'malformed': (self.stats['malformed_commands']
                                          + self.stats['malformed_sync'])},
                 'collision': self.collision, 'error': self.error,
@@ -677,8 +675,7 @@ class VehicleSimNode(CountedNode):
                            f'{c["relative_speed_mps"]:.2f} m/s'), {
                 **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
                 'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
-        foreign = (self.stats['foreign_commands'], self.stats['foreign_sync'],
-                   self.stats['foreign_reports'])
+        foreign = [self.stats[k] for k in FOREIGN]
         if any(foreign):
             text = '{} commands, {} sync messages and {} reports from untrusted writers ignored'
             return ERROR, text.format(*foreign), {**self.stats, 't_s': f'{self.world.t:.3f}'}
