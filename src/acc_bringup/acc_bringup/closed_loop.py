@@ -84,7 +84,7 @@ SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain
           'b_hat', 'a0_hat', 'a1_hat', 'a2_hat', 'residual', 'gear', 'mass_true',
           'inner_gated', 'inner_overridden', 'mass_hat', 'rls_frozen', 'rls_gear',
           'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd', 'gap_true',
-          'collision_speed', 'sup_brake_decel')
+          'collision_speed', 'sup_brake_decel', 'friction_meas', 'friction_true', 'friction_used')
 
 
 class Loop:
@@ -168,7 +168,9 @@ class Loop:
                       a1_hat=physical[..., 2], a2_hat=physical[..., 3], residual=rls.residual,
                       gear=obs.gear, mass_true=obs.mass_kg, mass_hat=rls.mass_kg(),
                       rls_frozen=rls.frozen, rls_gear=rls.gear, torque_cmd=command,
-                      gap_true=obs.gap_m, collision_speed=obs.collision_speed_mps)
+                      gap_true=obs.gap_m, collision_speed=obs.collision_speed_mps,
+                      friction_meas=m.friction, friction_true=obs.friction,
+                      friction_used=obs.friction_used)
         if sup is not None:
             values.update(sup_mode=sup.mode, safe_gap=sup.safe_gap_m, ttc=sup.ttc_s,
                           accel_cmd=sup.accel_cmd_mps2, sup_brake_decel=sup.brake_decel_mps2)

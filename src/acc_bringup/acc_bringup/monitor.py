@@ -27,9 +27,11 @@ from acc_common.node_tools import ProgressReporter
 SERIES_SPEC: dict[str, dict[str, str]] = {
     topics.VEHICLE_STATE: {'v_lead': 'lead_v_mps', 'v_ego': 'ego_v_mps',
                            'accel_ego': 'ego_a_mps2', 'gear': 'gear',
-                           'torque_applied': 'torque_applied_nm'},
+                           'torque_applied': 'torque_applied_nm',
+                           'friction_meas': 'road_friction'},
     topics.TRUTH: {'gain_true': 'gain_true', 'grade': 'grade_rad', 'mass_true': 'mass_kg',
-                   'gap_true': 'gap_m', 'collision_speed': 'collision_speed_mps'},
+                   'gap_true': 'gap_m', 'collision_speed': 'collision_speed_mps',
+                   'friction_true': 'road_friction', 'friction_used': 'friction_used'},
     topics.OUTER_STATE: {'gap': 'gap_m', 'desired_gap': 'desired_gap_m', 'a_ref': 'a_ref_mps2',
                          'relative_speed': 'relative_speed_mps'},
     topics.INNER_STATE: {

@@ -106,3 +106,9 @@ def sin(x: Any) -> Any:
     """numpy's sine for a float and an array alike (a float back for a float)."""
     value = np.sin(x)
     return float(value) if scalar(x) else value
+
+
+def cos(x: Any) -> Any:
+    """numpy's cosine for a float and an array alike (a float back for a float)."""
+    value = np.cos(x)
+    return float(value) if scalar(x) else value

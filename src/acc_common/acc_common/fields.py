@@ -13,7 +13,7 @@ from acc_common import topics
 LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
     topics.VEHICLE_STATE: (
         'lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear',
-        'torque_applied_nm'),
+        'torque_applied_nm', 'road_friction'),
     topics.OUTER_STATE: (
         'gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
         'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid'),
@@ -31,7 +31,8 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
         'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad'),
     topics.TRUTH: (
         'gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s', 'a2_per_m',
-        'torque_applied_nm', 'mass_kg', 'gear', 'gap_m', 'collision_speed_mps'),
+        'torque_applied_nm', 'mass_kg', 'gear', 'gap_m', 'collision_speed_mps', 'road_friction',
+        'friction_used'),
     topics.POWERTRAIN_STATUS: (
         'gear', 'torque_applied_nm'),
 }

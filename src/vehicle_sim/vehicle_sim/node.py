@@ -319,7 +319,8 @@ class VehicleSimNode(CountedNode):
                       float(pick(meas.x_ego, i)), float(pick(meas.v_ego, i)),
                       float(pick(meas.accel_ego, i)),
                       float(pitch_from_grade(pick(obs.grade_rad, i))),
-                      float(pick(obs.gear, i)), float(pick(obs.torque_applied, i)))
+                      float(pick(obs.gear, i)), float(pick(obs.torque_applied, i)),
+                      float(pick(meas.friction, i)))
             state_pub.publish(self._state_out.pack(ns, values))
             truth_pub.publish(self._truth_out.pack(ns, {
                 'gain_true': pick(obs.gain, i), 'grade_rad': pick(obs.grade_rad, i),
@@ -327,7 +328,9 @@ class VehicleSimNode(CountedNode):
                 'a1_per_s': pick(obs.a1_per_s, i), 'a2_per_m': pick(obs.a2_per_m, i),
                 'torque_applied_nm': pick(obs.torque_applied, i), 'mass_kg': pick(obs.mass_kg, i),
                 'gear': pick(obs.gear, i), 'gap_m': pick(obs.gap_m, i),
-                'collision_speed_mps': pick(obs.collision_speed_mps, i)}))
+                'collision_speed_mps': pick(obs.collision_speed_mps, i),
+                'road_friction': pick(obs.friction, i),
+                'friction_used': pick(obs.friction_used, i)}))
             # the standard topics, for whoever listens (1 us a topic to ask DDS)
             for topic, pub in derived:
                 if pub.get_subscription_count():

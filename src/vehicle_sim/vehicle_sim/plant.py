@@ -17,6 +17,11 @@ member ``i`` follows member ``i - 1``: its lead is that vehicle (position and sp
 sample, its length ``lead_length_m``), so the members are one string of followers, each with
 its own powertrain, load and road from the batch scenario, instead of n separate worlds.
 
+The road: the tyres carry the driveline's force only up to the road's friction
+(:func:`vehicle_sim.dynamics.tyre_acceleration`, the scenario's ``road.friction`` profile and
+``powertrain.drive_axle_load_share``); the observation reports the friction and how much of it
+the last interval used.
+
 Collisions: after every step the bumper gap ``x_lead - x_ego - L`` (``L`` the lead's length) is
 checked; at contact (gap <= 0) the time and the relative speed ``v_ego - v_lead`` are kept, the
 ego is put at the contact point with the lead's speed (no driving through the lead) and stays
@@ -32,7 +37,8 @@ import numpy as np
 from acc_common import elementwise as ew
 from acc_common.types import Real
 
-from vehicle_sim.dynamics import ego_acceleration, ego_step, lead_step
+from vehicle_sim.dynamics import (TyreLimits, ego_acceleration, ego_step, friction_utilisation,
+                                  lead_step, tyre_acceleration, tyre_limits)
 from vehicle_sim.scenario import Scenario
 from vehicle_sim.sensors import Actuator, Measurement, Sensors
 
@@ -58,6 +64,9 @@ class Observation(NamedTuple):
     a2_per_m: np.ndarray
     gap_m: np.ndarray      #: true bumper gap x_lead - x_ego - L [m]
     collision_speed_mps: np.ndarray  #: relative speed at contact; NaN while there was none
+    friction: np.ndarray   #: tyre-road friction coefficient at t_k [-]
+    friction_used: np.ndarray  #: share of the grip the tyres used over [t_k-1, t_k] (1: ABS
+    #: or traction control acting; 0 at k = 0) [-]
 
 
 class _Conditions(NamedTuple):
@@ -69,6 +78,8 @@ class _Conditions(NamedTuple):
     a0: Real
     a1: Real
     a2: Real
+    friction: Real
+    tyres: TyreLimits  #: what the road carries at this sample
 
 
 class WorldSim:
@@ -107,6 +118,7 @@ class WorldSim:
         self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
         self.accel_ego = full(0.0)
         self.torque_applied = full(0.0)
+        self.friction_used = full(0.0)
         self.lead_length = full(sc.lead_length_m)
         self.collision_t = full(np.nan)       #: time of contact [s] (NaN: none)
         self.collision_speed = full(np.nan)   #: v_ego - v_lead at contact [m/s]
@@ -165,14 +177,16 @@ class WorldSim:
         """
         sc = self.scenario
         t = self.t
+        grade, friction = sc.grade(t), sc.friction(t)
+        tyres = tyre_limits(friction, grade, sc.gravity_mps2, sc.drive_axle_load_share)
         if sc.gearbox is None:
             assert sc.gain is not None  # a powertrain without a gearbox has a gain profile
-            return _Conditions(sc.grade(t), sc.gain(t), np.nan, sc.a0_mps2, sc.a1_per_s,
-                               sc.a2_per_m)
+            return _Conditions(grade, sc.gain(t), np.nan, sc.a0_mps2, sc.a1_per_s,
+                               sc.a2_per_m, friction, tyres)
         mass = sc.mass_kg + sc.payload_kg(t)
         scale = sc.mass_kg / mass
-        return _Conditions(sc.grade(t), sc.gearbox.gain(self.gear, mass), mass, sc.a0_mps2,
-                           sc.a1_per_s * scale, sc.a2_per_m * scale)
+        return _Conditions(grade, sc.gearbox.gain(self.gear, mass), mass, sc.a0_mps2,
+                           sc.a1_per_s * scale, sc.a2_per_m * scale, friction, tyres)
 
     def observe(self) -> Observation:
         sc = self.scenario
@@ -181,7 +195,7 @@ class WorldSim:
                            self.x_ego, self.v_ego, self.accel_ego, here.grade_rad, here.gain,
                            self.lead_accel, self.gear, here.mass_kg, self.torque_applied,
                            here.a1, here.a2, self.x_lead - self.x_ego - self.lead_length,
-                           self.collision_speed)
+                           self.collision_speed, here.friction, self.friction_used)
 
     def measure(self) -> Measurement:
         """What the sensors report at the current sample (the scenario's sensor faults on the
@@ -191,13 +205,13 @@ class WorldSim:
             obs = self.observe()
             self._measured = (self.k, self.sensors.measure(obs.t, obs.x_lead, obs.v_lead,
                                                            obs.x_ego, obs.v_ego,
-                                                           obs.accel_ego))
+                                                           obs.accel_ego, obs.friction))
         return self._measured[1]
 
     def holding_torque(self) -> Real:
         """The torque that keeps the ego's speed over the next interval: it cancels the true
         road load, grade and disturbance of the current sample [N m] (an oracle: it knows the
-        true gain and mass)."""
+        true gain and mass; on a road that cannot carry it, the tyres give what they can)."""
         sc = self.scenario
         here = self._here
         v = self.v_ego
@@ -214,9 +228,14 @@ class WorldSim:
         here = self._here
         # the actuator: its dynamics (scenario faults), then its range
         torque = ew.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
+        disturbance = sc.disturbance(self.t)
         accel = ego_acceleration(here.gain, torque, self.v_ego, here.grade_rad, here.a0, here.a1,
-                                 here.a2, sc.gravity_mps2, sc.disturbance(self.t))
+                                 here.a2, sc.gravity_mps2, disturbance, here.tyres)
+        road = accel - tyre_acceleration(here.gain * torque, here.tyres)  # load, grade, d
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
+        # the force the tyres passed: all of it moving, what held the car once it stood
+        self.friction_used = ew.clip(friction_utilisation(self.accel_ego - road, here.tyres),
+                                     0.0, 1.0)
         self.torque_applied = torque
         if sc.gearbox is not None:  # the schedule picks the gear of the next interval
             self.gear = sc.gearbox.shift(self.gear, self.v_ego)

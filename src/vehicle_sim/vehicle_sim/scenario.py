@@ -28,6 +28,15 @@ from vehicle_sim.gearbox import Gearbox
 from vehicle_sim.profiles import Constant, Profile, profile_from_spec
 from vehicle_sim.sensors import FaultModels, fault_models_from_spec
 
+#: Tyre-road friction of a road whose scenario gives none: dry asphalt (docs/safety.md, "The
+#: road", has the figures by surface and where they come from).
+DRY_FRICTION = 0.9
+#: Road friction a scenario may give, per sample (below: no road; above: racing slicks).
+FRICTION_RANGE = (0.05, 1.3)
+#: The driven axle's share of the normal load when a scenario gives none: a two-axle truck or
+#: car driven on one axle (docs/safety.md, "The road").
+DRIVE_AXLE_LOAD_SHARE = 0.6
+
 #: What a scenario's ``faults`` may do to a node of the graph (the harness, acc-run, does it).
 FAULT_ACTIONS = ('hang', 'kill')
 
@@ -89,6 +98,10 @@ class Scenario:
     faults: tuple = ()               #: :class:`Fault` events, by time
     cut_in: CutIn | None = None      #: a vehicle cutting in (it becomes the lead)
     lead_length_m: float = 4.8       #: the lead's length: contact at x_lead - x_ego - L <= 0
+    #: tyre-road friction coefficient mu(t) of the road (vehicle_sim.dynamics) [-]
+    friction: Profile = Constant(DRY_FRICTION)
+    #: the driven axle's share of the normal load: propulsion is limited to s mu g cos(alpha)
+    drive_axle_load_share: float = DRIVE_AXLE_LOAD_SHARE
     fault_models: FaultModels = FaultModels()  #: sensor and actuator faults (none by default)
     #: ``()`` for one world; ``(n,)`` for a batch scenario of n members (set on validation)
     batch_shape: tuple = ()
@@ -109,10 +122,11 @@ _TOP = {'name', 'description', 'dt_s', 'duration_s', 'gravity_mps2', 'lead', 'eg
         'platoon'}  # the string it makes (vehicle_sim.platoon); a single drive is follower 1
 _LEAD = {'x0_m', 'v0_mps', 'v_min_mps', 'accel_mps2', 'cut_in', 'cut_out', 'length_m'}
 _EGO = {'x0_m', 'v0_mps'}
-_ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m'}
+_ROAD = {'grade_rad', 'a0_mps2', 'a1_per_s', 'a2_per_m', 'friction'}
 _POWERTRAIN = {'gain', 'mass_kg', 'payload_kg', 'wheel_radius_m', 'efficiency', 'gear_ratios',
-               'upshift_mps', 'downshift_mps', 'torque_min_nm', 'torque_max_nm'}
-_GEARBOX = _POWERTRAIN - {'gain', 'torque_min_nm', 'torque_max_nm'}
+               'upshift_mps', 'downshift_mps', 'torque_min_nm', 'torque_max_nm',
+               'drive_axle_load_share'}
+_GEARBOX = _POWERTRAIN - {'gain', 'torque_min_nm', 'torque_max_nm', 'drive_axle_load_share'}
 
 
 def _section(data: Mapping, key: str, allowed: set, where: str) -> Mapping:
@@ -219,6 +233,26 @@ def _cut_in(lead: Mapping, where: str) -> CutIn | None:
                  _num(spec, 'vehicle_length_m', at, 0.0, 30.0, 4.8))
 
 
+def _friction(road: Mapping, dt: float, duration: float, where: str) -> Profile:
+    """The road's friction profile, checked at every sample of the drive (a profile is free in
+    shape, but the plant divides by it)."""
+    profile = profile_from_spec(road.get('friction', DRY_FRICTION), f'{where}: road.friction')
+    times = np.arange(int(duration / dt) + 1) * dt
+    values = np.asarray(profile(times[:, None] if _batched(profile) else times), dtype=float)
+    lo, hi = FRICTION_RANGE
+    bad = ~np.isfinite(values) | (values < lo) | (values > hi)
+    if np.any(bad):
+        k = np.argwhere(bad)[0]
+        raise ConfigError(f'{where}: road.friction is {values[tuple(k)]} at t = '
+                          f'{times[k[0]]:.2f} s' + (f' (member {k[1]})' if len(k) > 1 else '')
+                          + f', outside [{lo}, {hi}]')
+    return profile
+
+
+def _batched(profile: Profile) -> bool:
+    return bool(_arrays(profile))
+
+
 def _faults(data: Mapping, where: str) -> tuple:
     items = data.get('faults', [])
     if not isinstance(items, (list, tuple)):
@@ -279,6 +313,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = '<dict>') -> Scena
         faults=_faults(data, source),
         cut_in=_cut_in(lead, source),
         lead_length_m=_num(lead, 'length_m', f'{source}: lead', 0.0, 30.0, 4.8),
+        friction=_friction(road, dt, duration, source),
+        drive_axle_load_share=_num(powertrain, 'drive_axle_load_share',
+                                   f'{source}: powertrain', 0.05, 1.0, DRIVE_AXLE_LOAD_SHARE),
         fault_models=fault_models_from_spec(_mapping(data, 'sensors', source),
                                             _mapping(data, 'actuator', source), source, _num),
     )

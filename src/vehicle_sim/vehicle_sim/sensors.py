@@ -27,8 +27,11 @@ import numpy as np
 
 from acc_common.types import Real
 
-#: The measured signals and what they perturb.
-SIGNALS = ('lead_position', 'lead_speed', 'ego_speed', 'ego_accel')
+#: The measured signals and what they perturb.  ``road_friction`` is the road-condition input
+#: (docs/safety.md, "The road"): the friction coefficient as the brake system's estimate or a
+#: road-condition sensor reports it.  New signals go at the end: each draws from the seed's
+#: stream of its index, so the earlier ones keep their noise.
+SIGNALS = ('lead_position', 'lead_speed', 'ego_speed', 'ego_accel', 'road_friction')
 
 
 @dataclass(frozen=True)
@@ -194,15 +197,15 @@ class Actuator:
 class Measurement:
     """What the sensors report at one sample (what the simulator publishes)."""
 
-    __slots__ = ('x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego')
+    __slots__ = ('x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'friction')
 
-    def __init__(self, x_lead, v_lead, x_ego, v_ego, accel_ego) -> None:
+    def __init__(self, x_lead, v_lead, x_ego, v_ego, accel_ego, friction=math.nan) -> None:
         self.x_lead, self.v_lead, self.x_ego = x_lead, v_lead, x_ego
-        self.v_ego, self.accel_ego = v_ego, accel_ego
+        self.v_ego, self.accel_ego, self.friction = v_ego, accel_ego, friction
 
 
 class Sensors:
-    """The four measured signals of the plant, each with its own seeded generator."""
+    """The measured signals of the plant, each with its own seeded generator."""
 
     def __init__(self, models: FaultModels, dt_s: float, batch_shape: tuple = ()) -> None:
         self.models = models
@@ -220,13 +223,14 @@ class Sensors:
                      else None)
             self.sensors[name] = Sensor(faults, dt_s, noise, batch_shape)
 
-    def measure(self, t: float, x_lead, v_lead, x_ego, v_ego, accel_ego) -> Measurement:
+    def measure(self, t: float, x_lead, v_lead, x_ego, v_ego, accel_ego,
+                friction=math.nan) -> Measurement:
         """The measurement of one sample; the lead's position carries the range error, so the
         gap the controllers compute from it carries it too."""
         s = self.sensors
         return Measurement(s['lead_position'].measure(t, x_lead), s['lead_speed'].measure(
             t, v_lead), x_ego, s['ego_speed'].measure(t, v_ego),
-            s['ego_accel'].measure(t, accel_ego))
+            s['ego_accel'].measure(t, accel_ego), s['road_friction'].measure(t, friction))
 
 
 def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: str,
