@@ -12,7 +12,7 @@ from acc_common import topics
 from acc_common.conversions import as_dict, quaternion_pitch, stamp_ns
 from acc_common.derived import OUTER_FIELDS, TYPES, DerivedMessages, source_of
 
-VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5)  # the state fields, in order
+VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5, 0.9)  # the state fields, in order
 NS = 12_340_000_000
 
 
@@ -22,7 +22,7 @@ def test_every_derived_topic_carries_its_field_of_the_state_at_its_stamp():
     assert set(got) == set(topics.DERIVED) == set(TYPES) - {topics.ACCEL_REF}
     for topic, msg in got.items():
         assert isinstance(msg, TYPES[topic]), topic
-    lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied = VALUES
+    lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied, _friction = VALUES
     assert got[topics.LEAD_POSE].pose.position.x == lead_x
     assert got[topics.LEAD_POSE].pose.orientation.w == 1.0
     assert got[topics.LEAD_TWIST].twist.linear.x == lead_v
@@ -42,7 +42,7 @@ def test_the_messages_survive_serialization_and_are_refilled_not_reallocated():
     derived = DerivedMessages()
     first = {t: serialize_message(m) for t, m in derived.messages(NS, VALUES)}
     pose = derived.of(topics.EGO_POSE)
-    derived.fill(NS + 10_000_000, (0.0,) * 5 + (0.0, 1.0, 0.0))
+    derived.fill(NS + 10_000_000, (0.0,) * 5 + (0.0, 1.0, 0.0, 0.9))
     assert derived.of(topics.EGO_POSE) is pose  # the same object, refilled
     back = deserialize_message(first[topics.EGO_TWIST], TYPES[topics.EGO_TWIST])
     assert back.twist.linear.x == VALUES[3] and stamp_ns(back.header.stamp) == NS

@@ -122,7 +122,7 @@ class Loop:
         obs = world.observe()     # the truth (series of the truth topic)
         m = world.measure()       # what the sensors report: all the controllers see
         s = gap(m.x_lead, m.x_ego, configs.outer.vehicle_length_m)
-        outer = accel_reference(configs.outer, s, m.v_ego, m.v_lead)
+        outer = accel_reference(configs.outer, s, m.v_ego, m.v_lead, m.friction, obs.grade_rad)
         silent = self.hang_at_s is not None and obs.t >= self.hang_at_s
         if self.inner is None:
             self.inner = AdaptiveInnerLoop(configs.inner, m.v_ego, self.batch_shape)
@@ -146,7 +146,8 @@ class Loop:
                                              cfg.watchdog_timeout_s + 1e-9)
             sup = self.supervisor.command(self.scenario.dt_s if obs.k else 0.0, s_sup,
                                           m.v_ego, m.v_lead, None if silent else out.torque,
-                                          age, obs.gear, m.accel_ego, obs.grade_rad)
+                                          age, obs.gear, m.accel_ego, obs.grade_rad,
+                                          m.friction)
             command = sup.torque_nm
         rls = self.rls
         if self._prev is not None:

@@ -110,8 +110,30 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
         if len(failures) > 20:
             lines.append(f'- ... {len(failures) - 20} more in `failures/`')
         lines.append('')
+    lines += _unavoidable(spec, table)
     (out / 'report.md').write_text('\n'.join(lines), encoding='utf-8')
     return {'summary': summary, 'figures': figures}
+
+
+def _unavoidable(spec, table, count: int = 20) -> list[str]:
+    """The collisions the reference could not avoid either, listed (the fastest first) with
+    their parameters: physics, not a failure of the stack, and a person should see which."""
+    c = _columns(table)
+    rows = np.flatnonzero(c['verdict'] == 'unavoidable')
+    if not len(rows):
+        return []
+    rows = rows[np.argsort(-np.nan_to_num(c['collision_speed_mps'][rows]), kind='stable')]
+    names = [d.name for d in spec.dimensions]
+    lines = ['## Unavoidable collisions (the reference collides too; the fastest first)', '',
+             '| drive | collision speed [m/s] | ' + ' | '.join(names) + ' |',
+             '|---|---|' + '---|' * len(names)]
+    for i in rows[:count]:
+        lines.append(f'| {int(c["drive"][i])} | {c["collision_speed_mps"][i]:.2f} | '
+                     + ' | '.join(f'{c[n][i]:.4g}' for n in names) + ' |')
+    if len(rows) > count:
+        lines.append(f'\n... and {len(rows) - count} more (`verdict == "unavoidable"` in '
+                     '`results.parquet`).')
+    return lines + ['']
 
 
 def _pyplot():

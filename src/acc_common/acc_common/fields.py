@@ -28,7 +28,7 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
     topics.SUPERVISOR_STATE: (
         'mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m', 'safe_gap_m',
         'ttc_s', 'command_age_s', 'gear', 'transition', 'brake_decel_mps2',
-        'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad'),
+        'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad', 'friction'),
     topics.TRUTH: (
         'gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s', 'a2_per_m',
         'torque_applied_nm', 'mass_kg', 'gear', 'gap_m', 'collision_speed_mps', 'road_friction',

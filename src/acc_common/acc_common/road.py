@@ -15,6 +15,8 @@ from typing import NamedTuple
 from acc_common import elementwise as ew
 from acc_common.types import Real
 
+#: Standard gravity, for the controllers' use of the law (the plant takes its scenario's) [m/s^2].
+GRAVITY_MPS2 = 9.81
 #: A friction coefficient outside this range is no road (a sensor's report is then invalid).
 FRICTION_PLAUSIBLE = (0.05, 1.3)
 

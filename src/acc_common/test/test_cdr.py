@@ -24,7 +24,7 @@ def samples():
     rng = np.random.default_rng(3)
     special = [0.0, -0.0, 1e-300, -1e300, math.inf, -math.inf, math.nan]
     for i in range(200):
-        values = list(rng.normal(size=8) * [100, 30, 100, 30, 3, 0.05, 3, 2000])
+        values = list(rng.normal(size=9) * [100, 30, 100, 30, 3, 0.05, 3, 2000, 1])
         if i < 2 * len(special):  # in the positions, speeds, accel and torque (not pitch, gear)
             values[(0, 1, 2, 3, 4, 7)[i % 6]] = special[i % len(special)]
         values[6] = float(int(abs(values[6])) + 1)  # a gear
@@ -80,6 +80,6 @@ def test_state_bytes_are_read_back_to_their_numbers_and_other_bytes_are_not():
         assert np.array_equal(np.array(got), np.array(expected), equal_nan=True)
     # another layout, a short or a longer message, other bytes: not read (the slow path judges)
     other = serialize_message(fill(labelled_array(('a', 'b')), 1, (1.0, 2.0)))
-    good = serialize_message(fill(state, 5, [1.0] * 8))
+    good = serialize_message(fill(state, 5, [1.0] * len(STATE_FIELDS)))
     for data in (other, good[:-8], good + b'\x00' * 8, b'', b'\x00\x01\x00\x00'):
         assert fast.state.unpack(data) is None

@@ -57,8 +57,8 @@ class AccOuterNode(CountedNode):
         self._derived = SerializedDerived()  # its bytes, as the recorder rebuilds them
         self._state_out = LabelledOutput(STATE_FIELDS)
         state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])  # read from its bytes
-        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps'),
-                                  state.fields)
+        self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps',
+                                   'road_friction', 'pitch_rad'), state.fields)
         self.inputs = GuardedInputs(
             self, [(topics.VEHICLE_STATE, Float64MultiArray, state)],
             self._on_sample, self._on_missing, topics.SAMPLE_QOS, timeout,
@@ -72,7 +72,7 @@ class AccOuterNode(CountedNode):
             f'{cfg.accel_max_mps2}] m/s^2')
 
     def _on_sample(self, ns: int, parts: dict) -> None:
-        x_lead, v_lead, x_ego, v_ego = self._state(parts[topics.VEHICLE_STATE])
+        x_lead, v_lead, x_ego, v_ego, friction, pitch = self._state(parts[topics.VEHICLE_STATE])
         if not all_finite(x_lead, v_lead, x_ego, v_ego):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (x_L={x_lead},'
                               f' v_L={v_lead}, x={x_ego}, v={v_ego}); holding a_ref <= 0')
@@ -87,7 +87,8 @@ class AccOuterNode(CountedNode):
             return
         cfg = self.params.config
         s = gap(x_lead, x_ego, cfg.vehicle_length_m)
-        out = accel_reference(cfg, s, v_ego, v_lead)
+        grade = -pitch if math.isfinite(pitch) else 0.0  # REP 103: uphill is negative pitch
+        out = accel_reference(cfg, s, v_ego, v_lead, friction, grade)
         a_ref = float(out.a_ref)
         self._last_a_ref = a_ref
         self._publish(ns, {

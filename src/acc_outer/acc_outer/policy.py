@@ -10,6 +10,8 @@ Lesson section 3 (equations of 3, 3.1 and 3.2); Ioannou & Chien (1993).
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -18,7 +20,8 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
-from acc_common.elementwise import clip, minimum, where
+from acc_common.elementwise import clip, maximum, minimum, where
+from acc_common.road import GRAVITY_MPS2, accel_range, plausible_friction, tyre_limits
 
 #: Modes reported in :class:`OuterOutput.mode`.
 MODE_GAP = 0.0
@@ -48,6 +51,12 @@ class OuterConfig:
                                      '[m]', 0.0, 50.0)
     stop_decel_mps2: float = param(1.0, 'Deceleration that completes a stop [m/s^2]', 0.05,
                                    5.0)
+    friction_use_share: float = param(0.9, 'Share of the road-condition input\'s friction '
+                                      'coefficient a_ref may use: no reference beyond what '
+                                      'the road carries (acc_common.road) [-]', 0.1, 1.0)
+    drive_axle_load_share: float = param(0.6, 'The driven axle\'s share of the normal load '
+                                         '(the vehicle\'s calibration): the most the road '
+                                         'carries when accelerating [-]', 0.05, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -76,8 +85,21 @@ def gap(x_lead: Real, x_ego: Real, vehicle_length_m: float) -> Real:
     return x_lead - x_ego - vehicle_length_m
 
 
+def road_accel_limits(cfg: OuterConfig, friction: Real, grade_rad: Real) -> tuple[Real, Real]:
+    """``[a_min, a_max]`` no wider than the road allows at ``friction_use_share`` of the
+    reported friction (:func:`acc_common.road.accel_range`); the configured limits alone while
+    the report is invalid (the supervisor answers that)."""
+    limits = tyre_limits(cfg.friction_use_share * friction, grade_rad, GRAVITY_MPS2,
+                         cfg.drive_axle_load_share)
+    lo, hi = accel_range(limits, grade_rad, GRAVITY_MPS2)
+    known = plausible_friction(friction)
+    return (where(known, maximum(cfg.accel_min_mps2, lo), cfg.accel_min_mps2),
+            where(known, minimum(cfg.accel_max_mps2, hi), cfg.accel_max_mps2))
+
+
 def accel_reference(cfg: OuterConfig, s: Real, v: Real,
-                    v_lead: Real) -> OuterOutput:
+                    v_lead: Real, friction: Real = math.nan,
+                    grade_rad: Real = 0.0) -> OuterOutput:
     """CTH policy ``a_ref = sat[a_min, a_max](min(a_g, a_v))``.
 
     Parameters
@@ -88,6 +110,9 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
         Gap [m].
     v, v_lead
         Ego and lead speed [m/s].
+    friction, grade_rad
+        The road-condition input's friction coefficient and the grade: the saturation is no
+        wider than the road allows (:func:`road_accel_limits`; NaN: the configured limits).
 
     Notes
     -----
@@ -102,10 +127,10 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
     a_speed = cfg.kp_speed * (cfg.speed_setpoint_mps - v)
     # elementwise: numbers for one vehicle (no numpy call per operation), arrays for a batch
     a_min_sel = minimum(a_gap, a_speed)
-    a_ref = clip(a_min_sel, cfg.accel_min_mps2, cfg.accel_max_mps2)
+    a_lo, a_hi = road_accel_limits(cfg, friction, grade_rad)
+    a_ref = clip(a_min_sel, a_lo, a_hi)
     mode = where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
-    saturated = where(a_min_sel < cfg.accel_min_mps2, -1.0,
-                      where(a_min_sel > cfg.accel_max_mps2, 1.0, 0.0))
+    saturated = where(a_min_sel < a_lo, -1.0, where(a_min_sel > a_hi, 1.0, 0.0))
     stopping = np.zeros(np.shape(a_ref), dtype=bool) if np.ndim(a_ref) else False
     if cfg.stop_speed_mps > 0:
         stopping = ((v < cfg.stop_speed_mps) & (v_lead < cfg.stop_speed_mps)

@@ -82,13 +82,15 @@ class SafetySupervisorNode(CountedNode):
             self._on_state, self._on_state_missing, topics.SAMPLE_QOS, self.wait_s,
             on_restart=self._restart)
         self._state = FieldPicker(('lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps',
-                                   'ego_a_mps2', 'pitch_rad', 'gear'), state.fields)
+                                   'ego_a_mps2', 'pitch_rad', 'gear', 'road_friction'),
+                                  state.fields)
         self._request_sub = self.create_trusted_subscription(
             WrenchStamped, topics.TORQUE_REQUEST, self._on_request, topics.SAMPLE_QOS,
             self.inputs.foreign)
         #: the requests waiting for their sample: stamp -> (torque, wall time it came)
         self._requests: dict[int, tuple[float, float]] = {}
-        self._pending: tuple | None = None  # (ns, gap, v, v_lead, gear, accel, grade) waiting
+        #: (ns, gap, v, v_lead, gear, accel, grade, friction) waiting for its decision
+        self._pending: tuple | None = None
         self._waiting_since: float | None = None  # wall time of the first unanswered state
         self._last_answered_ns = -1
         self._last_request_wall: float | None = None
@@ -124,13 +126,14 @@ class SafetySupervisorNode(CountedNode):
 
     # -- inputs -------------------------------------------------------------------------------
     def _on_state(self, ns: int, parts: dict) -> None:
-        x_lead, v_lead, x_ego, v, accel, pitch, gear = self._state(parts[topics.VEHICLE_STATE])
+        x_lead, v_lead, x_ego, v, accel, pitch, gear, friction = self._state(
+            parts[topics.VEHICLE_STATE])
         grade = -pitch  # REP 103: uphill is negative pitch
         waiting_since = self._waiting_since
         if self._pending is not None:  # real time: a newer sample before the request came
             self._decide(None)           # answer the old one (hold), so none goes unanswered
         self._pending = (ns, x_lead - x_ego - self.vehicle_length_m, v, v_lead, gear, accel,
-                         grade)
+                         grade, friction)
         self._waiting_since = waiting_since or time.monotonic()
         self._try_answer()
 
@@ -138,7 +141,7 @@ class SafetySupervisorNode(CountedNode):
         """A sample whose own inputs never completed: answer it as a fault (invalid input)."""
         if ns <= self._last_answered_ns:
             return
-        self._pending = (ns, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+        self._pending = (ns, *(math.nan,) * 7)
         request = self._requests.pop(ns, None)
         self._decide(None if request is None else request[0])
 
@@ -208,7 +211,7 @@ class SafetySupervisorNode(CountedNode):
     def _decide(self, request: float | None) -> None:
         if self._pending is None:  # nothing waits for a decision
             return
-        ns, gap_m, v, v_lead, gear, accel, grade = self._pending
+        ns, gap_m, v, v_lead, gear, accel, grade, friction = self._pending
         self._pending = None
         now = time.monotonic()
         dt = (ns - self._last_ns) * 1e-9 if self._last_ns is not None else 0.0
@@ -223,7 +226,7 @@ class SafetySupervisorNode(CountedNode):
                 age = now - self._last_request_wall if self._last_request_wall else math.inf
         self._waiting_since = None
         previous = self.core.mode
-        d = self.core.command(dt, gap_m, v, v_lead, request, age, gear, accel, grade)
+        d = self.core.command(dt, gap_m, v, v_lead, request, age, gear, accel, grade, friction)
         self.decision = d
         self._last_answered_ns = ns
         self.stats['samples'] += 1
@@ -235,7 +238,7 @@ class SafetySupervisorNode(CountedNode):
             'safe_gap_m': d.safe_gap_m, 'ttc_s': d.ttc_s, 'command_age_s': age, 'gear': gear,
             'transition': d.transition, 'brake_decel_mps2': d.brake_decel_mps2,
             'loop_correction_mps2': d.loop_correction_mps2, 'accel_meas_mps2': accel,
-            'grade_rad': grade}))
+            'grade_rad': grade, 'friction': d.friction}))
         if d.transition:
             self._transition(ns, previous, d.mode, d.reason)
         self.diagnostics.tick(ns)

@@ -7,9 +7,10 @@ what reaches the vehicle:
 * a kinematic margin ``s_safe`` (:func:`safe_gap`): the lesson's
   ``s0 + h v + max(0, v^2 - v_L^2) / (2 a_brake)``, made honest about what section 6.2 says it
   leaves out: the supervisor's own reaction delay, the deceleration the vehicle can *achieve
-  now* (:func:`achievable_decel`: full braking of the engaged gear for the heaviest admissible
-  load, on the measured grade), and a lead that brakes harder than that (its measured
-  deceleration);
+  now* (:func:`achievable_decel`: full braking of the engaged gear for the heaviest
+  admissible load, no more than the road's friction carries, on the measured grade; and no
+  more than full braking was measured to achieve in this emergency), and a lead that brakes
+  harder than that (its measured deceleration);
 * emergency braking (OVERRIDE) when ``s <= s_safe``, with the actuator's full braking authority
   (``torque_min_nm``) at once, released with hysteresis when ``s > s_safe + margin`` for
   ``release_time_s``; a negative gap is a collision, so it is an emergency, never a fault;
@@ -47,8 +48,9 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
-from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
+from acc_common.elementwise import (clip, cos, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
+from acc_common.road import plausible_friction
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
 
@@ -129,6 +131,16 @@ class SupervisorConfig:
                                  'emergency braking [N m]', -1e6, 0.0)
     torque_max_nm: float = param(2500.0, 'Largest propulsion torque the supervisor passes '
                                  '[N m]', 0.0, 1e6)
+    friction_use_share: float = param(0.9, 'Share of the road-condition input\'s friction '
+                                      'coefficient the margin counts on (the input\'s '
+                                      'uncertainty) [-]', 0.1, 1.0)
+    friction_fallback: float = param(0.3, 'Friction coefficient the margin assumes while the '
+                                     'road-condition input is invalid (not finite, or outside '
+                                     '[0.05, 1.3]): a snowy road [-]', 0.05, 1.3)
+    brake_settle_s: float = param(0.5, 'Full braking commanded for this long: the deceleration '
+                                  'measured from then on is what full braking achieves here, '
+                                  'and the margin counts on no more for the rest of the '
+                                  'emergency [s]', 0.0, 5.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -139,18 +151,21 @@ class SupervisorConfig:
 
 
 def achievable_decel(cfg: SupervisorConfig, gain: Real,
-                     grade_rad: Real) -> Real:
+                     grade_rad: Real, friction: Real = math.inf) -> Real:
     """Deceleration that full braking achieves at least now, capped at ``brake_decel_mps2``.
 
-    ``b_g |T_min| / mass_ratio_max + g sin(alpha)`` [m/s^2]: the engaged gear's calibrated gain
-    ``gain`` scaled to the heaviest admissible load (a bound, not a measurement: it holds
-    before the first braking and cannot be talked down by a load the supervisor has not seen),
-    on the measured grade (uphill helps, downhill costs).  Road load, which helps, is left out.
-    Gears only shift down while braking, and a lower gear has the larger gain, so the bound of
-    the engaged gear holds for the rest of the stop.
+    ``min(b_g |T_min| / mass_ratio_max, s_f mu g cos(alpha)) + g sin(alpha)`` [m/s^2]: the
+    engaged gear's calibrated gain ``gain`` scaled to the heaviest admissible load (a bound,
+    not a measurement: it holds before the first braking and cannot be talked down by a load
+    the supervisor has not seen), no more than the road carries (``friction`` as the
+    road-condition input reports it, counted at ``friction_use_share``: the law of
+    :mod:`acc_common.road`), on the measured grade (uphill helps, downhill costs).  Road load,
+    which helps, is left out.  Gears only shift down while braking, and a lower gear has the
+    larger gain, so the bound of the engaged gear holds for the rest of the stop.
     """
     full = gain * -cfg.torque_min_nm / cfg.mass_ratio_max
-    decel = full + cfg.gravity_mps2 * sin(grade_rad)
+    road = cfg.friction_use_share * friction * cfg.gravity_mps2 * cos(grade_rad)
+    decel = minimum(full, road) + cfg.gravity_mps2 * sin(grade_rad)
     return clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
@@ -247,6 +262,7 @@ class TorqueDecision(NamedTuple):
     reason: str             #: why the mode is what it is (for the log and /diagnostics)
     brake_decel_mps2: Real = math.nan  #: the achievable deceleration the margin assumed
     loop_correction_mps2: Real = 0.0   #: the deceleration loop's correction
+    friction: Real = math.nan          #: the friction coefficient the margin assumed
 
 
 def nominal_gain(cfg: SupervisorConfig, gear):
@@ -306,6 +322,8 @@ class Supervisor:
         self._held = self._full(False)           # the last command could not follow the loop
         self._propulsive = self._full(0.0)       # the last command, as b_g T [m/s^2]
         self.response = self._full(1.0)          # measured braking response over the model's
+        self._braking_for = self._full(0.0)      # full braking commanded for this long [s]
+        self.decel_achieved = self._full(math.inf)  # what full braking achieved here [m/s^2]
 
     @property
     def mode(self):
@@ -326,11 +344,14 @@ class Supervisor:
         return where(isfinite(decel), decel, 0.0)
 
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
-             ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan) -> Decision:
+             ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan,
+             road_decel_mps2=math.inf) -> Decision:
         """Decide the acceleration passed to the vehicle for this sample.
 
         ``ego_decel_mps2`` is the deceleration the margin may count on (default
-        ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`).
+        ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`);
+        ``road_decel_mps2`` the most the road gives as reported (inf: unknown), beyond which
+        no controlled deceleration is asked (the tyres would only slip).
         """
         cfg = self.cfg
         gap, v, v_lead, requested_mps2, accel_meas_mps2, grade_rad = (
@@ -365,11 +386,14 @@ class Supervisor:
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
             accel = where(leaving, clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2),
                           self.accel)
-            target = clip(requested_mps2, -cfg.decel_max_mps2, cfg.accel_max_mps2)
+            # no controlled deceleration beyond what the road gives (as reported)
+            decel_max = minimum(cfg.decel_max_mps2, maximum(road_decel_mps2, DECEL_FLOOR_MPS2))
+            target = clip(requested_mps2, -decel_max, cfg.accel_max_mps2)
             controlled = logical_or(mode == Mode.FAULT, mode == Mode.FALLBACK)
             self.accel = where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
-                where(controlled, limit_rate(accel, -cfg.fallback_decel_mps2, jerk_step),
+                where(controlled, limit_rate(accel, -minimum(cfg.fallback_decel_mps2, decel_max),
+                                             jerk_step),
                       limit_rate(accel, target, jerk_step)))
             ttc = where(kinematic, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
@@ -377,17 +401,23 @@ class Supervisor:
         return Decision(mode, self.accel, s_safe, ttc, transition)
 
     def command(self, dt: float, gap, v, v_lead, torque_request, command_age_s,
-                gear=1.0, accel_meas_mps2=math.nan, grade_rad=0.0) -> TorqueDecision:
+                gear=1.0, accel_meas_mps2=math.nan, grade_rad=0.0,
+                friction=math.nan) -> TorqueDecision:
         """Decide the torque passed to the vehicle for this sample (see the module notes).
 
         ``torque_request`` is None when the controller's request for this sample is missing
         (the last command is held until the watchdog trips); ``command_age_s`` is the time
         since the last request arrived.  ``accel_meas_mps2`` is the acceleration measured over
-        the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive).
+        the last interval (/ego/accel), ``grade_rad`` the road grade (uphill positive),
+        ``friction`` the road-condition input's friction coefficient (``friction_fallback``
+        while it is invalid).  The margin counts on no more deceleration than full braking
+        was measured to achieve in this emergency (``brake_settle_s``), whatever the road's
+        input says: a road-condition input that reports a dry road on ice is found out by the
+        first emergency braking.
         """
         cfg = self.cfg
-        gap, v, v_lead, grade_rad, accel_meas_mps2 = (
-            self._input(x) for x in (gap, v, v_lead, grade_rad, accel_meas_mps2))
+        gap, v, v_lead, grade_rad, accel_meas_mps2, friction = (
+            self._input(x) for x in (gap, v, v_lead, grade_rad, accel_meas_mps2, friction))
         if self.batch_shape == ():
             gear = float(gear)
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):  # arrays only
@@ -397,8 +427,19 @@ class Supervisor:
             gain = nominal_gain(cfg, gear)
             model_gain = where(isfinite(gain), gain, min(cfg.gear_gains_nominal))
             grade_ok = logical_and(isfinite(grade_rad), abs(grade_rad) <= cfg.grade_max_rad)
-            a_e = achievable_decel(cfg, model_gain, where(grade_ok, grade_rad,
-                                                          -cfg.grade_max_rad))
+            reported = plausible_friction(friction)
+            friction = where(reported, friction, cfg.friction_fallback)
+            grade_sup = where(grade_ok, grade_rad, -cfg.grade_max_rad)
+            # what full braking achieved in this emergency, once it has settled (moving)
+            settled = logical_and(self._mode == Mode.OVERRIDE,
+                                  self._braking_for >= cfg.brake_settle_s,
+                                  isfinite(accel_meas_mps2), v > STANDSTILL_SPEED_MPS)
+            self.decel_achieved = where(settled, minimum(self.decel_achieved, maximum(
+                -accel_meas_mps2, DECEL_FLOOR_MPS2)), self.decel_achieved)
+            a_e = minimum(achievable_decel(cfg, model_gain, grade_sup, friction),
+                          self.decel_achieved)
+            road_decel = where(reported, friction * cfg.gravity_mps2 * cos(grade_sup)
+                               + cfg.gravity_mps2 * sin(grade_sup), math.inf)
             # what the loop learns from the interval just measured (taken if it goes on)
             loop_on = isfinite(self._loop_target)
             learned = where(loop_on, decel_loop_step(self.correction, self._loop_target,
@@ -416,7 +457,7 @@ class Supervisor:
             requested = (self.accel if torque_request is None
                          else gain * self._input(torque_request))
         d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),
-                      command_age_s, a_e, grade_rad, accel_meas_mps2)
+                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel)
         mode = int(d.mode) if self.batch_shape == () else d.mode
         accel = self.accel  # what step() decided, in the acceleration domain
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -455,9 +496,11 @@ class Supervisor:
             torque = clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
         self._held = logical_or(held, torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
+        self._braking_for = where(override, self._braking_for + dt, 0.0)
+        self.decel_achieved = where(override, self.decel_achieved, math.inf)  # per emergency
         if self.batch_shape != ():
             return TorqueDecision(mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
-                                  d.transition, '', a_e, self.correction)
+                                  d.transition, '', a_e, self.correction, friction)
         if d.mode == Mode.OVERRIDE:
             reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
                       f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
@@ -469,4 +512,5 @@ class Supervisor:
         else:
             reason = 'nominal'
         return TorqueDecision(d.mode, float(torque), float(self._propulsive), d.safe_gap_m,
-                              d.ttc_s, d.transition, reason, float(a_e), float(self.correction))
+                              d.ttc_s, d.transition, reason, float(a_e), float(self.correction),
+                              float(friction))

@@ -37,7 +37,7 @@ def series(rows, name):
 
 def test_every_family_has_a_test_and_its_defaults_build():
     tested = {'lead_braking', 'approach', 'cut_in', 'cut_out', 'stop_and_go', 'grade_step',
-              'payload_step', 'gain_step'}
+              'payload_step', 'gain_step', 'friction_step'}
     assert set(FAMILIES) == tested
     for name in FAMILIES:
         data = family_dict(name, base('reference' if name == 'gain_step' else
@@ -55,6 +55,21 @@ def test_lead_braking_members_brake_as_given():
     k = int(2.0 / sc.dt_s)
     assert np.allclose((v_lead[k] - v_lead[k + 100]) / 1.0, decel, rtol=1e-9)
     assert np.all(v_lead[-1][1:] == 0.0) and v_lead[-1][0] > 0.0  # 8 m/s^2 stops in 2.5 s
+
+
+def test_friction_step_members_brake_on_the_road_they_reach():
+    """The lead brakes at 6 m/s^2; at 1.5 s the road steps to each member's friction, and the
+    lead then brakes no harder than that road carries (mu g on the flat)."""
+    friction = np.array([0.9, 0.3, 0.1])
+    sc = batch_scenario('friction_step', base(), {
+        'speed_mps': 25.0, 'decel_mps2': 6.0, 'brake_at_s': 1.0, 'at_s': 1.5,
+        'friction_before': 0.9, 'friction': friction}, duration_s=5.0)
+    rows = drive_plant(sc, 4.0, None)
+    assert series(rows, 'friction')[100].tolist() == [0.9] * 3  # before the step
+    assert series(rows, 'friction')[200].tolist() == friction.tolist()
+    decel = -series(rows, 'lead_accel')
+    assert np.allclose(decel[120], 6.0)  # braking on the dry road
+    assert np.allclose(decel[300], np.minimum(6.0, friction * 9.81))
 
 
 def test_approach_to_a_stationary_lead():

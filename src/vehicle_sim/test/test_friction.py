@@ -121,16 +121,14 @@ def test_the_road_condition_sensor_takes_the_fault_models():
 
 
 def test_preventability_brakes_on_the_same_road():
-    """The reference brakes with the same plant: on ice it stops later, and a lead that a dry
-    road would let it avoid is hit on ice."""
-    def braking(friction):
-        return truck(friction, extra={
-            'lead': {'x0_m': 25.0 + 4.8 + 20.0, 'v0_mps': 20.0,
-                     'accel_mps2': {'type': 'piecewise', 'default': 0.0,
-                                    'segments': [[1.0, 30.0, -6.0]]}},
-            'ego': {'x0_m': 0.0, 'v0_mps': 20.0}})
-    dry, icy = reference_drive(braking(0.9)), reference_drive(braking(0.1))
+    """The reference brakes with the same plant: a stopped vehicle 40 m ahead of a truck at
+    20 m/s is avoided on a dry road (about 33 m to stop after 0.5 s) and hit on ice."""
+    def approach(friction):
+        return truck(friction, extra={'lead': {'x0_m': 40.0 + 4.8, 'v0_mps': 0.0},
+                                      'ego': {'x0_m': 0.0, 'v0_mps': 20.0}})
+    dry, icy = reference_drive(approach(0.9)), reference_drive(approach(0.1))
     assert bool(dry.preventable) and not bool(icy.preventable)
+    assert float(dry.margin_m) > 3.0
 
 
 @pytest.mark.parametrize('bad', [0.0, -0.1, 2.0, {'type': 'steps', 'initial': 0.5,

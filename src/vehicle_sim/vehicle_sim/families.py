@@ -24,6 +24,8 @@ cut-out cases; the lateral motion reduced to the moment the new lead appears):
 ``payload_step``   at ``at_s`` the payload steps to ``payload_kg`` (a gearbox base).
 ``gain_step``      at ``at_s`` the propulsion gain steps by ``gain_ratio`` (a base with a gain
                    profile, no gearbox).
+``friction_step``  CCRb on a road whose friction steps from ``friction_before`` to
+                   ``friction`` at ``at_s`` (a wet patch, ice), while the lead brakes.
 
 Every family also takes *overrides*: any number of the scenario by its dotted path
 (``road.grade_rad``, ``powertrain.payload_kg``, ``sensors.lead_position.noise_std``,
@@ -153,6 +155,12 @@ def _gain_step(data: dict, p: dict) -> None:
                                   'steps': [[p['at_s'], gain * p['gain_ratio']]]}
 
 
+def _friction_step(data: dict, p: dict) -> None:
+    _lead_braking(data, p)
+    data['road']['friction'] = {'type': 'steps', 'initial': p['friction_before'],
+                                'steps': [[p['at_s'], p['friction']]]}
+
+
 _P = FamilyParameter
 _SPEED = _P('speed_mps', 0.5, 40.0, 25.0, 'Initial speed of the ego (and of the lead) [m/s]')
 _HEADWAY = _P('headway_s', 0.2, 6.0, 1.7, 'Initial bumper gap over the speed [s] (at least 2 m)')
@@ -194,6 +202,15 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         _SPEED, _HEADWAY, _P('at_s', 0.0, 1e4, 10.0, 'When the gain steps [s]'),
         _P('gain_ratio', 0.2, 5.0, 0.5, 'Gain after the step over the gain before [-]')),
      _gain_step),
+    Family('friction_step', 'The lead brakes while the road\'s friction steps (a wet patch, ice)',
+           (_SPEED, _HEADWAY,
+            _P('decel_mps2', 0.5, 10.0, 6.0, 'Lead deceleration (no more than the road '
+               'carries) [m/s^2]'),
+            _P('brake_at_s', 0.0, 1e4, 5.0, 'When the lead starts braking [s]'),
+            _P('at_s', 0.0, 1e4, 5.5, 'When the friction steps [s]'),
+            _P('friction_before', 0.05, 1.3, 0.9, 'Friction coefficient before the step [-]'),
+            _P('friction', 0.05, 1.3, 0.3, 'Friction coefficient after the step [-]')),
+           _friction_step),
 )}
 
 

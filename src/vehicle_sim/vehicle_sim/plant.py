@@ -20,7 +20,8 @@ its own powertrain, load and road from the batch scenario, instead of n separate
 The road: the tyres carry the driveline's force only up to the road's friction
 (:func:`vehicle_sim.dynamics.tyre_acceleration`, the scenario's ``road.friction`` profile and
 ``powertrain.drive_axle_load_share``); the observation reports the friction and how much of it
-the last interval used.
+the last interval used.  The lead drives on the same road: its acceleration profile is
+limited to what the road carries at each sample (:func:`acc_common.road.accel_range`).
 
 Collisions: after every step the bumper gap ``x_lead - x_ego - L`` (``L`` the lead's length) is
 checked; at contact (gap <= 0) the time and the relative speed ``v_ego - v_lead`` are kept, the
@@ -37,6 +38,7 @@ import numpy as np
 from acc_common import elementwise as ew
 from acc_common.types import Real
 
+from acc_common.road import accel_range
 from vehicle_sim.dynamics import (TyreLimits, ego_acceleration, ego_step, friction_utilisation,
                                   lead_step, tyre_acceleration, tyre_limits)
 from vehicle_sim.scenario import Scenario
@@ -157,7 +159,11 @@ class WorldSim:
                                    + cut.gap_fraction * bumper_gap, self.x_lead)
             self.v_lead = np.where(now, cut.v_mps, self.v_lead)
             self.lead_length = np.where(now, cut.vehicle_length_m, self.lead_length)
-        self.lead_accel = sc.lead_accel(self.t)
+        # the lead is on the same road: it brakes and accelerates no harder than it carries
+        grade = sc.grade(self.t)
+        lo, hi = accel_range(tyre_limits(sc.friction(self.t), grade, sc.gravity_mps2,
+                                         sc.drive_axle_load_share), grade, sc.gravity_mps2)
+        self.lead_accel = ew.clip(sc.lead_accel(self.t), lo, hi)
         self.x_lead, self.v_lead = lead_step(self.x_lead, self.v_lead, self.lead_accel, sc.dt_s,
                                              sc.lead_v_min_mps)
         if self.platoon:  # each follower's lead is the vehicle ahead, at this sample

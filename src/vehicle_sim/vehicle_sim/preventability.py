@@ -9,12 +9,16 @@ and the actuator's range; it knows the true vehicle (an oracle), which the stack
 
 1. From the scenario's initial state it holds the ego's initial speed (the torque that cancels
    the true road load and grade, within the actuator's range).
-2. A *hazard* is the first sample at which the lead brakes harder than ``hazard_decel_mps2``,
-   a vehicle cuts in, or the time to collision falls to ``hazard_ttc_s``.
+2. A *hazard* is the first sample at which the lead brakes harder than ``hazard_decel_mps2``
+   (or than ``hazard_friction_share`` of what the road carries, ``mu g cos(alpha)``: on ice no
+   lead can brake at 1 m/s^2), a vehicle cuts in, or the time to collision falls to
+   ``hazard_ttc_s``.
 3. ``reaction_time_s`` after the hazard it starts braking: the torque ramps linearly from the
    holding torque to the actuator's strongest braking (``torque_min_nm`` of the scenario) over
    ``brake_rise_time_s``, and stays there to a standstill (the gearbox shifts down on the way,
-   as it does for the stack).
+   as it does for the stack).  It brakes on the same road as the stack, with the plant's tyre
+   model: the true friction limits it as it limits the stack (a careful driver's stop on ice
+   is still a stop on ice; ABS holds the tyres at the limit).
 
 The drive is *preventable* when this reference keeps a positive bumper gap to the end; its
 smallest gap is the *reference margin*.  A collision of the stack in a preventable drive is the
@@ -52,6 +56,9 @@ class ReferenceDriver:
                                      '[s]', 0.0, 5.0)
     hazard_decel_mps2: float = param(1.0, 'A lead braking harder than this is a hazard '
                                      '[m/s^2]', 0.0, 20.0)
+    hazard_friction_share: float = param(0.5, '... or harder than this share of what the road '
+                                         'carries (mu g cos(alpha)): on ice a lead cannot brake '
+                                         'at hazard_decel_mps2 at all [-]', 0.0, 1.0)
     hazard_ttc_s: float = param(4.0, 'A time to collision this short is a hazard [s]',
                                 0.0, 60.0)
 
@@ -111,8 +118,10 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
         obs = world.observe()
         margin = np.minimum(margin, obs.gap_m)
         ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
-        now = ((obs.lead_accel < -driver.hazard_decel_mps2) | (ttc <= driver.hazard_ttc_s)
-               | (obs.k == cut_k))
+        road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
+            obs.grade_rad)
+        now = ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
+               | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
         hazard = np.where(np.isnan(hazard) & now, obs.t, hazard)
         start = hazard + reaction
         braking = obs.t >= start - 1e-9  # NaN hazard: never

@@ -6,7 +6,7 @@ description: >-
   Truck laden (12.5 t payload: 25 t) follows a lead at 25 m/s at the policy gap on a flat road; at 10 s the lead brakes
   at 7.0 m/s^2 to a standstill. 3-speed gearbox, brakes of -10 kN m.
 dt_s: 0.01
-duration_s: 25.0
+duration_s: 30.0
 gravity_mps2: 9.81
 lead:
   x0_m: 48.0

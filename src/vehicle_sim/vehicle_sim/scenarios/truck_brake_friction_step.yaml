@@ -1,0 +1,31 @@
+# Emergency braking onto a slippery patch: the lead brakes hard on a dry road and both reach a
+# patch of packed snow half a second later, in front of a truck at the policy gap (docs/safety.md, "The road").  Preventable by the reference, which
+# brakes on the same road; the supervised stack must stop behind it:
+#   acc-run --supervisor --params supervised --scenario THIS
+name: truck_brake_friction_step
+description: >-
+  Truck unladen (12.5 t) follows a lead at 25 m/s at the policy gap on a dry road; at 10 s the lead brakes at 6.0 m/s^2, and at 10.5 s the friction drops from 0.9 to 0.3 (the lead then brakes as hard as the snow lets it). 3-speed gearbox, brakes of -10 kN m.
+dt_s: 0.01
+duration_s: 30.0
+gravity_mps2: 9.81
+lead:
+  x0_m: 47.8
+  v0_mps: 25.0
+  v_min_mps: 0.0
+  length_m: 4.8
+  accel_mps2: {type: piecewise, default: 0.0, segments: [[10.0, 30.0, -6.0]]}
+ego:
+  x0_m: 0.0
+  v0_mps: 25.0
+road: {grade_rad: 0.0, a0_mps2: 0.08, a1_per_s: 0.005, a2_per_m: 0.0004,
+       friction: {type: steps, initial: 0.9, steps: [[10.5, 0.3]]}}
+powertrain:
+  mass_kg: 12500.0
+  payload_kg: 0.0
+  wheel_radius_m: 0.32
+  efficiency: 0.9
+  gear_ratios: [9.6, 6.4, 4.0]
+  upshift_mps: [7.0, 14.0]
+  downshift_mps: [5.0, 12.0]
+  torque_min_nm: -10000.0
+  torque_max_nm: 2500.0
