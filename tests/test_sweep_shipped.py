@@ -1,5 +1,6 @@
-"""The shipped lead-braking sweep (2,048 drives of the supervised truck, Sobol): no preventable
-drive collides or comes closer than the margin; its report is what docs/sweeps holds."""
+"""The shipped sweeps: the lead-braking one (2,048 drives of the supervised truck, Sobol) and the
+friction one (1,024 drives, roads from dry to ice): no preventable drive collides or comes closer
+than the margin, and no drive fails; their reports are what docs/sweeps holds."""
 
 from importlib import resources
 
@@ -9,6 +10,7 @@ import pyarrow.parquet as pq
 from acc_bringup.sweep import main
 
 SHIPPED = str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml')
+FRICTION = str(resources.files('acc_bringup') / 'sweeps' / 'friction_truck.yaml')
 
 
 def test_the_shipped_lead_braking_sweep_has_no_preventable_collision(tmp_path):
@@ -23,3 +25,19 @@ def test_the_shipped_lead_braking_sweep_has_no_preventable_collision(tmp_path):
     assert np.min(np.array(table['min_gap_m'])[preventable]) >= 2.0
     assert code == 0
     assert 'collisions among the preventable (target 0) | 0 |' in (out / 'report.md').read_text()
+
+
+def test_the_shipped_friction_sweep_stops_wherever_the_road_lets_the_reference_stop(tmp_path):
+    out = tmp_path / 'sweep'
+    code = main([FRICTION, '--out', str(out), '--workers', '2', '--no-progress', '--no-plots'])
+    table = {k: np.array(v) for k, v in pq.read_table(out / 'results.parquet').to_pydict().items()}
+    assert sorted(table['drive']) == list(range(1024))
+    assert table['road.friction'].min() < 0.11 and table['road.friction'].max() > 0.99
+    preventable = table['preventable'] == 1.0
+    assert np.count_nonzero(preventable) > 900
+    assert not np.any(table['collision'].astype(bool) & preventable)
+    assert np.min(table['min_gap_m'][preventable]) >= 2.0
+    assert not np.any(table['verdict'] == 'fail') and code == 0
+    # icy drives are in it and stop too: the road, not luck
+    icy = preventable & (table['road.friction'] < 0.2)
+    assert np.count_nonzero(icy) > 50 and np.min(table['min_gap_m'][icy]) >= 2.0

@@ -81,3 +81,22 @@ def test_stop_and_go_completes_the_stop_behind_a_stopped_lead():
     assert out.stopping.tolist() == [True, False, False]
     assert out.a_ref[0] <= -1.0
     assert accel_reference(LESSON, 8.5, 0.2, 0.0).a_ref > -1.0  # off by default
+
+
+def test_the_reference_stays_within_what_the_road_carries():
+    """0.9 of the reported friction: braking to mu g cos + g sin, driving to s mu g cos - g sin;
+    a report that is no road leaves the configured limits."""
+    import math
+    cfg = OuterConfig()
+    hard = accel_reference(cfg, 5.0, 25.0, 0.0, 0.1, 0.0)  # far too close to a stopped lead
+    assert hard.a_ref == pytest.approx(-0.9 * 0.1 * 9.81) and hard.saturated == -1.0
+    free = accel_reference(cfg, 500.0, 5.0, 30.0, 0.1, 0.05)  # far behind, on an icy climb
+    assert free.a_ref == pytest.approx(max(0.6 * 0.9 * 0.1 * 9.81 * math.cos(0.05)
+                                           - 9.81 * math.sin(0.05), 0.0))
+    dry = accel_reference(cfg, 5.0, 25.0, 0.0, 0.9, 0.0)
+    assert dry.a_ref == cfg.accel_min_mps2  # a dry road does not bind
+    for bad in (math.nan, 0.0, 5.0):
+        assert accel_reference(cfg, 5.0, 25.0, 0.0, bad, 0.0).a_ref == cfg.accel_min_mps2
+    batch = accel_reference(cfg, np.array([5.0, 5.0]), 25.0, 0.0, np.array([0.1, 0.9]), 0.0)
+    assert batch.a_ref[0] == pytest.approx(-0.9 * 0.1 * 9.81)
+    assert batch.a_ref[1] == cfg.accel_min_mps2

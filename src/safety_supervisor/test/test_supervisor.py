@@ -203,3 +203,56 @@ def test_a_request_clipped_at_the_comfort_limit_is_achieved_when_laden():
     jumps = [abs(b[0] - a[0]) / DT for a, b in zip(out, out[1:])]
     assert max(jumps) <= CFG.jerk_max_mps3 * 1.01
     assert out[-1][1].torque_nm == pytest.approx(-1.0 / CFG.gear_gains_nominal[0])
+
+
+# -- the road (issue 22) -----------------------------------------------------------------------
+def test_the_achievable_deceleration_is_no_more_than_the_road_carries():
+    gain = CFG.gear_gains_nominal[0]
+    brakes = gain * -CFG.torque_min_nm / CFG.mass_ratio_max  # 4.5 m/s^2 for the laden bound
+    dry = achievable_decel(CFG, gain, 0.0, 0.9)
+    assert dry == brakes == achievable_decel(CFG, gain, 0.0)  # dry: the brakes bind, not the road
+    for friction in (0.1, 0.3, 0.5):
+        for grade in (-0.06, 0.0, 0.06):
+            a_e = achievable_decel(CFG, gain, grade, friction)
+            expected = min(brakes, CFG.friction_use_share * friction * 9.81 * math.cos(grade)
+                           ) + 9.81 * math.sin(grade)
+            assert a_e == pytest.approx(max(expected, 0.1)), (friction, grade)
+    # the margin on ice is the longer one
+    assert safe_gap(CFG, 20.0, 0.0, achievable_decel(CFG, gain, 0.0, 0.1)) > 150.0
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -0.2, 0.0, 3.0])
+def test_an_invalid_road_report_is_a_snowy_road_for_the_margin_not_a_fault(bad):
+    sup = Supervisor(CFG)
+    d = sup.command(DT, 200.0, 20.0, 20.0, 0.0, 0.0, 1.0, 0.0, 0.0, bad)
+    assert d.mode == Mode.NOMINAL and d.friction == CFG.friction_fallback
+    assert d.brake_decel_mps2 == pytest.approx(CFG.friction_use_share * CFG.friction_fallback
+                                               * 9.81)
+
+
+def test_a_road_report_of_dry_on_ice_is_found_out_by_the_first_emergency_braking():
+    """The report says 0.9; the vehicle decelerates at 1 m/s^2 at full braking.  Once full
+    braking has settled, the margin counts on what was measured, for the rest of the emergency,
+    and the override is not released on the report's word."""
+    sup = Supervisor(CFG)
+    v, gap, decels = 20.0, 30.0, []
+    for k in range(150):
+        d = sup.command(DT if k else 0.0, gap, v, 0.0, 0.0, 0.0, 1.0,
+                        -1.0 if k else 0.0, 0.0, 0.9)
+        decels.append(d.brake_decel_mps2)
+        v = max(0.0, v - DT * 1.0)
+        gap -= DT * v
+    assert decels[0] == achievable_decel(CFG, CFG.gear_gains_nominal[0], 0.0)  # the report's
+    assert d.mode == Mode.OVERRIDE
+    assert decels[-1] == pytest.approx(1.0)  # measured, not reported
+    assert d.safe_gap_m > safe_gap(CFG, v, 0.0, decels[0])
+
+
+def test_controlled_decelerations_ask_no_more_than_the_reported_road():
+    sup = Supervisor(CFG)
+    request = -8.0 / CFG.gear_gains_nominal[0]
+    for k in range(400):  # NOMINAL, the request clipped at the comfort limit and the road
+        d = sup.command(DT if k else 0.0, 300.0, 20.0, 20.0, request, 0.0, 1.0, math.nan,
+                        0.0, 0.15)
+    assert d.mode == Mode.NOMINAL
+    assert -d.accel_cmd_mps2 <= 0.15 * 9.81 + 1e-9
