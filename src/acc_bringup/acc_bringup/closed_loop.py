@@ -131,7 +131,7 @@ class Loop:
             self._out = inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
                                           obs.gear if self.uses_status else None,
                                           obs.torque_applied if self.uses_status and obs.k > 0
-                                          else None)
+                                          else None, m.friction)
             self._last_request_t = obs.t
         out = self._out
         if out is None:
@@ -151,7 +151,8 @@ class Loop:
             command = sup.torque_nm
         rls = self.rls
         if self._prev is not None:
-            rls.update(self._prev[0], m.v_ego, m.accel_ego, self._prev[1], self._prev[2])
+            rls.update(self._prev[0], m.v_ego, m.accel_ego, self._prev[1], self._prev[2],
+                       m.friction)
         physical = rls.physical
         values = {'t': obs.t, 'x_lead': m.x_lead, 'v_lead': m.v_lead, 'x_ego': m.x_ego,
                   'v_ego': m.v_ego, 'accel_ego': m.accel_ego, 'grade': obs.grade_rad,

@@ -30,8 +30,9 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ordered, check_ranges, param, require
-from acc_common.elementwise import clip, minimum, scalar, where
+from acc_common.elementwise import clip, logical_and, logical_or, minimum, scalar, where
 from acc_common.linalg import dot
+from acc_common.road import plausible_friction, tyre_limits
 
 N_THETA = 5
 
@@ -90,6 +91,13 @@ class AdaptiveConfig:
     gear_gains_nominal: tuple = param((1.0e-3,), 'Nominal propulsion gain b_g of each gear, '
                                       'gear 1 first (with gear_scheduling) [m/s^2 per N m]',
                                       1e-7, 1.0)
+    road_gating: bool = param(False, 'No gradient adaptation while the command asks the tyres '
+                              'for more than the road-condition input says the road carries '
+                              '(T / theta_0 beyond acc_common.road\'s limits): the tyres '
+                              'slip, and the model b T no longer holds')
+    drive_axle_load_share: float = param(0.6, 'The driven axle\'s share of the normal load (the '
+                                         'vehicle\'s calibration), for road_gating [-]',
+                                         0.05, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -262,12 +270,14 @@ class AdaptiveInnerLoop:
 
     def update(self, a_ref: Real, v: Real, grade_rad: Real,
                gear: Real | None = None,
-               torque_applied: Real | None = None) -> InnerOutput:
+               torque_applied: Real | None = None,
+               friction: Real | None = None) -> InnerOutput:
         """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat.
 
         ``gear`` is the engaged gear (used with ``gear_scheduling``); ``torque_applied`` what
         the vehicle applied over the last interval (the powertrain's status), which tells
-        whether the last command was overridden.  Both may be omitted (the lesson's loop).
+        whether the last command was overridden; ``friction`` the road-condition input (used
+        with ``road_gating``).  All may be omitted (the lesson's loop).
         """
         cfg = self.cfg
         ts = cfg.sample_time_s
@@ -301,6 +311,8 @@ class AdaptiveInnerLoop:
         in_dead_zone = abs(e) <= cfg.dead_zone_mps if cfg.dead_zone_mps > 0 else zeros
         gated = in_dead_zone | holding | ((saturated != 0.0) | rate_limited | overridden
                                            if cfg.saturation_gating else False)
+        if cfg.road_gating and friction is not None:
+            gated = gated | self._beyond_road(torque, theta, friction, grade_rad)
         if self.robust:
             scale = self._scale[..., None]
             theta_next, at_bound = robust_step(theta, phi, e, self._gamma, ts,
@@ -320,10 +332,19 @@ class AdaptiveInnerLoop:
                            np.asarray(overridden), np.asarray(rate_limited), used_gear,
                            np.asarray(holding))
 
+    def _beyond_road(self, torque: Real, theta: Real, friction: Real, grade_rad: Real) -> Real:
+        """The command asks for a tyre force the road cannot carry (as reported; a report that
+        is no road gates nothing): ``T / theta_0`` is the law's own estimate of ``b T``."""
+        limits = tyre_limits(friction, grade_rad, self.cfg.gravity_mps2,
+                             self.cfg.drive_axle_load_share)
+        tyre = torque / theta[..., 0]
+        beyond = logical_or(tyre < -limits.brake_mps2, tyre > limits.drive_mps2)
+        return np.asarray(logical_and(plausible_friction(friction), beyond))
+
     @property
     def robust(self) -> bool:
         """True when any robust modification of sections 6 and 6.1 is switched on."""
         cfg = self.cfg
         return (cfg.saturation_gating or cfg.sigma_leakage > 0 or cfg.dead_zone_mps > 0
                 or cfg.gear_scheduling or cfg.torque_rate_max_nmps > 0 or cfg.bumpless_transfer
-                or cfg.standstill_hold_nm > 0)
+                or cfg.standstill_hold_nm > 0 or cfg.road_gating)

@@ -78,7 +78,8 @@ class AdaptiveInnerNode(CountedNode):
         inputs = [(topics.OUTER_STATE, Float64MultiArray, outer),
                   (topics.VEHICLE_STATE, Float64MultiArray, state)]
         self._outer = FieldPicker(('a_ref_mps2',), outer.fields)
-        self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm'),
+        self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm',
+                                   'road_friction'),
                                   state.fields)
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
@@ -95,7 +96,8 @@ class AdaptiveInnerNode(CountedNode):
 
     def _on_sample(self, ns: int, parts: dict) -> None:
         a_ref, = self._outer(parts[topics.OUTER_STATE])
-        v, pitch, status_gear, status_applied = self._state(parts[topics.VEHICLE_STATE])
+        v, pitch, status_gear, status_applied, friction = self._state(
+            parts[topics.VEHICLE_STATE])
         gear: float | None = status_gear if self.use_status else None  # the lesson's law: no
         applied: float | None = status_applied if self.use_status else None  # gear, no torque
         if not all_finite(a_ref, v, pitch, *((gear, applied) if self.use_status else ())):
@@ -115,7 +117,8 @@ class AdaptiveInnerNode(CountedNode):
             return
         if self.loop is None:
             self.loop = AdaptiveInnerLoop(self.params.config, v0=v)
-        out = self.loop.update(a_ref, v, -pitch, None if gear is None else int(gear), applied)
+        out = self.loop.update(a_ref, v, -pitch, None if gear is None else int(gear), applied,
+                               friction)
         torque = float(out.torque)
         self._last_torque = torque
         self._samples += 1

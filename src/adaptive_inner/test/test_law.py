@@ -175,3 +175,18 @@ def test_a_runtime_change_projects_on_the_box_of_the_engaged_gear():
     before = loop.theta_hat.copy()
     loop.set_config(replace(cfg, kv_inner=2.0))
     assert np.array_equal(loop.theta_hat, before), 'inside gear 2 box: kept, not cut to gear 1'
+
+
+def test_road_gating_stops_adaptation_only_where_the_road_cannot_carry_the_command():
+    """theta_0 = 900 (b = 1/900): a braking command of about -2000 N m asks the tyres for about
+    2.2 m/s^2, beyond an icy road (0.98 m/s^2) and within a dry one (8.8 m/s^2)."""
+    cfg = replace(LESSON, road_gating=True, torque_min_nm=-10000.0)
+    for friction, gated in ((0.1, True), (0.9, False), (float('nan'), False)):
+        loop = AdaptiveInnerLoop(cfg, v0=20.0)
+        out = loop.update(-1.0, 21.0, 0.0, friction=friction)  # above v_c: it brakes
+        assert -2500.0 < out.torque < -1500.0
+        assert bool(out.gated) == gated, friction
+        assert np.array_equal(out.theta_next, out.theta) == gated
+    # off (the lesson's law), the road is not looked at
+    loop = AdaptiveInnerLoop(LESSON, v0=20.0)
+    assert not bool(loop.update(-1.0, 21.0, 0.0, friction=0.1).gated)

@@ -76,7 +76,8 @@ class RlsMonitorNode(CountedNode):
         state = LabelledInput(LABELLED_FIELDS[topics.VEHICLE_STATE])  # both read from bytes
         inputs = [(topics.VEHICLE_STATE, Float64MultiArray, state),
                   (topics.TORQUE_CMD, WrenchStamped, wrench_input())]
-        self._state = FieldPicker(('ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear'),
+        self._state = FieldPicker(('ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear',
+                                   'road_friction'),
                                   state.fields)
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
@@ -94,7 +95,7 @@ class RlsMonitorNode(CountedNode):
         self.estimator.set_config(cfg)
 
     def _on_sample(self, ns: int, parts: dict) -> None:
-        v, accel, pitch, gear = self._state(parts[topics.VEHICLE_STATE])
+        v, accel, pitch, gear, friction = self._state(parts[topics.VEHICLE_STATE])
         grade = -pitch
         torque = parts[topics.TORQUE_CMD][TORQUE_Y]
         if self.params.config.gear_mode == 'single':  # one bank: the gear is not its business
@@ -119,7 +120,7 @@ class RlsMonitorNode(CountedNode):
         if self._previous is not None:
             torque_prev, grade_prev, gear_prev = self._previous
             updated = self.estimator.update(torque_prev, v, accel, grade_prev,
-                                            int(gear_prev)) is not None
+                                            int(gear_prev), friction) is not None
             if updated:
                 if self._updates % HEALTH_EVERY_UPDATES == 0:
                     self._trace, self._cond = covariance_health(self.estimator.covariance)

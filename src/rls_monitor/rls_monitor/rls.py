@@ -22,7 +22,9 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
+from acc_common import elementwise as ew
 from acc_common.elementwise import all_of, scalar
+from acc_common.road import plausible_friction, tyre_limits
 from acc_common.linalg import dot, matvec, vecmat
 
 N_BETA = 4
@@ -77,6 +79,11 @@ class RlsConfig:
     standstill_speed_mps: float = param(0.0, 'No update for an interval that ends at or below '
                                         'this speed: at rest the brakes hold the car and the '
                                         'model does not apply [m/s]', 0.0, 10.0)
+    road_share_max: float = param(0.0, 'No update for an interval whose measured tyre force, '
+                                  'abs(a + g sin(alpha)), reached this share of what the '
+                                  'road-condition input says the road carries (mu g cos(alpha)): '
+                                  'the tyres were at the limit and b T did not reach the road; '
+                                  '0 = off [-]', 0.0, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -546,9 +553,10 @@ class GearRls:
             return gear - 1
         return 0 if self.batch_shape == () else np.zeros_like(gear)
 
-    def update(self, torque, v, accel, grade_rad, gear=1) -> RlsStep | None:
+    def update(self, torque, v, accel, grade_rad, gear=1, friction=None) -> RlsStep | None:
         """Fold in an interval driven in ``gear``.  One vehicle: the step, or None when no
-        update was made; a batch: None (the state tells)."""
+        update was made; a batch: None (the state tells).  ``friction`` is the road-condition
+        input (used with ``road_share_max``)."""
         cfg = self.cfg
         shape = self.batch_shape
         one = shape == ()  # one vehicle: numbers, no array built for its flags
@@ -574,6 +582,8 @@ class GearRls:
         self._started = True
         still = (v if one else np.asarray(v, dtype=float)) <= cfg.standstill_speed_mps
         skip = validating | still
+        if cfg.road_share_max > 0 and friction is not None:
+            skip = skip | self._at_road_limit(accel, grade_rad, friction)
         self._skipped = self._skipped + skip
         if all_of(skip):
             return None
@@ -588,6 +598,15 @@ class GearRls:
             return _flat(np.asarray(x, dtype=float), shape)[members]
         self.bank.update(each(torque), each(v), each(accel), each(grade_rad), rows=rows)
         return None
+
+    def _at_road_limit(self, accel, grade_rad, friction):
+        """The interval's measured tyre force reached ``road_share_max`` of the road (as
+        reported; a report that is no road stops nothing)."""
+        g = self.cfg.gravity_mps2
+        limit = tyre_limits(friction, grade_rad, g, 1.0).brake_mps2
+        tyre = accel + g * ew.sin(grade_rad)
+        return ew.logical_and(plausible_friction(friction),
+                              abs(tyre) >= self.cfg.road_share_max * limit)
 
     def _rows(self, index: Real) -> Real:
         """Flat rows of the banks' arrays: bank ``index`` of each vehicle."""

@@ -198,3 +198,15 @@ def test_one_vehicles_window_add_equals_the_batch_add_bit_for_bit():
         assert np.array_equal(one._count, batch._count)
     assert np.array_equal(one._buffer, batch._buffer)
     assert not np.any(one.information[[0, 2]])  # the other rows untouched
+
+
+def test_no_update_from_an_interval_at_the_roads_limit():
+    """On ice (0.98 m/s^2 of grip) a measured 0.95 m/s^2 of braking is the tyres at the limit:
+    with road_share_max the interval is not used; on a dry road the same interval is."""
+    from rls_monitor.rls import GearRls
+    cfg = replace(LESSON, road_share_max=0.5)
+    for friction, used in ((0.1, False), (0.9, True), (float('nan'), True)):
+        rls = GearRls(cfg)
+        step = rls.update(-2000.0, 20.0, -0.95, 0.0, 1, friction)
+        assert (step is not None) == used, friction
+    assert GearRls(LESSON).update(-2000.0, 20.0, -0.95, 0.0, 1, 0.1) is not None  # off

@@ -22,6 +22,7 @@ adaptive_inner:
     standstill_hold_nm: 400.0
     gear_scheduling: true
     gear_gains_nominal: [2.16e-3, 1.44e-3, 9.0e-4]
+    road_gating: true
 rls_monitor:
   ros__parameters:
     gear_mode: banks
@@ -33,6 +34,7 @@ rls_monitor:
     excitation_gating: true
     covariance_trace_max: 10000.0
     beta_init: [2.0, 0.1, 0.1, 0.1]
+    road_share_max: 0.5
 safety_supervisor:
   ros__parameters:
     gear_gains_nominal: [2.16e-3, 1.44e-3, 9.0e-4]
