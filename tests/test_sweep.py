@@ -172,3 +172,22 @@ def test_bad_specs_are_refused_in_one_line(tmp_path, capsys, change, message):
     assert main([str(spec), '--out', str(tmp_path / 'o'), '--no-progress']) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and 'Traceback' not in err
+
+
+def test_a_resume_after_the_stacks_parameters_changed_is_refused(tmp_path):
+    """The table must be one stack's: chunks of the old parameters are not resumed under new
+    ones (measured before: a sweep resumed all its chunks after supervised.yaml changed)."""
+    from importlib import resources
+    params = tmp_path / 'stack.yaml'
+    params.write_text((resources.files('acc_bringup') / 'config' / 'supervised.yaml')
+                      .read_text(encoding='utf-8'), encoding='utf-8')
+    spec = write_spec(tmp_path, duration_s=1.0, stack={'params': [str(params)],
+                                                       'supervisor': True},
+                      sampling={'method': 'lhs', 'drives': 8, 'seed': 5})
+    out = tmp_path / 'out'
+    Sweep(str(spec), out).run(progress=False)
+    assert Sweep(str(spec), out).run(progress=False)['resumed'] == 8  # unchanged: resumed
+    params.write_text(params.read_text(encoding='utf-8').replace(
+        'stop_decel_mps2: 1.0', 'stop_decel_mps2: 1.5'), encoding='utf-8')
+    with pytest.raises(Exception, match='another sweep'):
+        Sweep(str(spec), out).run(progress=False)

@@ -245,7 +245,21 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         'min_speed_mps': float(np.nanmin(v)),
         'min_true_gap_m': (float(np.nanmin(series['gap_true']))
                            if np.any(np.isfinite(series.get('gap_true', np.nan))) else None),
+        **_road(series, dt),
     }
+
+
+def _road(series: dict[str, np.ndarray], dt: float) -> dict[str, Any]:
+    """The road of the drive (the truth): its friction, and how long the tyres were at its
+    limit (ABS or traction control acting) while the vehicle moved or tried to."""
+    friction = series.get('friction_true')
+    used = series.get('friction_used')
+    if friction is None or used is None or not np.any(np.isfinite(friction)):
+        return {}
+    at_limit = used >= 1.0 - 1e-9
+    return {'friction_min': float(np.nanmin(friction)),
+            'friction_max': float(np.nanmax(friction)),
+            'friction_limited_s': float(np.count_nonzero(at_limit) * dt)}
 
 
 def write_trajectory(series: dict[str, np.ndarray], path: Path) -> None:

@@ -297,15 +297,23 @@ class Summary(RunParts):
     def _print_summary(self, m: dict[str, Any]) -> None:
         lines = [f'acc-run: scenario {m["scenario"]!r}, {m["mode"]}, {m["time_mode"]}, '
                  f'executor {m["executor"]}']
+        safety = m.get('safety')
         if 'min_gap_m' in m:
-            lines += [f'  minimum gap             {m["min_gap_m"]:.3f} m',
+            true = (safety or {}).get('min_true_gap_m')
+            lines += [f'  minimum gap             {m["min_gap_m"]:.3f} m'
+                      + (f' measured, {true:.3f} m true' if true is not None else ''),
                       f'  max tracking error      {m["max_tracking_error_mps"]:.3f} m/s',
                       f'  final b_hat             {m["final_b_hat"]:.6e}']
         if m['wall_time_s']:
             lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
                          f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
         lines.append(f'  samples                 {m["samples"]} (expected {self.n_messages})')
-        safety = m.get('safety')
+        if safety and 'friction_min' in safety:
+            lo, hi = safety['friction_min'], safety['friction_max']
+            lines.append(f'  road                    friction {lo:.2f}'
+                         + (f'-{hi:.2f}' if hi != lo else '')
+                         + f'; tyres at its limit {safety["friction_limited_s"]:.2f} s '
+                         '(ABS or traction control)')
         if safety:
             lines.append(f'  min TTC                 {safety["min_ttc_s"]:.2f} s; peak jerk '
                          f'{safety["peak_jerk_mps3"]:.2f} m/s^3 outside emergency braking')

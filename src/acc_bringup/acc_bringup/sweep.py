@@ -124,8 +124,11 @@ class SweepSpec:
 
     @property
     def digest(self) -> str:
-        """What identifies the sweep: its spec (a resume must use the same one)."""
-        text = json.dumps(self.raw, sort_keys=True, default=str)
+        """What identifies the sweep: its spec, the base scenario it resolved to and the
+        stack's parameters it resolved to (a resume must use the same ones: a parameter file
+        or a base scenario edited since would otherwise mix two stacks in one table)."""
+        text = json.dumps([self.raw, self.base], sort_keys=True, default=str)
+        text += repr(stack_configs(self))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
