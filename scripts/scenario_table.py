@@ -19,7 +19,8 @@ from pathlib import Path
 
 SCENARIOS = ('lead_brake_stop', 'cut_in', 'stop_and_go', 'climb_descent', 'payload_doubling',
              'controller_stops', *(f'truck_brake_{load}_{road}' for load in ('unladen', 'laden')
-                                   for road in ('flat', 'descent', 'climb')))
+                                   for road in ('flat', 'descent', 'climb')),
+             'truck_brake_wet', 'truck_brake_icy', 'truck_brake_friction_step')
 
 
 def main() -> int:

@@ -28,7 +28,7 @@ from vehicle_sim.scenario import load_scenario, scenario_from_dict, scenario_pat
 MIN_GAP_M = 2.0
 TRUCKS = [f'truck_brake_{load}_{road}' for load in ('unladen', 'laden')
           for road in ('flat', 'descent', 'climb')] + [
-    'truck_brake_wet', 'truck_brake_icy', 'truck_brake_friction_step']  # the road (22)
+    'truck_brake_wet', 'truck_brake_icy', 'truck_brake_friction_step']  # the road
 
 
 def true_min_gap(series) -> float:

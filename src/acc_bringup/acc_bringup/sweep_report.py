@@ -116,22 +116,28 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
 
 
 def _unavoidable(spec, table, count: int = 20) -> list[str]:
-    """The collisions the reference could not avoid either, listed (the fastest first) with
-    their parameters: physics, not a failure of the stack, and a person should see which."""
+    """The drives the reference cannot save (not preventable), listed with what the stack did
+    there (its collisions first, the fastest first) and their parameters: physics, not a
+    failure of the stack, and a person should see which."""
     c = _columns(table)
-    rows = np.flatnonzero(c['verdict'] == 'unavoidable')
+    rows = np.flatnonzero(c['preventable'] == 0.0)
     if not len(rows):
         return []
-    rows = rows[np.argsort(-np.nan_to_num(c['collision_speed_mps'][rows]), kind='stable')]
+    speed = np.nan_to_num(c['collision_speed_mps'][rows], nan=-1.0)
+    rows = rows[np.lexsort((c['min_gap_m'][rows], -speed))]
     names = [d.name for d in spec.dimensions]
-    lines = ['## Unavoidable collisions (the reference collides too; the fastest first)', '',
-             '| drive | collision speed [m/s] | ' + ' | '.join(names) + ' |',
-             '|---|---|' + '---|' * len(names)]
+    lines = ['## Drives the reference cannot save (not preventable)', '',
+             f'{len(rows)} drives; the reference collides in each. What the stack did there '
+             '(its collisions first, the fastest first; `unavoidable` in `results.parquet`):',
+             '', '| drive | the stack | reference margin [m] | ' + ' | '.join(names) + ' |',
+             '|---|---|---|' + '---|' * len(names)]
     for i in rows[:count]:
-        lines.append(f'| {int(c["drive"][i])} | {c["collision_speed_mps"][i]:.2f} | '
+        outcome = (f'collision at {c["collision_speed_mps"][i]:.2f} m/s'
+                   if c['collision'][i] else f'stopped, min gap {c["min_gap_m"][i]:.2f} m')
+        lines.append(f'| {int(c["drive"][i])} | {outcome} | {c["reference_margin_m"][i]:.2f} | '
                      + ' | '.join(f'{c[n][i]:.4g}' for n in names) + ' |')
     if len(rows) > count:
-        lines.append(f'\n... and {len(rows) - count} more (`verdict == "unavoidable"` in '
+        lines.append(f'\n... and {len(rows) - count} more (`preventable == 0` in '
                      '`results.parquet`).')
     return lines + ['']
 
