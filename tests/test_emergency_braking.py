@@ -45,7 +45,12 @@ def test_truck_behind_a_lead_braking_hard_stops_behind_it(name):
     assert collision_of(series) is None
     assert true_min_gap(series) >= MIN_GAP_M
     assert series['v_ego'][-1] == 0.0 and series['v_lead'][-1] == 0.0, 'both at rest'
-    assert modes(series)[:2] == ['NOMINAL', 'OVERRIDE'], 'the supervisor braked'
+    seen = modes(series)
+    assert seen[0] == 'NOMINAL' and seen[1] in ('PARTIAL', 'OVERRIDE'), 'the supervisor braked'
+    # staged (UN R131): the warning is on no later than the first braking stage
+    braking = np.isin(series['sup_mode'], (float(Mode.PARTIAL), float(Mode.OVERRIDE)))
+    warned = series['sup_warning'] == 1.0
+    assert np.flatnonzero(warned)[0] <= np.flatnonzero(braking)[0]
     assert metrics['peak_jerk_mps3'] <= JERK_BOUND, 'jerk limited outside emergency braking'
     # emergency braking is the actuator's full authority, at once
     override = series['sup_mode'] == float(Mode.OVERRIDE)

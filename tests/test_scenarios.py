@@ -63,8 +63,12 @@ def assert_common(series, metrics, min_gap_m: float):
 def test_lead_brakes_at_6_to_standstill_from_25():
     s, m = drive('lead_brake_stop')
     assert_common(s, m, min_gap_m=SUPERVISOR.standstill_gap_m)  # 8.9 m here
-    assert modes(s) == ['NOMINAL', 'OVERRIDE', 'NOMINAL']
-    assert 1.0 < m['override_s'] < 3.0 and m['min_ttc_s'] > 2.0
+    # staged (UN R131): a warning, then partial braking is enough; no full braking
+    assert modes(s) == ['NOMINAL', 'PARTIAL', 'NOMINAL']
+    assert 1.0 < m['partial_s'] < 3.0 and m['override_s'] == 0.0 and m['min_ttc_s'] > 2.0
+    first_warning = np.flatnonzero(s['sup_warning'] == 1.0)[0]
+    first_partial = np.flatnonzero(s['sup_mode'] == float(Mode.PARTIAL))[0]
+    assert first_warning <= first_partial and m['takeover_s'] > 0.5
     assert s['v_lead'][-1] == 0.0 and s['v_ego'][-1] == 0.0, 'both at rest at the end'
     # Without the supervisor the ACC alone (a_ref >= -3.5 m/s^2) runs into the lead: the
     # simulator stops it at the contact point and ends the drive there.

@@ -26,7 +26,7 @@ import numpy as np
 from acc_bringup.closed_loop import Loop, LoopConfigs
 from acc_common.kinematics import time_to_collision
 from safety_supervisor.supervisor import Mode
-from vehicle_sim.preventability import NotJudgeable, reference_drive
+from vehicle_sim.preventability import NotJudgeable, comfort_drive, reference_drive
 from vehicle_sim.scenario import Scenario
 
 #: The gain estimate counts as settled within this relative error of the true gain.
@@ -34,9 +34,13 @@ RLS_SETTLED_REL = 0.10
 
 #: Figures per member, in the order of the sweep's table.
 FIGURES = ('min_gap_m', 't_min_gap_s', 'min_ttc_s', 'peak_jerk_mps3', 'max_tracking_error_mps',
-           'rls_settled_s', 'nominal_s', 'override_s', 'fault_s', 'fallback_s', 'transitions',
-           'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
-           'preventable', 'reference_margin_m')
+           'rls_settled_s', 'nominal_s', 'override_s', 'fault_s', 'fallback_s', 'partial_s',
+           'warning_s', 'takeover_s', 'first_warning_s', 'first_partial_s', 'first_full_s',
+           'transitions', 'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
+           'preventable', 'reference_margin_m', 'comfort_margin_m', 'needless_emergency',
+           'needless_partial')
+#: An emergency is needless where the comfort reference keeps at least this gap [m].
+NEEDLESS_GAP_M = 2.0
 
 #: Series kept (decimated) when asked for.
 KEPT_SERIES = ('t', 'gap_true', 'v_ego_true', 'v_lead_true', 'accel_true', 'sup_mode',
@@ -63,6 +67,8 @@ class RunningFigures:
         self._v = full(np.nan)
         self.k = 0
         self.final_speed = full(np.nan)
+        self.warning_s, self.takeover_s = full(0.0), full(0.0)
+        self.first = {name: full(np.nan) for name in ('warning', 'partial', 'full')}
 
     def add(self, values: dict) -> None:
         obs = values['truth']
@@ -79,9 +85,9 @@ class RunningFigures:
         accel, v = obs.accel_ego, obs.v_ego
         if self.k >= 2:  # nothing was applied before t_0
             jerk = np.abs(accel - self._accel) / self.dt
-            excluded = ((self._mode[0] == float(Mode.OVERRIDE))
-                        | (self._mode[1] == float(Mode.OVERRIDE)) | (v <= 0.0)
-                        | (self._v <= 0.0) | ~live)
+            emergency = (float(Mode.OVERRIDE), float(Mode.PARTIAL))
+            excluded = (np.isin(self._mode[0], emergency) | np.isin(self._mode[1], emergency)
+                        | (v <= 0.0) | (self._v <= 0.0) | ~live)
             self.peak_jerk = np.where(excluded, self.peak_jerk,
                                       np.fmax(self.peak_jerk, jerk))
         e = np.abs(np.asarray(values['e'], dtype=float))
@@ -92,6 +98,14 @@ class RunningFigures:
         self.last_unsettled = np.where(live & ~self.settled_now, t, self.last_unsettled)
         for m, total in self.in_mode.items():
             total += np.where(live & (mode == float(m)), self.dt, 0.0)
+        warning = np.asarray(values.get('sup_warning', np.nan), dtype=float) == 1.0
+        takeover = np.asarray(values.get('sup_takeover', np.nan), dtype=float) == 1.0
+        self.warning_s += np.where(live & warning, self.dt, 0.0)
+        self.takeover_s += np.where(live & takeover, self.dt, 0.0)
+        for name, now in (('warning', warning), ('partial', mode == float(Mode.PARTIAL)),
+                          ('full', mode == float(Mode.OVERRIDE))):
+            first = self.first[name]
+            self.first[name] = np.where(np.isnan(first) & now & live, t, first)
         changed = live & np.isfinite(self._mode[0]) & (mode != self._mode[0])
         self.transitions += changed
         self._mode = [mode.copy(), self._mode[0]]
@@ -110,6 +124,9 @@ class RunningFigures:
                 'nominal_s': self.in_mode[Mode.NOMINAL],
                 'override_s': self.in_mode[Mode.OVERRIDE], 'fault_s': self.in_mode[Mode.FAULT],
                 'fallback_s': self.in_mode[Mode.FALLBACK], 'transitions': self.transitions,
+                'partial_s': self.in_mode[Mode.PARTIAL], 'warning_s': self.warning_s,
+                'takeover_s': self.takeover_s, 'first_warning_s': self.first['warning'],
+                'first_partial_s': self.first['partial'], 'first_full_s': self.first['full'],
                 'collision': collided.copy(), 'collision_t_s': np.array(world.collision_t),
                 'collision_speed_mps': np.array(world.collision_speed),
                 'final_speed_mps': self.final_speed}
@@ -149,6 +166,9 @@ def simulate_batch(scenario: Scenario, configs: LoopConfigs | None = None,
     if progress is not None and done % 200:
         progress(done % 200)
     result = figures.result(loop.world)
+    nan = np.full(loop.batch_shape, np.nan)
+    result['preventable'], result['reference_margin_m'] = nan.copy(), nan.copy()
+    result['comfort_margin_m'] = nan.copy()
     if judge:
         try:
             reference = reference_drive(scenario)
@@ -157,8 +177,12 @@ def simulate_batch(scenario: Scenario, configs: LoopConfigs | None = None,
             result['reference_margin_m'] = np.broadcast_to(reference.margin_m,
                                                            loop.batch_shape).copy()
         except NotJudgeable:
-            result['preventable'] = np.full(loop.batch_shape, np.nan)
-            result['reference_margin_m'] = np.full(loop.batch_shape, np.nan)
+            pass
+        result['comfort_margin_m'] = np.broadcast_to(comfort_drive(scenario),
+                                                     loop.batch_shape).copy()
+    roomy = result['comfort_margin_m'] >= NEEDLESS_GAP_M  # NaN (not judged): False
+    result['needless_emergency'] = roomy & (result['override_s'] > 0.0)
+    result['needless_partial'] = roomy & (result['partial_s'] > 0.0)
     for name, rows in kept.items():
         result[f'series/{name}'] = np.array(rows)
     return result

@@ -47,7 +47,9 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'mass_hat': 'mass_hat_kg', 'rls_frozen': 'frozen', 'rls_gear': 'gear'},
     topics.SUPERVISOR_STATE: {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
-        'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2'},
+        'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2',
+        'sup_warning': 'warning', 'sup_takeover': 'takeover',
+        'sup_required_decel': 'required_decel_mps2', 'lead_accel_track': 'lead_accel_track_mps2'},
 }
 
 
@@ -211,8 +213,9 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     """What the scenarios must show (section 6.2): gap, TTC, jerk, supervisor modes.
 
     The jerk is the vehicle's, ``d accel / dt`` between samples, leaving out emergency braking
-    (the supervisor in OVERRIDE for either command behind it) and stops (the brakes holding the
-    car at rest end a deceleration at once).  Times in a mode are samples times ``dt``.
+    (the supervisor in OVERRIDE or PARTIAL for either command behind it) and stops (the
+    brakes holding the car at rest end a deceleration at once).  Times in a mode are samples
+    times ``dt``.
     """
     from safety_supervisor.supervisor import Mode, time_to_collision
     t = series['t']
@@ -223,7 +226,7 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     jerk = np.full(len(t), np.nan)
     jerk[1:] = np.diff(accel) / dt
     mode = series.get('sup_mode', np.full(len(t), np.nan))
-    emergency = mode == float(Mode.OVERRIDE)
+    emergency = np.isin(mode, (float(Mode.OVERRIDE), float(Mode.PARTIAL)))
     excluded = np.zeros(len(t), dtype=bool)
     excluded[1:] |= emergency[:-1]
     excluded[2:] |= emergency[:-2]
@@ -239,6 +242,9 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         'peak_jerk_mps3': float(np.nanmax(kept)) if kept.size and np.any(np.isfinite(kept))
         else 0.0,
         'override_s': in_mode[Mode.OVERRIDE], 'fallback_s': in_mode[Mode.FALLBACK],
+        'partial_s': in_mode[Mode.PARTIAL],
+        'warning_s': float(np.nansum(series.get('sup_warning', np.zeros(1)) == 1.0) * dt),
+        'takeover_s': float(np.nansum(series.get('sup_takeover', np.zeros(1)) == 1.0) * dt),
         'fault_s': in_mode[Mode.FAULT], 'transitions': int(changes),
         'theta_max': [float(x) for x in np.nanmax(theta, axis=0)] if np.any(
             np.isfinite(theta)) else [],

@@ -318,9 +318,13 @@ class Summary(RunParts):
             lines.append(f'  min TTC                 {safety["min_ttc_s"]:.2f} s; peak jerk '
                          f'{safety["peak_jerk_mps3"]:.2f} m/s^3 outside emergency braking')
             if m['supervised']:
-                lines.append(f'  supervisor              override {safety["override_s"]:.2f} s, '
-                             f'fallback {safety["fallback_s"]:.2f} s, fault '
-                             f'{safety["fault_s"]:.2f} s, {safety["transitions"]} transitions')
+                lines.append('  supervisor              full braking '
+                             f'{safety["override_s"]:.2f} s, partial '
+                             f'{safety["partial_s"]:.2f} s, fallback '
+                             f'{safety["fallback_s"]:.2f} s, fault {safety["fault_s"]:.2f} s, '
+                             f'{safety["transitions"]} transitions; warning '
+                             f'{safety["warning_s"]:.2f} s, take-over request '
+                             f'{safety["takeover_s"]:.2f} s')
         if m.get('preventable') is not None:
             margin = m['reference_margin_m']
             lines.append('  preventable             ' + (

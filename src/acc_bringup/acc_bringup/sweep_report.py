@@ -42,8 +42,26 @@ def summarise(spec, table) -> dict:
            'min_ttc_s': float(np.nanmin(c['min_ttc_s'])) if len(verdict) else math.nan,
            **_tightest(c, preventable),
            'peak_jerk_mps3': float(np.nanmax(c['peak_jerk_mps3'])) if len(verdict) else 0.0,
-           'override_share': float(np.mean(c['override_s'] > 0)) if len(verdict) else 0.0}
+           'override_share': float(np.mean(c['override_s'] > 0)) if len(verdict) else 0.0,
+           **_stages(c)}
     return out
+
+
+def _stages(c: dict) -> dict:
+    """The staged response's figures: how often each stage acted, how often it was not
+    needed (the comfort reference kept 2 m), how long the warning came before full braking."""
+    if 'needless_emergency' not in c or not len(c['needless_emergency']):
+        return {}
+    full = c['override_s'] > 0
+    lead = c['first_full_s'] - c['first_warning_s']
+    warned = full & np.isfinite(lead)
+    return {'partial_share': float(np.mean(c['partial_s'] > 0)),
+            'warning_share': float(np.mean(c['warning_s'] > 0)),
+            'needless_emergency_share': float(np.mean(c['needless_emergency'])),
+            'needless_partial_share': float(np.mean(c['needless_partial'])),
+            'warning_lead_p50_s': float(np.median(lead[warned])) if np.any(warned) else math.nan,
+            'warning_lead_min_s': float(np.min(lead[warned])) if np.any(warned) else math.nan,
+            'full_unwarned': int(np.count_nonzero(full & ~np.isfinite(c['first_warning_s'])))}
 
 
 def _tightest(c: dict, preventable: np.ndarray, share: float = 0.01) -> dict:
@@ -91,7 +109,18 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
              f'{summary["tight_drives"]} drives): the stack\'s smallest gap | '
              f'{summary.get("tight_min_gap_m", math.nan):.2f} m |',
              f'| smallest TTC [s] | {summary["min_ttc_s"]:.2f} |',
-             f'| drives with emergency braking | {100 * summary["override_share"]:.1f} % |',
+             f'| drives with emergency (full) braking | {100 * summary["override_share"]:.1f} % |',
+             *([f'| ... of them needless (comfort braking within ISO 15622 from the hazard '
+                f'keeps 2 m) | {100 * summary["needless_emergency_share"]:.1f} % of all drives |',
+                f'| drives with partial braking (needless) | '
+                f'{100 * summary["partial_share"]:.1f} % '
+                f'({100 * summary["needless_partial_share"]:.1f} %) |',
+                f'| drives with a forward-collision warning | '
+                f'{100 * summary["warning_share"]:.1f} % |',
+                f'| warning before full braking, median / least [s] | '
+                f'{summary["warning_lead_p50_s"]:.2f} / {summary["warning_lead_min_s"]:.2f} '
+                f'({summary["full_unwarned"]} full brakings unwarned) |']
+               if 'needless_emergency_share' in summary else []),
              f'| wall time | {counts.get("wall_s", math.nan):.1f} s for {counts.get("run", 0)} '
              f'drives run ({counts.get("resumed", 0)} resumed) |', '']
     ranges = ', '.join(f'`{d.name}` ' + (f'[{d.lo:g}, {d.hi:g}]' if d.kind in ('range',

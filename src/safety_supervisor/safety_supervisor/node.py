@@ -47,7 +47,8 @@ from safety_supervisor.supervisor import Mode, Supervisor, SupervisorConfig
 #: Fields of /safety_supervisor/state after stamp_s.
 STATE_FIELDS = LABELLED_FIELDS[topics.SUPERVISOR_STATE]
 
-_LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBACK: ERROR}
+_LEVEL = {Mode.NOMINAL: OK, Mode.OVERRIDE: WARN, Mode.FAULT: ERROR, Mode.FALLBACK: ERROR,
+          Mode.PARTIAL: WARN}
 
 
 class SafetySupervisorNode(CountedNode):
@@ -98,7 +99,8 @@ class SafetySupervisorNode(CountedNode):
         self._controller_silent = False
         self.decision: Any = None  # the last TorqueDecision
         self.stats = {'samples': 0, 'transitions': 0, 'late_requests': 0,
-                      'missing_requests': 0, 'nonfinite_requests': 0}
+                      'missing_requests': 0, 'nonfinite_requests': 0, 'warnings': 0}
+        self._warning = False
         self.time_in_mode_s = {mode.name: 0.0 for mode in Mode}
         self.transitions: list[tuple[float, str, str, str]] = []  # (t, from, to, reason)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -238,10 +240,26 @@ class SafetySupervisorNode(CountedNode):
             'safe_gap_m': d.safe_gap_m, 'ttc_s': d.ttc_s, 'command_age_s': age, 'gear': gear,
             'transition': d.transition, 'brake_decel_mps2': d.brake_decel_mps2,
             'loop_correction_mps2': d.loop_correction_mps2, 'accel_meas_mps2': accel,
-            'grade_rad': grade, 'friction': d.friction}))
+            'grade_rad': grade, 'friction': d.friction, 'warning': d.warning,
+            'takeover': d.takeover, 'required_decel_mps2': d.required_decel_mps2,
+            'lead_speed_track_mps': d.lead_speed_mps, 'lead_accel_track_mps2': d.lead_accel_mps2}))
+        if d.warning != self._warning:  # the forward-collision warning: logged and on /diagnostics
+            self._warning_changed(ns, d)
         if d.transition:
             self._transition(ns, previous, d.mode, d.reason)
         self.diagnostics.tick(ns)
+
+    def _warning_changed(self, ns: int, d) -> None:
+        self._warning = bool(d.warning)
+        if self._warning:
+            self.stats['warnings'] += 1
+            self.get_logger().warning(
+                f'FORWARD-COLLISION WARNING at {ns * 1e-9:.3f} s: {d.required_decel_mps2:.2f} '
+                'm/s^2 needed to stay behind the lead' + (
+                    '; TAKE-OVER REQUEST: beyond the ACC\'s authority' if d.takeover else ''))
+        else:
+            self.get_logger().info(f'forward-collision warning off at {ns * 1e-9:.3f} s')
+        self.diagnostics.publish(ns)
 
     def _transition(self, ns: int, old: Mode, new: Mode, reason: str) -> None:
         self.stats['transitions'] += 1
@@ -265,12 +283,18 @@ class SafetySupervisorNode(CountedNode):
         d = self.decision
         mode = self.core.mode
         message = d.reason if d is not None else 'waiting for the first sample'
+        if d is not None and d.warning:
+            message = 'FORWARD-COLLISION WARNING' + (', TAKE-OVER REQUEST' if d.takeover
+                                                     else '') + f'; {message}'
         values = {'mode': mode.name, **self.stats,
                   **{f'time_{k.lower()}_s': f'{v:.2f}' for k, v in self.time_in_mode_s.items()}}
         if d is not None:
             values.update(torque_nm=f'{d.torque_nm:.1f}', safe_gap_m=f'{d.safe_gap_m:.2f}',
                           ttc_s=f'{d.ttc_s:.2f}')
-        return _LEVEL[mode], f'{mode.name}: {message}', values
+        level = _LEVEL[mode]
+        if d is not None and d.warning and level == OK:
+            level = WARN
+        return level, f'{mode.name}: {message}', values
 
 
 def main(args=None) -> int:

@@ -51,6 +51,7 @@ from acc_common.config import check_ranges, param, require
 from acc_common.elementwise import (clip, cos, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
 from acc_common.road import plausible_friction
+from safety_supervisor.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
 
@@ -61,6 +62,7 @@ class Mode(IntEnum):
     OVERRIDE = 1  #: emergency braking: the margin is violated
     FAULT = 2     #: an input is invalid: controlled deceleration
     FALLBACK = 3  #: no command within the watchdog time: controlled deceleration
+    PARTIAL = 4   #: partial braking: the ACC's authority is not enough, partial braking is
 
 
 #: Below this speed the vehicle is taken as stopped: the brakes hold it, so the measured
@@ -68,6 +70,9 @@ class Mode(IntEnum):
 STANDSTILL_SPEED_MPS = 0.1
 #: A measured acceleration beyond this is not believed (the loop holds) [m/s^2].
 ACCEL_PLAUSIBLE_MPS2 = 50.0
+#: The ACC's authority is at most this share of the full-braking threshold (on a slippery road
+#: the ISO 15622 figures exceed what the road gives): warning and partial braking come first.
+ROAD_AUTHORITY_SHARE = 0.75
 #: The achievable deceleration is never taken below this (a steep descent with weak brakes
 #: would otherwise make the margin infinite) [m/s^2].
 DECEL_FLOOR_MPS2 = 0.1
@@ -141,6 +146,48 @@ class SupervisorConfig:
                                   'measured from then on is what full braking achieves here, '
                                   'and the margin counts on no more for the rest of the '
                                   'emergency [s]', 0.0, 5.0)
+    # the staged response (docs/safety.md, "Stages"): warning, partial, full braking
+    staged_response: bool = param(True, 'Warn, brake partially, brake fully as the deceleration '
+                                  'needed to stay gap_min_m behind the lead grows (UN R131); '
+                                  'false: full braking whenever the gap is within s_safe (the '
+                                  'margin response)')
+    gap_min_m: float = param(3.0, 'The gap the staged response keeps to the lead at least: the '
+                             'required deceleration is the one that stops this far behind '
+                             '[m]', 0.0, 50.0)
+    dead_time_s: float = param(0.3, 'Time from a decision to the brakes\' full effect in the '
+                               'required deceleration: the supervisor\'s sample, the '
+                               'actuator\'s dead time and half its build-up [s]', 0.0, 3.0)
+    acc_decel_max_mps2: float = param(3.5, 'The ACC\'s own braking authority above 20 m/s '
+                                      '(ISO 15622); more needed is a take-over request and '
+                                      'partial braking [m/s^2]', 0.5, 10.0)
+    acc_decel_low_speed_mps2: float = param(5.0, 'The ACC\'s braking authority below 5 m/s '
+                                            '(ISO 15622; linear between) [m/s^2]', 0.5, 10.0)
+    warning_share: float = param(0.8, 'Forward-collision warning when the required '
+                                 'deceleration passes this share of the ACC\'s authority [-]',
+                                 0.1, 1.0)
+    partial_share: float = param(0.85, 'Partial braking brakes at most at this share of the '
+                                 'achievable deceleration; needed beyond it, full braking [-]',
+                                 0.1, 1.0)
+    partial_gain: float = param(1.25, 'Partial braking asks this multiple of the required '
+                                'deceleration (a margin for the lead braking harder) [-]',
+                                1.0, 3.0)
+    partial_jerk_mps3: float = param(10.0, 'Jerk of the partial-braking onset (a brake '
+                                     'system\'s pressure build-up) [m/s^3]', 0.5, 200.0)
+    stage_release_s: float = param(0.5, 'A stage ends once what it was for has held off this '
+                                   'long [s]', 0.0, 10.0)
+    lead_speed_tolerance_mps: float = param(1.0, 'A measured lead speed down to minus this is '
+                                            'noise about a stationary target, not an invalid '
+                                            'input [m/s]', 0.0, 10.0)
+    range_noise_m: float = param(0.25, 'Lead track: standard deviation of the measured gap '
+                                 '(automotive long-range radar: 0.1-0.4 m) [m]', 1e-3, 10.0)
+    lead_speed_noise_mps: float = param(0.1, 'Lead track: standard deviation of the measured '
+                                        'lead speed (radar range rate: 0.1 m/s) [m/s]', 1e-3,
+                                        10.0)
+    lead_jerk_psd: float = param(60.0, 'Lead track: spectral density of the lead\'s jerk (from '
+                                 'cruise to full braking in about 0.3 s) [m^2/s^5]', 1e-3, 1e4)
+    lead_accel_time_constant_s: float = param(2.0, 'Lead track: how long a lead\'s '
+                                              'acceleration persists (Singer\'s tau) [s]', 0.05,
+                                              60.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -151,7 +198,8 @@ class SupervisorConfig:
 
 
 def achievable_decel(cfg: SupervisorConfig, gain: Real,
-                     grade_rad: Real, friction: Real = math.inf) -> Real:
+                     grade_rad: Real, friction: Real = math.inf,
+                     mass_ratio: float | None = None) -> Real:
     """Deceleration that full braking achieves at least now, capped at ``brake_decel_mps2``.
 
     ``min(b_g |T_min| / mass_ratio_max, s_f mu g cos(alpha)) + g sin(alpha)`` [m/s^2]: the
@@ -163,7 +211,8 @@ def achievable_decel(cfg: SupervisorConfig, gain: Real,
     which helps, is left out.  Gears only shift down while braking, and a lower gear has the
     larger gain, so the bound of the engaged gear holds for the rest of the stop.
     """
-    full = gain * -cfg.torque_min_nm / cfg.mass_ratio_max
+    ratio = cfg.mass_ratio_max if mass_ratio is None else mass_ratio
+    full = gain * -cfg.torque_min_nm / ratio
     road = cfg.friction_use_share * friction * cfg.gravity_mps2 * cos(grade_rad)
     decel = minimum(full, road) + cfg.gravity_mps2 * sin(grade_rad)
     return clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
@@ -192,15 +241,61 @@ def safe_gap(cfg: SupervisorConfig, v: Real, v_lead: Real,
     return cfg.standstill_gap_m + cfg.time_headway_s * v + closing
 
 
+def acc_authority(cfg: SupervisorConfig, v: Real) -> Real:
+    """The ACC's braking authority at speed ``v`` (ISO 15622: ``acc_decel_low_speed_mps2``
+    below 5 m/s, ``acc_decel_max_mps2`` above 20 m/s, linear between) [m/s^2]."""
+    share = clip((v - 5.0) / 15.0, 0.0, 1.0)
+    return cfg.acc_decel_low_speed_mps2 + share * (cfg.acc_decel_max_mps2
+                                                   - cfg.acc_decel_low_speed_mps2)
+
+
+def required_decel(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m: float,
+                   dead_time_s: float) -> Real:
+    """The constant deceleration [m/s^2] the ego needs, from ``dead_time_s`` on, to stay
+    ``gap_min_m`` behind a lead that brakes at ``lead_decel`` (>= 0) to a standstill; inf when
+    the gap after the dead time is already below ``gap_min_m``.
+
+    During the dead time the ego holds its speed and the lead brakes.  Then either the ego
+    reaches the lead's speed while the lead still moves (``a = a_L + (v - v_L)^2 / (2 s)``) or
+    the lead stops first and the ego must stop within the gap plus the lead's remaining
+    stopping distance (``a = v^2 / (2 (s + v_L^2 / (2 a_L)))``).
+    """
+    td = dead_time_s
+    braking = lead_decel > 0.0
+    d_l = maximum(lead_decel, 1e-9)
+    stops = v_lead <= lead_decel * td  # the lead is at rest within the dead time
+    lead_run = where(stops, v_lead * v_lead / (2.0 * d_l), v_lead * td - 0.5 * lead_decel * td
+                     * td)
+    v_l = maximum(v_lead - lead_decel * td, 0.0)
+    s = gap - gap_min_m + lead_run - v * td
+    s_pos = maximum(s, 1e-6)
+    closing = maximum(v - v_l, 0.0)
+    a_meet = lead_decel + closing * closing / (2.0 * s_pos)
+    # the time at which the speeds meet, against the lead's remaining time to stop
+    meet_t = where(closing > 0.0, 2.0 * s_pos / maximum(closing, 1e-9), math.inf)
+    first = logical_and(braking, meet_t > v_l / d_l)
+    a_stop = v * v / (2.0 * (s_pos + v_l * v_l / (2.0 * d_l)))
+    a = where(first, a_stop, where(closing > 0.0, a_meet, where(braking, a_stop, 0.0)))
+    return where(s > 0.0, a, where(v > 0.0, math.inf, 0.0))
+
+
 def kinematics_valid(cfg: SupervisorConfig, gap, v, v_lead):
     """Finite and physically plausible gap and speeds: what the margin needs (per element).
 
     A negative gap is valid: it is a collision (or one about to be measured), answered by
-    emergency braking, not a sensor fault.
+    emergency braking, not a sensor fault.  A gap beyond ``gap_max_m`` is valid too: no target
+    within range (:func:`has_target`), a state, not a fault.  A lead speed slightly below zero
+    (``lead_speed_tolerance_mps``) is a stationary target's noise.
     """
     return logical_and(isfinite(gap), isfinite(v), isfinite(v_lead),
-                       abs(gap) <= cfg.gap_max_m, 0.0 <= v, v <= cfg.speed_max_mps,
-                       0.0 <= v_lead, v_lead <= cfg.speed_max_mps)
+                       -cfg.gap_max_m <= gap, 0.0 <= v, v <= cfg.speed_max_mps,
+                       -cfg.lead_speed_tolerance_mps <= v_lead, v_lead <= cfg.speed_max_mps)
+
+
+def has_target(cfg: SupervisorConfig, gap):
+    """A lead within range: nothing beyond ``gap_max_m`` (nothing ahead, an empty lane after a
+    cut-out) is to be braked for."""
+    return gap <= cfg.gap_max_m
 
 
 def inputs_valid(cfg: SupervisorConfig, gap, v, v_lead, grade_rad=0.0):
@@ -209,14 +304,19 @@ def inputs_valid(cfg: SupervisorConfig, gap, v, v_lead, grade_rad=0.0):
                        abs(grade_rad) <= cfg.grade_max_rad)
 
 
-def next_mode(mode, valid, command_age_s, violated, released_for_s, cfg: SupervisorConfig):
+def next_mode(mode, valid, command_age_s, violated, released_for_s, cfg: SupervisorConfig,
+              partial=False, partial_clear_s=math.inf):
     """The supervisor's mode transition (per element; a :class:`Mode` for scalars).
 
-    Priority: emergency (the margin is violated, judged on the kinematic inputs whenever they
-    are valid, whatever else is wrong), the override's hysteresis, fault, watchdog, nominal.
+    Priority: emergency (full braking is needed, judged on the kinematic inputs whenever they
+    are valid, whatever else is wrong), the override's hysteresis, partial braking (needed, or
+    its hysteresis: ``partial_clear_s`` since it was last needed), fault, watchdog, nominal.
     """
     out = where(command_age_s > cfg.watchdog_timeout_s, int(Mode.FALLBACK), int(Mode.NOMINAL))
     out = where(valid, out, int(Mode.FAULT))
+    in_partial = logical_or(partial, logical_and(mode == Mode.PARTIAL,
+                                                 partial_clear_s < cfg.stage_release_s))
+    out = where(in_partial, int(Mode.PARTIAL), out)
     held = logical_and(mode == Mode.OVERRIDE, released_for_s < cfg.release_time_s)
     out = where(logical_or(held, violated), int(Mode.OVERRIDE), out)
     return Mode(int(out)) if np.ndim(out) == 0 else out
@@ -250,6 +350,9 @@ class Decision(NamedTuple):
     safe_gap_m: Real
     ttc_s: Real
     transition: Any        #: the mode changed at this sample
+    warning: Any = False   #: forward-collision warning
+    takeover: Any = False  #: take-over request: the ACC's authority is not enough
+    required_decel_mps2: Real = math.nan  #: to stay gap_min_m behind the tracked lead
 
 
 class TorqueDecision(NamedTuple):
@@ -263,6 +366,11 @@ class TorqueDecision(NamedTuple):
     brake_decel_mps2: Real = math.nan  #: the achievable deceleration the margin assumed
     loop_correction_mps2: Real = 0.0   #: the deceleration loop's correction
     friction: Real = math.nan          #: the friction coefficient the margin assumed
+    warning: Any = False               #: forward-collision warning
+    takeover: Any = False              #: take-over request
+    required_decel_mps2: Real = math.nan
+    lead_speed_mps: Real = math.nan    #: the lead track's speed
+    lead_accel_mps2: Real = math.nan   #: the lead track's acceleration
 
 
 def nominal_gain(cfg: SupervisorConfig, gear):
@@ -323,6 +431,11 @@ class Supervisor:
         self._propulsive = self._full(0.0)       # the last command, as b_g T [m/s^2]
         self.response = self._full(1.0)          # measured braking response over the model's
         self._braking_for = self._full(0.0)      # full braking commanded for this long [s]
+        self._partial_clear = self._full(math.inf)  # partial braking not needed for this long
+        cfg = self.cfg
+        self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
+                                              cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s),
+                                   self.batch_shape)
         self.decel_achieved = self._full(math.inf)  # what full braking achieved here [m/s^2]
 
     @property
@@ -345,13 +458,17 @@ class Supervisor:
 
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
              ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan,
-             road_decel_mps2=math.inf) -> Decision:
+             road_decel_mps2=math.inf, best_decel_mps2=None) -> Decision:
         """Decide the acceleration passed to the vehicle for this sample.
 
         ``ego_decel_mps2`` is the deceleration the margin may count on (default
         ``brake_decel_mps2``; :meth:`command` passes :func:`achievable_decel`);
         ``road_decel_mps2`` the most the road gives as reported (inf: unknown), beyond which
-        no controlled deceleration is asked (the tyres would only slip).
+        no controlled deceleration is asked (the tyres would only slip); ``best_decel_mps2``
+        what full braking gives at best (the unladen vehicle: default ``ego_decel_mps2``),
+        against which the staged response judges whether partial braking can still avoid the
+        collision (a laden vehicle's partial braking saturates at its own full braking, and the
+        deceleration loop on the measured acceleration takes it there).
         """
         cfg = self.cfg
         gap, v, v_lead, requested_mps2, accel_meas_mps2, grade_rad = (
@@ -362,25 +479,54 @@ class Supervisor:
             kinematic = kinematics_valid(cfg, gap, v, v_lead)
             valid = logical_and(kinematic, inputs_valid(cfg, gap, v, v_lead, grade_rad),
                                 isfinite(requested_mps2))
-            lead_decel = self._lead_decel(dt, v_lead)
             a_e = (cfg.brake_decel_mps2 if ego_decel_mps2 is None
                    else self._input(ego_decel_mps2))
-            s_safe = where(kinematic, safe_gap(cfg, v, v_lead, a_e, maximum(a_e, lead_decel)),
+            target_on = logical_and(kinematic, has_target(cfg, gap))
+            if cfg.staged_response:  # the lead's speed and deceleration from its track
+                self.tracker.update(dt, gap, v_lead, v, target_on)
+                v_lead = where(target_on, self.tracker.lead_speed, v_lead)
+                lead_decel = where(target_on, clip(-self.tracker.lead_accel, 0.0,
+                                                   cfg.lead_decel_max_mps2), 0.0)
+            else:  # the margin response: two measured speeds differenced
+                lead_decel = self._lead_decel(dt, v_lead)
+            s_safe = where(target_on, safe_gap(cfg, v, v_lead, a_e, maximum(a_e, lead_decel)),
                            math.nan)
-            # released, the vehicle brakes at most at the comfort limit: clear only if that
-            # suffices against a lead braking as hard (or harder, as measured)
-            a_comfort = minimum(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
-            s_release = where(kinematic, safe_gap(cfg, v, v_lead, a_comfort, maximum(
-                a_comfort, lead_decel)), math.nan)
-            violated = logical_and(kinematic, gap <= s_safe)
-            clear = logical_and(valid, gap > maximum(s_safe, s_release) + cfg.release_margin_m)
-            self._clear_for = where(clear, self._clear_for + dt, 0.0)
+            a_req = where(target_on, required_decel(gap, v, v_lead, lead_decel, cfg.gap_min_m,
+                                                    cfg.dead_time_s), 0.0)
+            # full braking once partial braking can no longer avoid the collision; partial
+            # braking once the ACC's authority is not enough, on a slippery road a share of
+            # what the road gives (so the stages keep their order there too)
+            best = a_e if best_decel_mps2 is None else self._input(best_decel_mps2)
+            full = cfg.partial_share * best
+            a_acc = minimum(acc_authority(cfg, v), ROAD_AUTHORITY_SHARE * full)
+            warning = logical_and(target_on, a_req > cfg.warning_share * a_acc)
+            takeover = logical_and(target_on, a_req > a_acc)
             previous = self._mode
-            mode = next_mode(previous, valid, command_age_s, violated, self._clear_for, cfg)
+            if cfg.staged_response:
+                violated = logical_and(target_on, a_req > full)
+                partial = logical_and(takeover, logical_not(violated))
+                clear = logical_and(valid, a_req <= 0.5 * full)
+                self._partial_clear = where(logical_or(takeover, previous == Mode.OVERRIDE), 0.0,
+                                            self._partial_clear + dt)
+            else:
+                # released, the vehicle brakes at most at the comfort limit: clear only if that
+                # suffices against a lead braking as hard (or harder, as measured)
+                a_comfort = minimum(a_e, max(cfg.decel_max_mps2, DECEL_FLOOR_MPS2))
+                s_release = where(target_on, safe_gap(cfg, v, v_lead, a_comfort, maximum(
+                    a_comfort, lead_decel)), math.nan)
+                violated = logical_and(target_on, gap <= s_safe)
+                partial = False
+                clear = logical_and(valid, logical_or(
+                    logical_not(target_on), gap > maximum(s_safe, s_release)
+                    + cfg.release_margin_m))
+            self._clear_for = where(clear, self._clear_for + dt, 0.0)
+            mode = next_mode(previous, valid, command_age_s, violated, self._clear_for, cfg,
+                             partial, self._partial_clear)
             mode = int(mode) if self.batch_shape == () else mode
             transition = mode != previous
             self._mode = mode
-            jerk_step = cfg.jerk_max_mps3 * dt
+            jerk_step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3,
+                              cfg.jerk_max_mps3) * dt
             # leave emergency braking from what the vehicle does now, within comfort limits
             start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
@@ -389,16 +535,21 @@ class Supervisor:
             # no controlled deceleration beyond what the road gives (as reported)
             decel_max = minimum(cfg.decel_max_mps2, maximum(road_decel_mps2, DECEL_FLOOR_MPS2))
             target = clip(requested_mps2, -decel_max, cfg.accel_max_mps2)
+            # partial braking: what is needed with a margin, at most the achievable deceleration
+            # (the controller's own request when it brakes harder)
+            partial_decel = minimum(cfg.partial_gain * a_req, maximum(road_decel_mps2, a_e))
+            target = where(mode == Mode.PARTIAL, minimum(target, -partial_decel), target)
             controlled = logical_or(mode == Mode.FAULT, mode == Mode.FALLBACK)
             self.accel = where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
                 where(controlled, limit_rate(accel, -minimum(cfg.fallback_decel_mps2, decel_max),
                                              jerk_step),
                       limit_rate(accel, target, jerk_step)))
-            ttc = where(kinematic, time_to_collision(gap, v, v_lead), math.nan)
+            ttc = where(target_on, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
-            return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition))
-        return Decision(mode, self.accel, s_safe, ttc, transition)
+            return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition),
+                            bool(warning), bool(takeover), float(a_req))
+        return Decision(mode, self.accel, s_safe, ttc, transition, warning, takeover, a_req)
 
     def command(self, dt: float, gap, v, v_lead, torque_request, command_age_s,
                 gear=1.0, accel_meas_mps2=math.nan, grade_rad=0.0,
@@ -440,6 +591,8 @@ class Supervisor:
                           self.decel_achieved)
             road_decel = where(reported, friction * cfg.gravity_mps2 * cos(grade_sup)
                                + cfg.gravity_mps2 * sin(grade_sup), math.inf)
+            best = minimum(achievable_decel(cfg, model_gain, grade_sup, friction, 1.0),
+                           self.decel_achieved)
             # what the loop learns from the interval just measured (taken if it goes on)
             loop_on = isfinite(self._loop_target)
             learned = where(loop_on, decel_loop_step(self.correction, self._loop_target,
@@ -457,15 +610,16 @@ class Supervisor:
             requested = (self.accel if torque_request is None
                          else gain * self._input(torque_request))
         d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),
-                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel)
+                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel, best)
         mode = int(d.mode) if self.batch_shape == () else d.mode
         accel = self.accel  # what step() decided, in the acceleration domain
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
             looped = logical_and(cfg.decel_loop_gain_per_s > 0.0, logical_or(
-                mode == Mode.FAULT, mode == Mode.FALLBACK, logical_and(
+                mode == Mode.FAULT, mode == Mode.FALLBACK, mode == Mode.PARTIAL, logical_and(
                     mode == Mode.NOMINAL, isfinite(requested),
                     requested < -cfg.decel_max_mps2)))
-            jerk_step = cfg.jerk_max_mps3 * dt
+            jerk_step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3,
+                              cfg.jerk_max_mps3) * dt
             override = mode == Mode.OVERRIDE
             released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
             free = logical_and(logical_not(override), logical_not(released))
@@ -498,12 +652,22 @@ class Supervisor:
         self._propulsive = model_gain * torque
         self._braking_for = where(override, self._braking_for + dt, 0.0)
         self.decel_achieved = where(override, self.decel_achieved, math.inf)  # per emergency
+        track = self.tracker
         if self.batch_shape != ():
             return TorqueDecision(mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
-                                  d.transition, '', a_e, self.correction, friction)
-        if d.mode == Mode.OVERRIDE:
+                                  d.transition, '', a_e, self.correction, friction, d.warning,
+                                  d.takeover, d.required_decel_mps2, track.lead_speed,
+                                  track.lead_accel)
+        if d.mode == Mode.OVERRIDE and cfg.staged_response:
+            reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed to stay {cfg.gap_min_m} m '
+                      f'behind the lead, over {cfg.partial_share} of the achievable '
+                      f'{a_e:.2f} m/s^2: full braking')
+        elif d.mode == Mode.OVERRIDE:
             reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
                       f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
+        elif d.mode == Mode.PARTIAL:
+            reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed, beyond the ACC\'s '
+                      f'{acc_authority(cfg, v):.2f}: take-over request, partial braking')
         elif d.mode == Mode.FAULT:
             reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
                       f'torque_request={torque_request}, gear={gear}, grade={grade_rad}')
@@ -513,4 +677,5 @@ class Supervisor:
             reason = 'nominal'
         return TorqueDecision(d.mode, float(torque), float(self._propulsive), d.safe_gap_m,
                               d.ttc_s, d.transition, reason, float(a_e), float(self.correction),
-                              float(friction))
+                              float(friction), d.warning, d.takeover, d.required_decel_mps2,
+                              track.lead_speed, track.lead_accel)

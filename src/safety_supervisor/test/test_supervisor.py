@@ -44,10 +44,34 @@ def test_jerk_and_acceleration_limits_in_nominal():
     assert d.accel_cmd_mps2 == pytest.approx(CFG.accel_max_mps2)
 
 
+@pytest.mark.parametrize('gap', [CFG.gap_max_m + 1.0, 600.0, 1e6])
+def test_no_target_within_range_is_a_state_not_a_fault(gap):
+    """Nothing within the validity range (an empty lane): the command passes, nothing brakes
+    (it was a FAULT braking at 2 m/s^2 from 25 to 16 m/s)."""
+    sup = Supervisor(CFG)
+    for _ in range(300):
+        d = sup.step(DT, gap, 25.0, 25.0, 1.0, 0.0)
+    assert d.mode == Mode.NOMINAL and not d.warning
+    assert d.accel_cmd_mps2 == pytest.approx(1.0)
+
+
+def test_a_stationary_targets_noisy_speed_is_not_a_fault():
+    """0.05 m/s of noise about a stopped lead dips below zero: noise, not an invalid input
+    (the mode flipped between FAULT and EMERGENCY hundreds of times)."""
+    import numpy as np
+    rng = np.random.default_rng(4)
+    sup = Supervisor(CFG)
+    modes = {sup.step(DT, 120.0, 10.0, 0.05 * rng.standard_normal(), -0.5, 0.0).mode
+             for _ in range(500)}
+    assert Mode.FAULT not in modes
+
+
 @pytest.mark.parametrize('title, gap, v, v_lead, accel_request', [
     ('NaN gap', math.nan, 20.0, 20.0, 0.0),
     ('negative speed', 50.0, -3.0, 20.0, 0.0),
-    ('gap out of range', 1e6, 20.0, 20.0, 0.0),
+    ('gap out of range behind', -1e6, 20.0, 20.0, 0.0),
+    ('infinite gap', math.inf, 20.0, 20.0, 0.0),
+    ('lead speed far below zero', 50.0, 20.0, -3.0, 0.0),
     ('infinite request', 50.0, 20.0, 20.0, math.inf),
 ])
 def test_invalid_inputs_are_faults_with_controlled_deceleration(title, gap, v, v_lead,
@@ -108,7 +132,10 @@ def test_emergency_braking_torque_and_unknown_gear_fault():
     d = sup.command(DT, 20.0, 25.0, 10.0, 800.0, 0.0, gear=2)
     # full braking authority at once, not the torque a model of the vehicle says it needs
     assert d.mode == Mode.OVERRIDE and d.torque_nm == GEARS.torque_min_nm
-    assert 'safe gap' in d.reason
+    assert 'full braking' in d.reason and d.warning and d.takeover
+    d = Supervisor(replace(GEARS, staged_response=False)).command(DT, 20.0, 25.0, 10.0, 800.0,
+                                                                  0.0, gear=2)
+    assert d.mode == Mode.OVERRIDE and 'safe gap' in d.reason  # the margin response
     d = Supervisor(GEARS).command(DT, 200.0, 20.0, 25.0, 800.0, 0.0, gear=3)
     assert d.mode == Mode.FAULT and 'gear=3' in d.reason
 

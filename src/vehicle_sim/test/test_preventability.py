@@ -140,3 +140,17 @@ def test_collision_line_says_whether_it_was_preventable():
                     '(the reference stops with 9.50 m to spare)')
     assert 'not preventable' in collision_line({'t_s': 1.0, 'relative_speed_mps': 1.0},
                                                {'preventable': False})
+
+
+def test_the_comfort_reference_says_where_ordinary_braking_was_enough():
+    """Braking within ISO 15622 (3.5 m/s^2 above 20 m/s, 2.5 m/s^3) from the hazard: a lead
+    braking at 2 m/s^2 40 m ahead leaves room for it; one braking at 8 m/s^2 does not."""
+    from vehicle_sim.preventability import comfort_decel, comfort_drive
+    assert comfort_decel(25.0) == 3.5 and comfort_decel(2.0) == 5.0
+    mild = comfort_drive(braking_scenario(gap0=40.0, v0=20.0, lead_decel=2.0, at=1.0))
+    hard = comfort_drive(braking_scenario(gap0=40.0, v0=25.0, lead_decel=8.0, at=1.0))
+    assert float(mild) >= 2.0 and float(hard) == 0.0
+    # a batch of lead decelerations at once, each its own reference
+    both = comfort_drive(braking_scenario(gap0=40.0, v0=20.0, lead_decel=np.array([2.0, 9.0]),
+                                          at=1.0))
+    assert both[0] == pytest.approx(float(mild)) and both[1] < 2.0

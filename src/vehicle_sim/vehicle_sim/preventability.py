@@ -139,6 +139,50 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
                           np.array(world.collision_t))
 
 
+#: ISO 15622's braking envelope of an ACC: the deceleration it may use below 5 m/s and above
+#: 20 m/s (linear between) [m/s^2], and its jerk [m/s^3] (docs/safety.md, "Stages").
+ISO15622_DECEL_MPS2 = (5.0, 3.5)
+ISO15622_JERK_MPS3 = 2.5
+
+
+def comfort_decel(v: Real) -> Real:
+    """The ISO 15622 deceleration limit of an ACC at speed ``v`` [m/s^2]."""
+    low, high = ISO15622_DECEL_MPS2
+    return low + np.clip((np.asarray(v, dtype=float) - 5.0) / 15.0, 0.0, 1.0) * (high - low)
+
+
+def comfort_drive(scenario: Scenario, driver: ReferenceDriver | None = None) -> np.ndarray:
+    """The smallest bumper gap [m] of a *comfort* reference: the same world, the same hazard
+    as :func:`reference_drive`, but braking from the moment the hazard appears (no reaction
+    time) within an ACC's envelope (ISO 15622: the deceleration of :func:`comfort_decel`,
+    reached at 2.5 m/s^3).  It holds the initial speed before (an oracle torque) and brakes to
+    a standstill after, with the plant's tyres and the true road.  Where it keeps 2 m, an
+    emergency braking of the stack was not needed (``needless_emergency``): the situation left
+    room for ordinary braking, judged on the same plant, not on the controller's belief."""
+    driver = driver or ReferenceDriver()
+    world = WorldSim(scenario)
+    shape = world.batch_shape
+    cut_k = world.lead_change_k
+    hazard = np.full(shape, np.nan)
+    margin = np.full(shape, np.inf)
+    while True:
+        obs = world.observe()
+        margin = np.minimum(margin, obs.gap_m)
+        ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
+        road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
+            obs.grade_rad)
+        now = ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
+               | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
+        hazard = np.where(np.isnan(hazard) & now, obs.t, hazard)
+        braking = obs.t >= hazard - 1e-9
+        if world.finished or bool(np.all(braking & (obs.v_ego <= 0.0))):
+            break
+        ramp = np.where(braking, np.minimum(ISO15622_JERK_MPS3 * (obs.t - hazard), 1.0e9), 0.0)
+        decel = np.minimum(ramp, comfort_decel(obs.v_ego))
+        world.advance(world.holding_torque() - decel / obs.gain)
+    return np.maximum(margin, 0.0)
+
+
 def judge(scenario: Scenario, driver: ReferenceDriver | None = None) -> dict:
     """The preventability figures of a drive for its summary (``metrics.json``): whether the
     reference avoids the collision and the margin it keeps; ``preventable`` None, with the

@@ -1,0 +1,157 @@
+"""The supervisor's own track of the lead: a Kalman filter over the gap and the lead's speed that
+estimates the lead's speed and acceleration with their uncertainty (pure numpy, no ROS).
+
+Differencing two measured speeds, as the supervisor did, turns 0.05 m/s of noise into 5 m/s^2
+of "lead braking" at 100 Hz; a radar tracker (openpilot's radard keeps a Kalman filter per lead,
+as automotive trackers do) estimates the lead's acceleration from the whole history instead.
+The state is ``x = [s, v_L, a_L]`` (bumper gap, lead speed, lead acceleration), the ego's
+measured speed ``v`` an input:
+
+    s'   = v_L - v          (the gap closes at the speed difference)
+    v_L' = a_L
+    a_L' = -a_L / tau + w    (Singer's manoeuvring target: an acceleration that persists for
+                              about tau and changes at a jerk of spectral density q)
+
+discretised for the sample period (``F`` exact, ``Q`` the constant-jerk one, accurate for
+``dt << tau``).  Both the gap and the lead speed are measured (``R`` from the radar figures in
+docs/safety.md); the lead's speed is kept at or above zero (a stationary target's noisy speed
+dips below zero: that is noise, not an invalid input).
+
+The filter is written out component by component with :mod:`acc_common.elementwise` (the
+covariance as its six distinct entries), so one vehicle computes with plain floats and a batch
+with arrays, the same bits for member i of a batch and a drive of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from acc_common.elementwise import logical_and, logical_not, logical_or, maximum, where
+
+
+class TrackNoise(NamedTuple):
+    """The track's noise figures (the supervisor's parameters; docs/safety.md, "The lead
+    track")."""
+
+    range_noise_m: float = 0.25        #: measured gap
+    speed_noise_mps: float = 0.1       #: measured lead speed
+    jerk_psd: float = 60.0             #: the lead's jerk [m^2/s^5]
+    accel_time_constant_s: float = 2.0  #: Singer tau [s]
+    init_speed_std_mps: float = 1.0
+    init_accel_std_mps2: float = 3.0
+
+
+class LeadTracker:
+    """A Kalman filter per vehicle of ``batch_shape``; call :meth:`update` once per sample."""
+
+    def __init__(self, cfg: TrackNoise, batch_shape: tuple = ()) -> None:
+        self.cfg = cfg
+        self.batch_shape = tuple(batch_shape)
+        self.reset()
+
+    def _full(self, value):
+        return value if self.batch_shape == () else np.full(self.batch_shape, value)
+
+    def reset(self) -> None:
+        full = self._full
+        self.s, self.v_l, self.a_l = full(0.0), full(0.0), full(0.0)
+        # the covariance's distinct entries
+        self.p00, self.p01, self.p02 = full(0.0), full(0.0), full(0.0)
+        self.p11, self.p12, self.p22 = full(0.0), full(0.0), full(0.0)
+        self.started = full(False)
+        self.nis = full(0.0)  #: normalised innovation squared of the last update
+        self._dt = math.nan
+
+    def _model(self, dt: float) -> None:
+        if dt == self._dt:
+            return
+        cfg = self.cfg
+        q = cfg.jerk_psd
+        self._decay = math.exp(-dt / cfg.accel_time_constant_s)
+        self._q = (q * dt ** 5 / 20, q * dt ** 4 / 8, q * dt ** 3 / 6, q * dt ** 3 / 3,
+                   q * dt ** 2 / 2, q * dt)
+        self._dt = dt
+
+    def update(self, dt: float, gap, v_lead, v_ego, valid) -> None:
+        """Predict over ``dt`` with the ego's speed ``v_ego``, then take the measured ``gap`` and
+        ``v_lead`` where ``valid`` (elsewhere the track coasts on its prediction)."""
+        if dt > 0.0:
+            self._predict(dt, v_ego)
+        fresh = logical_and(valid, logical_not(self.started))
+        on = logical_and(valid, self.started)
+        self._correct(gap, v_lead, on)
+        cfg = self.cfg
+        # the first measurement starts the track
+        self.s = where(fresh, gap, self.s)
+        self.v_l = where(fresh, v_lead, self.v_l)
+        self.a_l = where(fresh, 0.0, self.a_l)
+        for name, value in (('p00', cfg.range_noise_m ** 2), ('p01', 0.0), ('p02', 0.0),
+                            ('p11', cfg.init_speed_std_mps ** 2), ('p12', 0.0),
+                            ('p22', cfg.init_accel_std_mps2 ** 2)):
+            setattr(self, name, where(fresh, value, getattr(self, name)))
+        self.started = logical_or(self.started, valid)
+        self.v_l = maximum(self.v_l, 0.0)  # a lead does not reverse
+
+    def _predict(self, dt: float, v_ego) -> None:
+        self._model(dt)
+        d, h = self._decay, 0.5 * dt * dt
+        q00, q01, q02, q11, q12, q22 = self._q
+        p00, p01, p02, p11, p12, p22 = (self.p00, self.p01, self.p02, self.p11, self.p12,
+                                        self.p22)
+        # F P, row by row (P symmetric)
+        a00, a01, a02 = p00 + dt * p01 + h * p02, p01 + dt * p11 + h * p12, (
+            p02 + dt * p12 + h * p22)
+        a11, a12 = p11 + dt * p12, p12 + dt * p22
+        a22 = d * p22
+        on = self.started
+        new = (a00 + dt * a01 + h * a02 + q00, a01 + dt * a02 + q01, d * a02 + q02,
+               a11 + dt * a12 + q11, d * a12 + q12, d * a22 + q22)
+        for name, value in zip(('p00', 'p01', 'p02', 'p11', 'p12', 'p22'), new):
+            setattr(self, name, where(on, value, getattr(self, name)))
+        s = self.s + dt * self.v_l + h * self.a_l - dt * v_ego
+        self.s = where(on, s, self.s)
+        self.v_l = where(on, self.v_l + dt * self.a_l, self.v_l)
+        self.a_l = where(on, d * self.a_l, self.a_l)
+
+    def _correct(self, gap, v_lead, on) -> None:
+        cfg = self.cfg
+        p00, p01, p02, p11, p12, p22 = (self.p00, self.p01, self.p02, self.p11, self.p12,
+                                        self.p22)
+        s00, s01, s11 = p00 + cfg.range_noise_m ** 2, p01, p11 + cfg.speed_noise_mps ** 2
+        det = s00 * s11 - s01 * s01
+        det = where(det > 0.0, det, 1.0)  # a track not started: no update is taken
+        k00, k01 = (p00 * s11 - p01 * s01) / det, (p01 * s00 - p00 * s01) / det
+        k10, k11 = (p01 * s11 - p11 * s01) / det, (p11 * s00 - p01 * s01) / det
+        k20, k21 = (p02 * s11 - p12 * s01) / det, (p12 * s00 - p02 * s01) / det
+        y0, y1 = gap - self.s, v_lead - self.v_l
+        nis = (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
+        take = logical_and(on, nis == nis)  # NaN measurements are not taken
+        self.s = where(take, self.s + k00 * y0 + k01 * y1, self.s)
+        self.v_l = where(take, self.v_l + k10 * y0 + k11 * y1, self.v_l)
+        self.a_l = where(take, self.a_l + k20 * y0 + k21 * y1, self.a_l)
+        new = (p00 - (k00 * p00 + k01 * p01), p01 - (k00 * p01 + k01 * p11),
+               p02 - (k00 * p02 + k01 * p12), p11 - (k10 * p01 + k11 * p11),
+               p12 - (k10 * p02 + k11 * p12), p22 - (k20 * p02 + k21 * p12))
+        for name, value in zip(('p00', 'p01', 'p02', 'p11', 'p12', 'p22'), new):
+            setattr(self, name, where(take, value, getattr(self, name)))
+        self.nis = where(take, nis, self.nis)
+
+    # -- the estimates (numbers for one vehicle, arrays for a batch) -------------------------
+    @property
+    def lead_speed(self):
+        return self.v_l
+
+    @property
+    def lead_accel(self):
+        return self.a_l
+
+    @property
+    def lead_accel_std(self):
+        return maximum(self.p22, 0.0) ** 0.5
+
+    @property
+    def gap(self):
+        return self.s

@@ -1,0 +1,117 @@
+"""The staged response (UN R131): the lead's track, the required deceleration, warning before
+partial before full braking, and no braking for noise (pure cores, no ROS)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from acc_common.config import replace
+from safety_supervisor.supervisor import (Mode, Supervisor, SupervisorConfig, acc_authority,
+                                          required_decel)
+from safety_supervisor.tracker import LeadTracker, TrackNoise
+
+CFG = SupervisorConfig()
+DT = 0.01
+
+
+def test_the_track_estimates_the_leads_braking_and_ignores_its_noise():
+    rng = np.random.default_rng(1)
+    track = LeadTracker(TrackNoise())
+    v_lead, gap, v = 25.0, 40.0, 25.0
+    accel = []
+    for k in range(1000):
+        a = -6.0 if k >= 500 else 0.0
+        v_lead = max(v_lead + DT * a, 0.0)
+        gap += DT * (v_lead - v)
+        track.update(DT if k else 0.0, gap + 0.15 * rng.standard_normal(),
+                     v_lead + 0.05 * rng.standard_normal(), v, True)
+        accel.append(track.lead_accel)
+    accel = np.array(accel)
+    # differencing 0.05 m/s of noise at 100 Hz gives 5 m/s^2 of "braking"; the track < 1.5
+    assert np.max(np.abs(accel[100:500])) < 1.5 and np.std(accel[100:500]) < 0.5
+    assert accel[530] < -4.5 and abs(accel[600] + 6.0) < 0.5  # braking seen within 0.3 s
+
+
+def test_a_batch_of_tracks_is_each_track_bit_for_bit():
+    rng = np.random.default_rng(2)
+    gaps, speeds = rng.uniform(10, 80, (200, 3)), rng.uniform(0, 30, (200, 3))
+    batch = LeadTracker(TrackNoise(), (3,))
+    singles = [LeadTracker(TrackNoise()) for _ in range(3)]
+    for k in range(200):
+        valid = np.array([True, k % 7 != 0, k > 50])
+        batch.update(DT if k else 0.0, gaps[k], speeds[k], 20.0, valid)
+        for i, single in enumerate(singles):
+            single.update(DT if k else 0.0, float(gaps[k, i]), float(speeds[k, i]), 20.0,
+                          bool(valid[i]))
+    for i, single in enumerate(singles):
+        assert (batch.lead_accel[i], batch.lead_speed[i], batch.gap[i]) == (
+            single.lead_accel, single.lead_speed, single.gap)
+
+
+@pytest.mark.parametrize('gap, v, v_lead, decel, expected', [
+    (50.0, 20.0, 0.0, 0.0, 400.0 / (2 * 48.0)),      # a stopped lead: v^2 / (2 s)
+    (50.0, 25.0, 15.0, 0.0, 100.0 / (2 * 48.0)),     # a slower lead: (v - v_L)^2 / (2 s)
+    (50.0, 20.0, 20.0, 0.0, 0.0),                    # nothing closing
+    (30.0, 20.0, 20.0, 6.0, 400.0 / (2 * (28.0 + 400.0 / 12.0))),  # the lead stops first
+    (1.0, 20.0, 20.0, 0.0, math.inf),                # already within the gap kept
+])
+def test_the_required_deceleration_has_its_closed_forms(gap, v, v_lead, decel, expected):
+    assert required_decel(gap, v, v_lead, decel, 2.0, 0.0) == pytest.approx(expected)
+
+
+def test_the_dead_time_costs_the_gap_closed_meanwhile():
+    without = required_decel(50.0, 20.0, 0.0, 0.0, 2.0, 0.0)
+    with_delay = required_decel(50.0, 20.0, 0.0, 0.0, 2.0, 0.5)
+    assert with_delay == pytest.approx(400.0 / (2 * (48.0 - 10.0))) and with_delay > without
+    assert acc_authority(CFG, 25.0) == 3.5 and acc_authority(CFG, 2.0) == 5.0
+
+
+def drive(sup, samples, gap0, v0, lead_v0, lead_decel, noise=0.0, seed=0):
+    """A point-mass ego that does what the supervisor commands (no road load), behind a lead
+    that brakes at ``lead_decel`` from the start; returns the decisions."""
+    rng = np.random.default_rng(seed)
+    gap, v, v_lead, out = gap0, v0, lead_v0, []
+    accel = 0.0
+    for k in range(samples):
+        d = sup.step(DT if k else 0.0, gap, v, v_lead + noise * rng.standard_normal(), 0.0, 0.0,
+                     accel_meas_mps2=accel)
+        accel = d.accel_cmd_mps2
+        v_lead = max(0.0, v_lead - DT * lead_decel)
+        v = max(0.0, v + DT * accel)
+        gap += DT * (v_lead - v)
+        out.append((d, gap))
+    return out
+
+
+def test_the_stages_come_in_order_warning_partial_full():
+    """A lead 45 m ahead brakes at 4 m/s^2 from 25 m/s: the ACC (here: nothing) is not
+    enough, the supervisor warns and brakes partially, and that suffices; 20 m ahead at
+    8 m/s^2 it does not, and full braking follows the warning and the partial stage."""
+    def first(out, what):
+        hits = [k for k, (d, _) in enumerate(out) if what(d)]
+        return hits[0] if hits else None
+    mild = drive(Supervisor(CFG), 800, 45.0, 25.0, 25.0, 4.0)
+    assert first(mild, lambda d: d.warning) <= first(mild, lambda d: d.mode == Mode.PARTIAL)
+    assert first(mild, lambda d: d.mode == Mode.OVERRIDE) is None
+    assert min(gap for _, gap in mild) > CFG.gap_min_m
+    hard = drive(Supervisor(CFG), 800, 20.0, 25.0, 25.0, 8.0)
+    warned, full = first(hard, lambda d: d.warning), first(hard, lambda d: d.mode == Mode.OVERRIDE)
+    assert warned is not None and full is not None and warned <= full
+    assert first(hard, lambda d: d.takeover) <= full
+    assert min(gap for _, gap in hard) > 0.0
+
+
+def test_no_braking_stage_for_a_steady_lead_seen_through_noise():
+    """0.05 m/s of white noise on a lead cruising at the ego's speed 30 m from it: the margin
+    response braked fully at 0.05 s; the staged response does not brake at all."""
+    out = drive(Supervisor(CFG), 3000, 30.0, 25.0, 25.0, 0.0, noise=0.05, seed=3)
+    assert all(d.mode == Mode.NOMINAL and not d.warning for d, _ in out)
+    margin = drive(Supervisor(replace(CFG, staged_response=False)), 300, 30.0, 25.0, 25.0, 0.0,
+                   noise=0.05, seed=3)
+    assert any(d.mode == Mode.OVERRIDE for d, _ in margin)  # what it was
+
+
+def test_a_stopped_lead_at_standstill_is_no_emergency():
+    out = drive(Supervisor(CFG), 200, 2.5, 0.0, 0.0, 0.0, noise=0.05)
+    assert all(d.mode == Mode.NOMINAL for d, _ in out)
