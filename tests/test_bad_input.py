@@ -382,7 +382,7 @@ def test_supervisor_turns_invalid_and_missing_inputs_into_a_fault(supervisor):
     supervisor.request(0, 500.0)
     supervisor.state(DT_NS, v=math.nan)  # NaN speed
     supervisor.request(DT_NS, 500.0)
-    supervisor.state(2 * DT_NS, gap=1e6)  # out of range
+    supervisor.state(2 * DT_NS, v_lead=-5.0)  # out of range (a gap beyond range: no target)
     supervisor.request(2 * DT_NS, 500.0)
     supervisor.state(3 * DT_NS, skip=True)  # the sensors' message never comes
     supervisor.request(3 * DT_NS, 500.0)

@@ -69,13 +69,16 @@ def test_graph_gives_the_offline_figures_and_records_every_transition(tmp_path, 
     analysis = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
     assert analysis['override_s'] == graph['override_s']
     assert analysis['fallback_s'] == graph['fallback_s']
+    assert analysis['partial_s'] == graph['partial_s']
+    assert analysis['warning_s'] == graph['warning_s']
     assert (tmp_path / 'analysis' / 'supervisor_and_gears.png').is_file()
     if scenario == 'lead_brake_stop':  # a closed-loop what-if of a supervised drive keeps it
         from acc_bringup.whatif import run_closed_loop
         again = tmp_path / 'whatif'
         assert run_closed_loop(out, 'adaptive_inner', {'kv_inner': 3.0}, again) == 0
         redo = json.loads((again / 'metrics.json').read_text())
-        assert redo['supervised'] and redo['safety']['override_s'] > 1.0
+        # the supervisor still brakes there: partial braking (staged), full braking not needed
+        assert redo['supervised'] and redo['safety']['partial_s'] > 1.0
 
 
 def test_watchdog_catches_a_hung_controller_process(tmp_path):

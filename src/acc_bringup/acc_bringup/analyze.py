@@ -125,7 +125,8 @@ def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         safety = safety_metrics(series)
         metrics.update({'peak_jerk_outside_emergency_mps3': safety['peak_jerk_mps3'],
                         'override_s': safety['override_s'], 'fallback_s': safety['fallback_s'],
-                        'fault_s': safety['fault_s'],
+                        'fault_s': safety['fault_s'], 'partial_s': safety['partial_s'],
+                        'warning_s': safety['warning_s'], 'takeover_s': safety['takeover_s'],
                         'supervisor_transitions': safety['transitions']})
     return metrics
 
@@ -277,7 +278,10 @@ METRIC_ROWS = (
     ('b_settling_time_s', 'b_hat settling (2 % of new gain) after the step', 's', '.2f'),
     ('final_b_hat', 'final b_hat', '', '.6e'),
     ('peak_jerk_outside_emergency_mps3', 'peak jerk outside emergency braking', 'm/s^3', '.2f'),
-    ('override_s', 'supervisor: emergency-braking override', 's', '.2f'),
+    ('override_s', 'supervisor: full braking (override)', 's', '.2f'),
+    ('partial_s', 'supervisor: partial braking', 's', '.2f'),
+    ('warning_s', 'supervisor: forward-collision warning', 's', '.2f'),
+    ('takeover_s', 'supervisor: take-over request', 's', '.2f'),
     ('fallback_s', 'supervisor: fallback (no command)', 's', '.2f'),
     ('fault_s', 'supervisor: fault (invalid input)', 's', '.2f'),
     ('supervisor_transitions', 'supervisor: mode transitions', '', 'd'),
