@@ -151,3 +151,26 @@ def test_controller_that_stops_publishing():
     v0 = sc.ego_v0_mps
     road_load = sc.a0_mps2 + sc.a1_per_s * v0 + sc.a2_per_m * v0 * v0
     assert decel.max() <= SUPERVISOR.fallback_decel_mps2 + road_load, 'controlled, no emergency'
+
+
+def test_a_laden_truck_drives_off_behind_its_lead_on_every_grade_it_can_climb():
+    """Stop-and-go behind a lead, unladen and laden (25 t), -8 % to +10 %: the truck is never
+    at rest for more than 3 s while the lead drives away and the ACC asks to go (measured
+    before: 23 s at -8 %, -6 % and +10 % laden, a fixed point of the inner loop and the
+    supervisor, and a verdict of ok)."""
+    from acc_bringup.batch import STUCK_S, simulate_batch
+    from acc_common.config import read_yaml
+    from vehicle_sim.families import batch_scenario
+    from vehicle_sim.scenario import scenario_path
+    base = read_yaml(scenario_path('truck_brake_laden_flat'), 'scenario')
+    grades = np.array([-0.08, -0.06, 0.0, 0.06, 0.08, 0.10] * 2)
+    payload = np.repeat([0.0, 12500.0], 6)
+    n = len(grades)
+    scenario = batch_scenario('stop_and_go', base, {
+        'speed_mps': np.full(n, 8.0), 'headway_s': 1.5, 'decel_mps2': 2.0, 'accel_mps2': 1.0,
+        'stop_s': 5.0, 'start_s': 5.0, 'cycles': 2, 'road.grade_rad': grades,
+        'powertrain.payload_kg': payload}, duration_s=60.0)
+    result = simulate_batch(scenario, CONFIGS, judge=False)
+    assert not np.any(result['collision'])
+    assert np.all(result['stuck_s'] < STUCK_S) and not np.any(result['stuck']), result['stuck_s']
+    assert np.all(result['min_gap_m'] > 2.0)

@@ -38,9 +38,21 @@ FIGURES = ('min_gap_m', 't_min_gap_s', 'min_ttc_s', 'peak_jerk_mps3', 'max_track
            'warning_s', 'takeover_s', 'first_warning_s', 'first_partial_s', 'first_full_s',
            'transitions', 'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
            'preventable', 'reference_margin_m', 'comfort_margin_m', 'needless_emergency',
-           'needless_partial')
+           'needless_partial', 'stuck_s', 'stuck')
 #: An emergency is needless where the comfort reference keeps at least this gap [m].
 NEEDLESS_GAP_M = 2.0
+#: Standing this long while the lead drives away and the ACC asks to go is ``stuck`` [s].
+STUCK_S = 3.0
+
+
+def standing_for_nothing(v, v_lead, a_ref, mode) -> np.ndarray:
+    """Per sample: at rest (0.1 m/s) although the lead moves away (above 1 m/s), the ACC asks
+    to go (a_ref above 0.3 m/s^2) and no safety reason holds the vehicle (the supervisor, if
+    there is one, in NOMINAL): what ``stuck`` counts."""
+    mode = np.asarray(mode, dtype=float)
+    calm = np.isnan(mode) | (mode == float(Mode.NOMINAL))
+    return ((np.asarray(v) <= 0.1) & (np.asarray(v_lead) > 1.0)
+            & (np.asarray(a_ref, dtype=float) > 0.3) & calm)
 
 #: Series kept (decimated) when asked for.
 KEPT_SERIES = ('t', 'gap_true', 'v_ego_true', 'v_lead_true', 'accel_true', 'sup_mode',
@@ -68,6 +80,7 @@ class RunningFigures:
         self.k = 0
         self.final_speed = full(np.nan)
         self.warning_s, self.takeover_s = full(0.0), full(0.0)
+        self.standing, self.stuck_s = full(0.0), full(0.0)
         self.first = {name: full(np.nan) for name in ('warning', 'partial', 'full')}
 
     def add(self, values: dict) -> None:
@@ -98,6 +111,9 @@ class RunningFigures:
         self.last_unsettled = np.where(live & ~self.settled_now, t, self.last_unsettled)
         for m, total in self.in_mode.items():
             total += np.where(live & (mode == float(m)), self.dt, 0.0)
+        idle = live & standing_for_nothing(v, obs.v_lead, values['a_ref'], mode)
+        self.standing = np.where(idle, self.standing + self.dt, 0.0)
+        self.stuck_s = np.maximum(self.stuck_s, self.standing)
         warning = np.asarray(values.get('sup_warning', np.nan), dtype=float) == 1.0
         takeover = np.asarray(values.get('sup_takeover', np.nan), dtype=float) == 1.0
         self.warning_s += np.where(live & warning, self.dt, 0.0)
@@ -127,6 +143,7 @@ class RunningFigures:
                 'partial_s': self.in_mode[Mode.PARTIAL], 'warning_s': self.warning_s,
                 'takeover_s': self.takeover_s, 'first_warning_s': self.first['warning'],
                 'first_partial_s': self.first['partial'], 'first_full_s': self.first['full'],
+                'stuck_s': self.stuck_s, 'stuck': self.stuck_s > STUCK_S,
                 'collision': collided.copy(), 'collision_t_s': np.array(world.collision_t),
                 'collision_speed_mps': np.array(world.collision_speed),
                 'final_speed_mps': self.final_speed}

@@ -252,7 +252,22 @@ def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         'min_true_gap_m': (float(np.nanmin(series['gap_true']))
                            if np.any(np.isfinite(series.get('gap_true', np.nan))) else None),
         **_road(series, dt),
+        **_stuck(series, dt, mode),
     }
+
+
+def _stuck(series: dict[str, np.ndarray], dt: float, mode: np.ndarray) -> dict[str, Any]:
+    """The longest time the vehicle stood for nothing (:func:`acc_bringup.batch.
+    standing_for_nothing`) and whether that makes the drive ``stuck``."""
+    from acc_bringup.batch import STUCK_S, standing_for_nothing
+    if 'a_ref' not in series:
+        return {}
+    idle = standing_for_nothing(series['v_ego'], series['v_lead'], series['a_ref'], mode)
+    longest = run = 0
+    for flag in idle:
+        run = run + 1 if flag else 0
+        longest = max(longest, run)
+    return {'stuck_s': float(longest * dt), 'stuck': bool(longest * dt > STUCK_S)}
 
 
 def _road(series: dict[str, np.ndarray], dt: float) -> dict[str, Any]:

@@ -177,6 +177,10 @@ class Summary(RunParts):
         metrics.update(figures)
         if collision is not None:
             self.errors.append(collision_line(collision, figures))
+        stuck = metrics.get('safety', {}).get('stuck_s', 0.0)
+        if collision is None and metrics.get('safety', {}).get('stuck'):
+            self.errors.append(f'STUCK: at rest for {stuck:.2f} s while the lead drove away and '
+                               'the ACC asked to go, with no safety reason')
         metrics['errors'] = self.errors
         metrics['ok'] = not self.errors
         self.metrics, self.series_data = metrics, series

@@ -316,12 +316,15 @@ def stack_configs(spec: SweepSpec):
 
 
 def verdicts(figures: dict, min_gap_m: float) -> np.ndarray:
-    """'fail': the reference avoids the collision and the stack does not keep ``min_gap_m``;
-    'unavoidable': a collision the reference does not avoid either; 'pass' otherwise."""
+    """'fail': the reference avoids the collision and the stack does not keep ``min_gap_m``,
+    or the vehicle stood for nothing (``stuck``: at rest for more than 3 s while the lead drove
+    away and the ACC asked to go); 'unavoidable': a collision the reference does not avoid
+    either; 'pass' otherwise."""
     preventable = np.asarray(figures['preventable'], dtype=float) == 1.0
     collided = np.asarray(figures['collision'], dtype=bool)
     short = np.asarray(figures['min_gap_m']) < min_gap_m
-    return np.where(preventable & (collided | short), 'fail',
+    stuck = np.asarray(figures.get('stuck', np.zeros(np.shape(collided))), dtype=bool)
+    return np.where((preventable & (collided | short)) | (stuck & ~collided), 'fail',
                     np.where(collided, 'unavoidable', 'pass'))
 
 

@@ -31,6 +31,7 @@ def summarise(spec, table) -> dict:
            'collisions': int(np.count_nonzero(collided)),
            'preventable_collisions': int(np.count_nonzero(collided & preventable)),
            'fail': int(np.count_nonzero(verdict == 'fail')),
+           'stuck': int(np.count_nonzero(c['stuck'])) if 'stuck' in c else 0,
            'unavoidable': int(np.count_nonzero(verdict == 'unavoidable')),
            'worst_drive': int(c['drive'][worst]) if worst is not None else None,
            'worst_min_gap_m': float(c['min_gap_m'][worst]) if worst is not None else math.nan,
@@ -95,9 +96,12 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
              f'| preventable (the reference stops in time) | {summary["preventable"]} |',
              f'| collisions among the preventable (target 0) | '
              f'{summary["preventable_collisions"]} |',
-             f'| failures (preventable, gap below {spec.min_gap_m} m) | {summary["fail"]} |',
+             f'| failures (preventable and below {spec.min_gap_m} m, or stuck) | '
+             f'{summary["fail"]} |',
              f'| unavoidable collisions (the reference collides too) | '
              f'{summary["unavoidable"]} |',
+             f'| stuck (at rest > 3 s while the lead drove away and the ACC asked to go; '
+             f'failures) | {summary["stuck"]} |',
              f'| worst preventable drive | {summary["worst_drive"]}: min gap '
              f'{summary["worst_min_gap_m"]:.2f} m |',
              '| its parameters | ' + ', '.join(f'{k} = {v:.4g}' for k, v in

@@ -68,6 +68,10 @@ class Mode(IntEnum):
 #: Below this speed the vehicle is taken as stopped: the brakes hold it, so the measured
 #: acceleration no longer answers the command and the deceleration loop does not integrate.
 STANDSTILL_SPEED_MPS = 0.1
+#: At rest (this slow for AT_REST_S): the brakes let go of the car at once when asked to (it
+#: stands while they do; the last samples of a stop pass below the speed, not for that long).
+AT_REST_SPEED_MPS = 0.02
+AT_REST_S = 0.2
 #: A measured acceleration beyond this is not believed (the loop holds) [m/s^2].
 ACCEL_PLAUSIBLE_MPS2 = 50.0
 #: The ACC's authority is at most this share of the full-braking threshold (on a slippery road
@@ -432,6 +436,7 @@ class Supervisor:
         self.response = self._full(1.0)          # measured braking response over the model's
         self._braking_for = self._full(0.0)      # full braking commanded for this long [s]
         self._partial_clear = self._full(math.inf)  # partial braking not needed for this long
+        self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
                                               cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s),
@@ -458,7 +463,8 @@ class Supervisor:
 
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
              ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan,
-             road_decel_mps2=math.inf, best_decel_mps2=None) -> Decision:
+             road_decel_mps2=math.inf, best_decel_mps2=None,
+             accel_cap_mps2=None) -> Decision:
         """Decide the acceleration passed to the vehicle for this sample.
 
         ``ego_decel_mps2`` is the deceleration the margin may count on (default
@@ -468,7 +474,9 @@ class Supervisor:
         what full braking gives at best (the unladen vehicle: default ``ego_decel_mps2``),
         against which the staged response judges whether partial braking can still avoid the
         collision (a laden vehicle's partial braking saturates at its own full braking, and the
-        deceleration loop on the measured acceleration takes it there).
+        deceleration loop on the measured acceleration takes it there); ``accel_cap_mps2`` the
+        largest propulsive acceleration passed (default ``accel_max_mps2``; :meth:`command`
+        passes one that lets a laden vehicle climb).
         """
         cfg = self.cfg
         gap, v, v_lead, requested_mps2, accel_meas_mps2, grade_rad = (
@@ -534,7 +542,8 @@ class Supervisor:
                           self.accel)
             # no controlled deceleration beyond what the road gives (as reported)
             decel_max = minimum(cfg.decel_max_mps2, maximum(road_decel_mps2, DECEL_FLOOR_MPS2))
-            target = clip(requested_mps2, -decel_max, cfg.accel_max_mps2)
+            cap = cfg.accel_max_mps2 if accel_cap_mps2 is None else self._input(accel_cap_mps2)
+            target = clip(requested_mps2, -decel_max, cap)
             # partial braking: what is needed with a margin, at most the achievable deceleration
             # (the controller's own request when it brakes harder)
             partial_decel = minimum(cfg.partial_gain * a_req, maximum(road_decel_mps2, a_e))
@@ -591,6 +600,17 @@ class Supervisor:
                           self.decel_achieved)
             road_decel = where(reported, friction * cfg.gravity_mps2 * cos(grade_sup)
                                + cfg.gravity_mps2 * sin(grade_sup), math.inf)
+            # the acceleration limit holds for the vehicle as it is: on a climb a laden vehicle
+            # needs up to mass_ratio_max times the slope in the unladen model's terms to move
+            # at all (926 N m held a 25 t truck at rest on 10 %); where the measured
+            # acceleration is already at the limit, the command rises no further
+            climb = maximum(where(grade_ok, cfg.gravity_mps2 * sin(where(grade_ok, grade_rad,
+                                                                         0.0)), 0.0), 0.0)
+            cap = cfg.accel_max_mps2 + cfg.mass_ratio_max * climb
+            at_limit = logical_and(isfinite(accel_meas_mps2),
+                                   accel_meas_mps2 >= cfg.accel_max_mps2)
+            cap = where(at_limit, minimum(cap, maximum(self._propulsive, cfg.accel_max_mps2)),
+                        cap)
             best = minimum(achievable_decel(cfg, model_gain, grade_sup, friction, 1.0),
                            self.decel_achieved)
             # what the loop learns from the interval just measured (taken if it goes on)
@@ -610,7 +630,7 @@ class Supervisor:
             requested = (self.accel if torque_request is None
                          else gain * self._input(torque_request))
         d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),
-                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel, best)
+                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel, best, cap)
         mode = int(d.mode) if self.batch_shape == () else d.mode
         accel = self.accel  # what step() decided, in the acceleration domain
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -622,7 +642,15 @@ class Supervisor:
                               cfg.jerk_max_mps3) * dt
             override = mode == Mode.OVERRIDE
             released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
-            free = logical_and(logical_not(override), logical_not(released))
+            # at rest, asked to brake less than the brakes hold: they let go at once (the car
+            # stands while they do, so nothing jerks), and the loop lets go of its correction;
+            # held instead, the inner loop re-based on the held torque and the two stood still
+            # for 23 s behind a lead driving away (a laden truck on a 6-8 % descent)
+            rest_release = logical_and(
+                mode == Mode.NOMINAL, self._at_rest_for >= AT_REST_S, isfinite(requested),
+                self._propulsive < 0.0, requested > self._propulsive)
+            free = logical_and(logical_not(override), logical_not(released),
+                               logical_not(rest_release))
             loop = logical_and(free, looped)
             handed = logical_and(free, logical_not(looped))
             # released: go on from what the vehicle does now (within the comfort limits), with
@@ -635,14 +663,15 @@ class Supervisor:
             loop_cmd = limit_rate(self._propulsive, target, jerk_step)
             # handed over: the loop hands over what it sent, bumpless
             bumpless = limit_rate(self._propulsive, clip(
-                requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), jerk_step)
+                requested, -cfg.decel_max_mps2, cap), jerk_step)
             handed_accel = where(loop_on, bumpless, accel)
-            propulsive = select([override, released, loop],
-                                [model_gain * cfg.torque_min_nm, from_release, loop_cmd],
+            let_go = minimum(clip(requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), 0.0)
+            propulsive = select([override, released, rest_release, loop],
+                                [model_gain * cfg.torque_min_nm, from_release, let_go, loop_cmd],
                                 handed_accel)
             released_looped = logical_and(released, looped)
-            self.accel = select([released_looped, released, handed],
-                                [start, from_release, handed_accel], accel)
+            self.accel = select([released_looped, released, rest_release, handed],
+                                [start, from_release, let_go, handed_accel], accel)
             self.correction = select([override, released_looped, released, loop],
                                      [0.0, from_release - start, 0.0, correction_loop], 0.0)
             self._loop_target = select([released_looped, loop], [start, accel], math.nan)
@@ -651,6 +680,7 @@ class Supervisor:
         self._held = logical_or(held, torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
         self._braking_for = where(override, self._braking_for + dt, 0.0)
+        self._at_rest_for = where(v <= AT_REST_SPEED_MPS, self._at_rest_for + dt, 0.0)
         self.decel_achieved = where(override, self.decel_achieved, math.inf)  # per emergency
         track = self.tracker
         if self.batch_shape != ():

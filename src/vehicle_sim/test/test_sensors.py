@@ -98,3 +98,40 @@ def test_scenario_sections_are_validated():
         with pytest.raises(ConfigError, match=match):
             scenario_from_dict(_scenario(**bad))
     assert not load_scenario('reference').fault_models.active
+
+
+def _approach(sensors):
+    """A truck at 25 m/s closing at 10 m/s on a lead 60 m ahead, with the given faults."""
+    return scenario_from_dict({
+        'name': 'radar', 'dt_s': DT, 'duration_s': 5.0,
+        'lead': {'x0_m': 60.0 + 4.8, 'v0_mps': 15.0},
+        'ego': {'x0_m': 0.0, 'v0_mps': 25.0},
+        'road': {'a0_mps2': 0.0, 'a1_per_s': 0.0, 'a2_per_m': 0.0},
+        'powertrain': {'gain': 1e-3}, 'sensors': sensors})
+
+
+def measured_gaps(sensors, seconds=3.0):
+    from vehicle_sim.plant import WorldSim
+    world = WorldSim(_approach(sensors))
+    rows = []
+    for _ in range(int(seconds / DT)):
+        m, obs = world.measure(), world.observe()
+        rows.append((m.x_lead - m.x_ego - 4.8, obs.gap_m, m.v_lead - m.v_ego,
+                     obs.v_lead - obs.v_ego))
+        world.advance(world.holding_torque())
+    return np.array(rows)
+
+
+def test_the_lead_is_measured_as_a_radar_does_range_and_range_rate():
+    """A delay delays the range: closing at 10 m/s, 20 samples (0.2 s) read 2 m long, so a
+    delay makes the stack see the lead late (the absolute position's delay read it short); a
+    1 % scale is 1 % of the range (0.6 m), not of the lead's absolute position; a dropout
+    freezes the range while the ego moves on."""
+    delayed = measured_gaps({'lead_position': {'delay_samples': 20}})
+    assert delayed[100, 0] - delayed[100, 1] == pytest.approx(2.0, abs=1e-6)
+    scaled = measured_gaps({'lead_position': {'scale': 1.01}})
+    assert scaled[0, 0] - scaled[0, 1] == pytest.approx(0.01 * (scaled[0, 1] + 4.8), abs=1e-9)
+    frozen = measured_gaps({'lead_position': {'dropouts': [[1.0, 2.0]]}})
+    assert np.ptp(frozen[105:195, 0]) == 0.0 and np.ptp(frozen[105:195, 1]) > 8.0
+    rate = measured_gaps({'lead_speed': {'delay_samples': 10, 'bias': 0.5}})
+    assert rate[50, 2] == pytest.approx(rate[40, 3] + 0.5)  # the range rate, delayed

@@ -2,7 +2,8 @@
 
 What the nodes see is not the truth: each measured signal goes through a :class:`Sensor`
 (scale and bias error, white or band-limited noise, transport delay in samples, dropout
-intervals in which the sensor repeats its last output), and each torque command through an
+intervals in which the sensor repeats its last output; the lead's as a radar sees it, range and
+range rate: :meth:`Sensors.measure`), and each torque command through an
 :class:`Actuator` (quantisation, dead time, first-order lag).  Both are stateful and advance
 once per sample, so a drive is reproducible from (scenario, seed); the truth stays on
 ``/vehicle_sim/truth``.  Everything broadcasts over the plant's batch shape, and every fault
@@ -225,12 +226,29 @@ class Sensors:
 
     def measure(self, t: float, x_lead, v_lead, x_ego, v_ego, accel_ego,
                 friction=math.nan) -> Measurement:
-        """The measurement of one sample; the lead's position carries the range error, so the
-        gap the controllers compute from it carries it too."""
+        """The measurement of one sample.  The lead is measured as a radar measures it,
+        relative to the ego: ``lead_position``'s faults act on the range ``x_L - x`` and
+        ``lead_speed``'s on the range rate ``v_L - v`` (a delay delays the range, a scale
+        scales it, a dropout freezes it while the ego moves on), and the lead's position and
+        speed are the ego's (true) plus what the radar reports; the gap the controllers compute
+        carries the range error.  A sensor without faults reports the truth itself."""
         s = self.sensors
-        return Measurement(s['lead_position'].measure(t, x_lead), s['lead_speed'].measure(
-            t, v_lead), x_ego, s['ego_speed'].measure(t, v_ego),
-            s['ego_accel'].measure(t, accel_ego), s['road_friction'].measure(t, friction))
+        return Measurement(_relative(s['lead_position'], t, x_lead, x_ego),
+                           _relative(s['lead_speed'], t, v_lead, v_ego), x_ego,
+                           s['ego_speed'].measure(t, v_ego),
+                           s['ego_accel'].measure(t, accel_ego),
+                           s['road_friction'].measure(t, friction))
+
+
+def _relative(sensor: Sensor, t: float, lead, ego):
+    """The lead's value as the ego's plus what ``sensor`` reports of the difference; the truth
+    itself, bit for bit, where the sensor passed the difference unchanged (no fault, or none
+    of this member's in a batch)."""
+    if not sensor.active:
+        return lead
+    true = lead - ego
+    reported = sensor.measure(t, true)
+    return np.where(reported == true, lead, ego + reported)
 
 
 def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: str,

@@ -6,7 +6,7 @@ name: truck_brake_friction_step
 description: >-
   Truck unladen (12.5 t) follows a lead at 25 m/s at the policy gap on a dry road; at 10 s the lead brakes at 6.0 m/s^2, and at 10.5 s the friction drops from 0.9 to 0.3 (the lead then brakes as hard as the snow lets it). 3-speed gearbox, brakes of -10 kN m.
 dt_s: 0.01
-duration_s: 30.0
+duration_s: 35.0
 gravity_mps2: 9.81
 lead:
   x0_m: 47.8
