@@ -90,6 +90,15 @@ class NotJudgeable(ValueError):
     """The scenario has no finite braking authority, so full braking is not defined."""
 
 
+def _hazard(obs, driver: ReferenceDriver, scenario: Scenario, cut_k) -> np.ndarray:
+    """Per element: a hazard at this sample (the module notes, item 2)."""
+    ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
+    road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
+        obs.grade_rad)
+    return ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
+            | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
+
+
 def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
                     reaction_time_s: Real | None = None,
                     brake_rise_time_s: Real | None = None) -> Preventability:
@@ -117,12 +126,8 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
     while True:
         obs = world.observe()
         margin = np.minimum(margin, obs.gap_m)
-        ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
-        road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
-            obs.grade_rad)
-        now = ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
-               | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
-        hazard = np.where(np.isnan(hazard) & now, obs.t, hazard)
+        hazard = np.where(np.isnan(hazard) & _hazard(obs, driver, scenario, cut_k), obs.t,
+                          hazard)
         start = hazard + reaction
         braking = obs.t >= start - 1e-9  # NaN hazard: never
         brake = np.where(np.isnan(brake) & braking, obs.t, brake)
@@ -168,12 +173,8 @@ def comfort_drive(scenario: Scenario, driver: ReferenceDriver | None = None) -> 
     while True:
         obs = world.observe()
         margin = np.minimum(margin, obs.gap_m)
-        ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
-        road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
-            obs.grade_rad)
-        now = ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
-               | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
-        hazard = np.where(np.isnan(hazard) & now, obs.t, hazard)
+        hazard = np.where(np.isnan(hazard) & _hazard(obs, driver, scenario, cut_k), obs.t,
+                          hazard)
         braking = obs.t >= hazard - 1e-9
         if world.finished or bool(np.all(braking & (obs.v_ego <= 0.0))):
             break
