@@ -48,9 +48,10 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
-from acc_common.elementwise import (clip, cos, isfinite, logical_and, logical_not, logical_or,
+from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
-from acc_common.road import plausible_friction
+from acc_common.kinematics import iso15622_decel
+from acc_common.road import accel_range, plausible_friction, tyre_limits
 from safety_supervisor.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
@@ -62,7 +63,7 @@ class Mode(IntEnum):
     OVERRIDE = 1  #: emergency braking: the margin is violated
     FAULT = 2     #: an input is invalid: controlled deceleration
     FALLBACK = 3  #: no command within the watchdog time: controlled deceleration
-    PARTIAL = 4   #: partial braking: the ACC's authority is not enough, partial braking is
+    PARTIAL = 4   #: partial braking: beyond the ACC's authority, partial braking still avoids it
 
 
 #: Below this speed the vehicle is taken as stopped: the brakes hold it, so the measured
@@ -217,8 +218,8 @@ def achievable_decel(cfg: SupervisorConfig, gain: Real,
     """
     ratio = cfg.mass_ratio_max if mass_ratio is None else mass_ratio
     full = gain * -cfg.torque_min_nm / ratio
-    road = cfg.friction_use_share * friction * cfg.gravity_mps2 * cos(grade_rad)
-    decel = minimum(full, road) + cfg.gravity_mps2 * sin(grade_rad)
+    road = tyre_limits(cfg.friction_use_share * friction, grade_rad, cfg.gravity_mps2, 1.0)
+    decel = minimum(full, road.brake_mps2) + cfg.gravity_mps2 * sin(grade_rad)
     return clip(decel, DECEL_FLOOR_MPS2, cfg.brake_decel_mps2)
 
 
@@ -248,9 +249,7 @@ def safe_gap(cfg: SupervisorConfig, v: Real, v_lead: Real,
 def acc_authority(cfg: SupervisorConfig, v: Real) -> Real:
     """The ACC's braking authority at speed ``v`` (ISO 15622: ``acc_decel_low_speed_mps2``
     below 5 m/s, ``acc_decel_max_mps2`` above 20 m/s, linear between) [m/s^2]."""
-    share = clip((v - 5.0) / 15.0, 0.0, 1.0)
-    return cfg.acc_decel_low_speed_mps2 + share * (cfg.acc_decel_max_mps2
-                                                   - cfg.acc_decel_low_speed_mps2)
+    return iso15622_decel(v, cfg.acc_decel_low_speed_mps2, cfg.acc_decel_max_mps2)
 
 
 def required_decel(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m: float,
@@ -598,8 +597,9 @@ class Supervisor:
                 -accel_meas_mps2, DECEL_FLOOR_MPS2)), self.decel_achieved)
             a_e = minimum(achievable_decel(cfg, model_gain, grade_sup, friction),
                           self.decel_achieved)
-            road_decel = where(reported, friction * cfg.gravity_mps2 * cos(grade_sup)
-                               + cfg.gravity_mps2 * sin(grade_sup), math.inf)
+            road_decel = where(reported, -accel_range(tyre_limits(
+                friction, grade_sup, cfg.gravity_mps2, 1.0), grade_sup, cfg.gravity_mps2)[0],
+                math.inf)
             # the acceleration limit holds for the vehicle as it is: on a climb a laden vehicle
             # needs up to mass_ratio_max times the slope in the unladen model's terms to move
             # at all (926 N m held a 25 t truck at rest on 10 %); where the measured

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from acc_common import elementwise as ew
-from acc_common.road import TyreLimits, tyre_limits  # noqa: F401  (the plant's road)
+from acc_common.road import TyreLimits
 from acc_common.types import Real
 
 
@@ -40,13 +40,13 @@ def friction_utilisation(tyre_mps2: Real, limits: TyreLimits) -> Real:
                     tyre_mps2 / limits.drive_mps2)
 
 
-def ego_acceleration(b: Real, torque: Real, v: Real, grade_rad: Real,
+def ego_acceleration(tyre_mps2: Real, v: Real, grade_rad: Real,
                      a0: float, a1: float, a2: float, g: float,
-                     disturbance: Real = 0.0, limits: TyreLimits | None = None) -> Real:
-    """Model acceleration ``F_x/m - a0 - a1 v - a2 v^2 - g sin(alpha) + d`` [m/s^2], with
-    ``F_x/m = b T`` limited by the road (``limits``; None: no limit, the lesson's plant)."""
-    tyre = b * torque if limits is None else tyre_acceleration(b * torque, limits)
-    return tyre - a0 - a1 * v - a2 * v * v - g * np.sin(grade_rad) + disturbance
+                     disturbance: Real = 0.0) -> Real:
+    """Model acceleration ``F_x/m - a0 - a1 v - a2 v^2 - g sin(alpha) + d`` [m/s^2] for the
+    tyre force per unit mass ``F_x/m`` (:func:`tyre_acceleration` of the driveline's ``b T``;
+    ``b T`` itself in the lesson's plant)."""
+    return tyre_mps2 - a0 - a1 * v - a2 * v * v - g * np.sin(grade_rad) + disturbance
 
 
 class EgoStep(NamedTuple):

@@ -38,9 +38,9 @@ import numpy as np
 from acc_common import elementwise as ew
 from acc_common.types import Real
 
-from acc_common.road import accel_range
-from vehicle_sim.dynamics import (TyreLimits, ego_acceleration, ego_step, friction_utilisation,
-                                  lead_step, tyre_acceleration, tyre_limits)
+from acc_common.road import TyreLimits, accel_range, tyre_limits
+from vehicle_sim.dynamics import (ego_acceleration, ego_step, friction_utilisation, lead_step,
+                                  tyre_acceleration)
 from vehicle_sim.scenario import Scenario
 from vehicle_sim.sensors import Actuator, Measurement, Sensors
 
@@ -235,9 +235,10 @@ class WorldSim:
         # the actuator: its dynamics (scenario faults), then its range
         torque = ew.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
         disturbance = sc.disturbance(self.t)
-        accel = ego_acceleration(here.gain, torque, self.v_ego, here.grade_rad, here.a0, here.a1,
-                                 here.a2, sc.gravity_mps2, disturbance, here.tyres)
-        road = accel - tyre_acceleration(here.gain * torque, here.tyres)  # load, grade, d
+        tyre = tyre_acceleration(here.gain * torque, here.tyres)
+        accel = ego_acceleration(tyre, self.v_ego, here.grade_rad, here.a0, here.a1, here.a2,
+                                 sc.gravity_mps2, disturbance)
+        road = accel - tyre  # load, grade, disturbance
         self.x_ego, self.v_ego, self.accel_ego = ego_step(self.x_ego, self.v_ego, accel, sc.dt_s)
         # the force the tyres passed: all of it moving, what held the car once it stood
         self.friction_used = ew.clip(friction_utilisation(self.accel_ego - road, here.tyres),

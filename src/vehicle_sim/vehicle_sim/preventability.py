@@ -40,7 +40,8 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param
-from acc_common.kinematics import time_to_collision
+from acc_common.kinematics import ISO15622_JERK_MPS3, iso15622_decel, time_to_collision
+from acc_common.road import tyre_limits
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import Scenario
 
@@ -93,8 +94,8 @@ class NotJudgeable(ValueError):
 def _hazard(obs, driver: ReferenceDriver, scenario: Scenario, cut_k) -> np.ndarray:
     """Per element: a hazard at this sample (the module notes, item 2)."""
     ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
-    road = driver.hazard_friction_share * obs.friction * scenario.gravity_mps2 * np.cos(
-        obs.grade_rad)
+    road = tyre_limits(driver.hazard_friction_share * obs.friction, obs.grade_rad,
+                       scenario.gravity_mps2, 1.0).brake_mps2
     return ((obs.lead_accel < -np.minimum(driver.hazard_decel_mps2, road))
             | (ttc <= driver.hazard_ttc_s) | (obs.k == cut_k))
 
@@ -144,16 +145,9 @@ def reference_drive(scenario: Scenario, driver: ReferenceDriver | None = None,
                           np.array(world.collision_t))
 
 
-#: ISO 15622's braking envelope of an ACC: the deceleration it may use below 5 m/s and above
-#: 20 m/s (linear between) [m/s^2], and its jerk [m/s^3] (docs/safety.md, "Stages").
-ISO15622_DECEL_MPS2 = (5.0, 3.5)
-ISO15622_JERK_MPS3 = 2.5
-
-
 def comfort_decel(v: Real) -> Real:
     """The ISO 15622 deceleration limit of an ACC at speed ``v`` [m/s^2]."""
-    low, high = ISO15622_DECEL_MPS2
-    return low + np.clip((np.asarray(v, dtype=float) - 5.0) / 15.0, 0.0, 1.0) * (high - low)
+    return iso15622_decel(np.asarray(v, dtype=float))
 
 
 def comfort_drive(scenario: Scenario, driver: ReferenceDriver | None = None) -> np.ndarray:
