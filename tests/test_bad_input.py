@@ -57,10 +57,12 @@ class Harness:
 
 
 def state(ns, lead_x=200.0, lead_v=30.0, ego_x=0.0, ego_v=20.0, ego_a=0.0, pitch=0.0,
-          gear=1.0, applied=0.0, friction=0.9):
-    """The simulator's /vehicle_sim/state of one sample."""
+          gear=1.0, applied=0.0, friction=0.9, accepted=None):
+    """The simulator's /vehicle_sim/state of one sample (the accepted command the applied
+    torque unless said: an actuator without lag)."""
     return fill(labelled_array(STATE_FIELDS), ns,
-                (lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied, friction))
+                (lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied, friction,
+                 applied if accepted is None else accepted))
 
 
 def outer_state(ns, a_ref):

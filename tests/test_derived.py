@@ -12,7 +12,8 @@ from acc_common import topics
 from acc_common.conversions import as_dict, quaternion_pitch, stamp_ns
 from acc_common.derived import OUTER_FIELDS, TYPES, DerivedMessages, source_of
 
-VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5, 0.9)  # the state fields, in order
+#: the state fields, in order
+VALUES = (245.5, 27.25, 200.0, 20.5, -1.25, -0.03, 3.0, 812.5, 0.9, 850.0)
 NS = 12_340_000_000
 
 
@@ -22,7 +23,7 @@ def test_every_derived_topic_carries_its_field_of_the_state_at_its_stamp():
     assert set(got) == set(topics.DERIVED) == set(TYPES) - {topics.ACCEL_REF}
     for topic, msg in got.items():
         assert isinstance(msg, TYPES[topic]), topic
-    lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied, _friction = VALUES
+    lead_x, lead_v, ego_x, ego_v, ego_a, pitch, gear, applied, _friction, accepted = VALUES
     assert got[topics.LEAD_POSE].pose.position.x == lead_x
     assert got[topics.LEAD_POSE].pose.orientation.w == 1.0
     assert got[topics.LEAD_TWIST].twist.linear.x == lead_v
@@ -32,7 +33,8 @@ def test_every_derived_topic_carries_its_field_of_the_state_at_its_stamp():
     assert got[topics.EGO_TWIST].twist.linear.x == ego_v
     assert got[topics.EGO_ACCEL].accel.linear.x == ego_a
     assert as_dict(got[topics.POWERTRAIN_STATUS]) == {
-        'stamp_s': NS * 1e-9, 'gear': gear, 'torque_applied_nm': applied}
+        'stamp_s': NS * 1e-9, 'gear': gear, 'torque_applied_nm': applied,
+        'torque_accepted_nm': accepted}
     for topic in topics.DERIVED[:-1]:
         assert stamp_ns(got[topic].header.stamp) == NS, topic
         assert got[topic].header.frame_id == 'road', topic
@@ -42,7 +44,7 @@ def test_the_messages_survive_serialization_and_are_refilled_not_reallocated():
     derived = DerivedMessages()
     first = {t: serialize_message(m) for t, m in derived.messages(NS, VALUES)}
     pose = derived.of(topics.EGO_POSE)
-    derived.fill(NS + 10_000_000, (0.0,) * 5 + (0.0, 1.0, 0.0, 0.9))
+    derived.fill(NS + 10_000_000, (0.0,) * 5 + (0.0, 1.0, 0.0, 0.9, 0.0))
     assert derived.of(topics.EGO_POSE) is pose  # the same object, refilled
     back = deserialize_message(first[topics.EGO_TWIST], TYPES[topics.EGO_TWIST])
     assert back.twist.linear.x == VALUES[3] and stamp_ns(back.header.stamp) == NS
@@ -96,7 +98,8 @@ def test_a_recording_made_before_the_state_topic_still_gives_its_series(tmp_path
     records = {t: writer.add_topic(t, GRAPH_TOPICS[t], [], '') for t in topics.DERIVED}
     for k in range(5):
         ns = k * 10_000_000
-        values = (100.0 + k, 25.0 + k, float(k), 20.0 + k, 0.5 * k, 0.0, 2.0, 100.0 * k)
+        values = (100.0 + k, 25.0 + k, float(k), 20.0 + k, 0.5 * k, 0.0, 2.0, 100.0 * k, 0.9,
+                  100.0 * k)
         for topic, msg in derived.messages(ns, values):
             writer.write(records[topic], ns, ns, serialize_message(msg))
     writer.close()

@@ -94,7 +94,8 @@ class Attacker:
         # a plausible state: open road ahead, cruising on the flat in first gear
         values = {'lead_x_m': 200.0 + 30.0 * ns * 1e-9, 'lead_v_mps': 30.0,
                   'ego_x_m': 20.0 * ns * 1e-9, 'ego_v_mps': 20.0, 'ego_a_mps2': 0.0,
-                  'pitch_rad': 0.0, 'gear': 1.0, 'torque_applied_nm': 0.0, 'road_friction': 0.9}
+                  'pitch_rad': 0.0, 'gear': 1.0, 'torque_applied_nm': 0.0, 'road_friction': 0.9,
+                  'torque_accepted_nm': 0.0}
         state = self.pubs[topics.VEHICLE_STATE]
         cmd = WrenchStamped()
         cmd.header.stamp = to_time(ns)

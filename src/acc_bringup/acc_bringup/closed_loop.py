@@ -132,7 +132,9 @@ class Loop:
             self._out = inner.update(outer.a_ref, m.v_ego, obs.grade_rad,
                                           obs.gear if self.uses_status else None,
                                           obs.torque_applied if self.uses_status and obs.k > 0
-                                          else None, m.friction)
+                                          else None, m.friction,
+                                          obs.torque_accepted if self.uses_status and obs.k > 0
+                                          else None)
             self._last_request_t = obs.t
         out = self._out
         if out is None:

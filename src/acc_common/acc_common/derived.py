@@ -65,7 +65,7 @@ NUMBERS = {
     topics.EGO_POSE: lambda v: (v[2], 0.0, 0.0, *pitch_quaternion(v[5])),
     topics.EGO_TWIST: lambda v: (v[3], 0.0, 0.0, 0.0, 0.0, 0.0),
     topics.EGO_ACCEL: lambda v: (v[4], 0.0, 0.0, 0.0, 0.0, 0.0),
-    topics.POWERTRAIN_STATUS: lambda v: (v[6], v[7]),
+    topics.POWERTRAIN_STATUS: lambda v: (v[6], v[7], v[9]),
     topics.ACCEL_REF: lambda v: (v[_A_REF], 0.0, 0.0, 0.0, 0.0, 0.0),
 }
 

@@ -13,7 +13,7 @@ from acc_common import topics
 LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
     topics.VEHICLE_STATE: (
         'lead_x_m', 'lead_v_mps', 'ego_x_m', 'ego_v_mps', 'ego_a_mps2', 'pitch_rad', 'gear',
-        'torque_applied_nm', 'road_friction'),
+        'torque_applied_nm', 'road_friction', 'torque_accepted_nm'),
     topics.OUTER_STATE: (
         'gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
         'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid'),
@@ -35,5 +35,5 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
         'torque_applied_nm', 'mass_kg', 'gear', 'gap_m', 'collision_speed_mps', 'road_friction',
         'friction_used'),
     topics.POWERTRAIN_STATUS: (
-        'gear', 'torque_applied_nm'),
+        'gear', 'torque_applied_nm', 'torque_accepted_nm'),
 }

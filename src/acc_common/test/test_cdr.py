@@ -24,7 +24,7 @@ def samples():
     rng = np.random.default_rng(3)
     special = [0.0, -0.0, 1e-300, -1e300, math.inf, -math.inf, math.nan]
     for i in range(200):
-        values = list(rng.normal(size=9) * [100, 30, 100, 30, 3, 0.05, 3, 2000, 1])
+        values = list(rng.normal(size=10) * [100, 30, 100, 30, 3, 0.05, 3, 2000, 1, 2000])
         if i < 2 * len(special):  # in the positions, speeds, accel and torque (not pitch, gear)
             values[(0, 1, 2, 3, 4, 7)[i % 6]] = special[i % len(special)]
         values[6] = float(int(abs(values[6])) + 1)  # a gear

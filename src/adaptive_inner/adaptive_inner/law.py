@@ -85,6 +85,12 @@ class AdaptiveConfig:
                                       'speed is zero and a_ref <= 0, so the car comes to rest '
                                       'and stays there (no adaptation meanwhile) [N m]; 0 = off',
                                       0.0, 1e5)
+    command_anti_windup: bool = param(False, 'The command speed v_c does not run further ahead '
+                                      'of the speed while the last torque was saturated in '
+                                      'that direction (conditional integration; a_c stays '
+                                      'a_ref): a vehicle that cannot follow a_ref does not '
+                                      'wind v_c up and then drive on at full torque when '
+                                      'a_ref falls')
     gear_scheduling: bool = param(False, 'Section 6.1: schedule theta_0 by gear and adapt the '
                                   'residual: at a shift theta_hat, the box and theta_leak are '
                                   'scaled by b_old / b_new (theta_init and the box are gear 1\'s)')
@@ -243,6 +249,7 @@ class AdaptiveInnerLoop:
         self.theta_hat = np.broadcast_to(np.array(self.cfg.theta_init),
                                          self.batch_shape + (N_THETA,)).copy()
         self.torque_prev: Real | None = None  # last command (None before the first)
+        self.saturated_prev: Real = np.zeros(self.batch_shape)  # its saturation flag
         self.gear: Real | None = None          # gear of the schedule (None: not yet)
         self._scale = np.ones(self.batch_shape)      # b_1 / b_gear of the box and theta_leak
 
@@ -271,13 +278,19 @@ class AdaptiveInnerLoop:
     def update(self, a_ref: Real, v: Real, grade_rad: Real,
                gear: Real | None = None,
                torque_applied: Real | None = None,
-               friction: Real | None = None) -> InnerOutput:
+               friction: Real | None = None,
+               torque_accepted: Real | None = None) -> InnerOutput:
         """Advance one sample: torque for ``(a_ref, v, grade)``, then adapt theta_hat.
 
         ``gear`` is the engaged gear (used with ``gear_scheduling``); ``torque_applied`` what
-        the vehicle applied over the last interval (the powertrain's status), which tells
-        whether the last command was overridden; ``friction`` the road-condition input (used
-        with ``road_gating``).  All may be omitted (the lesson's loop).
+        the vehicle applied over the last interval (the powertrain's status);
+        ``torque_accepted`` the command the powertrain accepted for it (within its range,
+        before its lag and dead time).  The accepted command (the applied torque without it)
+        tells whether the last command was overridden (by the supervisor or the actuator's
+        range), and an overridden command restarts from it; the applied torque would take a
+        lagging actuator for an override and pull every command back to its lag;
+        ``friction`` the road-condition input (used with ``road_gating``).  All may be
+        omitted (the lesson's loop).
         """
         cfg = self.cfg
         ts = cfg.sample_time_s
@@ -285,14 +298,16 @@ class AdaptiveInnerLoop:
             self._schedule(gear)
         zeros = np.zeros(np.shape(v), dtype=bool) if np.ndim(v) else False
         overridden = zeros
-        if torque_applied is not None and self.torque_prev is not None:
-            overridden = np.abs(np.asarray(torque_applied) - self.torque_prev) > (
-                cfg.override_tolerance_nm)
+        got = torque_applied if torque_accepted is None else torque_accepted
+        if got is not None and self.torque_prev is not None:
+            overridden = np.abs(np.asarray(got) - self.torque_prev) > cfg.override_tolerance_nm
         base: Real | None = self.torque_prev
         if cfg.bumpless_transfer and np.any(overridden):  # the controller was not in charge
             self.v_c = np.where(overridden, v, self.v_c)
-            base = np.where(overridden, torque_applied, self.torque_prev)
+            base = np.where(overridden, got, self.torque_prev)
         v_c, a_c = command_speed_step(self.v_c, a_ref, ts, cfg.command_speed_max_mps)
+        if cfg.command_anti_windup:
+            v_c, a_c = self._hold_command(v_c, a_c, v)
         e = v - v_c
         phi = regressor(a_c, e, v, grade_rad, cfg.kv_inner, cfg.gravity_mps2)
         theta = self.theta_hat
@@ -325,12 +340,24 @@ class AdaptiveInnerLoop:
         self.v_c = v_c
         self.theta_hat = theta_next
         self.torque_prev = torque
+        self.saturated_prev = saturated
         used_gear = (self.gear if self.gear is not None
                      else np.ones(np.shape(v), dtype=int) if np.ndim(v) else 1)
         return InnerOutput(v_c, a_c, e, phi, theta, torque_raw, torque, saturated, theta_next,
                            at_bound, np.asarray(gated), np.asarray(in_dead_zone),
                            np.asarray(overridden), np.asarray(rate_limited), used_gear,
                            np.asarray(holding))
+
+    def _hold_command(self, v_c: Real, a_c: Real, v: Real) -> tuple[Real, Real]:
+        """Conditional integration of the command speed: where the last torque was saturated
+        high (low), ``v_c`` does not rise (fall) further while it is ahead of (behind) ``v``.
+        The feedforward ``a_c`` stays what was asked (zeroing it would unsaturate the torque
+        and chatter between the two); adaptation is gated while saturated anyway
+        (``saturation_gating``), so the Lyapunov argument is not leaned on there."""
+        sat = self.saturated_prev
+        hold = logical_or(logical_and(sat > 0.0, logical_and(v_c > self.v_c, v_c > v)),
+                          logical_and(sat < 0.0, logical_and(v_c < self.v_c, v_c < v)))
+        return where(hold, self.v_c, v_c), a_c
 
     def _beyond_road(self, torque: Real, theta: Real, friction: Real, grade_rad: Real) -> Real:
         """The command asks for a tyre force the road cannot carry (as reported; a report that
@@ -347,4 +374,4 @@ class AdaptiveInnerLoop:
         cfg = self.cfg
         return (cfg.saturation_gating or cfg.sigma_leakage > 0 or cfg.dead_zone_mps > 0
                 or cfg.gear_scheduling or cfg.torque_rate_max_nmps > 0 or cfg.bumpless_transfer
-                or cfg.standstill_hold_nm > 0 or cfg.road_gating)
+                or cfg.standstill_hold_nm > 0 or cfg.road_gating or cfg.command_anti_windup)

@@ -79,7 +79,7 @@ class AdaptiveInnerNode(CountedNode):
                   (topics.VEHICLE_STATE, Float64MultiArray, state)]
         self._outer = FieldPicker(('a_ref_mps2',), outer.fields)
         self._state = FieldPicker(('ego_v_mps', 'pitch_rad', 'gear', 'torque_applied_nm',
-                                   'road_friction'),
+                                   'road_friction', 'torque_accepted_nm'),
                                   state.fields)
         self.inputs = GuardedInputs(self, inputs, self._on_sample, self._on_missing,
                                     topics.SAMPLE_QOS, timeout, on_restart=self._restart)
@@ -96,11 +96,13 @@ class AdaptiveInnerNode(CountedNode):
 
     def _on_sample(self, ns: int, parts: dict) -> None:
         a_ref, = self._outer(parts[topics.OUTER_STATE])
-        v, pitch, status_gear, status_applied, friction = self._state(
+        v, pitch, status_gear, status_applied, friction, status_accepted = self._state(
             parts[topics.VEHICLE_STATE])
         gear: float | None = status_gear if self.use_status else None  # the lesson's law: no
         applied: float | None = status_applied if self.use_status else None  # gear, no torque
-        if not all_finite(a_ref, v, pitch, *((gear, applied) if self.use_status else ())):
+        accepted: float | None = status_accepted if self.use_status else None
+        if not all_finite(a_ref, v, pitch, *((gear, applied, accepted) if self.use_status
+                                             else ())):
             self.inputs.fault('nonfinite', f'non-finite input at {ns * 1e-9:.3f} s (a_ref={a_ref},'
                               f' v={v}, pitch={pitch}, gear={gear}, applied={applied}); no '
                               'propulsion, adaptation frozen')
@@ -108,7 +110,8 @@ class AdaptiveInnerNode(CountedNode):
             return
         bad = implausible(a_ref=('accel_mps2', a_ref), v=('speed_mps', v),
                           pitch=('pitch_rad', pitch),
-                          **({'gear': ('gear', gear), 'applied': ('torque_nm', applied)}
+                          **({'gear': ('gear', gear), 'applied': ('torque_nm', applied),
+                              'accepted': ('torque_nm', accepted)}
                              if self.use_status else {}))
         if bad:
             self.inputs.fault('implausible', f'implausible input at {ns * 1e-9:.3f} s '
@@ -118,7 +121,7 @@ class AdaptiveInnerNode(CountedNode):
         if self.loop is None:
             self.loop = AdaptiveInnerLoop(self.params.config, v0=v)
         out = self.loop.update(a_ref, v, -pitch, None if gear is None else int(gear), applied,
-                               friction)
+                               friction, accepted)
         torque = float(out.torque)
         self._last_torque = torque
         self._samples += 1

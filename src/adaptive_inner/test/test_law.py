@@ -139,6 +139,51 @@ def test_override_gates_adaptation_and_bumpless_transfer_restarts_from_the_appli
     assert not out.overridden
 
 
+def test_a_lagging_actuator_is_not_an_override_when_the_accepted_command_is_reported():
+    """With 0.2 s of actuator lag the applied torque trails every command: judged on it, every
+    sample is an override and each command restarts from the lag (a controller as slow as its
+    actuator, measured in the lead-braking sweep); the accepted command tells them apart."""
+    cfg = replace(LESSON, saturation_gating=True, bumpless_transfer=True,
+                  torque_rate_max_nmps=4000.0)
+    ts, lag = cfg.sample_time_s, 0.2
+    for by_accepted in (True, False):
+        loop = AdaptiveInnerLoop(cfg, v0=20.0)
+        applied = accepted = None
+        state, overrides, torques = 0.0, 0, []
+        for a_ref in [1.0] * 50 + [-3.0] * 100:
+            out = loop.update(a_ref, 20.0, 0.0, 1, applied, None,
+                              accepted if by_accepted else None)
+            overrides += bool(out.overridden)
+            torques.append(float(out.torque))
+            accepted = float(out.torque)             # the powertrain took the command
+            state += ts / (lag + ts) * (accepted - state)  # and applies it with its lag
+            applied = state
+        if by_accepted:
+            assert overrides == 0
+            assert min(torques) < -2000.0, 'the command reaches braking at the rate limit'
+        else:
+            assert overrides > 100 and min(torques) > -2000.0
+
+
+def test_command_speed_anti_windup_does_not_drive_on_at_full_torque():
+    """A vehicle that cannot follow a_ref (the torque saturated): without anti-windup the
+    command speed runs ahead and the torque stays at full propulsion after a_ref falls to 0;
+    with it the torque leaves saturation at once."""
+    cfg = replace(LESSON, torque_max_nm=1500.0)
+    for anti_windup in (False, True):
+        loop = AdaptiveInnerLoop(replace(cfg, command_anti_windup=anti_windup), v0=20.0)
+        v = 20.0
+        for _ in range(300):  # 3 s at a_ref = 2 while the truck gains 0.2 m/s^2 at most
+            out = loop.update(2.0, v, 0.0)
+            v += 0.2 * cfg.sample_time_s
+        assert out.saturated == 1.0
+        out = loop.update(0.0, v, 0.0)
+        if anti_windup:
+            assert out.saturated == 0.0 and abs(out.e) < 0.05
+        else:
+            assert out.saturated == 1.0 and out.e < -4.0
+
+
 def two_gears(theta_0: float):
     """Gear scheduling over two gears (b 2e-3 and 1e-3), theta_0 and theta_4 starting at
     ``theta_0`` in gear 1, inside a box for gear 1."""

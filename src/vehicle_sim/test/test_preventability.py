@@ -154,3 +154,26 @@ def test_the_comfort_reference_says_where_ordinary_braking_was_enough():
     both = comfort_drive(braking_scenario(gap0=40.0, v0=20.0, lead_decel=np.array([2.0, 9.0]),
                                           at=1.0))
     assert both[0] == pytest.approx(float(mild)) and both[1] < 2.0
+
+
+def test_the_comfort_reference_uses_no_more_than_its_share_of_the_grip():
+    """On ice (mu 0.15) a lead braking as hard as the road carries: braking at the road's limit
+    (ABS) would keep 2 m, but that is emergency braking; comfort braking at 0.75 of the grip
+    does not keep them, so a full braking there is not needless.  On a dry road the ISO figure
+    (3.5 m/s^2, 40 % of the grip) binds first and the share changes nothing."""
+    from vehicle_sim.preventability import comfort_drive
+    icy = scenario_from_dict({
+        'name': 'icy', 'dt_s': 0.01, 'duration_s': 20.0,
+        'lead': {'x0_m': 34.8, 'v0_mps': 15.0, 'length_m': 4.8,
+                 'accel_mps2': {'type': 'piecewise', 'default': 0.0,
+                                'segments': [[1.0, 20.0, -8.0]]}},
+        'ego': {'x0_m': 0.0, 'v0_mps': 15.0},
+        'road': {'grade_rad': 0.0, 'a0_mps2': 0.0, 'a1_per_s': 0.0, 'a2_per_m': 0.0,
+                 'friction': 0.15},
+        'powertrain': {'gain': B, 'torque_min_nm': T_MIN, 'torque_max_nm': 2500.0}})
+    full_grip = comfort_drive(icy, ReferenceDriver(comfort_friction_share=1.0))
+    comfort = comfort_drive(icy, ReferenceDriver())
+    assert float(full_grip) >= 2.0 > float(comfort)
+    dry = braking_scenario(gap0=40.0, v0=20.0, lead_decel=2.0, at=1.0)
+    assert float(comfort_drive(dry)) == float(comfort_drive(
+        dry, ReferenceDriver(comfort_friction_share=1.0)))

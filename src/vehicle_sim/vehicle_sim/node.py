@@ -320,7 +320,7 @@ class VehicleSimNode(CountedNode):
                       float(pick(meas.accel_ego, i)),
                       float(pitch_from_grade(pick(obs.grade_rad, i))),
                       float(pick(obs.gear, i)), float(pick(obs.torque_applied, i)),
-                      float(pick(meas.friction, i)))
+                      float(pick(meas.friction, i)), float(pick(obs.torque_accepted, i)))
             state_pub.publish(self._state_out.pack(ns, values))
             truth_pub.publish(self._truth_out.pack(ns, {
                 'gain_true': pick(obs.gain, i), 'grade_rad': pick(obs.grade_rad, i),

@@ -69,6 +69,9 @@ class Observation(NamedTuple):
     friction: np.ndarray   #: tyre-road friction coefficient at t_k [-]
     friction_used: np.ndarray  #: share of the grip the tyres used over [t_k-1, t_k] (1: ABS
     #: or traction control acting; 0 at k = 0) [-]
+    #: the command the powertrain accepted for [t_k-1, t_k]: within its range, before its
+    #: dynamics (dead time, lag, quantisation), so a slow actuator is not an override [N m]
+    torque_accepted: Real = 0.0
 
 
 class _Conditions(NamedTuple):
@@ -120,6 +123,7 @@ class WorldSim:
         self.x_ego, self.v_ego = full(sc.ego_x0_m), full(sc.ego_v0_mps)
         self.accel_ego = full(0.0)
         self.torque_applied = full(0.0)
+        self.torque_accepted = full(0.0)
         self.friction_used = full(0.0)
         self.lead_length = full(sc.lead_length_m)
         self.collision_t = full(np.nan)       #: time of contact [s] (NaN: none)
@@ -201,7 +205,8 @@ class WorldSim:
                            self.x_ego, self.v_ego, self.accel_ego, here.grade_rad, here.gain,
                            self.lead_accel, self.gear, here.mass_kg, self.torque_applied,
                            here.a1, here.a2, self.x_lead - self.x_ego - self.lead_length,
-                           self.collision_speed, here.friction, self.friction_used)
+                           self.collision_speed, here.friction, self.friction_used,
+                           self.torque_accepted)
 
     def measure(self) -> Measurement:
         """What the sensors report at the current sample (the scenario's sensor faults on the
@@ -233,6 +238,7 @@ class WorldSim:
         sc = self.scenario
         here = self._here
         # the actuator: its dynamics (scenario faults), then its range
+        self.torque_accepted = ew.clip(torque, sc.torque_min_nm, sc.torque_max_nm)
         torque = ew.clip(self.actuator.apply(torque), sc.torque_min_nm, sc.torque_max_nm)
         disturbance = sc.disturbance(self.t)
         tyre = tyre_acceleration(here.gain * torque, here.tyres)

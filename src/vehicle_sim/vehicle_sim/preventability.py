@@ -41,7 +41,7 @@ from acc_common.types import Real
 
 from acc_common.config import check_ranges, param
 from acc_common.kinematics import ISO15622_JERK_MPS3, iso15622_decel, time_to_collision
-from acc_common.road import tyre_limits
+from acc_common.road import accel_range, tyre_limits
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import Scenario
 
@@ -62,6 +62,11 @@ class ReferenceDriver:
                                          'at hazard_decel_mps2 at all [-]', 0.0, 1.0)
     hazard_ttc_s: float = param(4.0, 'A time to collision this short is a hazard [s]',
                                 0.0, 60.0)
+    comfort_friction_share: float = param(0.75, 'The comfort reference brakes with at most this '
+                                          'share of the grip (mu g cos(alpha)): beyond it ABS '
+                                          'and ESC act, which is emergency braking on any road '
+                                          '(on dry asphalt ISO 15622\'s 3.5 m/s^2 is 40 % of '
+                                          'the grip) [-]', 0.1, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -154,7 +159,9 @@ def comfort_drive(scenario: Scenario, driver: ReferenceDriver | None = None) -> 
     """The smallest bumper gap [m] of a *comfort* reference: the same world, the same hazard
     as :func:`reference_drive`, but braking from the moment the hazard appears (no reaction
     time) within an ACC's envelope (ISO 15622: the deceleration of :func:`comfort_decel`,
-    reached at 2.5 m/s^3).  It holds the initial speed before (an oracle torque) and brakes to
+    reached at 2.5 m/s^3) and within ``comfort_friction_share`` of the grip (on ice the ISO
+    figure is more than the road carries, and braking at the road's limit is ABS braking, an
+    emergency, not comfort).  It holds the initial speed before (an oracle torque) and brakes to
     a standstill after, with the plant's tyres and the true road.  Where it keeps 2 m, an
     emergency braking of the stack was not needed (``needless_emergency``): the situation left
     room for ordinary braking, judged on the same plant, not on the controller's belief."""
@@ -173,7 +180,10 @@ def comfort_drive(scenario: Scenario, driver: ReferenceDriver | None = None) -> 
         if world.finished or bool(np.all(braking & (obs.v_ego <= 0.0))):
             break
         ramp = np.where(braking, np.minimum(ISO15622_JERK_MPS3 * (obs.t - hazard), 1.0e9), 0.0)
-        decel = np.minimum(ramp, comfort_decel(obs.v_ego))
+        grip = tyre_limits(driver.comfort_friction_share * obs.friction, obs.grade_rad,
+                           scenario.gravity_mps2, 1.0)
+        most = -accel_range(grip, obs.grade_rad, scenario.gravity_mps2)[0]
+        decel = np.minimum(np.minimum(ramp, comfort_decel(obs.v_ego)), most)
         world.advance(world.holding_torque() - decel / obs.gain)
     return np.maximum(margin, 0.0)
 

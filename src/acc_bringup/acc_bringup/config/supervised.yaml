@@ -23,6 +23,7 @@ adaptive_inner:
     gear_scheduling: true
     gear_gains_nominal: [2.16e-3, 1.44e-3, 9.0e-4]
     road_gating: true
+    command_anti_windup: true
 rls_monitor:
   ros__parameters:
     gear_mode: banks
