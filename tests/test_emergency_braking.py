@@ -151,3 +151,28 @@ def test_a_collision_fails_the_drive_with_a_process_per_node_and_in_acc_analyze(
 @pytest.mark.slow
 def test_a_collision_fails_the_drive_without_a_recording(tmp_path):
     assert_collision_fails(*acc_run(tmp_path / 'crash', '--in-process', '--no-record'))
+
+
+def test_a_stale_lead_speed_during_hard_braking_is_caught_and_the_truck_stops_behind():
+    """Issue 21's stale sensor: the laden truck at 25 m/s, the lead braking at 6-7 m/s^2 and its
+    range rate repeating its last value for 1.5 s from the moment it brakes.  Believing the
+    frozen value the stack hit the lead at about 10 m/s (it still does with the range/range-rate
+    check switched off, the gate at 100 deviations); with the check it keeps 2 m wherever the
+    reference stops in time, in a FAULT of the sensor."""
+    import dataclasses
+
+    from acc_bringup.batch import simulate_batch
+    from vehicle_sim.families import batch_scenario
+    with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
+        base = yaml.safe_load(handle)
+    decel = np.array([6.0, 6.5, 7.0])
+    values = {'speed_mps': 25.0, 'headway_s': 1.7, 'decel_mps2': decel, 'brake_at_s': 5.0,
+              'sensors.lead_speed.dropout_at_s': 5.0, 'sensors.lead_speed.dropout_s': 1.5}
+    scenario = batch_scenario('lead_braking', base, values, 20.0)
+    checked = simulate_batch(scenario, CONFIGS)
+    off = dataclasses.replace(CONFIGS.supervisor, range_rate_gate=100.0)
+    unchecked = simulate_batch(scenario, dataclasses.replace(CONFIGS, supervisor=off))
+    assert np.all(checked['preventable'] == 1.0)
+    assert np.all(unchecked['collision']), unchecked['min_gap_m']
+    assert not np.any(checked['collision']) and np.all(checked['min_gap_m'] >= MIN_GAP_M)
+    assert np.all(checked['fault_s'] > 0.0)

@@ -78,6 +78,9 @@ ACCEL_PLAUSIBLE_MPS2 = 50.0
 #: The ACC's authority is at most this share of the full-braking threshold (on a slippery road
 #: the ISO 15622 figures exceed what the road gives): warning and partial braking come first.
 ROAD_AUTHORITY_SHARE = 0.75
+#: While the lead's range and range rate disagree (a frozen or implausible signal), the margin
+#: and the stages take the lead this many of the track's deviations slower and braking harder.
+FAULT_TRACK_SIGMAS = 1.0
 #: The achievable deceleration is never taken below this (a steep descent with weak brakes
 #: would otherwise make the margin infinite) [m/s^2].
 DECEL_FLOOR_MPS2 = 0.1
@@ -193,6 +196,13 @@ class SupervisorConfig:
     lead_accel_time_constant_s: float = param(2.0, 'Lead track: how long a lead\'s '
                                               'acceleration persists (Singer\'s tau) [s]', 0.05,
                                               60.0)
+    range_rate_check_s: float = param(2.0, 'Lead track: time constant T of the disagreement '
+                                      'between the range\'s change and the range rate (a '
+                                      'frozen or implausible signal) [s]', 0.05, 10.0)
+    range_rate_gate: float = param(3.0, 'Lead track: the disagreement beyond this many '
+                                   'range_noise_m for 5 samples running is a sensor fault: the '
+                                   'track takes the range alone, the mode is FAULT [-]', 2.0,
+                                   100.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -438,7 +448,9 @@ class Supervisor:
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
-                                              cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s),
+                                              cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s,
+                                              consistency_time_s=cfg.range_rate_check_s,
+                                              consistency_gate=cfg.range_rate_gate),
                                    self.batch_shape)
         self.decel_achieved = self._full(math.inf)  # what full braking achieved here [m/s^2]
 
@@ -491,8 +503,17 @@ class Supervisor:
             target_on = logical_and(kinematic, has_target(cfg, gap))
             if cfg.staged_response:  # the lead's speed and deceleration from its track
                 self.tracker.update(dt, gap, v_lead, v, target_on)
-                v_lead = where(target_on, self.tracker.lead_speed, v_lead)
-                lead_decel = where(target_on, clip(-self.tracker.lead_accel, 0.0,
+                # a frozen or implausible lead signal is a fault (the track takes the range
+                # alone meanwhile, and the margin and the stages go on with it)
+                track = self.tracker
+                doubt = logical_and(target_on, track.inconsistent)
+                valid = logical_and(valid, logical_not(doubt))
+                # in doubt, the pessimistic edge of the track: a slower lead braking harder
+                sigmas = where(doubt, FAULT_TRACK_SIGMAS, 0.0)
+                v_lead = where(target_on, maximum(track.lead_speed - sigmas
+                                                  * track.lead_speed_std, 0.0), v_lead)
+                lead_decel = where(target_on, clip(-track.lead_accel + sigmas
+                                                   * track.lead_accel_std, 0.0,
                                                    cfg.lead_decel_max_mps2), 0.0)
             else:  # the margin response: two measured speeds differenced
                 lead_decel = self._lead_decel(dt, v_lead)
@@ -698,6 +719,10 @@ class Supervisor:
         elif d.mode == Mode.PARTIAL:
             reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed, beyond the ACC\'s '
                       f'{acc_authority(cfg, v):.2f}: take-over request, partial braking')
+        elif d.mode == Mode.FAULT and bool(track.inconsistent):
+            reason = (f'the lead\'s range and range rate disagree by '
+                      f'{float(track.disagreement):.2f} m over {cfg.range_rate_check_s} s (a '
+                      'frozen or implausible signal): the range alone, controlled deceleration')
         elif d.mode == Mode.FAULT:
             reason = (f'invalid input: gap={gap}, v={v}, v_lead={v_lead}, '
                       f'torque_request={torque_request}, gear={gear}, grade={grade_rad}')

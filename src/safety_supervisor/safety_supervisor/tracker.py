@@ -17,6 +17,25 @@ discretised for the sample period (``F`` exact, ``Q`` the constant-jerk one, acc
 docs/safety.md); the lead's speed is kept at or above zero (a stationary target's noisy speed
 dips below zero: that is noise, not an invalid input).
 
+**The range against the range rate.**  A radar's two channels must agree: the range changes at
+the range rate.  The track keeps their disagreement ``d`` as a leaky sum of the range's change
+less what the range rate says it should be, ``d <- lambda d + (s_k - s_k-1) - dt (r_k + r_k-1)
+/ 2`` (``r = v_L - v``, ``lambda = exp(-dt / T)``): white range noise of deviation ``sigma``
+leaves ``d`` about ``sigma`` whatever ``T``, a range rate wrong by ``e`` drives it to ``e T``.
+``|d|`` beyond ``gate`` range deviations for ``persistence`` samples running is a **frozen or
+implausible signal** (a range rate that repeats its last value while the lead brakes, a range
+that stands while the gap closes, a range rate off by a bias): the track then takes the range
+alone, its speed and acceleration uncertain again, until the same sum over the last
+``recovery_time_s`` (a short ``T``) has stayed within half the gate for that long: the two
+channels agree again (``d`` itself keeps the old disagreement for seconds).
+Noise alone passes the gate for ``persistence`` samples running about never (white range noise
+1.2 times the stated deviation: 1.2 % of the samples beyond 3 deviations, 2.5e-10 five in a
+row); a range rate that froze as the lead began to brake at 7 m/s^2 is caught in 0.62 s
+(``d`` about ``a t^2 / 2`` against a gate of 0.75 m), a range rate biased by 0.2 m/s never
+(``d`` 0.4 m at most, with ``T`` = 2 s).  What it cannot see: a radar whose range and range
+rate freeze together while they agree (a lead matching the ego's speed): only the radar's own
+message counter or timestamp tells that, which the simulated sensor does not carry.
+
 The filter is written out component by component with :mod:`acc_common.elementwise` (the
 covariance as its six distinct entries), so one vehicle computes with plain floats and a batch
 with arrays, the same bits for member i of a batch and a drive of its own.
@@ -32,6 +51,10 @@ import numpy as np
 from acc_common.elementwise import logical_and, logical_not, logical_or, maximum, where
 
 
+#: The lead speed's variance in an update that takes the gap alone (the speed not believed).
+RANGE_ONLY_VARIANCE = 1e12
+
+
 class TrackNoise(NamedTuple):
     """The track's noise figures (the supervisor's parameters; docs/safety.md, "The lead
     track")."""
@@ -42,6 +65,14 @@ class TrackNoise(NamedTuple):
     accel_time_constant_s: float = 2.0  #: Singer tau [s]
     init_speed_std_mps: float = 1.0
     init_accel_std_mps2: float = 3.0
+    consistency_time_s: float = 2.0     #: T of the range/range-rate disagreement [s]
+    consistency_gate: float = 3.0       #: its gate, in range deviations [-]
+    consistency_samples: int = 5        #: samples beyond the gate in a row: inconsistent
+    recovery_time_s: float = 0.25       #: T of the short sum that ends a disagreement [s]
+    new_target_m: float = 2.0           #: a range step beyond this in one sample: a new
+    #: target (a cut-in, a cut-out), whose track starts afresh [m]
+    doubt_speed_std_mps: float = 1.0    #: added to the speed's deviation when caught
+    doubt_accel_std_mps2: float = 3.0   #: added to the acceleration's deviation when caught
 
 
 class LeadTracker:
@@ -63,6 +94,13 @@ class LeadTracker:
         self.p11, self.p12, self.p22 = full(0.0), full(0.0), full(0.0)
         self.started = full(False)
         self.nis = full(0.0)  #: normalised innovation squared of the last update
+        self.disagreement = full(0.0)  #: d, the range against the range rate [m]
+        self._recent = full(0.0)       # the same sum with the short T
+        self._agreed = full(0.0)       # how long the short sum has been within half the gate
+        self.inconsistent = full(False)  #: the two channels disagree: the range alone
+        self.new_target = full(False)  #: the range stepped: another vehicle, a new track
+        self._beyond = full(0.0)       # samples in a row with |d| beyond the gate
+        self._previous: tuple | None = None  # (gap, range rate) of the last valid sample
         self._dt = math.nan
 
     def _model(self, dt: float) -> None:
@@ -77,12 +115,16 @@ class LeadTracker:
 
     def update(self, dt: float, gap, v_lead, v_ego, valid) -> None:
         """Predict over ``dt`` with the ego's speed ``v_ego``, then take the measured ``gap`` and
-        ``v_lead`` where ``valid`` (elsewhere the track coasts on its prediction)."""
+        ``v_lead`` where ``valid`` (elsewhere the track coasts on its prediction; where the two
+        disagree, the gap alone: see the module notes)."""
         if dt > 0.0:
             self._predict(dt, v_ego)
+        self._check(dt, gap, v_lead - v_ego, valid)
+        # a step in the range is another vehicle (a cut-in, a cut-out): its track starts anew
+        self.started = logical_and(self.started, logical_not(self.new_target))
         fresh = logical_and(valid, logical_not(self.started))
         on = logical_and(valid, self.started)
-        self._correct(gap, v_lead, on)
+        self._correct(gap, where(self.inconsistent, math.nan, v_lead), on)
         cfg = self.cfg
         # the first measurement starts the track
         self.s = where(fresh, gap, self.s)
@@ -94,6 +136,35 @@ class LeadTracker:
             setattr(self, name, where(fresh, value, getattr(self, name)))
         self.started = logical_or(self.started, valid)
         self.v_l = maximum(self.v_l, 0.0)  # a lead does not reverse
+
+    def _check(self, dt: float, gap, rate, valid) -> None:
+        """The range against the range rate (module notes): update ``d`` and the verdict."""
+        cfg = self.cfg
+        if self._previous is None or not dt > 0.0:
+            self._previous = (gap, rate)
+            return
+        gap_before, rate_before = self._previous
+        lam = math.exp(-dt / cfg.consistency_time_s)
+        change = (gap - gap_before) - 0.5 * dt * (rate + rate_before)
+        both = logical_and(valid, change == change)  # NaN: no change to judge
+        self.new_target = logical_and(both, abs(change) > cfg.new_target_m)
+        self.disagreement = where(self.new_target, 0.0, where(
+            both, lam * self.disagreement + where(both, change, 0.0), self.disagreement))
+        lam_short = math.exp(-dt / cfg.recovery_time_s)
+        self._recent = where(self.new_target, 0.0, where(
+            both, lam_short * self._recent + where(both, change, 0.0), self._recent))
+        gate = cfg.consistency_gate * cfg.range_noise_m
+        size = abs(self.disagreement)
+        self._beyond = where(size > gate, self._beyond + 1.0, 0.0)
+        was = logical_and(self.inconsistent, logical_not(self.new_target))
+        self._agreed = where(abs(self._recent) <= 0.5 * gate, self._agreed + dt, 0.0)
+        self.inconsistent = where(was, self._agreed < cfg.recovery_time_s,
+                                  self._beyond >= cfg.consistency_samples)
+        caught = logical_and(self.inconsistent, logical_not(was))
+        # just caught: the speed and acceleration the wrong channel gave are uncertain again
+        self.p11 = where(caught, self.p11 + cfg.doubt_speed_std_mps ** 2, self.p11)
+        self.p22 = where(caught, self.p22 + cfg.doubt_accel_std_mps2 ** 2, self.p22)
+        self._previous = (where(valid, gap, gap_before), where(valid, rate, rate_before))
 
     def _predict(self, dt: float, v_ego) -> None:
         self._model(dt)
@@ -117,10 +188,15 @@ class LeadTracker:
         self.a_l = where(on, d * self.a_l, self.a_l)
 
     def _correct(self, gap, v_lead, on) -> None:
+        """The Kalman update with the gap and the lead speed; with the gap alone where the
+        speed is NaN (its noise infinite: the same equations, its gain zero)."""
         cfg = self.cfg
         p00, p01, p02, p11, p12, p22 = (self.p00, self.p01, self.p02, self.p11, self.p12,
                                         self.p22)
-        s00, s01, s11 = p00 + cfg.range_noise_m ** 2, p01, p11 + cfg.speed_noise_mps ** 2
+        range_only = v_lead != v_lead
+        v_lead = where(range_only, self.v_l, v_lead)
+        s00, s01 = p00 + cfg.range_noise_m ** 2, p01
+        s11 = where(range_only, RANGE_ONLY_VARIANCE, p11 + cfg.speed_noise_mps ** 2)
         det = s00 * s11 - s01 * s01
         det = where(det > 0.0, det, 1.0)  # a track not started: no update is taken
         k00, k01 = (p00 * s11 - p01 * s01) / det, (p01 * s00 - p00 * s01) / det
@@ -147,6 +223,10 @@ class LeadTracker:
     @property
     def lead_accel(self):
         return self.a_l
+
+    @property
+    def lead_speed_std(self):
+        return maximum(self.p11, 0.0) ** 0.5
 
     @property
     def lead_accel_std(self):

@@ -33,6 +33,52 @@ def test_the_track_estimates_the_leads_braking_and_ignores_its_noise():
     assert accel[530] < -4.5 and abs(accel[600] + 6.0) < 0.5  # braking seen within 0.3 s
 
 
+def drive_track(n, lead_accel, freeze=None, range_noise=0.25, rate_noise=0.1, rate_bias=0.0,
+                seed=3):
+    """A track behind a lead at ``lead_accel(k)`` (the ego at 25 m/s); the measured lead
+    speed repeats its last value over the samples ``freeze`` (a stale range rate).  Returns
+    the inconsistency flag and the track's speed error per sample."""
+    rng = np.random.default_rng(seed)
+    track = LeadTracker(TrackNoise())
+    v_lead, gap, v = 25.0, 45.0, 25.0
+    flags, errors, held = [], [], None
+    for k in range(n):
+        v_lead = max(v_lead + DT * lead_accel(k), 0.0)
+        gap += DT * (v_lead - v)
+        measured = v_lead + rate_bias + rate_noise * rng.standard_normal()
+        if freeze is not None and k in freeze:
+            held = measured if held is None else held
+            measured = held
+        track.update(DT if k else 0.0, gap + range_noise * rng.standard_normal(), measured, v,
+                     True)
+        flags.append(bool(track.inconsistent))
+        errors.append(track.lead_speed - v_lead)
+    return np.array(flags), np.array(errors)
+
+
+def test_a_range_rate_frozen_as_the_lead_brakes_is_caught_and_the_range_carries_the_track():
+    """The stale sensor of issue 21: the lead brakes at 7 m/s^2 and its range rate repeats its
+    last value for 1.5 s.  Believed, the frozen rate is 10 m/s off at the end; the range
+    against the range rate catches it within 0.7 s (0.62 s), and the track follows the range
+    from then on."""
+    brake = lambda k: -7.0 if k >= 500 else 0.0  # noqa: E731
+    flags, errors = drive_track(900, brake, freeze=range(500, 650))
+    assert not flags[:500].any(), 'no fault before the freeze'
+    caught = int(np.argmax(flags[500:]))
+    assert flags[500:].any() and caught * DT <= 0.7
+    assert abs(errors[640]) < 2.0  # believed, the frozen rate is 10 m/s off there
+
+
+@pytest.mark.parametrize('bias', [0.0, 0.2])
+def test_noise_and_manoeuvres_alone_raise_no_signal_fault(bias):
+    """200 s of a lead that speeds up and slows down by up to 2 m/s^2, with the radar noise
+    the track states (0.25 m, 0.1 m/s), and with a range rate biased by 0.2 m/s: never a
+    fault."""
+    weave = lambda k: 2.0 * math.sin(2 * math.pi * k * DT / 7.0)  # noqa: E731
+    flags, _ = drive_track(20_000, weave, rate_bias=bias, seed=4)
+    assert not flags.any()
+
+
 def test_a_batch_of_tracks_is_each_track_bit_for_bit():
     rng = np.random.default_rng(2)
     gaps, speeds = rng.uniform(10, 80, (200, 3)), rng.uniform(0, 30, (200, 3))
@@ -115,3 +161,19 @@ def test_no_braking_stage_for_a_steady_lead_seen_through_noise():
 def test_a_stopped_lead_at_standstill_is_no_emergency():
     out = drive(Supervisor(CFG), 200, 2.5, 0.0, 0.0, 0.0, noise=0.05)
     assert all(d.mode == Mode.NOMINAL for d, _ in out)
+
+
+def test_a_range_that_stands_while_the_range_rate_says_closing_is_a_fault():
+    """A frozen range (the gap stays 150 m while the lead is 10 m/s slower): the range and the
+    range rate disagree, the mode is FAULT (a controlled deceleration) and the reason says why;
+    a step in the range is another vehicle, not a fault."""
+    sup = Supervisor(CFG)
+    modes = [sup.command(DT, 150.0, 20.0, 10.0, 0.0, 0.0) for _ in range(100)]
+    first = next(i for i, d in enumerate(modes) if d.mode == Mode.FAULT)
+    assert first * DT <= 0.2 and 'range rate disagree' in modes[first].reason
+    sup = Supervisor(CFG)
+    gap, steps = 150.0, []
+    for k in range(300):
+        gap = (gap - 10.0 * DT) if k != 100 else 60.0  # a cut-in at 1 s
+        steps.append(sup.command(DT, gap, 20.0, 10.0, 0.0, 0.0).mode)
+    assert Mode.FAULT not in steps

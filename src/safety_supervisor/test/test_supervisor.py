@@ -31,16 +31,16 @@ def test_override_on_violation_and_release_with_hysteresis():
     d = sup.step(DT, s_safe + 1.0, 10.0, 10.0, 1.0, 0.0)  # clear, but inside the margin
     assert d.mode == Mode.OVERRIDE
     for _ in range(int(CFG.release_time_s / DT) + 1):
-        d = sup.step(DT, s_safe + 3.0, 10.0, 10.0, 1.0, 0.0)
+        d = sup.step(DT, s_safe + 4.0, 10.0, 10.0, 1.0, 0.0)  # (a step: another vehicle)
     assert d.mode == Mode.NOMINAL
 
 
 def test_jerk_and_acceleration_limits_in_nominal():
     sup = Supervisor(CFG)
-    d = sup.step(DT, 200.0, 20.0, 25.0, 5.0, 0.0)
+    d = sup.step(DT, 200.0, 20.0, 20.0, 5.0, 0.0)
     assert d.accel_cmd_mps2 == pytest.approx(CFG.jerk_max_mps3 * DT)
     for _ in range(500):
-        d = sup.step(DT, 200.0, 20.0, 25.0, 5.0, 0.0)
+        d = sup.step(DT, 200.0, 20.0, 20.0, 5.0, 0.0)
     assert d.accel_cmd_mps2 == pytest.approx(CFG.accel_max_mps2)
 
 
@@ -61,8 +61,9 @@ def test_a_stationary_targets_noisy_speed_is_not_a_fault():
     import numpy as np
     rng = np.random.default_rng(4)
     sup = Supervisor(CFG)
-    modes = {sup.step(DT, 120.0, 10.0, 0.05 * rng.standard_normal(), -0.5, 0.0).mode
-             for _ in range(500)}
+    # the gap closes at the ego's speed, as it does behind a stopped vehicle
+    modes = {sup.step(DT, 120.0 - 10.0 * DT * k, 10.0, 0.05 * rng.standard_normal(), -0.5,
+                      0.0).mode for k in range(500)}
     assert Mode.FAULT not in modes
 
 
@@ -119,10 +120,10 @@ GEARS = replace(CFG, gear_gains_nominal=(2.0e-3, 1.0e-3))
 def test_torque_domain_uses_the_calibrated_gain_of_the_gear():
     sup = Supervisor(GEARS)
     for _ in range(400):  # far from the lead, steady request: the limits are not active
-        d = sup.command(DT, 200.0, 20.0, 25.0, 500.0, 0.0, gear=2)
+        d = sup.command(DT, 200.0, 20.0, 20.0, 500.0, 0.0, gear=2)
     assert d.mode == Mode.NOMINAL and d.torque_nm == pytest.approx(500.0)
     assert d.accel_cmd_mps2 == pytest.approx(0.5)
-    d = sup.command(DT, 200.0, 20.0, 25.0, 500.0, 0.0, gear=1)  # same request, gear 1: b doubles
+    d = sup.command(DT, 200.0, 20.0, 20.0, 500.0, 0.0, gear=1)  # same request, gear 1: b doubles
     assert d.accel_cmd_mps2 == pytest.approx(0.5 + GEARS.jerk_max_mps3 * DT)  # jerk-limited
     assert d.torque_nm == pytest.approx(d.accel_cmd_mps2 / 2.0e-3)
 
@@ -143,10 +144,10 @@ def test_emergency_braking_torque_and_unknown_gear_fault():
 def test_a_missing_request_holds_the_last_command_until_the_watchdog():
     sup = Supervisor(CFG)
     for _ in range(400):
-        held = sup.command(DT, 200.0, 20.0, 25.0, 1000.0, 0.0)
-    d = sup.command(DT, 200.0, 20.0, 25.0, None, 0.05)
+        held = sup.command(DT, 200.0, 20.0, 20.0, 1000.0, 0.0)
+    d = sup.command(DT, 200.0, 20.0, 20.0, None, 0.05)
     assert d.mode == Mode.NOMINAL and d.torque_nm == held.torque_nm
-    d = sup.command(DT, 200.0, 20.0, 25.0, None, CFG.watchdog_timeout_s + DT)
+    d = sup.command(DT, 200.0, 20.0, 20.0, None, CFG.watchdog_timeout_s + DT)
     assert d.mode == Mode.FALLBACK and d.transition and 'no command' in d.reason
     assert d.torque_nm < held.torque_nm
 

@@ -155,3 +155,20 @@ def test_bad_values_are_refused_naming_the_member():
     with pytest.raises(ConfigError, match='different lengths'):
         batch_scenario('lead_braking', base(), {'decel_mps2': np.array([3.0, 4.0]),
                                                 'speed_mps': np.array([10.0, 20.0, 30.0])})
+
+
+def test_a_dropout_is_two_numbers_of_a_family():
+    """``sensors.<signal>.dropout_at_s`` and ``dropout_s`` become the interval the signal
+    repeats its last value in (per member in a batch); half of the pair is refused."""
+    with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
+        base = yaml.safe_load(handle)
+    data = family_dict('lead_braking', base, {'sensors.lead_speed.dropout_at_s': 5.0,
+                                              'sensors.lead_speed.dropout_s': 1.5})
+    assert data['sensors']['lead_speed'] == {'dropouts': [[5.0, 6.5]]}
+    batch = family_dict('lead_braking', base, {
+        'sensors.lead_speed.dropout_at_s': np.array([4.0, 5.0]),
+        'sensors.lead_speed.dropout_s': np.array([0.5, 1.0])})
+    start, end = batch['sensors']['lead_speed']['dropouts'][0]
+    assert list(start) == [4.0, 5.0] and list(end) == [4.5, 6.0]
+    with pytest.raises(ConfigError, match='go together'):
+        family_dict('lead_braking', base, {'sensors.lead_speed.dropout_s': 1.5})

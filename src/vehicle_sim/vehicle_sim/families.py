@@ -29,7 +29,10 @@ cut-out cases; the lateral motion reduced to the moment the new lead appears):
 
 Every family also takes *overrides*: any number of the scenario by its dotted path
 (``road.grade_rad``, ``powertrain.payload_kg``, ``sensors.lead_position.noise_std``,
-``actuator.lag_s``, ``sensors.seed``, ...), so each family combines with the fault models.
+``actuator.lag_s``, ``sensors.seed``, ...), so each family combines with the fault models.  A
+dropout, a list in the scenario, is two numbers here: ``sensors.<signal>.dropout_at_s`` and
+``sensors.<signal>.dropout_s`` (when the signal freezes and for how long) add the interval
+``[at, at + duration]`` to the signal's ``dropouts``.
 """
 
 from __future__ import annotations
@@ -266,7 +269,22 @@ def family_dict(family: str, base: Mapping, values: Mapping[str, Any],
             raise ConfigError(f'family {family}: unknown parameter {path!r} (parameters: '
                               f'{sorted(names)}; or a dotted path into the scenario)')
         _set_path(data, path, value)
+    _dropouts(data)
     return data
+
+
+def _dropouts(data: dict) -> None:
+    """Turn each signal's ``dropout_at_s`` and ``dropout_s`` into a ``dropouts`` interval."""
+    for name, spec in (data.get('sensors') or {}).items():
+        if not isinstance(spec, dict) or not {'dropout_at_s', 'dropout_s'} & set(spec):
+            continue
+        if not {'dropout_at_s', 'dropout_s'} <= set(spec):
+            raise ConfigError(f'override sensors.{name}: dropout_at_s and dropout_s go '
+                              'together (when the signal freezes, for how long)')
+        at, duration = spec.pop('dropout_at_s'), spec.pop('dropout_s')
+        if np.any(np.asarray(duration, dtype=float) <= 0.0):
+            raise ConfigError(f'override sensors.{name}.dropout_s must be positive')
+        spec['dropouts'] = list(spec.get('dropouts') or []) + [[at, at + duration]]
 
 
 def batch_scenario(family: str, base: Mapping, values: Mapping[str, Any],
