@@ -82,8 +82,10 @@ def test_cut_in_halving_the_gap():
     s, m = drive('cut_in')
     k = at(s, 10.0)
     assert s['gap'][k + 1] < 0.55 * s['gap'][k - 1], 'the gap halves at once'
-    assert_common(s, m, min_gap_m=15.0)  # 20.4 m here
-    assert modes(s) == ['NOMINAL', 'OVERRIDE', 'NOMINAL']
+    assert_common(s, m, min_gap_m=15.0)  # 16.8 m here
+    # the cut-in vehicle gets a track of its own (a step in the range is another vehicle); the
+    # old track took the step for a lead braking at 10 m/s^2 and braked fully for 1.1 s
+    assert modes(s) == ['NOMINAL'], 'the ACC alone handles a cut-in with room'
     end = at(s, 38.0)
     assert abs(s['gap'][end] - s['desired_gap'][end]) < 2.0, 'settled on the new lead'
 
