@@ -8,6 +8,7 @@ way it was run (offline, one process, a process per node, acc-analyze of the rec
 """
 
 import copy
+from pathlib import Path
 import json
 import subprocess
 import sys
@@ -92,8 +93,14 @@ def test_no_preventable_collision_across_the_lead_braking_family():
 
 
 def test_the_acc_alone_collides_offline_and_the_series_say_so():
-    """The graph acc_run() below drives, offline: the same collision, to the sample."""
-    series = simulate(load_scenario('lead_brake_stop'), loop_configs(SUPERVISED))
+    """The graph acc_run() below drives, offline: the same collision, to the sample.  The ACC
+    with its kinematic braking (as shipped) stops 4.5 m behind the same lead by itself."""
+    from acc_bringup.graph import merged_parameters
+    from acc_bringup.run import shipped_params
+    kinematic = simulate(load_scenario('lead_brake_stop'), loop_configs(SUPERVISED))
+    assert collision_of(kinematic) is None and np.min(kinematic['gap_true']) > 4.0
+    plain = merged_parameters([shipped_params('supervised'), PLAIN_CTH])
+    series = simulate(load_scenario('lead_brake_stop'), loop_configs(plain))
     collision = collision_of(series)
     assert collision is not None and collision['t_s'] == pytest.approx(15.72)
     assert collision['relative_speed_mps'] == pytest.approx(5.72, abs=0.01)
@@ -103,11 +110,17 @@ def test_the_acc_alone_collides_offline_and_the_series_say_so():
     assert np.all(series['gap_true'][:k] > 0.0)
 
 
+#: The supervised stack's ACC with the lesson's linear law alone (no kinematic braking).
+PLAIN_CTH = str(Path(__file__).parent / 'data' / 'plain_cth.yaml')
+
+
 def acc_run(out, *extra):
-    """The ACC alone (no supervisor) on the truck of lead_brake_stop: it runs into the lead."""
+    """The plain CTH ACC alone (no supervisor, no kinematic braking) on the truck of
+    lead_brake_stop: it runs into the lead."""
     proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario',
-                           'lead_brake_stop', '--params', 'supervised', '--out', str(out),
-                           '--quiet', *extra], capture_output=True, text=True, timeout=300)
+                           'lead_brake_stop', '--params', 'supervised', '--params', PLAIN_CTH,
+                           '--out', str(out), '--quiet', *extra], capture_output=True,
+                          text=True, timeout=300)
     return proc, json.loads((out / 'metrics.json').read_text())
 
 

@@ -70,9 +70,11 @@ def test_lead_brakes_at_6_to_standstill_from_25():
     first_partial = np.flatnonzero(s['sup_mode'] == float(Mode.PARTIAL))[0]
     assert first_warning <= first_partial and m['takeover_s'] > 0.5
     assert s['v_lead'][-1] == 0.0 and s['v_ego'][-1] == 0.0, 'both at rest at the end'
-    # Without the supervisor the ACC alone (a_ref >= -3.5 m/s^2) runs into the lead: the
-    # simulator stops it at the contact point and ends the drive there.
-    crash, alone = drive('lead_brake_stop', replace(CONFIGS, supervisor=None))
+    # Without the supervisor the plain CTH ACC (a_ref >= -3.5 m/s^2, no kinematic braking)
+    # runs into the lead: the simulator stops it at the contact point and ends the drive there.
+    plain = replace(CONFIGS, supervisor=None,
+                    outer=replace(CONFIGS.outer, kinematic_braking=False))
+    crash, alone = drive('lead_brake_stop', plain)
     collision = collision_of(crash)
     assert collision is not None and collision['relative_speed_mps'] > 1.0
     assert alone['min_gap_m'] < 1e-9 and crash['t'][-1] == collision['t_s'] < 30.0
@@ -97,7 +99,9 @@ def test_stop_and_go_through_standstill():
     stopped = s['v_ego'] == 0.0
     runs = np.diff(np.concatenate([[0], stopped.astype(int), [0]]))
     lengths = (np.flatnonzero(runs == -1) - np.flatnonzero(runs == 1)) * 0.01
-    assert len(lengths) == 2 and np.all(lengths > 3.0), 'two real stops of several seconds'
+    # two real stops (4.0 s and 2.0 s: the kinematic braking slows the truck earlier, so it
+    # creeps the last metres of the second stop behind the CTH law's approach, 1.4 s later)
+    assert len(lengths) == 2 and np.all(lengths > 1.5), 'two real stops of seconds'
     assert s['v_ego'][-1] > 10.0, 'and away again'
     assert np.all(s['v_c'][np.isfinite(s['v_c'])] >= 0.0)
     # At rest the model does not hold (the brakes do): the RLS makes no update there.

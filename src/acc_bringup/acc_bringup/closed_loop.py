@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from acc_outer.policy import OuterConfig, accel_reference, gap
+from acc_outer.policy import OuterConfig, OuterLoop, gap
 from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 from rls_monitor.rls import GearRls, RlsConfig
 from safety_supervisor.supervisor import Supervisor, SupervisorConfig
@@ -107,6 +107,7 @@ class Loop:
         self.hang_at_s = hang_at_s
         # made at the first sample from the measured speed, as the node does
         self.inner: AdaptiveInnerLoop | None = None
+        self.outer = OuterLoop(configs.outer, shape)
         self.rls = GearRls(configs.rls, shape)
         self.supervisor = (Supervisor(configs.supervisor, shape)
                            if configs.supervisor is not None else None)
@@ -123,7 +124,8 @@ class Loop:
         obs = world.observe()     # the truth (series of the truth topic)
         m = world.measure()       # what the sensors report: all the controllers see
         s = gap(m.x_lead, m.x_ego, configs.outer.vehicle_length_m)
-        outer = accel_reference(configs.outer, s, m.v_ego, m.v_lead, m.friction, obs.grade_rad)
+        outer = self.outer.update(self.scenario.dt_s if obs.k else 0.0, s, m.v_ego, m.v_lead,
+                                  m.friction, obs.grade_rad)
         silent = self.hang_at_s is not None and obs.t >= self.hang_at_s
         if self.inner is None:
             self.inner = AdaptiveInnerLoop(configs.inner, m.v_ego, self.batch_shape)

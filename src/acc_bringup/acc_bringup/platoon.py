@@ -272,7 +272,7 @@ def space_time_figure(drive: StringDrive, title: str, path: Path) -> None:
 
 
 #: name, outer-loop overrides, lag [s], delay [s]
-CASES: tuple[tuple[str, dict[str, float], float, float], ...] = (
+CASES: tuple[tuple[str, dict[str, Any], float, float], ...] = (
     ('lesson gains, ideal actuation', {}, 0.0, 0.0),
     ('lesson gains, lag 0.5 s + delay 0.2 s', {}, 0.5, 0.2),
     ('k_d = 0.1 (violates the condition)', {'kd_relative_speed': 0.1}, 0.0, 0.0),

@@ -16,7 +16,8 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
         'torque_applied_nm', 'road_friction', 'torque_accepted_nm'),
     topics.OUTER_STATE: (
         'gap_m', 'desired_gap_m', 'gap_error_m', 'relative_speed_mps', 'a_gap_mps2',
-        'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid'),
+        'a_speed_mps2', 'a_ref_mps2', 'mode', 'saturated', 'valid', 'required_decel_mps2',
+        'takeover'),
     topics.INNER_STATE: (
         'v_c_mps', 'a_c_mps2', 'e_mps', 'torque_raw_nm', 'torque_nm', 'theta_0', 'theta_1',
         'theta_2', 'theta_3', 'theta_4', 'saturated', 'projected', 'valid', 'gated',

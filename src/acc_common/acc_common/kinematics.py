@@ -1,10 +1,12 @@
-"""Kinematic figures shared by the simulator, the supervisor and the analyses (pure numpy)."""
+"""Kinematic figures shared by the simulator, the controllers and the analyses (pure numpy)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from acc_common.elementwise import clip
+from acc_common.elementwise import clip, logical_and, maximum, where
 from acc_common.types import Real
 
 #: ISO 15622's braking envelope of an ACC: the deceleration it may use below 5 m/s and above
@@ -30,3 +32,33 @@ def time_to_collision(gap: Real, v: Real, v_lead: Real) -> Real:
     closing = np.asarray(closing, dtype=float)
     with np.errstate(divide='ignore', invalid='ignore'):
         return np.where(closing > 1e-9, gap / closing, np.inf)
+
+
+def required_decel(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m: float,
+                   dead_time_s: float) -> Real:
+    """The constant deceleration [m/s^2] the ego needs, from ``dead_time_s`` on, to stay
+    ``gap_min_m`` behind a lead that brakes at ``lead_decel`` (>= 0) to a standstill; inf when
+    the gap after the dead time is already below ``gap_min_m``.
+
+    During the dead time the ego holds its speed and the lead brakes.  Then either the ego
+    reaches the lead's speed while the lead still moves (``a = a_L + (v - v_L)^2 / (2 s)``) or
+    the lead stops first and the ego must stop within the gap plus the lead's remaining
+    stopping distance (``a = v^2 / (2 (s + v_L^2 / (2 a_L)))``).
+    """
+    td = dead_time_s
+    braking = lead_decel > 0.0
+    d_l = maximum(lead_decel, 1e-9)
+    stops = v_lead <= lead_decel * td  # the lead is at rest within the dead time
+    lead_run = where(stops, v_lead * v_lead / (2.0 * d_l), v_lead * td - 0.5 * lead_decel * td
+                     * td)
+    v_l = maximum(v_lead - lead_decel * td, 0.0)
+    s = gap - gap_min_m + lead_run - v * td
+    s_pos = maximum(s, 1e-6)
+    closing = maximum(v - v_l, 0.0)
+    a_meet = lead_decel + closing * closing / (2.0 * s_pos)
+    # the time at which the speeds meet, against the lead's remaining time to stop
+    meet_t = where(closing > 0.0, 2.0 * s_pos / maximum(closing, 1e-9), math.inf)
+    first = logical_and(braking, meet_t > v_l / d_l)
+    a_stop = v * v / (2.0 * (s_pos + v_l * v_l / (2.0 * d_l)))
+    a = where(first, a_stop, where(closing > 0.0, a_meet, where(braking, a_stop, 0.0)))
+    return where(s > 0.0, a, where(v > 0.0, math.inf, 0.0))

@@ -23,7 +23,7 @@ from acc_common.derived import SerializedDerived
 from acc_common.node_tools import DiagnosticsTimer, GuardedInputs, fault_level
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
-from acc_outer.policy import OuterConfig, accel_reference, gap
+from acc_outer.policy import OuterConfig, OuterLoop, gap
 from acc_outer.string_stability import describe as describe_string_stability
 
 #: Fields of /acc_outer/state after stamp_s.
@@ -48,6 +48,8 @@ class AccOuterNode(CountedNode):
                                     'Sim-time period of /diagnostics reports; 0 = off [s]',
                                     0.0, 3600.0)
         self._last_a_ref = 0.0
+        self._loop = OuterLoop(self.params.config)  # its own track of the lead
+        self._last_ns: int | None = None
         stable, line = describe_string_stability(self.params.config)
         (self.get_logger().info if stable else self.get_logger().warning)(line)
         self._state_pub = self.counted_publisher(Float64MultiArray, topics.OUTER_STATE,
@@ -88,18 +90,24 @@ class AccOuterNode(CountedNode):
         cfg = self.params.config
         s = gap(x_lead, x_ego, cfg.vehicle_length_m)
         grade = -pitch if math.isfinite(pitch) else 0.0  # REP 103: uphill is negative pitch
-        out = accel_reference(cfg, s, v_ego, v_lead, friction, grade)
+        self._loop.cfg = cfg  # a parameter set at run time applies from this sample
+        dt = 0.0 if self._last_ns is None else (ns - self._last_ns) * 1e-9
+        self._last_ns = ns
+        out = self._loop.update(dt, s, v_ego, v_lead, friction, grade)
         a_ref = float(out.a_ref)
         self._last_a_ref = a_ref
         self._publish(ns, {
             'gap_m': s, 'desired_gap_m': out.desired_gap, 'gap_error_m': out.gap_error,
             'relative_speed_mps': out.relative_speed, 'a_gap_mps2': out.a_gap,
             'a_speed_mps2': out.a_speed, 'a_ref_mps2': a_ref, 'mode': out.mode,
-            'saturated': out.saturated, 'valid': 1.0})
+            'saturated': out.saturated, 'valid': 1.0,
+            'required_decel_mps2': out.required_decel, 'takeover': out.takeover})
 
     def _restart(self) -> None:
         """A new drive (the simulator back at t = 0): start from rest, as at start-up."""
         self._last_a_ref = 0.0
+        self._loop = OuterLoop(self.params.config)
+        self._last_ns = None
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._publish_safe(ns)

@@ -20,8 +20,10 @@ import numpy as np
 from acc_common.types import Real
 
 from acc_common.config import check_ranges, param, require
-from acc_common.elementwise import clip, maximum, minimum, where
+from acc_common.elementwise import clip, isfinite, logical_and, maximum, minimum, where
+from acc_common.kinematics import iso15622_decel, required_decel
 from acc_common.road import GRAVITY_MPS2, accel_range, plausible_friction, tyre_limits
+from acc_common.tracker import LeadTracker, TrackNoise
 
 #: Modes reported in :class:`OuterOutput.mode`.
 MODE_GAP = 0.0
@@ -57,6 +59,37 @@ class OuterConfig:
     drive_axle_load_share: float = param(0.6, 'The driven axle\'s share of the normal load '
                                          '(the vehicle\'s calibration): the most the road '
                                          'carries when accelerating [-]', 0.05, 1.0)
+    # the ACC inside its own envelope (docs/safety.md, "The ACC's envelope"); off in the
+    # lesson's drive, which stays the listing's
+    kinematic_braking: bool = param(False, 'Brake as the kinematics need: a_ref at most minus '
+                                    'kinematic_gain x the constant deceleration that stops '
+                                    'kinematic_gap_m behind the lead (its own track of the '
+                                    'lead: speed and braking), so the ACC brakes early and '
+                                    'evenly instead of when the linear law reacts; a take-over '
+                                    'request where that exceeds its ISO 15622 authority')
+    kinematic_gap_m: float = param(5.0, 'The gap the kinematic braking stops behind the lead '
+                                   '(the policy stops at standstill_gap_m itself) [m]', 0.0,
+                                   50.0)
+    kinematic_gain: float = param(1.2, 'Kinematic braking asks this multiple of the needed '
+                                  'deceleration (a margin for a lead braking harder) [-]', 1.0,
+                                  3.0)
+    kinematic_dead_time_s: float = param(0.5, 'Time from the reference to the deceleration it '
+                                         'asks, in the needed deceleration (the inner loop, '
+                                         'the actuator) [s]', 0.0, 3.0)
+    kinematic_onset_mps2: float = param(0.3, 'Needed deceleration from which kinematic braking '
+                                        'starts to cap a_ref; it caps it fully from twice '
+                                        'this plus 0.4 [m/s^2]', 0.0, 5.0)
+    authority_low_speed_mps2: float = param(5.0, 'The ACC\'s braking authority below 5 m/s '
+                                            '(ISO 15622; linear to the next above 20 m/s): '
+                                            'needed beyond it, a take-over request [m/s^2]',
+                                            0.5, 10.0)
+    authority_mps2: float = param(3.5, 'The ACC\'s braking authority above 20 m/s (ISO 15622) '
+                                  '[m/s^2]', 0.5, 10.0)
+    range_noise_m: float = param(0.25, 'Lead track (kinematic braking): standard deviation of '
+                                 'the measured gap [m]', 1e-3, 10.0)
+    lead_speed_noise_mps: float = param(0.1, 'Lead track (kinematic braking): standard '
+                                        'deviation of the measured lead speed [m/s]', 1e-3,
+                                        10.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -78,6 +111,8 @@ class OuterOutput(NamedTuple):
     mode: Real         #: MODE_GAP or MODE_SPEED, whichever the min selected
     saturated: Real    #: -1 at a_min, +1 at a_max, 0 inside
     stopping: Real     #: bool: the stop-and-go stop completes a stop
+    required_decel: Real = 0.0  #: kinematic braking: the deceleration needed [m/s^2]
+    takeover: Real = False      #: kinematic braking: needed beyond the ACC's authority
 
 
 def gap(x_lead: Real, x_ego: Real, vehicle_length_m: float) -> Real:
@@ -99,7 +134,8 @@ def road_accel_limits(cfg: OuterConfig, friction: Real, grade_rad: Real) -> tupl
 
 def accel_reference(cfg: OuterConfig, s: Real, v: Real,
                     v_lead: Real, friction: Real = math.nan,
-                    grade_rad: Real = 0.0) -> OuterOutput:
+                    grade_rad: Real = 0.0, lead_decel: Real = 0.0,
+                    lead_speed: Real | None = None) -> OuterOutput:
     """CTH policy ``a_ref = sat[a_min, a_max](min(a_g, a_v))``.
 
     Parameters
@@ -113,6 +149,9 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
     friction, grade_rad
         The road-condition input's friction coefficient and the grade: the saturation is no
         wider than the road allows (:func:`road_accel_limits`; NaN: the configured limits).
+    lead_decel, lead_speed
+        With ``kinematic_braking``: the lead's deceleration (>= 0) and speed as a track of it
+        says (:class:`OuterLoop`; the measured ``v_lead`` when None).
 
     Notes
     -----
@@ -127,6 +166,11 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
     a_speed = cfg.kp_speed * (cfg.speed_setpoint_mps - v)
     # elementwise: numbers for one vehicle (no numpy call per operation), arrays for a batch
     a_min_sel = minimum(a_gap, a_speed)
+    a_needed, takeover = 0.0, False
+    if cfg.kinematic_braking:
+        a_needed, takeover, cap = kinematic_cap(cfg, s, v, v_lead if lead_speed is None
+                                                else lead_speed, lead_decel)
+        a_min_sel = minimum(a_min_sel, cap)
     a_lo, a_hi = road_accel_limits(cfg, friction, grade_rad)
     a_ref = clip(a_min_sel, a_lo, a_hi)
     mode = where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
@@ -137,7 +181,50 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
                     & (gap_error < cfg.stop_gap_margin_m))
         a_ref = where(stopping, minimum(a_ref, -cfg.stop_decel_mps2), a_ref)
     return OuterOutput(a_ref, desired_gap, gap_error, relative_speed, a_gap, a_speed, mode,
-                       saturated, stopping)
+                       saturated, stopping, a_needed, takeover)
+
+
+def kinematic_cap(cfg: OuterConfig, s: Real, v: Real, v_lead: Real,
+                  lead_decel: Real) -> tuple[Real, Real, Real]:
+    """``(a_needed, takeover, cap)``: the constant deceleration that stops ``kinematic_gap_m``
+    behind a lead braking at ``lead_decel`` after ``kinematic_dead_time_s``
+    (:func:`acc_common.kinematics.required_decel`), whether it exceeds the ACC's ISO 15622
+    authority (a take-over request), and the cap on ``a_ref``: ``accel_max_mps2`` while little
+    is needed, ``-kinematic_gain * a_needed`` from ``2 onset + 0.4`` on, linear between (no
+    step where it starts)."""
+    needed = required_decel(s, v, v_lead, lead_decel, cfg.kinematic_gap_m,
+                            cfg.kinematic_dead_time_s)
+    on = cfg.kinematic_onset_mps2
+    share = clip((needed - on) / (on + 0.4), 0.0, 1.0)
+    free = cfg.accel_max_mps2
+    cap = where(share > 0.0, free + share * (-cfg.kinematic_gain * needed - free), free)
+    authority = iso15622_decel(v, cfg.authority_low_speed_mps2, cfg.authority_mps2)
+    return needed, needed > authority, cap
+
+
+class OuterLoop:
+    """The CTH policy with its own track of the lead (for ``kinematic_braking``): call
+    :meth:`update` once per sample.  Without ``kinematic_braking`` it is
+    :func:`accel_reference` itself, sample for sample."""
+
+    def __init__(self, cfg: OuterConfig, batch_shape: tuple = ()) -> None:
+        self.cfg = cfg
+        self.batch_shape = tuple(batch_shape)
+        self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps),
+                                   self.batch_shape)
+
+    def update(self, dt: float, s: Real, v: Real, v_lead: Real,
+               friction: Real = math.nan, grade_rad: Real = 0.0) -> OuterOutput:
+        cfg = self.cfg
+        if not cfg.kinematic_braking:
+            return accel_reference(cfg, s, v, v_lead, friction, grade_rad)
+        track = self.tracker
+        with np.errstate(invalid='ignore'):
+            valid = logical_and(isfinite(s), isfinite(v), isfinite(v_lead))
+            track.update(dt, s, v_lead, v, valid)
+            decel = where(track.started, clip(-track.lead_accel, 0.0, 10.0), 0.0)
+            speed = where(track.started, track.lead_speed, v_lead)
+        return accel_reference(cfg, s, v, v_lead, friction, grade_rad, decel, speed)
 
 
 def gap_mode_matrix(cfg: OuterConfig) -> Real:

@@ -35,6 +35,8 @@ from acc_common.linalg import dot
 from acc_common.road import plausible_friction, tyre_limits
 
 N_THETA = 5
+#: Held at a standstill by command yet still this fast: the hold does not hold [m/s].
+HOLD_ROLLING_MPS = 0.05
 
 
 @dataclass(frozen=True)
@@ -83,8 +85,9 @@ class AdaptiveConfig:
                                     '(rate-limited), so authority returns without a bump')
     standstill_hold_nm: float = param(0.0, 'Stop-and-go: braking torque held while the command '
                                       'speed is zero and a_ref <= 0, so the car comes to rest '
-                                      'and stays there (no adaptation meanwhile) [N m]; 0 = off',
-                                      0.0, 1e5)
+                                      'and stays there (no adaptation meanwhile; while it still '
+                                      'rolls, the hold grows by itself every second) [N m]; '
+                                      '0 = off', 0.0, 1e5)
     command_anti_windup: bool = param(False, 'The command speed v_c does not run further ahead '
                                       'of the speed while the last torque was saturated in '
                                       'that direction (conditional integration; a_c stays '
@@ -250,6 +253,8 @@ class AdaptiveInnerLoop:
                                          self.batch_shape + (N_THETA,)).copy()
         self.torque_prev: Real | None = None  # last command (None before the first)
         self.saturated_prev: Real = np.zeros(self.batch_shape)  # its saturation flag
+        self._hold_extra: Real = np.zeros(self.batch_shape)  # the hold's added braking [N m]
+        self._shift: Real = np.ones(self.batch_shape)  # theta's scale at this sample's shift
         self.gear: Real | None = None          # gear of the schedule (None: not yet)
         self._scale = np.ones(self.batch_shape)      # b_1 / b_gear of the box and theta_leak
 
@@ -264,8 +269,10 @@ class AdaptiveInnerLoop:
         scale = self.gear_scale(gear)
         if self.gear is None:  # first sample: start from the engaged gear's nominal
             self.theta_hat = self.theta_hat * scale[..., None]
+            self._shift = np.ones(np.shape(scale))
         else:
-            self.theta_hat = self.theta_hat * (scale / self._scale)[..., None]
+            self._shift = scale / self._scale
+            self.theta_hat = self.theta_hat * self._shift[..., None]
         self._scale = scale
         self.gear = np.asarray(gear)
 
@@ -316,10 +323,19 @@ class AdaptiveInnerLoop:
         holding = zeros
         if cfg.standstill_hold_nm > 0:  # at rest by command: brake, whatever theta_hat says
             holding = (v_c <= 0.0) & (np.asarray(a_ref) <= 0.0)
-            torque = where(holding, minimum(torque, -cfg.standstill_hold_nm), torque)
+            # a hold that does not hold (a laden truck creeping down a descent at 0.27 m/s
+            # against 400 N m, into the lead) brakes harder by the hold every second it rolls
+            rolling = holding & (np.asarray(v) > HOLD_ROLLING_MPS)
+            self._hold_extra = where(holding, self._hold_extra + where(
+                rolling, cfg.standstill_hold_nm * ts, 0.0), 0.0)
+            torque = where(holding, minimum(torque, -cfg.standstill_hold_nm - self._hold_extra),
+                           torque)
         rate_limited = zeros
         if cfg.torque_rate_max_nmps > 0 and base is not None:
             step = cfg.torque_rate_max_nmps * ts
+            if cfg.gear_scheduling:  # from the last torque in this gear's terms: a shift that
+                # needs 1.5 times the torque for the same acceleration is no torque step
+                base = base * self._shift
             limited = clip(torque, base - step, base + step)
             rate_limited = limited != torque
             torque = limited

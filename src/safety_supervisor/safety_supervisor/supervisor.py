@@ -50,9 +50,9 @@ from acc_common.types import Real
 from acc_common.config import check_ranges, param, require
 from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
-from acc_common.kinematics import iso15622_decel
+from acc_common.kinematics import iso15622_decel, required_decel
 from acc_common.road import accel_range, plausible_friction, tyre_limits
-from safety_supervisor.tracker import LeadTracker, TrackNoise
+from acc_common.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
 
 
@@ -81,6 +81,8 @@ ROAD_AUTHORITY_SHARE = 0.75
 #: While the lead's range and range rate disagree (a frozen or implausible signal), the margin
 #: and the stages take the lead this many of the track's deviations slower and braking harder.
 FAULT_TRACK_SIGMAS = 1.0
+#: A request at the comfort limit stays in the deceleration loop until it is this far within.
+LOOP_HYSTERESIS_MPS2 = 0.5
 #: The achievable deceleration is never taken below this (a steep descent with weak brakes
 #: would otherwise make the margin infinite) [m/s^2].
 DECEL_FLOOR_MPS2 = 0.1
@@ -181,6 +183,8 @@ class SupervisorConfig:
                                 1.0, 3.0)
     partial_jerk_mps3: float = param(10.0, 'Jerk of the partial-braking onset (a brake '
                                      'system\'s pressure build-up) [m/s^3]', 0.5, 200.0)
+    stage_onset_s: float = param(0.03, 'Partial braking starts once the take-over request has '
+                                 'held this long (full braking: at once) [s]', 0.0, 2.0)
     stage_release_s: float = param(0.5, 'A stage ends once what it was for has held off this '
                                    'long [s]', 0.0, 10.0)
     lead_speed_tolerance_mps: float = param(1.0, 'A measured lead speed down to minus this is '
@@ -262,36 +266,6 @@ def acc_authority(cfg: SupervisorConfig, v: Real) -> Real:
     return iso15622_decel(v, cfg.acc_decel_low_speed_mps2, cfg.acc_decel_max_mps2)
 
 
-def required_decel(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m: float,
-                   dead_time_s: float) -> Real:
-    """The constant deceleration [m/s^2] the ego needs, from ``dead_time_s`` on, to stay
-    ``gap_min_m`` behind a lead that brakes at ``lead_decel`` (>= 0) to a standstill; inf when
-    the gap after the dead time is already below ``gap_min_m``.
-
-    During the dead time the ego holds its speed and the lead brakes.  Then either the ego
-    reaches the lead's speed while the lead still moves (``a = a_L + (v - v_L)^2 / (2 s)``) or
-    the lead stops first and the ego must stop within the gap plus the lead's remaining
-    stopping distance (``a = v^2 / (2 (s + v_L^2 / (2 a_L)))``).
-    """
-    td = dead_time_s
-    braking = lead_decel > 0.0
-    d_l = maximum(lead_decel, 1e-9)
-    stops = v_lead <= lead_decel * td  # the lead is at rest within the dead time
-    lead_run = where(stops, v_lead * v_lead / (2.0 * d_l), v_lead * td - 0.5 * lead_decel * td
-                     * td)
-    v_l = maximum(v_lead - lead_decel * td, 0.0)
-    s = gap - gap_min_m + lead_run - v * td
-    s_pos = maximum(s, 1e-6)
-    closing = maximum(v - v_l, 0.0)
-    a_meet = lead_decel + closing * closing / (2.0 * s_pos)
-    # the time at which the speeds meet, against the lead's remaining time to stop
-    meet_t = where(closing > 0.0, 2.0 * s_pos / maximum(closing, 1e-9), math.inf)
-    first = logical_and(braking, meet_t > v_l / d_l)
-    a_stop = v * v / (2.0 * (s_pos + v_l * v_l / (2.0 * d_l)))
-    a = where(first, a_stop, where(closing > 0.0, a_meet, where(braking, a_stop, 0.0)))
-    return where(s > 0.0, a, where(v > 0.0, math.inf, 0.0))
-
-
 def kinematics_valid(cfg: SupervisorConfig, gap, v, v_lead):
     """Finite and physically plausible gap and speeds: what the margin needs (per element).
 
@@ -335,9 +309,19 @@ def next_mode(mode, valid, command_age_s, violated, released_for_s, cfg: Supervi
     return Mode(int(out)) if np.ndim(out) == 0 else out
 
 
-def limit_rate(previous, target, max_step: float):
-    """Move from ``previous`` toward ``target`` by at most ``max_step``."""
-    return previous + clip(target - previous, -max_step, max_step)
+def limit_rate(previous, target, max_step, down_step=None):
+    """Move from ``previous`` toward ``target`` by at most ``max_step`` (down by at most
+    ``down_step`` when given)."""
+    down = max_step if down_step is None else down_step
+    return previous + clip(target - previous, -down, max_step)
+
+
+def jerk_steps(cfg: SupervisorConfig, mode, dt: float):
+    """The largest steps up and down of the command in one sample, in the unladen model's
+    terms [m/s^2]: the partial braking's build-up in PARTIAL, ``jerk_max_mps3`` otherwise (the
+    unladen vehicle has the largest gain: a laden one jerks less)."""
+    step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
+    return step, step
 
 
 def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
@@ -445,6 +429,7 @@ class Supervisor:
         self.response = self._full(1.0)          # measured braking response over the model's
         self._braking_for = self._full(0.0)      # full braking commanded for this long [s]
         self._partial_clear = self._full(math.inf)  # partial braking not needed for this long
+        self._takeover_for = self._full(0.0)     # the take-over request has held this long
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
@@ -532,7 +517,11 @@ class Supervisor:
             previous = self._mode
             if cfg.staged_response:
                 violated = logical_and(target_on, a_req > full)
-                partial = logical_and(takeover, logical_not(violated))
+                # partial braking once the take-over request has held for stage_onset_s (a
+                # noisy track's spike past the ACC's authority is not a situation)
+                self._takeover_for = where(takeover, self._takeover_for + dt, 0.0)
+                partial = logical_and(takeover, logical_not(violated), logical_or(
+                    self._takeover_for >= cfg.stage_onset_s - 1e-9, previous == Mode.PARTIAL))
                 clear = logical_and(valid, a_req <= 0.5 * full)
                 self._partial_clear = where(logical_or(takeover, previous == Mode.OVERRIDE), 0.0,
                                             self._partial_clear + dt)
@@ -553,8 +542,7 @@ class Supervisor:
             mode = int(mode) if self.batch_shape == () else mode
             transition = mode != previous
             self._mode = mode
-            jerk_step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3,
-                              cfg.jerk_max_mps3) * dt
+            jerk_step, jerk_down = jerk_steps(cfg, mode, dt)
             # leave emergency braking from what the vehicle does now, within comfort limits
             start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
@@ -573,7 +561,7 @@ class Supervisor:
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
                 where(controlled, limit_rate(accel, -minimum(cfg.fallback_decel_mps2, decel_max),
                                              jerk_step),
-                      limit_rate(accel, target, jerk_step)))
+                      limit_rate(accel, target, jerk_step, jerk_down)))
             ttc = where(target_on, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
             return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition),
@@ -655,12 +643,15 @@ class Supervisor:
         mode = int(d.mode) if self.batch_shape == () else d.mode
         accel = self.accel  # what step() decided, in the acceleration domain
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            # a request at the comfort limit: looped until it is LOOP_HYSTERESIS_MPS2 within
+            # it (a request hovering at the limit toggled the loop every sample, each time
+            # dropping its correction: a laden truck asked for 3.5 got 2.1 m/s^2 for 3 s)
+            at_limit = logical_or(requested < -cfg.decel_max_mps2, logical_and(
+                loop_on, requested < -cfg.decel_max_mps2 + LOOP_HYSTERESIS_MPS2))
             looped = logical_and(cfg.decel_loop_gain_per_s > 0.0, logical_or(
                 mode == Mode.FAULT, mode == Mode.FALLBACK, mode == Mode.PARTIAL, logical_and(
-                    mode == Mode.NOMINAL, isfinite(requested),
-                    requested < -cfg.decel_max_mps2)))
-            jerk_step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3,
-                              cfg.jerk_max_mps3) * dt
+                    mode == Mode.NOMINAL, isfinite(requested), at_limit)))
+            jerk_step, jerk_down = jerk_steps(cfg, mode, dt)
             override = mode == Mode.OVERRIDE
             released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
             # at rest, asked to brake less than the brakes hold: they let go at once (the car
@@ -684,7 +675,7 @@ class Supervisor:
             loop_cmd = limit_rate(self._propulsive, target, jerk_step)
             # handed over: the loop hands over what it sent, bumpless
             bumpless = limit_rate(self._propulsive, clip(
-                requested, -cfg.decel_max_mps2, cap), jerk_step)
+                requested, -cfg.decel_max_mps2, cap), jerk_step, jerk_down)
             handed_accel = where(loop_on, bumpless, accel)
             let_go = minimum(clip(requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), 0.0)
             propulsive = select([override, released, rest_release, loop],

@@ -9,7 +9,7 @@ import pytest
 from acc_common.config import replace
 from safety_supervisor.supervisor import (Mode, Supervisor, SupervisorConfig, acc_authority,
                                           required_decel)
-from safety_supervisor.tracker import LeadTracker, TrackNoise
+from acc_common.tracker import LeadTracker, TrackNoise
 
 CFG = SupervisorConfig()
 DT = 0.01

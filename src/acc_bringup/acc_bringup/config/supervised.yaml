@@ -5,6 +5,7 @@ acc_outer:
   ros__parameters:
     stop_speed_mps: 0.5
     stop_decel_mps2: 1.0
+    kinematic_braking: true
 adaptive_inner:
   ros__parameters:
     torque_min_nm: -10000.0
