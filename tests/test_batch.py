@@ -109,3 +109,20 @@ def test_per_member_gains_and_forgetting_are_each_members_own():
             assert np.array_equal(batch[name][:, i], own[name], equal_nan=True), (i, name)
     with pytest.raises(ValueError, match=r'forgetting_factor\[1\]=1.5'):
         RlsConfig(forgetting_factor=np.array([0.99, 1.5]))
+
+
+def test_a_comfort_violation_is_counted_only_outside_the_interventions():
+    """``comfort_violation_s``: the ACC of the supervised stack braking for a lead at 2 m/s^2
+    stays within ISO 15622 (3.5 m/s^2 above 20 m/s, 2.5 m/s^3 over 1 s); the same ACC allowed
+    6 m/s^2 and a torque that jumps (no supervisor) brakes beyond it, and is counted."""
+    with open(scenario_path('truck_brake_unladen_flat'), encoding='utf-8') as handle:
+        base = yaml.safe_load(handle)
+    scenario = batch_scenario('lead_braking', base, {
+        'speed_mps': 25.0, 'headway_s': np.array([1.6, 0.9]), 'decel_mps2': 2.0,
+        'brake_at_s': 3.0}, 20.0)
+    calm = simulate_batch(scenario, CONFIGS)
+    assert np.all(calm['comfort_violation_s'] == 0.0)
+    harsh = replace(CONFIGS, supervisor=None, outer=replace(CONFIGS.outer, accel_min_mps2=-6.0),
+                    inner=replace(CONFIGS.inner, torque_rate_max_nmps=0.0))
+    rough = simulate_batch(scenario, harsh)
+    assert rough['comfort_violation_s'][1] > 0.1

@@ -1,11 +1,13 @@
-"""The shipped sweeps: the lead-braking one (2,048 drives of the supervised truck, Sobol) and the
-friction one (1,024 drives, roads from dry to ice): no preventable drive collides or comes closer
-than the margin, and no drive fails; their reports are what docs/sweeps holds."""
+"""The shipped sweeps: the lead-braking one (2,048 drives of the supervised truck, Sobol), the
+friction one (1,024 drives, roads from dry to ice) and issue 21's (ordinary traffic, approaches,
+cut-outs, stop-and-go, a stale radar): no preventable drive collides or comes closer than the
+margin, and no drive fails; their reports are what docs/sweeps holds."""
 
 from importlib import resources
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 from acc_bringup.sweep import main
 
@@ -41,3 +43,29 @@ def test_the_shipped_friction_sweep_stops_wherever_the_road_lets_the_reference_s
     # icy drives are in it and stop too: the road, not luck
     icy = preventable & (table['road.friction'] < 0.2)
     assert np.count_nonzero(icy) > 50 and np.min(table['min_gap_m'][icy]) >= 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', ['ordinary_driving_truck', 'approach_truck', 'cut_out_truck',
+                                  'stop_and_go_truck', 'sensor_dropout_truck',
+                                  'range_dropout_truck'])
+def test_the_other_shipped_sweeps_keep_every_preventable_drive_off_the_lead(tmp_path, name):
+    """Issue 21's sweeps: ordinary traffic without a single full braking, CCRs/CCRm approaches,
+    cut-outs, stop-and-go on -8 % to +10 % without standing for nothing, and a stale radar
+    during hard braking: no failure, no preventable drive within 2 m, none stuck."""
+    spec = str(resources.files('acc_bringup') / 'sweeps' / f'{name}.yaml')
+    out = tmp_path / 'sweep'
+    code = main([spec, '--out', str(out), '--workers', '2', '--no-progress', '--no-plots'])
+    table = {k: np.array(v) for k, v in pq.read_table(out / 'results.parquet').to_pydict().items()}
+    preventable = table['preventable'] == 1.0
+    assert np.count_nonzero(preventable) > 0.9 * len(preventable)
+    assert not np.any(table['collision'].astype(bool) & preventable)
+    assert np.min(table['min_gap_m'][preventable]) >= 2.0
+    assert not np.any(table['stuck'].astype(bool)) and not np.any(table['verdict'] == 'fail')
+    assert code == 0
+    if name == 'ordinary_driving_truck':  # the ACC alone handles ordinary traffic
+        assert np.all(table['override_s'] == 0.0)
+    if name == 'stop_and_go_truck':
+        assert np.all(table['override_s'] + table['partial_s'] == 0.0)
+    if name == 'sensor_dropout_truck':  # the frozen range rate is caught as a fault
+        assert np.mean(table['fault_s'] > 0.0) > 0.3

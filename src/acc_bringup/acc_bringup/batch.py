@@ -24,7 +24,9 @@ from __future__ import annotations
 import numpy as np
 
 from acc_bringup.closed_loop import Loop, LoopConfigs
-from acc_common.kinematics import time_to_collision
+from collections import deque
+
+from acc_common.kinematics import iso15622_decel, time_to_collision
 from safety_supervisor.supervisor import Mode
 from vehicle_sim.preventability import NotJudgeable, comfort_drive, reference_drive
 from vehicle_sim.scenario import Scenario
@@ -38,11 +40,22 @@ FIGURES = ('min_gap_m', 't_min_gap_s', 'min_ttc_s', 'peak_jerk_mps3', 'max_track
            'warning_s', 'takeover_s', 'first_warning_s', 'first_partial_s', 'first_full_s',
            'transitions', 'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
            'preventable', 'reference_margin_m', 'comfort_margin_m', 'needless_emergency',
-           'needless_partial', 'stuck_s', 'stuck')
+           'needless_partial', 'stuck_s', 'stuck', 'comfort_violation_s')
 #: An emergency is needless where the comfort reference keeps at least this gap [m].
 NEEDLESS_GAP_M = 2.0
 #: Standing this long while the lead drives away and the ACC asks to go is ``stuck`` [s].
 STUCK_S = 3.0
+#: Comfort outside the interventions (ISO 15622's envelope of an ACC, judged on the true
+#: acceleration while the supervisor, if any, has been in NOMINAL for COMFORT_WINDOW_S, so
+#: an episode's jerk-limited ramp out belongs to the episode, and the vehicle moves; the first
+#: COMFORT_SETTLE_S of a drive are its engagement): a deceleration beyond the ISO figure at the
+#: speed, an acceleration beyond ACCEL_COMFORT_MPS2, or a jerk averaged over COMFORT_WINDOW_S
+#: beyond ISO's (2.5 m/s^3 above 20 m/s, 5 below 5), each with COMFORT_TOLERANCE of slack
+#: for road load and noise.
+COMFORT_SETTLE_S = 1.0
+COMFORT_WINDOW_S = 1.0
+COMFORT_TOLERANCE = 0.5
+ACCEL_COMFORT_MPS2 = 2.0
 
 
 def standing_for_nothing(v, v_lead, a_ref, mode) -> np.ndarray:
@@ -82,6 +95,9 @@ class RunningFigures:
         self.warning_s, self.takeover_s = full(0.0), full(0.0)
         self.standing, self.stuck_s = full(0.0), full(0.0)
         self.first = {name: full(np.nan) for name in ('warning', 'partial', 'full')}
+        self.comfort_violation_s = full(0.0)
+        self._window = deque(maxlen=max(1, int(round(COMFORT_WINDOW_S / dt_s))) + 1)
+        self._calm_for = full(0.0)  # samples in a row without an intervention
 
     def add(self, values: dict) -> None:
         obs = values['truth']
@@ -122,12 +138,30 @@ class RunningFigures:
                           ('full', mode == float(Mode.OVERRIDE))):
             first = self.first[name]
             self.first[name] = np.where(np.isnan(first) & now & live, t, first)
+        self._comfort(t, live, mode, np.asarray(accel, dtype=float), np.asarray(v, dtype=float))
         changed = live & np.isfinite(self._mode[0]) & (mode != self._mode[0])
         self.transitions += changed
         self._mode = [mode.copy(), self._mode[0]]
         self._accel, self._v = np.asarray(accel, dtype=float), np.asarray(v, dtype=float)
         self.final_speed = np.asarray(v, dtype=float)
         self.k += 1
+
+    def _comfort(self, t: float, live, mode, accel, v) -> None:
+        """Fold one sample into ``comfort_violation_s`` (see :data:`COMFORT_SETTLE_S`)."""
+        calm = np.isnan(mode) | (mode == float(Mode.NOMINAL))
+        self._calm_for = np.where(calm, self._calm_for + 1.0, 0.0)
+        self._window.append(accel)
+        if t < COMFORT_SETTLE_S:
+            return
+        if len(self._window) < self._window.maxlen:
+            return
+        tol = COMFORT_TOLERANCE
+        bad = (-accel > iso15622_decel(v) + tol) | (accel > ACCEL_COMFORT_MPS2 + tol)
+        span = (len(self._window) - 1) * self.dt
+        jerk = np.abs(accel - self._window[0]) / span
+        bad |= jerk > iso15622_decel(v, 5.0, 2.5) + tol  # ISO 15622's jerk, 5 to 2.5 m/s^3
+        moving = live & (self._calm_for >= len(self._window)) & (v > 0.1)
+        self.comfort_violation_s += np.where(moving & bad, self.dt, 0.0)
 
     def result(self, world) -> dict[str, np.ndarray]:
         settled = np.where(self.settled_now, np.where(np.isfinite(self.last_unsettled),
@@ -144,6 +178,7 @@ class RunningFigures:
                 'takeover_s': self.takeover_s, 'first_warning_s': self.first['warning'],
                 'first_partial_s': self.first['partial'], 'first_full_s': self.first['full'],
                 'stuck_s': self.stuck_s, 'stuck': self.stuck_s > STUCK_S,
+                'comfort_violation_s': self.comfort_violation_s,
                 'collision': collided.copy(), 'collision_t_s': np.array(world.collision_t),
                 'collision_speed_mps': np.array(world.collision_speed),
                 'final_speed_mps': self.final_speed}

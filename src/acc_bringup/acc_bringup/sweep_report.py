@@ -56,7 +56,10 @@ def _stages(c: dict) -> dict:
     full = c['override_s'] > 0
     lead = c['first_full_s'] - c['first_warning_s']
     warned = full & np.isfinite(lead)
+    comfort = c.get('comfort_violation_s', np.zeros(len(full)))
     return {'partial_share': float(np.mean(c['partial_s'] > 0)),
+            'comfort_violation_drives': int(np.count_nonzero(comfort > 0)),
+            'comfort_violation_max_s': float(np.max(comfort)) if len(comfort) else 0.0,
             'warning_share': float(np.mean(c['warning_s'] > 0)),
             'needless_emergency_share': float(np.mean(c['needless_emergency'])),
             'needless_partial_share': float(np.mean(c['needless_partial'])),
@@ -123,7 +126,11 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
                 f'{100 * summary["warning_share"]:.1f} % |',
                 f'| warning before full braking, median / least [s] | '
                 f'{summary["warning_lead_p50_s"]:.2f} / {summary["warning_lead_min_s"]:.2f} '
-                f'({summary["full_unwarned"]} full brakings unwarned) |']
+                f'({summary["full_unwarned"]} full brakings unwarned) |',
+                f'| drives with a comfort violation outside the interventions (ISO 15622 '
+                f'deceleration, acceleration or 1-s jerk; target 0), longest | '
+                f'{summary["comfort_violation_drives"]}, {summary["comfort_violation_max_s"]:.2f} '
+                f's |']
                if 'needless_emergency_share' in summary else []),
              f'| wall time | {counts.get("wall_s", math.nan):.1f} s for {counts.get("run", 0)} '
              f'drives run ({counts.get("resumed", 0)} resumed) |', '']

@@ -16,6 +16,10 @@ import math
 LIMITS: dict[str, tuple[float, float]] = {
     'position_m': (-1e7, 1e7),
     'speed_mps': (0.0, 100.0),      # longitudinal speed: forward only, 360 km/h at most
+    # a measured lead speed: a radar's noise about a stationary target dips below zero (the
+    # supervisor's lead_speed_tolerance_mps); refused, it held an ACC stopped behind a stopped
+    # lead at a_ref <= 0 in 1,205 of 4,002 samples
+    'lead_speed_mps': (-1.0, 100.0),
     'accel_mps2': (-50.0, 50.0),    # five g either way
     'torque_nm': (-1e6, 1e6),
     'pitch_rad': (-0.5, 0.5),       # a 55 % grade

@@ -80,7 +80,7 @@ class AccOuterNode(CountedNode):
                               f' v_L={v_lead}, x={x_ego}, v={v_ego}); holding a_ref <= 0')
             self._publish_safe(ns)
             return
-        bad = implausible(x_lead=('position_m', x_lead), v_lead=('speed_mps', v_lead),
+        bad = implausible(x_lead=('position_m', x_lead), v_lead=('lead_speed_mps', v_lead),
                           x_ego=('position_m', x_ego), v_ego=('speed_mps', v_ego))
         if bad:
             self.inputs.fault('implausible', f'implausible input at {ns * 1e-9:.3f} s '
