@@ -1,4 +1,4 @@
-# Ordinary traffic in front of the 12.5 t truck (issue 21): a lead that brakes mildly (at most
+# Ordinary traffic in front of the 12.5 t truck: a lead that brakes mildly (at most
 # 3.5 m/s^2, ISO 15622's authority) from a gap at or beyond the policy's 1.4 s, unladen to
 # laden, on descents and climbs, through radar noise (up to the stated 0.25 m and 0.1 m/s) and
 # actuator lag.  The ACC alone must handle every drive: no emergency braking at all.

@@ -1,4 +1,4 @@
-# Stale radar during hard lead braking (issue 21): sensor_dropout_truck.yaml with the radar's
+# Stale radar during hard lead braking: sensor_dropout_truck.yaml with the radar's
 # range repeating its last value for 0.2-2 s instead of its range rate.  Every preventable
 # drive must keep 2 m.   acc-sweep range_dropout_truck.yaml --out DIR
 name: range_dropout_truck

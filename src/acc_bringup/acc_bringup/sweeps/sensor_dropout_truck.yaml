@@ -1,4 +1,4 @@
-# Stale radar during hard lead braking (issue 21): the lead-braking family in front of the
+# Stale radar during hard lead braking: the lead-braking family in front of the
 # 12.5 t truck, unladen to laden, with the radar's range rate repeating its last value for
 # 0.2-2 s from around the moment the lead brakes, on top of the radar's noise (up to the stated
 # 0.25 m and 0.1 m/s).  Every preventable drive must keep 2 m.  range_dropout_truck.yaml
