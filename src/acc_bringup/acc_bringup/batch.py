@@ -97,6 +97,7 @@ class RunningFigures:
         self.first = {name: full(np.nan) for name in ('warning', 'partial', 'full')}
         self.comfort_violation_s = full(0.0)
         self._window_n = max(1, int(round(COMFORT_WINDOW_S / dt_s))) + 1
+        self._window_span_s = (self._window_n - 1) * dt_s
         self._window: deque = deque(maxlen=self._window_n)
         self._calm_for = full(0.0)  # samples in a row without an intervention
 
@@ -158,8 +159,7 @@ class RunningFigures:
             return
         tol = COMFORT_TOLERANCE
         bad = (-accel > iso15622_decel(v) + tol) | (accel > ACCEL_COMFORT_MPS2 + tol)
-        span = (len(self._window) - 1) * self.dt
-        jerk = np.abs(accel - self._window[0]) / span
+        jerk = np.abs(accel - self._window[0]) / self._window_span_s
         bad |= jerk > iso15622_decel(v, 5.0, 2.5) + tol  # ISO 15622's jerk, 5 to 2.5 m/s^3
         moving = live & (self._calm_for >= self._window_n) & (v > 0.1)
         self.comfort_violation_s += np.where(moving & bad, self.dt, 0.0)

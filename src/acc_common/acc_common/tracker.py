@@ -1,5 +1,6 @@
-"""The supervisor's own track of the lead: a Kalman filter over the gap and the lead's speed that
-estimates the lead's speed and acceleration with their uncertainty (pure numpy, no ROS).
+"""A track of the lead: a Kalman filter over the gap and the lead's speed that estimates the
+lead's speed and acceleration with their uncertainty (pure numpy, no ROS).  The supervisor and
+the outer loop each keep an instance of their own, so the supervisor stays independent.
 
 Differencing two measured speeds, as the supervisor did, turns 0.05 m/s of noise into 5 m/s^2
 of "lead braking" at 100 Hz; a radar tracker (openpilot's radard keeps a Kalman filter per lead,
@@ -56,7 +57,7 @@ RANGE_ONLY_VARIANCE = 1e12
 
 
 class TrackNoise(NamedTuple):
-    """The track's noise figures (the supervisor's parameters; docs/safety.md, "The lead
+    """The track's noise figures and checks (its owner's parameters; docs/safety.md, "The lead
     track")."""
 
     range_noise_m: float = 0.25        #: measured gap
@@ -109,6 +110,9 @@ class LeadTracker:
         cfg = self.cfg
         q = cfg.jerk_psd
         self._decay = math.exp(-dt / cfg.accel_time_constant_s)
+        # the leaks of the range/range-rate sums (long: the check; short: its recovery)
+        self._leak = math.exp(-dt / cfg.consistency_time_s)
+        self._leak_short = math.exp(-dt / cfg.recovery_time_s)
         self._q = (q * dt ** 5 / 20, q * dt ** 4 / 8, q * dt ** 3 / 6, q * dt ** 3 / 3,
                    q * dt ** 2 / 2, q * dt)
         self._dt = dt
@@ -144,13 +148,13 @@ class LeadTracker:
             self._previous = (gap, rate)
             return
         gap_before, rate_before = self._previous
-        lam = math.exp(-dt / cfg.consistency_time_s)
+        self._model(dt)
+        lam, lam_short = self._leak, self._leak_short
         change = (gap - gap_before) - 0.5 * dt * (rate + rate_before)
         both = logical_and(valid, change == change)  # NaN: no change to judge
         self.new_target = logical_and(both, abs(change) > cfg.new_target_m)
         self.disagreement = where(self.new_target, 0.0, where(
             both, lam * self.disagreement + where(both, change, 0.0), self.disagreement))
-        lam_short = math.exp(-dt / cfg.recovery_time_s)
         self._recent = where(self.new_target, 0.0, where(
             both, lam_short * self._recent + where(both, change, 0.0), self._recent))
         gate = cfg.consistency_gate * cfg.range_noise_m

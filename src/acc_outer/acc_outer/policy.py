@@ -28,6 +28,8 @@ from acc_common.tracker import LeadTracker, TrackNoise
 #: Modes reported in :class:`OuterOutput.mode`.
 MODE_GAP = 0.0
 MODE_SPEED = 1.0
+#: A tracked lead deceleration beyond this is not braking (a track starting) [m/s^2].
+LEAD_DECEL_MAX_MPS2 = 10.0
 
 
 @dataclass(frozen=True)
@@ -222,7 +224,7 @@ class OuterLoop:
         with np.errstate(invalid='ignore'):
             valid = logical_and(isfinite(s), isfinite(v), isfinite(v_lead))
             track.update(dt, s, v_lead, v, valid)
-            decel = where(track.started, clip(-track.lead_accel, 0.0, 10.0), 0.0)
+            decel = where(track.started, clip(-track.lead_accel, 0.0, LEAD_DECEL_MAX_MPS2), 0.0)
             speed = where(track.started, track.lead_speed, v_lead)
         return accel_reference(cfg, s, v, v_lead, friction, grade_rad, decel, speed)
 

@@ -309,19 +309,16 @@ def next_mode(mode, valid, command_age_s, violated, released_for_s, cfg: Supervi
     return Mode(int(out)) if np.ndim(out) == 0 else out
 
 
-def limit_rate(previous, target, max_step, down_step=None):
-    """Move from ``previous`` toward ``target`` by at most ``max_step`` (down by at most
-    ``down_step`` when given)."""
-    down = max_step if down_step is None else down_step
-    return previous + clip(target - previous, -down, max_step)
+def limit_rate(previous, target, max_step: float):
+    """Move from ``previous`` toward ``target`` by at most ``max_step``."""
+    return previous + clip(target - previous, -max_step, max_step)
 
 
-def jerk_steps(cfg: SupervisorConfig, mode, dt: float):
-    """The largest steps up and down of the command in one sample, in the unladen model's
-    terms [m/s^2]: the partial braking's build-up in PARTIAL, ``jerk_max_mps3`` otherwise (the
-    unladen vehicle has the largest gain: a laden one jerks less)."""
-    step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
-    return step, step
+def jerk_step(cfg: SupervisorConfig, mode, dt: float):
+    """The largest step of the command in one sample, in the unladen model's terms [m/s^2]:
+    the partial braking's build-up in PARTIAL, ``jerk_max_mps3`` otherwise (the unladen
+    vehicle has the largest gain: a laden one jerks less)."""
+    return where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
 
 
 def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
@@ -542,7 +539,7 @@ class Supervisor:
             mode = int(mode) if self.batch_shape == () else mode
             transition = mode != previous
             self._mode = mode
-            jerk_step, jerk_down = jerk_steps(cfg, mode, dt)
+            max_step = jerk_step(cfg, mode, dt)
             # leave emergency braking from what the vehicle does now, within comfort limits
             start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
@@ -560,8 +557,8 @@ class Supervisor:
             self.accel = where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
                 where(controlled, limit_rate(accel, -minimum(cfg.fallback_decel_mps2, decel_max),
-                                             jerk_step),
-                      limit_rate(accel, target, jerk_step, jerk_down)))
+                                             max_step),
+                      limit_rate(accel, target, max_step)))
             ttc = where(target_on, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
             return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition),
@@ -651,7 +648,7 @@ class Supervisor:
             looped = logical_and(cfg.decel_loop_gain_per_s > 0.0, logical_or(
                 mode == Mode.FAULT, mode == Mode.FALLBACK, mode == Mode.PARTIAL, logical_and(
                     mode == Mode.NOMINAL, isfinite(requested), at_limit)))
-            jerk_step, jerk_down = jerk_steps(cfg, mode, dt)
+            max_step = jerk_step(cfg, mode, dt)
             override = mode == Mode.OVERRIDE
             released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
             # at rest, asked to brake less than the brakes hold: they let go at once (the car
@@ -672,10 +669,10 @@ class Supervisor:
             # the loop: target plus its correction, jerk-limited too
             correction_loop = where(loop_on, learned, 0.0)
             target = accel + correction_loop
-            loop_cmd = limit_rate(self._propulsive, target, jerk_step)
+            loop_cmd = limit_rate(self._propulsive, target, max_step)
             # handed over: the loop hands over what it sent, bumpless
             bumpless = limit_rate(self._propulsive, clip(
-                requested, -cfg.decel_max_mps2, cap), jerk_step, jerk_down)
+                requested, -cfg.decel_max_mps2, cap), max_step)
             handed_accel = where(loop_on, bumpless, accel)
             let_go = minimum(clip(requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), 0.0)
             propulsive = select([override, released, rest_release, loop],
