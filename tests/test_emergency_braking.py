@@ -169,9 +169,11 @@ def test_a_collision_fails_the_drive_without_a_recording(tmp_path):
 def test_a_stale_lead_speed_during_hard_braking_is_caught_and_the_truck_stops_behind():
     """Issue 21's stale sensor: the laden truck at 25 m/s, the lead braking at 6-7 m/s^2 and its
     range rate repeating its last value for 1.5 s from the moment it brakes.  Believing the
-    frozen value the stack hit the lead at about 10 m/s (it still does with the range/range-rate
-    check switched off, the gate at 100 deviations); with the check it keeps 2 m wherever the
-    reference stops in time, in a FAULT of the sensor."""
+    frozen value the stack hit the lead at about 10 m/s (it still does with both checks
+    switched off: no repeat check, the range/range-rate gate at 100 deviations).  Each check
+    alone keeps 2 m wherever the reference stops in time: the repeat check by leaving the
+    stale channel out from its first repeat (no fault needed: the range carries the track),
+    the range against the range rate by catching it (a FAULT of the sensor)."""
     import dataclasses
 
     from acc_bringup.batch import simulate_batch
@@ -182,10 +184,20 @@ def test_a_stale_lead_speed_during_hard_braking_is_caught_and_the_truck_stops_be
     values = {'speed_mps': 25.0, 'headway_s': 1.7, 'decel_mps2': decel, 'brake_at_s': 5.0,
               'sensors.lead_speed.dropout_at_s': 5.0, 'sensors.lead_speed.dropout_s': 1.5}
     scenario = batch_scenario('lead_braking', base, values, 20.0)
-    checked = simulate_batch(scenario, CONFIGS)
-    off = dataclasses.replace(CONFIGS.supervisor, range_rate_gate=100.0)
-    unchecked = simulate_batch(scenario, dataclasses.replace(CONFIGS, supervisor=off))
-    assert np.all(checked['preventable'] == 1.0)
+
+    def drive(**changes):
+        sup = dataclasses.replace(CONFIGS.supervisor, **changes)
+        outer = dataclasses.replace(CONFIGS.outer, stale_repeats=changes.get(
+            'stale_repeats', CONFIGS.outer.stale_repeats))
+        return simulate_batch(scenario, dataclasses.replace(CONFIGS, supervisor=sup,
+                                                            outer=outer))
+
+    unchecked = drive(stale_repeats=0, range_rate_gate=100.0)
     assert np.all(unchecked['collision']), unchecked['min_gap_m']
-    assert not np.any(checked['collision']) and np.all(checked['min_gap_m'] >= MIN_GAP_M)
-    assert np.all(checked['fault_s'] > 0.0)
+    for changes in ({}, {'range_rate_gate': 100.0}, {'stale_repeats': 0}):
+        checked = drive(**changes)
+        assert np.all(checked['preventable'] == 1.0)
+        assert not np.any(checked['collision']) and np.all(checked['min_gap_m'] >= MIN_GAP_M), (
+            changes, checked['min_gap_m'])
+        if changes.get('stale_repeats') == 0:
+            assert np.all(checked['fault_s'] > 0.0)  # caught by the range against the rate

@@ -92,6 +92,9 @@ class OuterConfig:
     lead_speed_noise_mps: float = param(0.1, 'Lead track (kinematic braking): standard '
                                         'deviation of the measured lead speed [m/s]', 1e-3,
                                         10.0)
+    stale_repeats: int = param(1, 'Lead track (kinematic braking): a range or lead-speed '
+                               'reading equal to the one before this many times running is '
+                               'stale and not taken; 0: every reading taken [-]', 0, 1000)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -212,7 +215,8 @@ class OuterLoop:
     def __init__(self, cfg: OuterConfig, batch_shape: tuple = ()) -> None:
         self.cfg = cfg
         self.batch_shape = tuple(batch_shape)
-        self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps),
+        self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
+                                              stale_repeats=cfg.stale_repeats),
                                    self.batch_shape)
 
     def update(self, dt: float, s: Real, v: Real, v_lead: Real,
@@ -226,6 +230,7 @@ class OuterLoop:
             track.update(dt, s, v_lead, v, valid)
             decel = where(track.started, clip(-track.lead_accel, 0.0, LEAD_DECEL_MAX_MPS2), 0.0)
             speed = where(track.started, track.lead_speed, v_lead)
+            s = where(track.stale_gap, track.gap, s)  # a stale range: the track's prediction
         return accel_reference(cfg, s, v, v_lead, friction, grade_rad, decel, speed)
 
 

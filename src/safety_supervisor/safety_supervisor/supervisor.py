@@ -207,6 +207,14 @@ class SupervisorConfig:
                                    'range_noise_m for 5 samples running is a sensor fault: the '
                                    'track takes the range alone, the mode is FAULT [-]', 2.0,
                                    100.0)
+    stale_repeats: int = param(1, 'Lead track: a range or lead-speed reading equal to the one '
+                               'before this many times running is stale (a repeated frame, a '
+                               'frozen value) and not taken; 0: every reading taken (a radar '
+                               'that quantises its output repeats readings) [-]', 0, 1000)
+    stale_fault_s: float = param(2.0, 'Lead track: a stale channel (not taken) that the other '
+                                 'channel contradicts is a fault once it has been stale this '
+                                 'long; shorter, the track goes on with the other channel [s]',
+                                 0.05, 60.0)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -432,7 +440,9 @@ class Supervisor:
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
                                               cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s,
                                               consistency_time_s=cfg.range_rate_check_s,
-                                              consistency_gate=cfg.range_rate_gate),
+                                              consistency_gate=cfg.range_rate_gate,
+                                              stale_repeats=cfg.stale_repeats,
+                                              stale_fault_s=cfg.stale_fault_s),
                                    self.batch_shape)
         self.decel_achieved = self._full(math.inf)  # what full braking achieved here [m/s^2]
 
@@ -488,7 +498,9 @@ class Supervisor:
                 # a frozen or implausible lead signal is a fault (the track takes the range
                 # alone meanwhile, and the margin and the stages go on with it)
                 track = self.tracker
-                doubt = logical_and(target_on, track.inconsistent)
+                doubt = logical_and(target_on, track.doubtful)
+                # a stale range: the track's prediction stands in for it
+                gap = where(logical_and(target_on, track.stale_gap), track.gap, gap)
                 valid = logical_and(valid, logical_not(doubt))
                 # in doubt, the pessimistic edge of the track: a slower lead braking harder
                 sigmas = where(doubt, FAULT_TRACK_SIGMAS, 0.0)
@@ -707,7 +719,7 @@ class Supervisor:
         elif d.mode == Mode.PARTIAL:
             reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed, beyond the ACC\'s '
                       f'{acc_authority(cfg, v):.2f}: take-over request, partial braking')
-        elif d.mode == Mode.FAULT and bool(track.inconsistent):
+        elif d.mode == Mode.FAULT and bool(track.doubtful):
             reason = (f'the lead\'s range and range rate disagree by '
                       f'{float(track.disagreement):.2f} m over {cfg.range_rate_check_s} s (a '
                       'frozen or implausible signal): the range alone, controlled deceleration')

@@ -34,14 +34,15 @@ def test_the_track_estimates_the_leads_braking_and_ignores_its_noise():
 
 
 def drive_track(n, lead_accel, freeze=None, range_noise=0.25, rate_noise=0.1, rate_bias=0.0,
-                seed=3):
+                seed=3, noise=TrackNoise(), freeze_range=None, stale=None):
     """A track behind a lead at ``lead_accel(k)`` (the ego at 25 m/s); the measured lead
-    speed repeats its last value over the samples ``freeze`` (a stale range rate).  Returns
-    the inconsistency flag and the track's speed error per sample."""
+    speed repeats its last value over the samples ``freeze`` (a stale range rate), the
+    measured gap over ``freeze_range``.  Returns the track's fault flag (``doubtful``) and its
+    speed error per sample (and the stale flags of both channels into ``stale``, a list)."""
     rng = np.random.default_rng(seed)
-    track = LeadTracker(TrackNoise())
+    track = LeadTracker(noise)
     v_lead, gap, v = 25.0, 45.0, 25.0
-    flags, errors, held = [], [], None
+    flags, errors, held, held_gap = [], [], None, None
     for k in range(n):
         v_lead = max(v_lead + DT * lead_accel(k), 0.0)
         gap += DT * (v_lead - v)
@@ -49,24 +50,70 @@ def drive_track(n, lead_accel, freeze=None, range_noise=0.25, rate_noise=0.1, ra
         if freeze is not None and k in freeze:
             held = measured if held is None else held
             measured = held
-        track.update(DT if k else 0.0, gap + range_noise * rng.standard_normal(), measured, v,
-                     True)
-        flags.append(bool(track.inconsistent))
+        measured_gap = gap + range_noise * rng.standard_normal()
+        if freeze_range is not None and k in freeze_range:
+            held_gap = measured_gap if held_gap is None else held_gap
+            measured_gap = held_gap
+        track.update(DT if k else 0.0, measured_gap, measured, v, True)
+        flags.append(bool(track.doubtful))
         errors.append(track.lead_speed - v_lead)
+        if stale is not None:
+            stale.append((bool(track.stale_gap), bool(track.stale_speed),
+                          bool(track.new_target)))
     return np.array(flags), np.array(errors)
 
 
-def test_a_range_rate_frozen_as_the_lead_brakes_is_caught_and_the_range_carries_the_track():
-    """The stale sensor of issue 21: the lead brakes at 7 m/s^2 and its range rate repeats its
-    last value for 1.5 s.  Believed, the frozen rate is 10 m/s off at the end; the range
-    against the range rate catches it within 0.7 s (0.62 s), and the track follows the range
-    from then on."""
+def test_a_range_rate_frozen_as_the_lead_brakes_is_caught_by_the_range_against_it():
+    """The stale sensor of issue 21, with the repeat check off (a radar that quantises its
+    output): the lead brakes at 7 m/s^2 and its range rate repeats its last value for 1.5 s.
+    Believed, the frozen rate is 10 m/s off at the end; the range against the range rate
+    catches it within 0.7 s (0.62 s), and the track follows the range from then on."""
     brake = lambda k: -7.0 if k >= 500 else 0.0  # noqa: E731
-    flags, errors = drive_track(900, brake, freeze=range(500, 650))
+    flags, errors = drive_track(900, brake, freeze=range(500, 650),
+                                noise=TrackNoise(stale_repeats=0))
     assert not flags[:500].any(), 'no fault before the freeze'
     caught = int(np.argmax(flags[500:]))
     assert flags[500:].any() and caught * DT <= 0.7
     assert abs(errors[640]) < 2.0  # believed, the frozen rate is 10 m/s off there
+
+
+def test_a_repeated_range_rate_is_not_taken_from_its_first_repeat():
+    """The same freeze with the repeat check on (the default): the range rate's first repeat
+    (10 ms in) is not taken, the range carries the track through the lead's braking (never
+    more than 1.5 m/s off, where the frozen rate is 10 m/s off), and the rate's return is
+    neither a new target nor a fault of the track (the disagreement is the stale channel's,
+    which was not taken)."""
+    brake = lambda k: -7.0 if k >= 500 else 0.0  # noqa: E731
+    stale: list = []
+    flags, errors = drive_track(900, brake, freeze=range(500, 650), stale=stale)
+    speed_stale = np.array([s[1] for s in stale])
+    assert not speed_stale[:501].any() and speed_stale[501:650].all()
+    assert not speed_stale[651:].any()
+    assert np.max(np.abs(errors[500:900])) < 1.5
+    assert not flags.any() and not any(s[2] for s in stale[1:])
+
+
+def test_a_repeated_range_is_not_taken_and_the_range_rate_carries_the_track():
+    """The range repeats its last value for 1.5 s while the lead brakes at 7 m/s^2: the range
+    rate alone carries the track (the speed error stays within 0.5 m/s), and the range's
+    return 10 m later is not a new target."""
+    brake = lambda k: -7.0 if k >= 500 else 0.0  # noqa: E731
+    stale: list = []
+    flags, errors = drive_track(900, brake, freeze_range=range(500, 650), stale=stale)
+    gap_stale = np.array([s[0] for s in stale])
+    assert gap_stale[501:650].all() and not gap_stale[651:].any()
+    assert np.max(np.abs(errors[500:900])) < 0.5
+    assert not flags.any() and not any(s[2] for s in stale[1:])
+
+
+def test_a_noise_free_steady_lead_repeats_its_range_rate_and_the_range_tells_the_same():
+    """Without noise a lead at a steady speed repeats its range rate: not taken, and the
+    range alone keeps the track on the truth (a noise-free simulation loses nothing)."""
+    stale: list = []
+    flags, errors = drive_track(1000, lambda k: 0.0, range_noise=0.0, rate_noise=0.0,
+                                stale=stale)
+    assert all(s[1] for s in stale[2:]) and not flags.any()
+    assert np.max(np.abs(errors)) < 1e-9
 
 
 @pytest.mark.parametrize('bias', [0.0, 0.2])
@@ -164,13 +211,17 @@ def test_a_stopped_lead_at_standstill_is_no_emergency():
 
 
 def test_a_range_that_stands_while_the_range_rate_says_closing_is_a_fault():
-    """A frozen range (the gap stays 150 m while the lead is 10 m/s slower): the range and the
-    range rate disagree, the mode is FAULT (a controlled deceleration) and the reason says why;
-    a step in the range is another vehicle, not a fault."""
+    """A frozen range (the gap stays 150 m while the lead is 10 m/s slower): from its first
+    repeat the track takes the range rate alone and the margin uses the track's gap (closing
+    at 10 m/s); once it has stood for ``stale_fault_s`` against the range rate, the mode is
+    FAULT (a controlled deceleration) and the reason says why.  A step in the range is
+    another vehicle, not a fault."""
     sup = Supervisor(CFG)
-    modes = [sup.command(DT, 150.0, 20.0, 10.0, 0.0, 0.0) for _ in range(100)]
+    modes = [sup.command(DT, 150.0, 20.0, 10.0, 0.0, 0.0) for _ in range(300)]
     first = next(i for i, d in enumerate(modes) if d.mode == Mode.FAULT)
-    assert first * DT <= 0.2 and 'range rate disagree' in modes[first].reason
+    assert CFG.stale_fault_s <= first * DT <= CFG.stale_fault_s + 0.2
+    assert 'range rate disagree' in modes[first].reason
+    assert abs(sup.tracker.gap - (150.0 - 10.0 * 299 * DT)) < 1.0
     sup = Supervisor(CFG)
     gap, steps = 150.0, []
     for k in range(300):
