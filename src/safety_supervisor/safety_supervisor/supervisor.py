@@ -178,6 +178,11 @@ class SupervisorConfig:
     partial_share: float = param(0.85, 'Partial braking brakes at most at this share of the '
                                  'achievable deceleration; needed beyond it, full braking [-]',
                                  0.1, 1.0)
+    partial_share_road: float = param(0.95, 'The same share where the road\'s grip (as '
+                                      'reported, counted at friction_use_share: a margin of '
+                                      'its own) and not the brakes limit full braking: on ice '
+                                      'partial braking may go nearer the derated grip [-]',
+                                      0.1, 1.0)
     partial_gain: float = param(1.25, 'Partial braking asks this multiple of the required '
                                 'deceleration (a margin for the lead braking harder) [-]',
                                 1.0, 3.0)
@@ -467,7 +472,7 @@ class Supervisor:
     def step(self, dt: float, gap, v, v_lead, requested_mps2, command_age_s,
              ego_decel_mps2=None, grade_rad=0.0, accel_meas_mps2=math.nan,
              road_decel_mps2=math.inf, best_decel_mps2=None,
-             accel_cap_mps2=None) -> Decision:
+             accel_cap_mps2=None, partial_share=None) -> Decision:
         """Decide the acceleration passed to the vehicle for this sample.
 
         ``ego_decel_mps2`` is the deceleration the margin may count on (default
@@ -479,7 +484,9 @@ class Supervisor:
         collision (a laden vehicle's partial braking saturates at its own full braking, and the
         deceleration loop on the measured acceleration takes it there); ``accel_cap_mps2`` the
         largest propulsive acceleration passed (default ``accel_max_mps2``; :meth:`command`
-        passes one that lets a laden vehicle climb).
+        passes one that lets a laden vehicle climb); ``partial_share`` the share of it beyond
+        which full braking is needed (default ``cfg.partial_share``; :meth:`command` passes
+        ``partial_share_road`` where the road limits it).
         """
         cfg = self.cfg
         gap, v, v_lead, requested_mps2, accel_meas_mps2, grade_rad = (
@@ -519,7 +526,8 @@ class Supervisor:
             # braking once the ACC's authority is not enough, on a slippery road a share of
             # what the road gives (so the stages keep their order there too)
             best = a_e if best_decel_mps2 is None else self._input(best_decel_mps2)
-            full = cfg.partial_share * best
+            full = (cfg.partial_share if partial_share is None
+                    else self._input(partial_share)) * best
             a_acc = minimum(acc_authority(cfg, v), ROAD_AUTHORITY_SHARE * full)
             warning = logical_and(target_on, a_req > cfg.warning_share * a_acc)
             takeover = logical_and(target_on, a_req > a_acc)
@@ -631,6 +639,11 @@ class Supervisor:
                         cap)
             best = minimum(achievable_decel(cfg, model_gain, grade_sup, friction, 1.0),
                            self.decel_achieved)
+            # the road, not the brakes, limits full braking: its derated grip is a margin of
+            # its own
+            brakes = minimum(achievable_decel(cfg, model_gain, grade_sup, math.inf, 1.0),
+                             self.decel_achieved)
+            share = where(best < brakes - 1e-9, cfg.partial_share_road, cfg.partial_share)
             # what the loop learns from the interval just measured (taken if it goes on)
             loop_on = isfinite(self._loop_target)
             learned = where(loop_on, decel_loop_step(self.correction, self._loop_target,
@@ -648,7 +661,8 @@ class Supervisor:
             requested = (self.accel if torque_request is None
                          else gain * self._input(torque_request))
         d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),
-                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel, best, cap)
+                      command_age_s, a_e, grade_rad, accel_meas_mps2, road_decel, best, cap,
+                      share)
         mode = int(d.mode) if self.batch_shape == () else d.mode
         accel = self.accel  # what step() decided, in the acceleration domain
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):

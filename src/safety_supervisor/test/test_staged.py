@@ -228,3 +228,27 @@ def test_a_range_that_stands_while_the_range_rate_says_closing_is_a_fault():
         gap = (gap - 10.0 * DT) if k != 100 else 60.0  # a cut-in at 1 s
         steps.append(sup.command(DT, gap, 20.0, 10.0, 0.0, 0.0).mode)
     assert Mode.FAULT not in steps
+
+
+@pytest.mark.parametrize('friction, share, expected', [
+    (0.2, 0.90, Mode.PARTIAL),    # ice: the derated grip limits; partial up to 0.95 of it
+    (0.2, 0.98, Mode.OVERRIDE),
+    (0.9, 0.90, Mode.OVERRIDE),   # dry: the brakes' bound limits; full beyond 0.85 of it
+    (0.9, 0.80, Mode.PARTIAL)])
+def test_where_the_road_limits_full_braking_partial_braking_goes_nearer_it(
+        friction, share, expected):
+    """A stationary target needing ``share`` of the best full braking: on ice (the road's grip,
+    counted at friction_use_share, limits it) partial braking goes up to partial_share_road of
+    it, on a dry road (the brakes' bound limits it) up to partial_share.  Full braking on ice
+    where 0.9 of the derated grip still stops in time was the friction sweep's needless
+    emergency (4.2 % of its drives, 1.0 % with the road's share)."""
+    cfg, v = CFG, 15.0
+    grip = cfg.friction_use_share * friction * cfg.gravity_mps2
+    best = min(grip, cfg.brake_decel_mps2)
+    a_req = share * best
+    gap = cfg.gap_min_m + v * cfg.dead_time_s + v * v / (2.0 * a_req)
+    sup = Supervisor(cfg)
+    for k in range(10):  # closing on it at v, the last sample at ``gap``
+        d = sup.command(DT, gap + (9 - k) * v * DT, v, 0.0, 0.0, 0.0, friction=friction)
+    assert d.required_decel_mps2 == pytest.approx(a_req, rel=1e-3)
+    assert d.mode == expected, d.reason
