@@ -189,7 +189,10 @@ class SupervisorConfig:
     partial_jerk_mps3: float = param(10.0, 'Jerk of the partial-braking onset (a brake '
                                      'system\'s pressure build-up) [m/s^3]', 0.5, 200.0)
     stage_onset_s: float = param(0.03, 'Partial braking starts once the take-over request has '
-                                 'held this long (full braking: at once) [s]', 0.0, 2.0)
+                                 'held this long [s]', 0.0, 2.0)
+    full_onset_s: float = param(0.1, 'Full braking starts once it has been needed this long '
+                                '(partial braking, already asking for what the brakes give, '
+                                'meanwhile; 0: at once) [s]', 0.0, 1.0)
     stage_release_s: float = param(0.5, 'A stage ends once what it was for has held off this '
                                    'long [s]', 0.0, 10.0)
     lead_speed_tolerance_mps: float = param(1.0, 'A measured lead speed down to minus this is '
@@ -440,6 +443,7 @@ class Supervisor:
         self._braking_for = self._full(0.0)      # full braking commanded for this long [s]
         self._partial_clear = self._full(math.inf)  # partial braking not needed for this long
         self._takeover_for = self._full(0.0)     # the take-over request has held this long
+        self._needed_for = self._full(0.0)       # full braking has been needed this long
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
@@ -533,7 +537,14 @@ class Supervisor:
             takeover = logical_and(target_on, a_req > a_acc)
             previous = self._mode
             if cfg.staged_response:
-                violated = logical_and(target_on, a_req > full)
+                needed = logical_and(target_on, a_req > full)
+                # full braking once needed for full_onset_s (a noisy track's spike past the
+                # threshold is not a situation; partial braking, asking for what the brakes
+                # give, acts meanwhile), at once where not even that would do (or in contact)
+                self._needed_for = where(needed, self._needed_for + dt, 0.0)
+                violated = logical_and(needed, logical_or(
+                    self._needed_for >= cfg.full_onset_s - 1e-9, previous == Mode.OVERRIDE,
+                    a_req >= best, gap <= 0.0))
                 # partial braking once the take-over request has held for stage_onset_s (a
                 # noisy track's spike past the ACC's authority is not a situation)
                 self._takeover_for = where(takeover, self._takeover_for + dt, 0.0)

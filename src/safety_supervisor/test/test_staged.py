@@ -8,6 +8,7 @@ import pytest
 
 from acc_common.config import replace
 from safety_supervisor.supervisor import (Mode, Supervisor, SupervisorConfig, acc_authority,
+                                          achievable_decel, nominal_gain,
                                           required_decel)
 from acc_common.tracker import LeadTracker, TrackNoise
 
@@ -242,7 +243,7 @@ def test_where_the_road_limits_full_braking_partial_braking_goes_nearer_it(
     it, on a dry road (the brakes' bound limits it) up to partial_share.  Full braking on ice
     where 0.9 of the derated grip still stops in time was the friction sweep's needless
     emergency (4.2 % of its drives, 1.0 % with the road's share)."""
-    cfg, v = CFG, 15.0
+    cfg, v = replace(CFG, full_onset_s=0.0), 15.0  # the share, not the onset, at stake
     grip = cfg.friction_use_share * friction * cfg.gravity_mps2
     best = min(grip, cfg.brake_decel_mps2)
     a_req = share * best
@@ -252,3 +253,30 @@ def test_where_the_road_limits_full_braking_partial_braking_goes_nearer_it(
         d = sup.command(DT, gap + (9 - k) * v * DT, v, 0.0, 0.0, 0.0, friction=friction)
     assert d.required_decel_mps2 == pytest.approx(a_req, rel=1e-3)
     assert d.mode == expected, d.reason
+
+
+def test_full_braking_waits_full_onset_s_while_partial_braking_could_still_do():
+    """Closing on a stationary target at 15 m/s: the required deceleration passes the
+    full-braking threshold (0.85 of what full braking gives at best) and rises.  Partial
+    braking (asking for what the brakes give) acts for full_onset_s first, then full braking;
+    where even full braking at its best would not do, full braking comes at once."""
+    cfg, v, dry = CFG, 15.0, 0.9
+    best = float(achievable_decel(cfg, nominal_gain(cfg, 1.0), 0.0, dry, 1.0))
+    sup = Supervisor(cfg)
+    gap = cfg.gap_min_m + v * cfg.dead_time_s + v * v / (2.0 * 0.5 * best)
+    modes, needed = [], []
+    while not modes or modes[-1] != Mode.OVERRIDE:
+        d = sup.command(DT, gap, v, 0.0, 0.0, 0.0, friction=dry)
+        modes.append(d.mode)
+        needed.append(d.required_decel_mps2 > cfg.partial_share * best)
+        gap -= v * DT
+        assert len(modes) < 1000
+    first_needed = needed.index(True)
+    waited = (len(modes) - 1 - first_needed) * DT
+    assert cfg.full_onset_s - DT - 1e-9 <= waited <= cfg.full_onset_s + 1e-9  # its samples
+    assert all(m == Mode.PARTIAL for m in modes[first_needed:-1])
+    # beyond what full braking gives at best: at once
+    sup = Supervisor(cfg)
+    gap = cfg.gap_min_m + v * cfg.dead_time_s + v * v / (2.0 * 1.1 * best)
+    d = sup.command(DT, gap, v, 0.0, 0.0, 0.0, friction=dry)
+    assert d.required_decel_mps2 > best and d.mode == Mode.OVERRIDE
