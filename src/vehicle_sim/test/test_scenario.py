@@ -147,3 +147,30 @@ def test_a_profile_at_one_time_equals_its_value_in_an_array_of_times(spec):
     batch = np.asarray(profile(times), dtype=float)
     one = np.array([profile(float(t)) for t in times], dtype=float)
     assert np.array_equal(one, batch)
+
+
+@pytest.mark.parametrize('actuator', [{'lag_s': 0.2}, {'lag_s': 0.2, 'dead_time_s': 0.05},
+                                      {'dead_time_s': 0.05}])
+def test_braking_torque_in_flight_is_continuous_at_the_wheel_across_a_downshift(actuator):
+    """The service brakes act at the wheels: braking at -2000 N m through a lagging or
+    delayed actuator, the 12 m/s downshift (ratio 4.0 -> 6.4) leaves the wheel's torque
+    (gain x applied) where the lag had it; before, the lag's state carried the higher gear's
+    engine torque into the lower gear, 1.5 times the wheel torque in one sample (the sweeps'
+    comfort violations at 12 m/s: 1.6 times here).  The command itself is the controller's, in the new gear's
+    terms once it knows the shift (here it keeps asking for the same wheel torque)."""
+    sc = scenario_from_dict({**GEARBOX, 'ego': {'v0_mps': 16.0},
+                             'powertrain': {**GEARBOX['powertrain'], 'payload_kg': 0.0},
+                             'actuator': actuator})
+    world = WorldSim(sc)
+    wheel, gears = [], []
+    while world.observe().v_ego > 10.0:
+        obs = world.observe()
+        command = -2000.0 * (4.0 / 6.4 if obs.gear == 2 else 1.0)  # the same wheel torque
+        world.advance(command)
+        wheel.append(obs.gain * world.torque_applied)  # over [t_k, t_k+1], gear of t_k
+        gears.append(obs.gear)
+    gears, wheel = np.array(gears), np.array(wheel)
+    shift = int(np.argmax(gears == 2))
+    assert shift > 0 and gears[shift - 1] == 3
+    steady = wheel[shift - 1]
+    assert abs(wheel[shift] - steady) <= 0.02 * abs(steady), (wheel[shift - 2:shift + 3])

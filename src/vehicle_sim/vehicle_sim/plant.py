@@ -250,12 +250,17 @@ class WorldSim:
         self.friction_used = ew.clip(friction_utilisation(self.accel_ego - road, here.tyres),
                                      0.0, 1.0)
         self.torque_applied = torque
+        before = self.gear
         if sc.gearbox is not None:  # the schedule picks the gear of the next interval
             self.gear = sc.gearbox.shift(self.gear, self.v_ego)
         self.k += 1
         self._advance_lead()
         self._contact()
         self._here = self._conditions()
+        if sc.gearbox is not None and np.any(self.gear != before):
+            # the brakes act at the wheels: braking torque in flight keeps its wheel torque
+            self.actuator.rescale_braking(ew.where(self.gear != before,
+                                                   here.gain / self._here.gain, 1.0))
 
     def _contact(self) -> None:
         """Detect contact with the lead; a vehicle that touched it stays at the contact point

@@ -194,6 +194,21 @@ class Actuator:
             torque = np.where(lag > 0.0, self._state, torque)
         return torque
 
+    def rescale_braking(self, factor: Real) -> None:
+        """A gear shift: the braking torque in flight (the lag's state, the dead time's queue;
+        negative torque) is multiplied by ``factor``, the old gear's gain over the new one's.
+        The service brakes act at the wheels: a brake pressure building up or queued is
+        continuous at the wheel across the shift, while its equivalent at the engine, the
+        unit of the command, changes with the ratio.  Propulsive torque in flight stays (the
+        engine's torque is the engine's)."""
+        if not self.active:
+            return
+        factor = np.asarray(factor, dtype=float)
+        for i, queued in enumerate(self._queue):
+            self._queue[i] = np.where(queued < 0.0, queued * factor, queued)
+        if self._lagged:
+            self._state = np.where(self._state < 0.0, self._state * factor, self._state)
+
 
 class Measurement:
     """What the sensors report at one sample (what the simulator publishes)."""
