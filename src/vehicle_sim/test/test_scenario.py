@@ -155,8 +155,8 @@ def test_braking_torque_in_flight_is_continuous_at_the_wheel_across_a_downshift(
     """The service brakes act at the wheels: braking at -2000 N m through a lagging or
     delayed actuator, the 12 m/s downshift (ratio 4.0 -> 6.4) leaves the wheel's torque
     (gain x applied) where the lag had it; before, the lag's state carried the higher gear's
-    engine torque into the lower gear, 1.5 times the wheel torque in one sample (the sweeps'
-    comfort violations at 12 m/s: 1.6 times here).  The command itself is the controller's, in the new gear's
+    engine torque into the lower gear, 1.6 times the wheel torque in one sample (the sweeps'
+    comfort violations at 12 m/s).  The command itself is the controller's, in the new gear's
     terms once it knows the shift (here it keeps asking for the same wheel torque)."""
     sc = scenario_from_dict({**GEARBOX, 'ego': {'v0_mps': 16.0},
                              'powertrain': {**GEARBOX['powertrain'], 'payload_kg': 0.0},
