@@ -67,5 +67,10 @@ def test_the_other_shipped_sweeps_keep_every_preventable_drive_off_the_lead(tmp_
         assert np.all(table['override_s'] == 0.0)
     if name == 'stop_and_go_truck':
         assert np.all(table['override_s'] + table['partial_s'] == 0.0)
-    if name == 'sensor_dropout_truck':  # the frozen range rate is caught as a fault
-        assert np.mean(table['fault_s'] > 0.0) > 0.3
+    if name in ('sensor_dropout_truck', 'range_dropout_truck'):
+        # the frozen channel is left out from its first repeat: the track goes on with the
+        # other, no FAULT for a short stale run, and full braking only where it was needed
+        # (believing the repeats until the range/range-rate check caught them, full braking
+        # was needless in 44 % and 17 % of these drives)
+        assert np.mean(table['fault_s'] > 0.0) < 0.02
+        assert np.mean(table['needless_emergency']) < 0.03
