@@ -90,6 +90,10 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                 Parameter(k, value=v) for k, v in {
                     **recorder_params, 'output': str(record)}.items()])
             nodes.append(recorder)
+        for node in nodes:  # all built: from now on no parameter changes from outside
+            lock = getattr(node, 'lock_parameters', None)
+            if lock is not None:
+                lock()
         nodes += list(extra_nodes(context)) if extra_nodes is not None else []
         for node in nodes:
             executor.add_node(node)

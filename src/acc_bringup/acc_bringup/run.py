@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-sim-time', action='store_true',
                         help='controllers do not subscribe to /clock (use_sim_time false)')
     parser.add_argument('--quiet', action='store_true', help='print only the summary')
+    parser.add_argument('--tunable', nargs='+', default=[], metavar='NODE',
+                        help='let these nodes take parameter changes while the drive runs '
+                             '(ros2 param set); each one is logged and named in the summary, '
+                             'and the drive is not a plain ok. Without it every node refuses '
+                             'them')
     return parser
 
 
@@ -150,6 +155,11 @@ class Run(Wiring, Launching, Summary):
                                   + (f' (did you mean {near[0]!r}?)' if near else '')
                                   + f'; nodes: {", ".join(known[:-1])}')
         names = [spec.name for spec in self.graph]
+        tunable = set(names) | ({RECORDER.name} if self.record else set())
+        for name in getattr(args, 'tunable', ()):
+            if name not in tunable:
+                raise ConfigError(f'--tunable: no node {name!r} in this graph; nodes: '
+                                  f'{", ".join(sorted(tunable))}')
         for fault in self.scenario.faults:
             if fault.node not in names or fault.node == 'vehicle_sim':
                 raise ConfigError(f'scenario {self.scenario.name!r}: fault on {fault.node!r}: '
@@ -160,6 +170,8 @@ class Run(Wiring, Launching, Summary):
         self._close_fault_follower: Any = None  # set while a thread follows /clock for faults
         self.published_by: dict[str, dict[str, int]] = {}  # node -> topic -> count
         self.faults: dict[str, dict[str, int]] = {}
+        #: parameter changes from outside each node refused or (--tunable) took
+        self.parameter_changes: dict[str, dict[str, list]] = {}
         self.recorded: dict[str, int] | None = None
         self.recorder_error: str | None = None
         self.errors: list[str] = []
@@ -255,6 +267,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from vehicle_sim.platoon import section_vehicles
         args.platoon = section_vehicles(args.scenario)
     if args.platoon:
+        if args.tunable:
+            print('acc-run: --tunable is for a single car\'s graph, not a platoon',
+                  file=sys.stderr)
+            return EXIT_USAGE
         from acc_bringup.run_platoon import run_platoon
         return run_platoon(args)
     try:

@@ -139,6 +139,8 @@ class Launching(RunParts):
             for spec in self.specs:
                 nodes.append(spec.cls())
                 refuse_unknown_parameters(nodes[-1])
+            for node in nodes:  # all built: from now on no parameter changes from outside
+                node.lock_parameters()
         except (ConfigError, ParameterException) as err:
             self.errors.append(f'refused configuration: {err}')
             self.node_exit = {spec.name: (2 if i == len(nodes) else None)
@@ -190,7 +192,10 @@ class Launching(RunParts):
                     self._annotate(node)
                 node.destroy_node()  # the recorder finalizes its file here
                 self._count_published(spec.name, node.published)
-                self._note_faults(spec.name, node.report_extra().get('faults', {}))
+                extra = node.report_extra()
+                self._note_faults(spec.name, extra.get('faults', {}))
+                if extra.get('parameters'):
+                    self.parameter_changes[spec.name] = extra['parameters']
                 if spec.name == 'recorder':
                     self.recorded = {t: r.count for t, r in node.writer.topics.items()}
                     self.recorder_error = node.error
@@ -214,6 +219,7 @@ class Launching(RunParts):
         recorder = None
         if self.record:
             recorder = self.specs[-1].cls()
+            recorder.lock_parameters()
             executor.add_node(recorder)
         never: Future = Future()
 

@@ -148,6 +148,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             Parameter(k, value=v) for k, v in {
                 **platoon_recorder_params(args.platoon, args.supervisor),
                 'output': str(bag)}.items()])
+        recorder.lock_parameters()
         executor.add_node(recorder)
     procs: dict[str, subprocess.Popen] = {}
     handles = []

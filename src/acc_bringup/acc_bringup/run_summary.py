@@ -49,6 +49,23 @@ class Summary(RunParts):
             if published:
                 self.n_messages = int(published)
 
+    def _judge_parameter_changes(self, metrics: dict) -> None:
+        """Parameter changes from outside: refused ones are an attack (or a mistake) on the
+        drive, taken ones (``--tunable``) make it another drive than its files say; either
+        way it is not a plain ok, and the summary names what was tried."""
+        def listed(kind: str) -> str:
+            items = [(node, c) for node, changes in self.parameter_changes.items()
+                     for c in changes.get(kind, [])]
+            text = '; '.join(f'{node} {c["name"]}={c["value"]} at t = {c["t_s"]:.2f} s'
+                             for node, c in items[:6])
+            return text + (f' (and {len(items) - 6} more)' if len(items) > 6 else '')
+        metrics['parameter_changes'] = self.parameter_changes
+        if any(c.get('refused') for c in self.parameter_changes.values()):
+            self.errors.append('ATTACK: parameter changes from outside refused (the parameters '
+                               f'are locked while the drive runs): {listed("refused")}')
+        if any(c.get('tuned') for c in self.parameter_changes.values()):
+            self.errors.append(f'TUNED while driving (--tunable): {listed("tuned")}')
+
     def _note_faults(self, node: str, faults: dict[str, int]) -> None:
         bad = {k: v for k, v in faults.items() if v}
         if bad:
@@ -85,6 +102,8 @@ class Summary(RunParts):
             self.sim_stats = dict(sim.get('stats', {}))
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
+            if report.get('parameters'):
+                self.parameter_changes[name] = report['parameters']
             self._count_published(name, report['published'])
             if name == 'recorder':
                 self.recorded = report['recorded']
@@ -171,6 +190,7 @@ class Summary(RunParts):
         if alarms:  # an attack or a broken graph: the drive is not the one asked for
             self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
                                f'malformed input dropped: {alarms}')
+        self._judge_parameter_changes(metrics)
         collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
         figures = judge(self.scenario)
         metrics['collision'] = collision

@@ -41,6 +41,8 @@ class Wiring(RunParts):
         params: dict[str, Any] = {}
         for spec in self.specs:
             own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
+            if spec.name in getattr(args, 'tunable', ()):
+                own['tunable'] = True
             params[spec.name] = {'ros__parameters': own}
         for name, wiring in self.wiring.items():
             if name in params:  # the recorder's only when recording

@@ -110,6 +110,55 @@ class CountedNode(Node):
             'graph\'s defaults: "/topic=node[|node...],..."; "*" accepts any writer (see '
             'acc_common.writers)')
         self._writer_check = None
+        self._tunable = declare_plain(
+            self, 'tunable', False, 'Accept parameter changes from outside once the drive has '
+            'started, each one logged, in the report and named in acc-run\'s summary (a tuned '
+            'drive is not a plain ok); off, they are refused (get, list and describe keep '
+            'working)')
+        self._parameters_locked = False
+        #: parameter changes refused / taken since the lock, ``{'t_s', 'name', 'value'}`` each
+        self.parameters_refused: list[dict] = []
+        self.parameters_tuned: list[dict] = []
+        self.add_on_set_parameters_callback(self._guard_parameters)
+        self.add_post_set_parameters_callback(self._note_tuned)
+
+    def lock_parameters(self) -> None:
+        """The node is built and the drive about to start: from now on a parameter change from
+        outside (``ros2 param set``, any SetParameters call) is refused, or with ``tunable``
+        taken and named.  rclpy's parameter services do not say who calls them, so every
+        change counts as from outside; the node's own parameters are all read at start-up."""
+        self._parameters_locked = True
+
+    def _changes(self, parameters: list) -> list[dict]:
+        t_s = self.get_clock().now().nanoseconds * 1e-9
+        out = []
+        for p in parameters:
+            value = p.value
+            if not isinstance(value, (bool, int, float, str)) and value is not None:
+                value = list(value)
+            out.append({'t_s': round(t_s, 6), 'name': p.name, 'value': value})
+        return out
+
+    def _guard_parameters(self, parameters: list):
+        from rcl_interfaces.msg import SetParametersResult
+        if not self._parameters_locked or self._tunable:
+            return SetParametersResult(successful=True)
+        changes = self._changes(parameters)
+        self.parameters_refused.extend(changes)
+        text = ', '.join(f'{c["name"]}={c["value"]}' for c in changes)
+        self.get_logger().warning(f'refused a parameter change from outside: {text} (the '
+                                  'parameters are locked while the drive runs)')
+        return SetParametersResult(
+            successful=False, reason='parameters are locked while the drive runs; '
+            'start the node with tunable:=true (acc-run --tunable NODE) to tune it')
+
+    def _note_tuned(self, parameters: list) -> None:
+        if not self._parameters_locked or not self._tunable:
+            return
+        changes = self._changes(parameters)
+        self.parameters_tuned.extend(changes)
+        text = ', '.join(f'{c["name"]}={c["value"]}' for c in changes)
+        self.get_logger().warning(f'tuned while driving (tunable): {text}')
 
     @property
     def writer_check(self):
@@ -183,7 +232,11 @@ class CountedNode(Node):
     def report_extra(self) -> dict:
         """More fields for the JSON report: the input faults counted (override to add)."""
         inputs = getattr(self, 'inputs', None)
-        return {'faults': dict(inputs.faults)} if inputs is not None else {}
+        extra: dict = {'faults': dict(inputs.faults)} if inputs is not None else {}
+        if getattr(self, 'parameters_refused', None) or getattr(self, 'parameters_tuned', None):
+            extra['parameters'] = {'refused': self.parameters_refused,
+                                   'tuned': self.parameters_tuned}
+        return extra
 
     def flush_writers(self, timeout_s: float = FLUSH_TIMEOUT_S) -> list[str]:
         """Wait (at most ``timeout_s`` in all) until the readers of every counted writer have

@@ -235,6 +235,9 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
             node = factory()
             from acc_common.params import refuse_unknown_parameters
             refuse_unknown_parameters(node)
+            lock = getattr(node, 'lock_parameters', None)
+            if lock is not None:  # built: from now on no parameter changes from outside
+                lock()
         except (ConfigError, ParameterException) as err:
             print(f'[FATAL] refused configuration: {err}', file=sys.stderr)
             return 2
