@@ -25,6 +25,11 @@ adaptive_inner:
     gear_gains_nominal: [2.16e-3, 1.44e-3, 9.0e-4]
     road_gating: true
     command_anti_windup: true
+    # the supervisor's jerk limit trims a noisy request by 10-30 N m a sample: that is not
+    # an override (at 1 N m the command speed was reset to the vehicle's every sample, so the
+    # tracking error that makes a laden truck brake harder never built up: 2.1 m/s^2 for the
+    # ACC's 3.5, and partial braking in 6.5 % of the ordinary sweep's drives)
+    override_tolerance_nm: 200.0
 rls_monitor:
   ros__parameters:
     gear_mode: banks
