@@ -28,8 +28,9 @@ adaptive_inner:
     # the supervisor's jerk limit trims a noisy request by 10-30 N m a sample: that is not
     # an override (at 1 N m the command speed was reset to the vehicle's every sample, so the
     # tracking error that makes a laden truck brake harder never built up: 2.1 m/s^2 for the
-    # ACC's 3.5, and partial braking in 6.5 % of the ordinary sweep's drives)
-    override_tolerance_nm: 200.0
+    # ACC's 3.5, and partial braking in 6.5 % of the ordinary sweep's drives; 4.0 % at 100,
+    # 3.9 % at 200, where the 8 % climb's tracking error grew from 0.02 to 0.06 m/s)
+    override_tolerance_nm: 100.0
 rls_monitor:
   ros__parameters:
     gear_mode: banks
