@@ -33,3 +33,33 @@ def spin_until(executor, condition: Callable[[], bool], timeout_s: float) -> boo
             return False
         executor.spin_once(timeout_sec=0.02)
     return True
+
+
+class Outsider:
+    """An rclpy node in a context of its own, spun on a thread of its own: a process on the
+    same domain that is not part of the graph.  Build the node's endpoints between
+    ``__init__`` and :meth:`start`; :meth:`close` stops and destroys it all."""
+
+    def __init__(self, name: str) -> None:
+        import threading
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.executor = make_executor('single', context=self.ctx)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+
+    def start(self) -> None:
+        self.executor.add_node(self.node)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()

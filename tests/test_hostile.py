@@ -18,12 +18,10 @@ by the node it was aimed at, the recording keeps the forgeries apart, and the ve
 import json
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 from geometry_msgs.msg import AccelStamped, PoseStamped, WrenchStamped
-from rclpy.context import Context
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from acc_bringup.closed_loop import simulate
@@ -33,6 +31,7 @@ from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_arr
 from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.writers import UNTRUSTED_PREFIX
+from rostools import Outsider
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
 
@@ -41,15 +40,11 @@ DT_NS = 10_000_000
 ESTIMATE_FIELDS = LABELLED_FIELDS[topics.RLS_ESTIMATE]
 
 
-class Attacker:
+class Attacker(Outsider):
     """An outside node that forges messages for every sample it sees (on its own thread)."""
 
     def __init__(self) -> None:
-        import rclpy
-        from acc_common.runtime import make_executor
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('intruder', context=self.ctx)
+        super().__init__('intruder')
         qos = topics.SAMPLE_QOS
         pub = self.node.create_publisher
         self.pubs = {
@@ -79,15 +74,7 @@ class Attacker:
         # the samples as they go out, from a topic it does not forge (its own forgeries on the
         # state would come back to it)
         self.node.create_subscription(Float64MultiArray, topics.TRUTH, self._on_sample, qos)
-        self.executor = make_executor('single', context=self.ctx)
-        self.executor.add_node(self.node)
-        self._stop = False
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop:
-            self.executor.spin_once(timeout_sec=0.05)
+        self.start()
 
     def _on_sample(self, msg: Float64MultiArray) -> None:
         ns = array_stamp_ns(msg)
@@ -135,13 +122,6 @@ class Attacker:
             self.status_msg.header.stamp = to_time(ns)
             self.status.publish(self.status_msg)
         self.sent += 1
-
-    def close(self) -> None:
-        self._stop = True
-        self.thread.join(timeout=5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
 
 
 @pytest.mark.parametrize('mode', [('--in-process',), (), ('--in-process', '--no-record')],

@@ -11,7 +11,6 @@ and collided at 22 m/s while every call was accepted and nothing counted.
 import json
 import subprocess
 import sys
-import threading
 
 import pytest
 import rclpy
@@ -23,6 +22,7 @@ from acc_bringup.closed_loop import simulate
 from acc_bringup.monitor import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns
+from rostools import Outsider
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
 
@@ -83,16 +83,13 @@ def test_a_tunable_node_takes_changes_and_names_each(context):
         node.destroy_node()
 
 
-class ParameterAttacker:
+class ParameterAttacker(Outsider):
     """An outside node that, once the drive passes ``at_s``, calls the SetParameters service
     of each node in :data:`ATTACK` (on its own thread)."""
 
     def __init__(self, at_s: float = 3.0) -> None:
         from rcl_interfaces.srv import SetParameters
-        from acc_common.runtime import make_executor
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('tuner', context=self.ctx)
+        super().__init__('tuner')
         self.clients = {name: self.node.create_client(SetParameters, f'/{name}/set_parameters')
                         for name in ATTACK}
         self.at_ns = int(at_s * 1e9)
@@ -100,15 +97,7 @@ class ParameterAttacker:
         self.results: dict[str, list] = {}
         self.node.create_subscription(Float64MultiArray, topics.TRUTH, self._on_sample,
                                       topics.SAMPLE_QOS)
-        self.executor = make_executor('single', context=self.ctx)
-        self.executor.add_node(self.node)
-        self._stop = False
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop:
-            self.executor.spin_once(timeout_sec=0.05)
+        self.start()
 
     def _on_sample(self, msg: Float64MultiArray) -> None:
         if self.fired or array_stamp_ns(msg) < self.at_ns:
@@ -121,13 +110,6 @@ class ParameterAttacker:
             future = self.clients[name].call_async(request)
             future.add_done_callback(
                 lambda f, name=name: self.results.__setitem__(name, f.result().results))
-
-    def close(self) -> None:
-        self._stop = True
-        self.thread.join(timeout=5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.ctx.try_shutdown()
 
 
 def _drive(tmp_path, name, *extra, mode=('--in-process',)):

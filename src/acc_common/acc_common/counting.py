@@ -129,7 +129,8 @@ class CountedNode(Node):
         change counts as from outside; the node's own parameters are all read at start-up."""
         self._parameters_locked = True
 
-    def _changes(self, parameters: list) -> list[dict]:
+    def _changes(self, parameters: list) -> tuple[list[dict], str]:
+        """The changes asked for, ``{'t_s', 'name', 'value'}`` each, and a line naming them."""
         t_s = self.get_clock().now().nanoseconds * 1e-9
         out = []
         for p in parameters:
@@ -137,15 +138,14 @@ class CountedNode(Node):
             if not isinstance(value, (bool, int, float, str)) and value is not None:
                 value = list(value)
             out.append({'t_s': round(t_s, 6), 'name': p.name, 'value': value})
-        return out
+        return out, ', '.join(f'{c["name"]}={c["value"]}' for c in out)
 
     def _guard_parameters(self, parameters: list):
         from rcl_interfaces.msg import SetParametersResult
         if not self._parameters_locked or self._tunable:
             return SetParametersResult(successful=True)
-        changes = self._changes(parameters)
+        changes, text = self._changes(parameters)
         self.parameters_refused.extend(changes)
-        text = ', '.join(f'{c["name"]}={c["value"]}' for c in changes)
         self.get_logger().warning(f'refused a parameter change from outside: {text} (the '
                                   'parameters are locked while the drive runs)')
         return SetParametersResult(
@@ -155,9 +155,8 @@ class CountedNode(Node):
     def _note_tuned(self, parameters: list) -> None:
         if not self._parameters_locked or not self._tunable:
             return
-        changes = self._changes(parameters)
+        changes, text = self._changes(parameters)
         self.parameters_tuned.extend(changes)
-        text = ', '.join(f'{c["name"]}={c["value"]}' for c in changes)
         self.get_logger().warning(f'tuned while driving (tunable): {text}')
 
     @property

@@ -75,13 +75,13 @@ from acc_common.elementwise import logical_and, logical_not, logical_or, maximum
 
 
 #: A channel's variance in an update that takes the other alone (that one not believed).
+RANGE_ONLY_VARIANCE = 1e12
 #: Two readings closer than this are the same reading [m, m/s]: far below any radar's noise
 #: (0.1 m), far above the rounding of a range rebuilt from positions a few km out (1e-12 m).
 STALE_TOLERANCE = 1e-6
 #: A disagreement this soon after a stale reading is the stale channel's (module notes) [s]: the
 #: short sum that ends a disagreement settles within about twice ``recovery_time_s``.
 STALE_EXPLAINS_S = 1.0
-RANGE_ONLY_VARIANCE = 1e12
 
 
 class TrackNoise(NamedTuple):
@@ -163,8 +163,9 @@ class LeadTracker:
         if dt > 0.0:
             self._predict(dt, v_ego)
         was_stale = self.stale_gap
-        self._stale(dt, gap, v_lead - v_ego, valid)
-        self._check(dt, gap, v_lead - v_ego, valid, was_stale)
+        rate = v_lead - v_ego
+        self._stale(dt, gap, rate, valid)
+        self._check(dt, gap, rate, valid, was_stale)
         # a step in the range is another vehicle (a cut-in, a cut-out): its track starts anew
         self.started = logical_and(self.started, logical_not(self.new_target))
         fresh = logical_and(valid, logical_not(self.started))
@@ -312,10 +313,10 @@ class LeadTracker:
                                 self._stale_run < self.cfg.stale_fault_s)
         return logical_and(self.inconsistent, logical_not(explained))
 
-    @property
-    def stale(self):
-        """Either channel's reading is stale now (not taken)."""
-        return logical_or(self.stale_gap, self.stale_speed)
+    def gap_or_prediction(self, gap):
+        """The measured ``gap``, or the track's prediction of it where the range reading is
+        stale (what its owner's margin and law take for the gap)."""
+        return where(self.stale_gap, self.s, gap)
 
     @property
     def lead_speed(self):

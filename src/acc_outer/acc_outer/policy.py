@@ -230,7 +230,7 @@ class OuterLoop:
             track.update(dt, s, v_lead, v, valid)
             decel = where(track.started, clip(-track.lead_accel, 0.0, LEAD_DECEL_MAX_MPS2), 0.0)
             speed = where(track.started, track.lead_speed, v_lead)
-            s = where(track.stale_gap, track.gap, s)  # a stale range: the track's prediction
+            s = track.gap_or_prediction(s)  # a stale range: the track's prediction
         return accel_reference(cfg, s, v, v_lead, friction, grade_rad, decel, speed)
 
 

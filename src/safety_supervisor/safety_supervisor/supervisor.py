@@ -511,7 +511,7 @@ class Supervisor:
                 track = self.tracker
                 doubt = logical_and(target_on, track.doubtful)
                 # a stale range: the track's prediction stands in for it
-                gap = where(logical_and(target_on, track.stale_gap), track.gap, gap)
+                gap = where(target_on, track.gap_or_prediction(gap), gap)
                 valid = logical_and(valid, logical_not(doubt))
                 # in doubt, the pessimistic edge of the track: a slower lead braking harder
                 sigmas = where(doubt, FAULT_TRACK_SIGMAS, 0.0)
