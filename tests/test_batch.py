@@ -7,6 +7,8 @@ products are the same stacked operations, see acc_common.linalg); a member that 
 compared up to its contact, where the single drive ends.
 """
 
+from importlib import resources
+
 import numpy as np
 import pytest
 import yaml
@@ -15,6 +17,7 @@ from scipy.stats import qmc
 from acc_bringup.batch import FIGURES, simulate_batch
 from acc_bringup.closed_loop import SERIES, LoopConfigs, simulate
 from acc_bringup.monitor import safety_metrics
+from acc_bringup.sweep import load_spec, stack_configs
 from acc_common.config import replace
 from adaptive_inner.law import AdaptiveConfig
 from rls_monitor.rls import RlsConfig
@@ -26,6 +29,7 @@ from vehicle_sim.scenario import load_scenario, scenario_from_dict, scenario_pat
 with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as _handle:
     BASE = yaml.safe_load(_handle)
 DURATION_S = 14.0
+SWEEPS = resources.files('acc_bringup') / 'sweeps'
 
 
 def sweep_values(n: int = 8) -> dict:
@@ -126,3 +130,58 @@ def test_a_comfort_violation_is_counted_only_outside_the_interventions():
                     inner=replace(CONFIGS.inner, torque_rate_max_nmps=0.0))
     rough = simulate_batch(scenario, harsh)
     assert rough['comfort_violation_s'][1] > 0.1
+
+
+def _sweep_drives(spec_name: str, rows: list[dict]):
+    """Drives of a shipped sweep, given by their values (its table's columns)."""
+    spec = load_spec(str(SWEEPS / f'{spec_name}.yaml'))
+    values = {key: np.array([row[key] for row in rows]) for key in rows[0]}
+    return batch_scenario(spec.family, spec.base, values, spec.duration_s), stack_configs(spec)
+
+
+def test_the_release_from_full_braking_ramps_out_within_iso15622():
+    """Drives of the shipped sweeps that broke ISO 15622's comfort after full braking: the
+    release stepped the command to the comfort limit, which the actuator's lag turned into
+    6 m/s^3 over the next second (the first three, laden trucks behind a lead braking at
+    7-8 m/s^2), and, after a downshift at the tyres' limit, a response read into the larger
+    torque kept the released truck braking at 9 m/s^2 for a second in NOMINAL (the fourth,
+    the lead's speed stale before it brakes).  The ramp out now starts from the measured
+    deceleration at ISO's jerk for the speed; none of them counts a comfort violation, and
+    full braking was needed in each (so the test sees a release)."""
+    lead = [dict(zip(('speed_mps', 'headway_s', 'decel_mps2', 'road.grade_rad',
+                      'powertrain.payload_kg', 'sensors.lead_position.noise_std',
+                      'actuator.lag_s', 'sensors.seed'), row)) | {'brake_at_s': 5.0}
+            for row in ((29.15, 1.97, 7.19, 0.0288, 4230.0, 0.065, 0.194, 109198357),
+                        (28.53, 1.84, 7.53, 0.0484, 1124.0, 0.161, 0.085, 1345844454),
+                        (29.05, 1.62, 7.93, 0.0542, 1963.0, 0.147, 0.058, 681853227))]
+    scenario, configs = _sweep_drives('lead_braking_truck', lead)
+    figures = simulate_batch(scenario, configs)
+    assert np.all(figures['override_s'] > 0.0) and not np.any(figures['collision'])
+    assert np.all(figures['comfort_violation_s'] == 0.0), figures['comfort_violation_s']
+    stale = {'brake_at_s': 5.0, 'speed_mps': 27.958, 'headway_s': 2.3513, 'decel_mps2': 5.9448,
+             'powertrain.payload_kg': 2541.5, 'sensors.lead_speed.dropout_at_s': 4.6919,
+             'sensors.lead_speed.dropout_s': 1.2319, 'sensors.lead_position.noise_std': 0.2482,
+             'sensors.lead_speed.noise_std': 0.0486, 'sensors.seed': 2026921132}
+    scenario, configs = _sweep_drives('sensor_dropout_truck', [stale])
+    figures = simulate_batch(scenario, configs)
+    assert figures['override_s'][0] > 0.0 and not figures['collision'][0]
+    assert figures['comfort_violation_s'][0] == 0.0
+
+
+def test_comfort_is_not_judged_on_the_placeholder_at_t0_nor_across_a_stop():
+    """t_0's acceleration is a placeholder (nothing was applied before it): a truck that
+    starts inside its headway behind a lead and brakes from the first sample at 2.2 m/s^3
+    read 3.2 m/s^3 against that 0.  A 1 s window across a stop measures the step to rest,
+    not a jerk (a truck that stopped at 9 m/s^2 and crept on toward the stopped lead read
+    9 m/s^3).  Neither is counted; a real violation still is (test_a_comfort_violation_...)."""
+    rows = [{'brake_at_s': 5.0, 'speed_mps': 29.80, 'headway_s': 0.628, 'decel_mps2': 2.264,
+             'road.grade_rad': 0.0526, 'powertrain.payload_kg': 827.0,
+             'sensors.lead_position.noise_std': 0.091, 'actuator.lag_s': 0.045,
+             'sensors.seed': 1475053725},
+            {'brake_at_s': 5.0, 'speed_mps': 29.87, 'headway_s': 1.750, 'decel_mps2': 7.869,
+             'road.grade_rad': -0.0405, 'powertrain.payload_kg': 6205.0,
+             'sensors.lead_position.noise_std': 0.039, 'actuator.lag_s': 0.0098,
+             'sensors.seed': 2108420518}]
+    scenario, configs = _sweep_drives('lead_braking_truck', rows)
+    figures = simulate_batch(scenario, configs)
+    assert np.all(figures['comfort_violation_s'] == 0.0), figures['comfort_violation_s']

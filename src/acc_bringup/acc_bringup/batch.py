@@ -46,8 +46,10 @@ NEEDLESS_GAP_M = 2.0
 #: Standing this long while the lead drives away and the ACC asks to go is ``stuck`` [s].
 STUCK_S = 3.0
 #: Comfort outside the interventions (ISO 15622's envelope of an ACC, judged on the true
-#: acceleration while the supervisor, if any, has been in NOMINAL for COMFORT_WINDOW_S, so
-#: an episode's jerk-limited ramp out belongs to the episode, and the vehicle moves; the first
+#: acceleration while the supervisor, if any, has been in NOMINAL and done ramping out of full
+#: braking for COMFORT_WINDOW_S, so an episode's jerk-limited ramp out belongs to the episode
+#: (``sup_releasing`` on the supervisor's state), and the vehicle has moved for as
+#: long (a window across a stop measures the stop's step to rest, not a jerk); the first
 #: COMFORT_SETTLE_S of a drive are its engagement): a deceleration beyond the ISO figure at the
 #: speed, an acceleration beyond ACCEL_COMFORT_MPS2, or a jerk averaged over COMFORT_WINDOW_S
 #: beyond ISO's (2.5 m/s^3 above 20 m/s, 5 below 5), each with COMFORT_TOLERANCE of slack
@@ -100,6 +102,7 @@ class RunningFigures:
         self._window_span_s = (self._window_n - 1) * dt_s
         self._window: deque = deque(maxlen=self._window_n)
         self._calm_for = full(0.0)  # samples in a row without an intervention
+        self._moving_for = full(0.0)  # samples in a row above 0.1 m/s
 
     def add(self, values: dict) -> None:
         obs = values['truth']
@@ -140,7 +143,9 @@ class RunningFigures:
                           ('full', mode == float(Mode.OVERRIDE))):
             first = self.first[name]
             self.first[name] = np.where(np.isnan(first) & now & live, t, first)
-        self._comfort(t, live, mode, np.asarray(accel, dtype=float), np.asarray(v, dtype=float))
+        releasing = np.asarray(values.get('sup_releasing', np.nan), dtype=float) == 1.0
+        self._comfort(t, live, np.where(releasing, float(Mode.OVERRIDE), mode),
+                      np.asarray(accel, dtype=float), np.asarray(v, dtype=float))
         changed = live & np.isfinite(self._mode[0]) & (mode != self._mode[0])
         self.transitions += changed
         self._mode = [mode.copy(), self._mode[0]]
@@ -152,7 +157,9 @@ class RunningFigures:
         """Fold one sample into ``comfort_violation_s`` (see :data:`COMFORT_SETTLE_S`)."""
         calm = np.isnan(mode) | (mode == float(Mode.NOMINAL))
         self._calm_for = np.where(calm, self._calm_for + 1.0, 0.0)
-        self._window.append(accel)
+        self._moving_for = np.where(v > 0.1, self._moving_for + 1.0, 0.0)
+        if self.k >= 1:  # t_0's acceleration is a placeholder: nothing was applied before it
+            self._window.append(accel)
         if t < COMFORT_SETTLE_S:
             return
         if len(self._window) < self._window_n:
@@ -161,7 +168,8 @@ class RunningFigures:
         bad = (-accel > iso15622_decel(v) + tol) | (accel > ACCEL_COMFORT_MPS2 + tol)
         jerk = np.abs(accel - self._window[0]) / self._window_span_s
         bad |= jerk > iso15622_decel(v, 5.0, 2.5) + tol  # ISO 15622's jerk, 5 to 2.5 m/s^3
-        moving = live & (self._calm_for >= self._window_n) & (v > 0.1)
+        moving = (live & (self._calm_for >= self._window_n)
+                  & (self._moving_for >= self._window_n))
         self.comfort_violation_s += np.where(moving & bad, self.dt, 0.0)
 
     def result(self, world) -> dict[str, np.ndarray]:

@@ -85,7 +85,8 @@ SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain
           'inner_gated', 'inner_overridden', 'mass_hat', 'rls_frozen', 'rls_gear',
           'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd', 'gap_true',
           'collision_speed', 'sup_brake_decel', 'friction_meas', 'friction_true', 'friction_used',
-          'sup_warning', 'sup_takeover', 'sup_required_decel', 'lead_accel_track')
+          'sup_warning', 'sup_takeover', 'sup_required_decel', 'lead_accel_track',
+          'sup_releasing')
 
 
 class Loop:
@@ -183,11 +184,11 @@ class Loop:
                           accel_cmd=sup.accel_cmd_mps2, sup_brake_decel=sup.brake_decel_mps2,
                           sup_warning=sup.warning, sup_takeover=sup.takeover,
                           sup_required_decel=sup.required_decel_mps2,
-                          lead_accel_track=sup.lead_accel_mps2)
+                          lead_accel_track=sup.lead_accel_mps2, sup_releasing=sup.releasing)
         else:
             values.update(sup_mode=nan, safe_gap=nan, ttc=nan, accel_cmd=nan,
                           sup_brake_decel=nan, sup_warning=nan, sup_takeover=nan,
-                          sup_required_decel=nan, lead_accel_track=nan)
+                          sup_required_decel=nan, lead_accel_track=nan, sup_releasing=nan)
         # the truth the metrics of a batch need (not series of the graph)
         values['truth'] = obs
         self._prev = (command, obs.grade_rad, obs.gear)

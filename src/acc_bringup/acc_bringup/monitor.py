@@ -49,7 +49,8 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
         'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2',
         'sup_warning': 'warning', 'sup_takeover': 'takeover',
-        'sup_required_decel': 'required_decel_mps2', 'lead_accel_track': 'lead_accel_track_mps2'},
+        'sup_required_decel': 'required_decel_mps2', 'lead_accel_track': 'lead_accel_track_mps2',
+        'sup_releasing': 'releasing'},
 }
 
 

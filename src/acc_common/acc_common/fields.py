@@ -30,7 +30,8 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
         'mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m', 'safe_gap_m',
         'ttc_s', 'command_age_s', 'gear', 'transition', 'brake_decel_mps2',
         'loop_correction_mps2', 'accel_meas_mps2', 'grade_rad', 'friction', 'warning',
-        'takeover', 'required_decel_mps2', 'lead_speed_track_mps', 'lead_accel_track_mps2'),
+        'takeover', 'required_decel_mps2', 'lead_speed_track_mps', 'lead_accel_track_mps2',
+        'releasing'),
     topics.TRUTH: (
         'gain_true', 'grade_rad', 'lead_accel_mps2', 'a0_mps2', 'a1_per_s', 'a2_per_m',
         'torque_applied_nm', 'mass_kg', 'gear', 'gap_m', 'collision_speed_mps', 'road_friction',

@@ -242,7 +242,8 @@ class SafetySupervisorNode(CountedNode):
             'loop_correction_mps2': d.loop_correction_mps2, 'accel_meas_mps2': accel,
             'grade_rad': grade, 'friction': d.friction, 'warning': d.warning,
             'takeover': d.takeover, 'required_decel_mps2': d.required_decel_mps2,
-            'lead_speed_track_mps': d.lead_speed_mps, 'lead_accel_track_mps2': d.lead_accel_mps2}))
+            'lead_speed_track_mps': d.lead_speed_mps, 'lead_accel_track_mps2': d.lead_accel_mps2,
+            'releasing': d.releasing}))
         if d.warning != self._warning:  # the forward-collision warning: logged and on /diagnostics
             self._warning_changed(ns, d)
         if d.transition:

@@ -14,7 +14,11 @@ what reaches the vehicle:
 * emergency braking (OVERRIDE) when ``s <= s_safe``, with the actuator's full braking authority
   (``torque_min_nm``) at once, released with hysteresis when ``s > s_safe + margin`` for
   ``release_time_s``; a negative gap is a collision, so it is an emergency, never a fault;
-* acceleration and jerk limits on the command it passes (emergency braking excepted);
+* acceleration and jerk limits on the command it passes (emergency braking excepted); the
+  release from full braking starts from the deceleration the vehicle has then and ramps to
+  the controller's request at the jerk limit in the vehicle's own terms (its measured braking
+  response, :func:`jerk_step`), instead of stepping to the comfort limit (a step the
+  actuator's lag turned into 6 m/s^3 over the next second);
 * sensor validity (non-finite or out-of-range inputs are faults) and a command watchdog:
   without a command for ``watchdog_timeout_s`` the vehicle gets a controlled deceleration
   (FALLBACK).  Neither brakes less than a collision the valid kinematic inputs still show
@@ -54,6 +58,11 @@ from acc_common.kinematics import iso15622_decel, required_decel
 from acc_common.road import accel_range, plausible_friction, tyre_limits
 from acc_common.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
+
+
+#: Full braking measured beyond this share of the road's reported deceleration is the tyres'
+#: doing, and tells nothing of the vehicle's braking response.
+TYRE_BOUND_SHARE = 0.95
 
 
 class Mode(IntEnum):
@@ -330,11 +339,16 @@ def limit_rate(previous, target, max_step: float):
     return previous + clip(target - previous, -max_step, max_step)
 
 
-def jerk_step(cfg: SupervisorConfig, mode, dt: float):
+def jerk_step(cfg: SupervisorConfig, mode, dt: float, releasing=False, response=1.0):
     """The largest step of the command in one sample, in the unladen model's terms [m/s^2]:
     the partial braking's build-up in PARTIAL, ``jerk_max_mps3`` otherwise (the unladen
-    vehicle has the largest gain: a laden one jerks less)."""
-    return where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
+    vehicle has the largest gain: a laden one jerks less); while ``releasing`` (the ramp out
+    of full braking), ``jerk_max_mps3`` for the vehicle as it answered the braking
+    (``response``, its gain over the model's: a laden truck needs the larger step in the
+    model's terms for the same jerk; at the model's, a laden truck released at 6 m/s from
+    9 m/s^2 stayed beyond the comfort deceleration for well over a second)."""
+    step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
+    return where(releasing, cfg.jerk_max_mps3 * dt / maximum(response, 1e-3), step)
 
 
 def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
@@ -381,6 +395,7 @@ class TorqueDecision(NamedTuple):
     required_decel_mps2: Real = math.nan
     lead_speed_mps: Real = math.nan    #: the lead track's speed
     lead_accel_mps2: Real = math.nan   #: the lead track's acceleration
+    releasing: Any = False             #: ramping out of full braking (still the episode's)
 
 
 def nominal_gain(cfg: SupervisorConfig, gear):
@@ -445,6 +460,7 @@ class Supervisor:
         self._takeover_for = self._full(0.0)     # the take-over request has held this long
         self._needed_for = self._full(0.0)       # full braking has been needed this long
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
+        self._releasing = self._full(False)      # ramping out of full braking
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
                                               cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s,
@@ -570,12 +586,13 @@ class Supervisor:
             mode = int(mode) if self.batch_shape == () else mode
             transition = mode != previous
             self._mode = mode
-            max_step = jerk_step(cfg, mode, dt)
-            # leave emergency braking from what the vehicle does now, within comfort limits
+            # leave emergency braking from what the vehicle does now (no braking harder than
+            # full braking), then ramp out at the release jerk (measured-acceleration terms)
             start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
-            accel = where(leaving, clip(start, -cfg.decel_max_mps2, cfg.accel_max_mps2),
-                          self.accel)
+            releasing = logical_and(mode == Mode.NOMINAL, logical_or(leaving, self._releasing))
+            max_step = jerk_step(cfg, mode, dt, releasing)
+            accel = where(leaving, minimum(start, cfg.accel_max_mps2), self.accel)
             # no controlled deceleration beyond what the road gives (as reported)
             decel_max = minimum(cfg.decel_max_mps2, maximum(road_decel_mps2, DECEL_FLOOR_MPS2))
             cap = cfg.accel_max_mps2 if accel_cap_mps2 is None else self._input(accel_cap_mps2)
@@ -590,6 +607,8 @@ class Supervisor:
                 where(controlled, limit_rate(accel, -minimum(cfg.fallback_decel_mps2, decel_max),
                                              max_step),
                       limit_rate(accel, target, max_step)))
+            # the ramp out ends where the acceleration has come back to what is asked
+            self._releasing = logical_and(releasing, self.accel < target - 1e-9)
             ttc = where(target_on, time_to_collision(gap, v, v_lead), math.nan)
         if self.batch_shape == ():
             return Decision(Mode(mode), self.accel, s_safe, float(ttc), bool(transition),
@@ -665,7 +684,11 @@ class Supervisor:
             previous = self._mode
             answered = logical_and(previous == Mode.OVERRIDE, self._propulsive < 0.0,
                                    isfinite(accel_meas_mps2), v > STANDSTILL_SPEED_MPS)
-            # how the vehicle answered full braking: its gain over the calibration's
+            # how the vehicle answered full braking: its gain over the calibration's, not
+            # measured where the tyres, not the brakes, set the deceleration (after a downshift
+            # a truck braked at the road's 9 m/s^2; the response that read into the larger
+            # torque kept the released command at the tyres' limit for a second)
+            answered = logical_and(answered, -accel_meas_mps2 < TYRE_BOUND_SHARE * road_decel)
             self.response = where(answered, clip(
                 (accel_meas_mps2 + grade_term) / where(answered, self._propulsive, -1.0),
                 1.0 / cfg.mass_ratio_max, 1.0), self.response)
@@ -685,9 +708,10 @@ class Supervisor:
             looped = logical_and(cfg.decel_loop_gain_per_s > 0.0, logical_or(
                 mode == Mode.FAULT, mode == Mode.FALLBACK, mode == Mode.PARTIAL, logical_and(
                     mode == Mode.NOMINAL, isfinite(requested), at_limit)))
-            max_step = jerk_step(cfg, mode, dt)
             override = mode == Mode.OVERRIDE
             released = logical_and(logical_not(override), previous == Mode.OVERRIDE)
+            releasing = logical_and(mode == Mode.NOMINAL, logical_or(released, self._releasing))
+            max_step = jerk_step(cfg, mode, dt, releasing, self.response)
             # at rest, asked to brake less than the brakes hold: they let go at once (the car
             # stands while they do, so nothing jerks), and the loop lets go of its correction;
             # held instead, the inner loop re-based on the held torque and the two stood still
@@ -722,6 +746,11 @@ class Supervisor:
                                      [0.0, from_release - start, 0.0, correction_loop], 0.0)
             self._loop_target = select([released_looped, loop], [start, accel], math.nan)
             held = logical_and(loop, loop_cmd != target)
+            # the ramp out ends where the command has come back to what is asked: the loop's
+            # target ramps in step(); handed over, the command ramps here
+            self._releasing = select([loop, handed, rest_release], [
+                self._releasing, logical_and(releasing, propulsive < clip(
+                    requested, -cfg.decel_max_mps2, cap) - 1e-9), False], releasing)
             torque = clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
         self._held = logical_or(held, torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
@@ -733,7 +762,7 @@ class Supervisor:
             return TorqueDecision(mode, torque, self._propulsive, d.safe_gap_m, d.ttc_s,
                                   d.transition, '', a_e, self.correction, friction, d.warning,
                                   d.takeover, d.required_decel_mps2, track.lead_speed,
-                                  track.lead_accel)
+                                  track.lead_accel, self._releasing)
         if d.mode == Mode.OVERRIDE and cfg.staged_response:
             reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed to stay {cfg.gap_min_m} m '
                       f'behind the lead, over {cfg.partial_share} of the achievable '
@@ -758,4 +787,4 @@ class Supervisor:
         return TorqueDecision(d.mode, float(torque), float(self._propulsive), d.safe_gap_m,
                               d.ttc_s, d.transition, reason, float(a_e), float(self.correction),
                               float(friction), d.warning, d.takeover, d.required_decel_mps2,
-                              track.lead_speed, track.lead_accel)
+                              track.lead_speed, track.lead_accel, bool(self._releasing))
