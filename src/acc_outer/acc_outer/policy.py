@@ -30,6 +30,12 @@ MODE_GAP = 0.0
 MODE_SPEED = 1.0
 #: A tracked lead deceleration beyond this is not braking (a track starting) [m/s^2].
 LEAD_DECEL_MAX_MPS2 = 10.0
+#: The reserve's cap on a_ref falls from accel_max to 0 over this much of needed deceleration
+#: beyond its limit, and eases off at most this hard past it [m/s^2].
+RESERVE_BAND_MPS2 = 0.5
+RESERVE_EASE_MPS2 = 0.5
+#: The reserve caps a_ref fully from this much faster than the lead on (none at its speed) [m/s].
+RESERVE_CLOSING_MPS = 1.0
 
 
 @dataclass(frozen=True)
@@ -87,6 +93,14 @@ class OuterConfig:
                                             0.5, 10.0)
     authority_mps2: float = param(3.5, 'The ACC\'s braking authority above 20 m/s (ISO 15622) '
                                   '[m/s^2]', 0.5, 10.0)
+    reserve_lead_decel_mps2: float = param(0.0, 'Kinematic braking: the ACC closes in on a '
+                                           'lead only while a lead braking this hard would '
+                                           'need at most reserve_share of its authority (the '
+                                           'needed deceleration of kinematic_braking), and '
+                                           'eases off beyond (at most RESERVE_EASE_MPS2); 0: '
+                                           'no reserve [m/s^2]', 0.0, 10.0)
+    reserve_share: float = param(0.9, 'Kinematic braking: the share of the ACC\'s authority '
+                                 'the reserve may use [-]', 0.1, 1.0)
     range_noise_m: float = param(0.25, 'Lead track (kinematic braking): standard deviation of '
                                  'the measured gap [m]', 1e-3, 10.0)
     lead_speed_noise_mps: float = param(0.1, 'Lead track (kinematic braking): standard '
@@ -173,9 +187,11 @@ def accel_reference(cfg: OuterConfig, s: Real, v: Real,
     a_min_sel = minimum(a_gap, a_speed)
     a_needed, takeover = 0.0, False
     if cfg.kinematic_braking:
-        a_needed, takeover, cap = kinematic_cap(cfg, s, v, v_lead if lead_speed is None
-                                                else lead_speed, lead_decel)
+        speed = v_lead if lead_speed is None else lead_speed
+        a_needed, takeover, cap = kinematic_cap(cfg, s, v, speed, lead_decel)
         a_min_sel = minimum(a_min_sel, cap)
+        if cfg.reserve_lead_decel_mps2 > 0.0:
+            a_min_sel = minimum(a_min_sel, reserve_cap(cfg, s, v, speed, lead_decel))
     a_lo, a_hi = road_accel_limits(cfg, friction, grade_rad)
     a_ref = clip(a_min_sel, a_lo, a_hi)
     mode = where(a_gap <= a_speed, MODE_GAP, MODE_SPEED)
@@ -205,6 +221,29 @@ def kinematic_cap(cfg: OuterConfig, s: Real, v: Real, v_lead: Real,
     cap = where(share > 0.0, free + share * (-cfg.kinematic_gain * needed - free), free)
     authority = iso15622_decel(v, cfg.authority_low_speed_mps2, cfg.authority_mps2)
     return needed, needed > authority, cap
+
+
+def reserve_cap(cfg: OuterConfig, s: Real, v: Real, v_lead: Real, lead_decel: Real) -> Real:
+    """The cap on ``a_ref`` that keeps a reserve against a lead braking at
+    ``reserve_lead_decel_mps2`` (or harder, as tracked): ``accel_max_mps2`` while the
+    deceleration that would then be needed (:func:`kinematic_cap`'s) is at least
+    ``RESERVE_BAND_MPS2`` within ``reserve_share`` of the ACC's authority, falling linearly to
+    0 at the limit and to ``-RESERVE_EASE_MPS2`` beyond.  Closing in on a lead from a 2.4 s
+    gap at +3 m/s, the ACC met a lead braking at 3.3 m/s^2 with more than its authority needed
+    (partial braking in 4 % of the ordinary-driving sweep); at a steady 1.4 s gap a lead
+    braking at 3.5 m/s^2 needs 2.7 m/s^2 at 25 m/s and 2.8 at 30: the reserve leaves
+    following as it is."""
+    needed = required_decel(s, v, v_lead, maximum(lead_decel, cfg.reserve_lead_decel_mps2),
+                            cfg.kinematic_gap_m, cfg.kinematic_dead_time_s)
+    limit = cfg.reserve_share * iso15622_decel(v, cfg.authority_low_speed_mps2,
+                                               cfg.authority_mps2)
+    with np.errstate(invalid='ignore'):
+        cap = clip(cfg.accel_max_mps2 * (limit - needed) / RESERVE_BAND_MPS2,
+                   -RESERVE_EASE_MPS2, cfg.accel_max_mps2)
+    # it limits closing in, not following: no cap at the lead's speed, all of it from
+    # RESERVE_CLOSING_MPS faster on
+    weight = clip((v - v_lead) / RESERVE_CLOSING_MPS, 0.0, 1.0)
+    return cfg.accel_max_mps2 + weight * (cap - cfg.accel_max_mps2)
 
 
 class OuterLoop:

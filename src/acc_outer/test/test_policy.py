@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from acc_common.config import ConfigError, replace
+from acc_common.kinematics import required_decel
 from acc_outer.policy import (MODE_GAP, MODE_SPEED, OuterConfig, accel_reference,
                               characteristic_polynomial, gap, gap_mode_matrix,
-                              string_gain, string_stability_margin)
+                              string_gain, string_stability_margin, RESERVE_EASE_MPS2, reserve_cap)
 
 LESSON = OuterConfig()
 
@@ -100,3 +101,29 @@ def test_the_reference_stays_within_what_the_road_carries():
     batch = accel_reference(cfg, np.array([5.0, 5.0]), 25.0, 0.0, np.array([0.1, 0.9]), 0.0)
     assert batch.a_ref[0] == pytest.approx(-0.9 * 0.1 * 9.81)
     assert batch.a_ref[1] == cfg.accel_min_mps2
+
+
+RESERVED = OuterConfig(kinematic_braking=True, reserve_lead_decel_mps2=3.5, reserve_share=0.7)
+
+
+def test_the_reserve_limits_closing_in_and_leaves_following_alone():
+    """Closing at +3 m/s on a lead 55.6 m ahead at 25.7 m/s (an ordinary sweep's drive,
+    from a 2.4 s gap): a lead braking at 3.5 m/s^2 would then need more than 0.7 of the ACC's
+    3.5 m/s^2, so the ACC does not accelerate on (it eases off, at most RESERVE_EASE_MPS2);
+    at the lead's speed with the policy's own 1.4 s gap it follows as without a reserve, and
+    far behind it closes in freely."""
+    need = required_decel(55.6, 28.6, 25.7, 3.5, RESERVED.kinematic_gap_m,
+                          RESERVED.kinematic_dead_time_s)
+    assert need > 0.7 * 3.5
+    cap = reserve_cap(RESERVED, 55.6, 28.6, 25.7, 0.0)
+    assert -RESERVE_EASE_MPS2 <= cap <= 0.0
+    out = accel_reference(RESERVED, 55.6, 28.6, 25.7)
+    assert out.a_ref <= cap
+    following = RESERVED.standstill_gap_m + RESERVED.time_headway_s * 25.0
+    assert reserve_cap(RESERVED, following, 25.0, 25.0, 0.0) == RESERVED.accel_max_mps2
+    without = replace(RESERVED, reserve_lead_decel_mps2=0.0)
+    for s, v, v_lead in ((following, 25.0, 25.0), (150.0, 28.0, 25.0), (55.6, 28.6, 25.7)):
+        free = accel_reference(without, s, v, v_lead).a_ref
+        held = accel_reference(RESERVED, s, v, v_lead).a_ref
+        assert held == free if (s, v, v_lead) != (55.6, 28.6, 25.7) else held < free
+    assert reserve_cap(RESERVED, 150.0, 28.0, 25.0, 0.0) == RESERVED.accel_max_mps2

@@ -197,8 +197,10 @@ class SupervisorConfig:
                                 1.0, 3.0)
     partial_jerk_mps3: float = param(10.0, 'Jerk of the partial-braking onset (a brake '
                                      'system\'s pressure build-up) [m/s^3]', 0.5, 200.0)
-    stage_onset_s: float = param(0.03, 'Partial braking starts once the take-over request has '
-                                 'held this long [s]', 0.0, 2.0)
+    stage_onset_s: float = param(0.1, 'Partial braking starts once the take-over request has '
+                                 'held this long (0.03 s let a noisy track\'s spike past the '
+                                 'ACC\'s authority start it: 1.7 % of the ordinary sweep\'s '
+                                 'drives more) [s]', 0.0, 2.0)
     full_onset_s: float = param(0.1, 'Full braking starts once it has been needed this long '
                                 '(partial braking, already asking for what the brakes give, '
                                 'meanwhile; 0: at once) [s]', 0.0, 1.0)

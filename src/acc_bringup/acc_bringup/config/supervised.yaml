@@ -6,6 +6,12 @@ acc_outer:
     stop_speed_mps: 0.5
     stop_decel_mps2: 1.0
     kinematic_braking: true
+    # close in on a lead only while one braking at 3.5 m/s^2 (ordinary traffic) would need at
+    # most 0.7 of the ACC's authority: closing at +3 m/s from a 2.4 s gap, the ACC met a lead
+    # braking at 3.3 with more than its authority needed (partial braking in 4.0 % of the
+    # ordinary sweep's drives, 0.1 % with this; following at the lead's speed is left as is)
+    reserve_lead_decel_mps2: 3.5
+    reserve_share: 0.7
 adaptive_inner:
   ros__parameters:
     torque_min_nm: -10000.0
