@@ -8,7 +8,9 @@ with none of the project's code (bench/ring.py: what the transport alone costs, 
 and with a process per node; also its pattern before acc_outer's one message, when it also
 published /acc/accel_ref for adaptive_inner). Measured:
 the node graph in one process and with a process per node, recorded as ``acc-run`` records
-by default, and the variants that show what a choice costs: ``/clock`` every sample
+by default (every message signed and verified, acc_common.trust), and the variants that show
+what a choice costs: without message authentication (``--unauthenticated``), ``/clock`` every
+sample
 (``clock_period_samples: 1``, the graph before it went to every 10th), not recorded, and a
 process per node over shared memory instead of UDP on loopback (the default). The cases are
 interleaved round by round and medians reported (the machine is shared). For the graph, the
@@ -48,6 +50,8 @@ from acc_bringup.run import Run, build_parser  # noqa: E402
 from vehicle_sim.scenario import load_scenario  # noqa: E402
 
 RING_PROCESSES = 'bare rclpy ring, the same messages, a process per node (baseline)'
+UNAUTH_ONE = 'one process, recorded, unauthenticated (no MAC)'
+UNAUTH_PROCESSES = 'process per node, recorded, unauthenticated (no MAC)'
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
@@ -129,6 +133,7 @@ def main() -> int:
         ('one process, recorded, /clock every sample',
          lambda: graph_in_process(duration, ['--params', str(clock_params)])),
         ('one process, not recorded', lambda: graph_in_process(duration, ['--no-record'])),
+        (UNAUTH_ONE, lambda: graph_in_process(duration, ['--unauthenticated'])),
     ]
     if not opts.no_processes:
         cases += [
@@ -136,6 +141,7 @@ def main() -> int:
             ('process per node, recorded', lambda: graph_processes(duration, [])),
             ('process per node, recorded, shared memory',
              lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'shm'})),
+            (UNAUTH_PROCESSES, lambda: graph_processes(duration, ['--unauthenticated'])),
         ]
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
     cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
@@ -169,6 +175,12 @@ def main() -> int:
         graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])
         print(f'process per node, recorded / the ring with a process per node: '
               f'{graph_pp / ring_pp:.2f}')
+    for signed, unsigned in (('one process, recorded', UNAUTH_ONE),
+                             ('process per node, recorded', UNAUTH_PROCESSES)):
+        if unsigned in timings:
+            ratio = (statistics.median(t for t, _ in timings[signed])
+                     / statistics.median(t for t, _ in timings[unsigned]))
+            print(f'{signed}, authenticated / unauthenticated: {ratio:.3f}')
     return 0
 
 

@@ -9,7 +9,13 @@ from typing import Callable, Iterator
 import rclpy
 from rclpy.context import Context
 
+from rclpy.parameter import Parameter
+
 from acc_common.runtime import make_executor
+
+#: A node built by a test's own harness, which publishes unsigned: the node is told so (a node
+#: without a key_file runs unauthenticated only when told, acc_common.trust)
+UNAUTHENTICATED = Parameter('unauthenticated', value=True)
 
 
 @contextlib.contextmanager

@@ -152,7 +152,8 @@ def test_the_simulator_says_how_a_drive_ended_by_exit_code_and_report(tmp_path):
     from vehicle_sim.ending import EXIT_START_FAILED, START_FAILED
     report = tmp_path / 'vehicle_sim.json'
     proc = subprocess.run([sys.executable, '-m', 'vehicle_sim.node', '--ros-args',
-                           '-p', 'start_timeout_s:=1.0', '-p', f'report_path:={report}'],
+                           '-p', 'start_timeout_s:=1.0', '-p', f'report_path:={report}',
+                           '-p', 'unauthenticated:=true'],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == EXIT_START_FAILED, proc.stdout + proc.stderr
     assert json.loads(report.read_text())['ended'] == START_FAILED

@@ -14,7 +14,7 @@ from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_outer.node import AccOuterNode
 from adaptive_inner.node import AdaptiveInnerNode
 from rls_monitor.node import RlsMonitorNode
-from rostools import ros_context, spin_until
+from rostools import UNAUTHENTICATED, ros_context, spin_until
 from vehicle_sim.node import VehicleSimNode
 
 pytestmark = pytest.mark.ros
@@ -86,7 +86,7 @@ def feed_inner(h, ns, a_ref, v):
 @pytest.fixture
 def inner():
     with ros_context() as (ctx, executor):
-        node = AdaptiveInnerNode(context=ctx, parameter_overrides=[
+        node = AdaptiveInnerNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             Parameter('input_timeout_s', value=0.3), HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.TORQUE_CMD: WrenchStamped,
                                           topics.INNER_STATE: Float64MultiArray})
@@ -174,7 +174,7 @@ def test_inner_loop_refuses_a_reference_of_another_layout_even_as_its_first(inne
 
 def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
     with ros_context() as (ctx, executor):
-        node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
+        node = AccOuterNode(context=ctx, parameter_overrides=[UNAUTHENTICATED, HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
         h.publisher(topics.VEHICLE_STATE, Float64MultiArray)
         h.connect()
@@ -192,7 +192,7 @@ def test_outer_loop_holds_a_ref_at_or_below_zero_on_nan_gap():
 
 def test_rls_skips_non_finite_samples_and_keeps_its_estimate():
     with ros_context() as (ctx, executor):
-        node = RlsMonitorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
+        node = RlsMonitorNode(context=ctx, parameter_overrides=[UNAUTHENTICATED, HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
         feeds = {topics.VEHICLE_STATE: Float64MultiArray, topics.TORQUE_CMD: WrenchStamped}
         for topic, msg_type in feeds.items():
@@ -229,7 +229,7 @@ def test_runtime_parameter_change_is_validated(inner):
 @pytest.fixture
 def sim():
     with ros_context() as (ctx, executor):
-        node = VehicleSimNode(context=ctx, parameter_overrides=[
+        node = VehicleSimNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             HARNESS_TRUSTED, Parameter('start_publishers', value=f'{topics.TORQUE_CMD}=1'),
             Parameter('start_settle_s', value=0.1), Parameter('command_timeout_s', value=0.5)])
         h = Harness(ctx, executor, node, {topics.EGO_TWIST: TwistStamped,
@@ -282,7 +282,7 @@ def test_sim_is_paced_by_its_sync_topics_writers_only():
     from acc_common.fields import LABELLED_FIELDS
     fields = LABELLED_FIELDS[topics.RLS_ESTIMATE]
     with ros_context() as (ctx, executor):
-        sim = VehicleSimNode(context=ctx, parameter_overrides=[
+        sim = VehicleSimNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             Parameter('sync_topics', value=topics.RLS_ESTIMATE)])
         writers = {name: rclpy.create_node(name, context=ctx)
                    for name in ('rls_monitor', 'intruder')}
@@ -316,7 +316,7 @@ def test_a_platoon_simulator_trusts_each_cars_sync_topic_to_that_cars_node():
     sync = f'/car1{topics.RLS_ESTIMATE},/car2{topics.RLS_ESTIMATE},' \
            f'{topics.RECORDER_PROGRESS},/someone/else'
     with ros_context() as (ctx, _):
-        sim = VehicleSimNode(context=ctx, parameter_overrides=[
+        sim = VehicleSimNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             Parameter('platoon_vehicles', value=2), Parameter('scenario', value='platoon_dip'),
             Parameter('sync_topics', value=sync)])
         check = sim._sync_check(sync.split(','))
@@ -325,7 +325,7 @@ def test_a_platoon_simulator_trusts_each_cars_sync_topic_to_that_cars_node():
                                  topics.RECORDER_PROGRESS: {'recorder'}}
         assert check.verdict('/someone/else', b'any') == ('trusted', '')
         sim.destroy_node()
-        anyone = VehicleSimNode(context=ctx, parameter_overrides=[
+        anyone = VehicleSimNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             Parameter('sync_topics', value=topics.RLS_ESTIMATE),
             Parameter('trusted_writers', value='*')])
         assert anyone._sync_check([topics.RLS_ESTIMATE]).allowed is None
@@ -338,7 +338,7 @@ def test_sim_refuses_holds_it_cannot_keep(holds, hold_s, message):
     from acc_common.config import ConfigError
     with ros_context() as (ctx, _):
         with pytest.raises(ConfigError, match=message):
-            VehicleSimNode(context=ctx, parameter_overrides=[
+            VehicleSimNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
                 Parameter('hold_at_s', value=holds), Parameter('hold_s', value=hold_s),
                 Parameter('command_timeout_s', value=0.5 if 'below' in message else 5.0)])
 
@@ -348,7 +348,8 @@ class SupervisorHarness:
 
     def __init__(self, ctx, executor):
         from safety_supervisor.node import SafetySupervisorNode
-        self.node = SafetySupervisorNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
+        self.node = SafetySupervisorNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
+                                                                           HARNESS_TRUSTED])
         self.h = Harness(ctx, executor, self.node, {
             topics.TORQUE_CMD: WrenchStamped, topics.SUPERVISOR_STATE: Float64MultiArray})
         self.feeds = {topics.VEHICLE_STATE: Float64MultiArray,
@@ -437,7 +438,7 @@ def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor
 def test_outer_loop_refuses_finite_but_impossible_lead_states():
     """1e308 m/s or a negative lead speed is finite: implausible, answered safely, counted."""
     with ros_context() as (ctx, executor):
-        node = AccOuterNode(context=ctx, parameter_overrides=[HARNESS_TRUSTED])
+        node = AccOuterNode(context=ctx, parameter_overrides=[UNAUTHENTICATED, HARNESS_TRUSTED])
         h = Harness(ctx, executor, node, {topics.ACCEL_REF: AccelStamped})
         h.publisher(topics.VEHICLE_STATE, Float64MultiArray)
         h.connect()
@@ -454,7 +455,7 @@ def test_rls_survives_an_impossible_speed_and_malformed_state_arrays():
     /powertrain/status (now on /vehicle_sim/state) crashed the nodes that read it."""
     from std_msgs.msg import MultiArrayDimension
     with ros_context() as (ctx, executor):
-        node = RlsMonitorNode(context=ctx, parameter_overrides=[
+        node = RlsMonitorNode(context=ctx, parameter_overrides=[UNAUTHENTICATED,
             HARNESS_TRUSTED, Parameter('gear_mode', value='banks')])
         h = Harness(ctx, executor, node, {topics.RLS_ESTIMATE: Float64MultiArray})
         feeds = {topics.VEHICLE_STATE: Float64MultiArray, topics.TORQUE_CMD: WrenchStamped}
@@ -491,13 +492,13 @@ def test_start_only_parameters_are_read_only_and_a_typo_is_refused_by_name():
     from acc_common.config import ConfigError
     from acc_common.params import refuse_unknown_parameters
     with ros_context() as (ctx, executor):
-        node = AdaptiveInnerNode(context=ctx)
+        node = AdaptiveInnerNode(context=ctx, parameter_overrides=[UNAUTHENTICATED])
         result = node.set_parameters([Parameter('supervised', value=True)])[0]
         assert not result.successful and 'read-only' in result.reason.lower()
         assert node.set_parameters([Parameter('kv_inner', value=2.0)])[0].successful
         node.destroy_node()
-        typo = AccOuterNode(context=ctx,
-                            parameter_overrides=[Parameter('time_headway', value=2.0)])
+        typo = AccOuterNode(context=ctx, parameter_overrides=[
+            UNAUTHENTICATED, Parameter('time_headway', value=2.0)])
         with pytest.raises(ConfigError, match="unknown parameter 'time_headway' "
                                               r"\(did you mean 'time_headway_s'\?\)"):
             refuse_unknown_parameters(typo)

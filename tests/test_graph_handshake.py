@@ -8,7 +8,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common import topics
 from acc_common.counting import CountedNode, matched_report
-from rostools import ros_context, spin_until
+from rostools import UNAUTHENTICATED, ros_context, spin_until
 from vehicle_sim.node import VehicleSimNode
 
 pytestmark = [pytest.mark.ros]
@@ -17,8 +17,11 @@ PROBE = '/handshake_probe'
 
 
 class Talker(CountedNode):
+    """A node of the graph's kind with one writer; like the simulator here, unauthenticated
+    (the start condition's name rules are what these tests judge)."""
+
     def __init__(self, **kwargs):
-        super().__init__('talker', **kwargs)
+        super().__init__('talker', parameter_overrides=[UNAUTHENTICATED], **kwargs)
         self.pub = self.counted_publisher(Float64MultiArray, PROBE, topics.SAMPLE_QOS)
 
 
@@ -57,8 +60,8 @@ def test_a_node_reports_its_writers_matched_readers_as_they_change():
 
 
 def sim_with(ctx, **params):
-    overrides = [Parameter(k, value=v) for k, v in {'start_timeout_s': 1.0,
-                                                     'start_publishers': '', **params}.items()]
+    overrides = [UNAUTHENTICATED] + [Parameter(k, value=v) for k, v in {
+        'start_timeout_s': 1.0, 'start_publishers': '', **params}.items()]
     return VehicleSimNode(context=ctx, parameter_overrides=overrides)
 
 

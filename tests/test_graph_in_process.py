@@ -6,6 +6,7 @@ import pytest
 from acc_bringup.closed_loop import lesson_table
 from acc_bringup.graph import NODES, start_condition
 from acc_bringup.monitor import RunMonitor, summary_metrics
+from acc_common.trust import drive_key
 from reference_figures import (COLUMNS, FINAL_B_HAT, MAX_TRACKING_ERROR_MPS, MIN_GAP_M, ROWS,
                                SAMPLE_COUNT)
 from rostools import ros_context, spin_until
@@ -23,12 +24,13 @@ COMPARED = ('gap', 'v_ego', 'v_c', 'torque', 'theta')
 def drive(executor_kind: str):
     with ros_context(executor_kind) as (ctx, executor):
         wiring = start_condition(extra_subscriptions=RunMonitor.WATCHED_TOPICS)
-        monitor = RunMonitor(context=ctx)
+        key_file, key = drive_key()  # the graph as acc-run runs it: every message signed
+        monitor = RunMonitor(context=ctx, message_key=key)
         nodes = []
         for spec in NODES:
-            overrides = []
+            overrides = [Parameter('key_file', value=str(key_file))]
             if spec.name == 'vehicle_sim':
-                overrides = [Parameter(k, value=v) for k, v in wiring.items()]
+                overrides += [Parameter(k, value=v) for k, v in wiring.items()]
             nodes.append(spec.cls(context=ctx, parameter_overrides=overrides))
         for node in (monitor, *nodes):
             executor.add_node(node)

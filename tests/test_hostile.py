@@ -22,6 +22,7 @@ import time
 
 import pytest
 from geometry_msgs.msg import AccelStamped, PoseStamped, WrenchStamped
+from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from acc_bringup.closed_loop import simulate
@@ -30,6 +31,7 @@ from acc_common import topics
 from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_array, to_time
 from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_common.fields import LABELLED_FIELDS
+from acc_common.trust import new_key_file
 from acc_common.writers import UNTRUSTED_PREFIX
 from rostools import Outsider
 from test_scenarios import CONFIGS
@@ -41,10 +43,11 @@ ESTIMATE_FIELDS = LABELLED_FIELDS[topics.RLS_ESTIMATE]
 
 
 class Attacker(Outsider):
-    """An outside node that forges messages for every sample it sees (on its own thread)."""
+    """An outside node that forges messages for every sample it sees (on its own thread),
+    under a name of its own or a graph node's (an impostor)."""
 
-    def __init__(self) -> None:
-        super().__init__('intruder')
+    def __init__(self, name: str = 'intruder') -> None:
+        super().__init__(name)
         qos = topics.SAMPLE_QOS
         pub = self.node.create_publisher
         self.pubs = {
@@ -124,10 +127,16 @@ class Attacker(Outsider):
         self.sent += 1
 
 
-@pytest.mark.parametrize('mode', [('--in-process',), (), ('--in-process', '--no-record')],
-                         ids=['one process', 'a process per node', 'not recorded'])
-def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_path, mode):
-    attacker = Attacker()
+@pytest.mark.parametrize('mode, name', [
+    (('--in-process',), 'intruder'), ((), 'intruder'), (('--in-process', '--no-record'),
+                                                        'intruder'), ((), 'safety_supervisor')],
+    ids=['one process', 'a process per node', 'not recorded', 'an impostor of the supervisor'])
+def test_an_outside_writer_neither_drives_nor_blinds_the_supervised_stack(tmp_path, mode,
+                                                                         name):
+    """Also an impostor named ``safety_supervisor``, racing the real torque command with its
+    +1e9 N m at the awaited stamp (before the messages were signed the simulator took the first
+    copy: collisions at 10.4 and 15.7 m/s): without the drive's key nothing it sends verifies."""
+    attacker = Attacker(name)
     out = tmp_path / 'attacked'
     # the graph waits 2 s once connected, so the attacker's own discovery is done by t_0 (a
     # loaded machine once matched it only at the end of the drive)
@@ -238,7 +247,9 @@ def test_controllers_still_running_follow_a_simulator_that_starts_again_at_zero(
     from rostools import ros_context, spin_until
     commands: list = []
     with ros_context('events') as (ctx, executor):
-        controllers = [spec.cls(context=ctx) for spec in NODES[1:]]
+        key = new_key_file(tmp_path / 'graph.key')  # the graph as docs/running.md starts it
+        controllers = [spec.cls(context=ctx, parameter_overrides=[
+            Parameter('key_file', value=str(key))]) for spec in NODES[1:]]
         import rclpy
         listener = rclpy.create_node('listener', context=ctx)
         listener.create_subscription(WrenchStamped, topics.TORQUE_CMD, lambda m: commands.append(
@@ -250,6 +261,7 @@ def test_controllers_still_running_follow_a_simulator_that_starts_again_at_zero(
             commands.clear()
             sim = subprocess.Popen(
                 [sys.executable, '-m', 'vehicle_sim.node', '--ros-args', '-p', 'duration_s:=2.0',
+                 '-p', f'key_file:={key}',
                  '-p', 'start_settle_s:=0.2', '-p', f'sync_topics:={topics.RLS_ESTIMATE}',
                  '-p', f'start_publishers:={topics.TORQUE_CMD}=1',
                  '-p', f'start_subscribers:={topics.TORQUE_CMD}=2'],

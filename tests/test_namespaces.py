@@ -14,7 +14,7 @@ from acc_bringup.graph import NODES, start_condition
 from acc_bringup.monitor import RunMonitor
 from acc_common import topics
 from reference_figures import SAMPLE_COUNT, clock_messages
-from rostools import ros_context, spin_until
+from rostools import UNAUTHENTICATED, ros_context, spin_until
 from vehicle_sim.scenario import load_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -41,15 +41,17 @@ def test_local_names():
 def namespaced_drive():
     """The reference drive with every node (and the test's monitor) under NS, as ``ros2 run
     ... --ros-args -r __ns:=/car1`` starts them; an impostor named vehicle_sim in the root
-    namespace publishes a wrong ego speed on /car1/vehicle_sim/state all along."""
+    namespace publishes a wrong ego speed on /car1/vehicle_sim/state all along.  The graph runs
+    unauthenticated, so that the writer's name (the second line behind the MAC) is what is
+    judged."""
     ns_args = ['--ros-args', '-r', f'__ns:={NS}']
     with ros_context('events') as (ctx, executor):
         wiring = start_condition(extra_subscriptions=RunMonitor.WATCHED_TOPICS)
         monitor = RunMonitor(context=ctx, cli_args=ns_args)
         nodes = []
         for spec in NODES:
-            overrides = ([Parameter(k, value=v) for k, v in wiring.items()]
-                         if spec.name == 'vehicle_sim' else [])
+            overrides = [UNAUTHENTICATED] + ([Parameter(k, value=v) for k, v in wiring.items()]
+                                             if spec.name == 'vehicle_sim' else [])
             nodes.append(spec.cls(context=ctx, cli_args=ns_args,
                                   parameter_overrides=overrides))
         impostor = Node('vehicle_sim', context=ctx)  # namespace '/'

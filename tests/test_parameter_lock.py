@@ -22,7 +22,7 @@ from acc_bringup.closed_loop import simulate
 from acc_bringup.monitor import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns
-from rostools import Outsider
+from rostools import UNAUTHENTICATED, Outsider
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
 
@@ -35,8 +35,8 @@ ATTACK = {'safety_supervisor': {'torque_min_nm': 0.0, 'decel_max_mps2': 0.0},
 
 def _node(context, tunable=False):
     from acc_outer.node import AccOuterNode
-    return AccOuterNode(context=context, parameter_overrides=[
-        Parameter('tunable', value=True)] if tunable else [])
+    return AccOuterNode(context=context, parameter_overrides=[UNAUTHENTICATED] + (
+        [Parameter('tunable', value=True)] if tunable else []))
 
 
 @pytest.fixture

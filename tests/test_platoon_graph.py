@@ -12,7 +12,7 @@ from acc_bringup.closed_loop import simulate
 from acc_bringup.platoon_graph import drive_platoon, main
 from acc_common import topics
 from reference_figures import clock_messages
-from rostools import ros_context
+from rostools import UNAUTHENTICATED, ros_context
 from vehicle_sim.platoon import load_platoon
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -166,6 +166,7 @@ def test_a_platoon_waits_for_every_car_and_names_the_one_that_is_silent():
     from vehicle_sim.node import VehicleSimNode
     with ros_context('events') as (ctx, executor):
         sim = VehicleSimNode(context=ctx, parameter_overrides=[
+            UNAUTHENTICATED,  # the test's own car1 publishes unsigned
             Parameter('platoon_vehicles', value=2), Parameter('start_publishers', value=''),
             Parameter('start_settle_s', value=0.1), Parameter('command_timeout_s', value=1.0),
             Parameter('scenario', value='platoon_dip')])

@@ -211,9 +211,11 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
     bag = tmp_path / 'killed'
     recorder = subprocess.Popen(
         [sys.executable, '-m', 'acc_bringup.recorder', '--ros-args', '-p', f'output:={bag}',
-         '-p', 'chunk_size_bytes:=65536'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    drive = subprocess.Popen(ACC_RUN + ['--in-process', '--no-record', '--out',
-                                        str(tmp_path / 'drive')],
+         '-p', 'chunk_size_bytes:=65536', '-p', 'unauthenticated:=true'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # (the recorder joins before the drive has a key: both run without one, explicitly)
+    drive = subprocess.Popen(ACC_RUN + ['--in-process', '--no-record', '--unauthenticated',
+                                        '--out', str(tmp_path / 'drive')],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     mcap_file = bag / 'killed_0.mcap'
     try:

@@ -18,6 +18,7 @@ import pytest
 
 from acc_bringup.graph import start_condition
 from acc_common import topics
+from acc_common.trust import new_key_file
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -125,8 +126,9 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     sim_args = [arg for key, value in {**wiring, 'duration_s': 3.0}.items() if value
                 for arg in ('-p', f'{key}:={value}')]
     pkgs = ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim')
+    key = new_key_file(tmp_path / 'graph.key')  # as docs/running.md has it
     codes, logs = run_graph({pkg: [executables[pkg], '--ros-args', '-p',
-                                   f'report_path:={tmp_path / pkg}.json',
+                                   f'report_path:={tmp_path / pkg}.json', '-p', f'key_file:={key}',
                                    *(sim_args if pkg == 'vehicle_sim' else [])]
                              for pkg in pkgs}, env, tmp_path)
     assert codes == dict.fromkeys(pkgs, 0), logs
@@ -155,13 +157,16 @@ def test_a_platoon_started_like_ros2_run_with_a_namespace_per_car(workspace, tmp
     sim_args = [arg for key, value in {**wiring, 'duration_s': 2.0}.items() if value
                 for arg in ('-p', f'{key}:={value}')]
     car_params = platoon_node_params()
+    key = new_key_file(tmp_path / 'graph.key')
     commands = {f'{car}.{pkg}': [executables[pkg], '--ros-args', '-r', f'__ns:=/{car}',
                                  '-p', f'report_path:={tmp_path / car}.{pkg}.json',
+                                 '-p', f'key_file:={key}',
                                  '-p', f'trusted_writers:={car_params[pkg]["trusted_writers"]}']
                 for car in ('car1', 'car2') for pkg in ('acc_outer', 'adaptive_inner',
                                                        'rls_monitor')}
     commands['vehicle_sim'] = [executables['vehicle_sim'], '--ros-args', '-p',
-                               f'report_path:={tmp_path / "vehicle_sim"}.json', *sim_args]
+                               f'report_path:={tmp_path / "vehicle_sim"}.json',
+                               '-p', f'key_file:={key}', *sim_args]
     codes, logs = run_graph(commands, env, tmp_path)
     assert codes == dict.fromkeys(commands, 0), logs
     assert "drive 'reference_platoon_2' complete: 202 samples" in logs['vehicle_sim'], logs

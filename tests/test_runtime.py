@@ -94,7 +94,8 @@ class HangsAfterItsReport(CountedNode):
         threading.Event().wait()  # and then rclpy's part never returns, as CI saw
 
 raise SystemExit(runtime.run_node(lambda: HangsAfterItsReport('teardown_probe'),
-                                  ['--ros-args', '-p', f'report_path:={sys.argv[2]}']))
+                                  ['--ros-args', '-p', f'report_path:={sys.argv[2]}',
+                                   '-p', 'unauthenticated:=true']))
 """
 
 

@@ -135,8 +135,12 @@ class RunMonitor(Node):
 
     def __init__(self, watch_series: bool = True, watched: tuple[str, ...] | None = None,
                  progress_topics: tuple[str, ...] | None = None, trusted: str = '',
-                 **kwargs: Any) -> None:
+                 message_key: Any = None, **kwargs: Any) -> None:
         super().__init__('run_monitor', **kwargs)
+        #: the drive's key (acc_common.trust): what it takes in is verified with it, what it
+        #: publishes (its progress) signed
+        self.message_key = message_key
+        self._published: Counter = Counter()
         self.counts: Counter = Counter()
         self.watch_series = watch_series
         self.watched = tuple(watched if watched is not None else LESSON_GRAPH_TOPICS)
@@ -185,6 +189,11 @@ class RunMonitor(Node):
             self.counts[topic] += 1
             seen(topic, stamp)
         return receive
+
+    def counted_publisher(self, msg_type: Any, topic: str, qos: Any):
+        """A publisher that signs with the drive's key, as the graph's nodes' do."""
+        from acc_common.counting import CountingPublisher
+        return CountingPublisher(self, msg_type, topic, qos, self._published)
 
     def _untrusted(self, topic: str, writer: str, msg: Any) -> None:
         self.untrusted[topic] += 1

@@ -62,14 +62,18 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
     executor = make_executor(executor_kind, context=context)
     nodes: list[Any] = []
     try:
-        car_params = platoon_node_params(supervised, params)
-        recorder_params = platoon_recorder_params(vehicles, supervised)
+        from acc_common.trust import drive_key
+        key_file, key = drive_key()
+        car_params = {name: {**own, 'key_file': str(key_file)} for name, own in
+                      platoon_node_params(supervised, params).items()}
+        recorder_params = {**platoon_recorder_params(vehicles, supervised),
+                           'key_file': str(key_file)}
         wiring = platoon_start_condition(
             vehicles, record=record is not None, nodes=graph_nodes(supervised),
             params={**car_params, 'recorder': recorder_params},
             extra_subscriptions=RunMonitor.WATCHED_TOPICS if watch else ())
         sim_params = {**wiring, 'scenario': scenario, 'duration_s': float(duration_s),
-                      **platoon_sim_params(supervised, params)}
+                      **platoon_sim_params(supervised, params), 'key_file': str(key_file)}
         sim = NODES[0].cls(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_params.items()])
         nodes.append(sim)
@@ -82,7 +86,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             if watch:
                 watchers.append(RunMonitor(context=context, cli_args=ns_args,
                                            trusted=platoon_trusted_writers(
-                                               RunMonitor.WATCHED_TOPICS)))
+                                               RunMonitor.WATCHED_TOPICS), message_key=key))
         nodes += watchers
         recorder = None
         if record is not None:

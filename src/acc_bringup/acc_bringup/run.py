@@ -85,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
                              '(ros2 param set); each one is logged and named in the summary, '
                              'and the drive is not a plain ok. Without it every node refuses '
                              'them')
+    parser.add_argument('--unauthenticated', action='store_true',
+                        help='no message key for this drive: nothing is signed or verified, '
+                             'writers are judged by their node names alone (said in the '
+                             'summary); by default every message carries a MAC under a fresh '
+                             'key (docs/threat_model.md)')
     return parser
 
 
@@ -206,6 +211,13 @@ class Run(Wiring, Launching, Summary):
         workdir.mkdir(parents=True, exist_ok=True)
         for stale_report in (workdir / 'reports').glob('*.json'):  # of an earlier drive here
             stale_report.unlink()
+        # a fresh key for this drive, readable by this user only (acc_common.trust)
+        from acc_common.trust import drive_key
+        (workdir / 'drive.key').unlink(missing_ok=True)
+        self.key_file: Path | None = None
+        self.message_key: Any = None
+        if not self.args.unauthenticated:
+            self.key_file, self.message_key = drive_key(workdir)
         wiring = workdir / 'params.yaml'
         watched = () if self.record else self.expected_topics()
         wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))

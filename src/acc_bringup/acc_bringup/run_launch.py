@@ -132,7 +132,8 @@ class Launching(RunParts):
         from acc_common.runtime import make_executor
         from rclpy.exceptions import ParameterException
         self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
-                                  progress_topics=self.expected_topics(self.planned_hangs))
+                                  progress_topics=self.expected_topics(self.planned_hangs),
+                                  message_key=self.message_key)
         from acc_common.params import refuse_unknown_parameters
         nodes = []
         try:
@@ -213,7 +214,8 @@ class Launching(RunParts):
         from acc_bringup.monitor import RunMonitor
         from acc_common.runtime import make_executor
         self.monitor = RunMonitor(watch_series=not self.record, watched=self.expected_topics(),
-                                  progress_topics=self.expected_topics(self.planned_hangs))
+                                  progress_topics=self.expected_topics(self.planned_hangs),
+                                  message_key=self.message_key)
         executor = make_executor(self.args.executor)
         executor.add_node(self.monitor)
         recorder = None

@@ -133,9 +133,13 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     from acc_common.runtime import clean_stale_shm, ensure_loopback, make_executor
     ensure_loopback()
     clean_stale_shm()
+    from acc_common.trust import drive_key
+    key_file, _ = drive_key(out)  # the drive's key, for every node (acc_common.trust)
+    params = _node_params(args, out, bag)
+    for own in params.values():
+        own['ros__parameters']['key_file'] = str(key_file)
     params_file = out / 'params.yaml'
-    params_file.write_text(yaml.dump(_node_params(args, out, bag), Dumper=_PlainDumper,
-                                     sort_keys=False))
+    params_file.write_text(yaml.dump(params, Dumper=_PlainDumper, sort_keys=False))
     logs = out / 'logs'
     logs.mkdir(exist_ok=True)
     for stale in (out / 'reports').glob('*.json'):
@@ -147,7 +151,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
         recorder = REGISTRY['recorder'].cls(parameter_overrides=[
             Parameter(k, value=v) for k, v in {
                 **platoon_recorder_params(args.platoon, args.supervisor),
-                'output': str(bag)}.items()])
+                'output': str(bag), 'key_file': str(key_file)}.items()])
         recorder.lock_parameters()
         executor.add_node(recorder)
     procs: dict[str, subprocess.Popen] = {}

@@ -191,6 +191,10 @@ class Summary(RunParts):
             self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
                                f'malformed input dropped: {alarms}')
         self._judge_parameter_changes(metrics)
+        metrics['authenticated'] = not self.args.unauthenticated
+        if self.args.unauthenticated:
+            self.warnings.append('UNAUTHENTICATED (--unauthenticated): no message was signed or '
+                                 'verified; writers were judged by their node names alone')
         collision = (collision_of(series) if len(series['t']) else None) or self.sim_collision
         figures = judge(self.scenario)
         metrics['collision'] = collision

@@ -40,7 +40,9 @@ class Wiring(RunParts):
         reports = (self.out / 'reports').resolve()
         params: dict[str, Any] = {}
         for spec in self.specs:
-            own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json')}
+            own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json'),
+                   **({'unauthenticated': True} if self.key_file is None
+                      else {'key_file': str(self.key_file)})}
             if spec.name in getattr(args, 'tunable', ()):
                 own['tunable'] = True
             params[spec.name] = {'ros__parameters': own}

@@ -37,7 +37,7 @@ from acc_bringup.recording import (RecordingReadError, check_mcap, mcap_path,
                                    recorded_parameters)
 
 #: Parameters of the drive that are wiring, not tuning: not carried into the what-if.
-_WIRING = {'use_sim_time', 'report_path'}
+_WIRING = {'use_sim_time', 'report_path', 'key_file'}
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -105,7 +105,10 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     executor = make_executor(context=ctx)
     try:
         # the node's inputs come from the recording, published by this tool's own driver
-        params = {**params, 'trusted_writers': '*'}
+        # and signed with a key of this re-run's own (acc_common.trust)
+        from acc_common.trust import drive_key
+        key_file, key = drive_key()
+        params = {**params, 'trusted_writers': '*', 'key_file': str(key_file)}
         node = cls(context=ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()])
         driver = rclpy.create_node('whatif_driver', context=ctx)
@@ -113,9 +116,13 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                 for t in inputs}
         answers: dict[str, list] = {t: [] for t in outputs}
         readers = {t: stamp_reader(GRAPH_TOPICS[t]) for t in outputs}
+        def answer(data: bytes, t: str) -> None:
+            payload = key.verify(t, data)  # what the node signed: only its answers count
+            if payload is not None:
+                answers[t].append(payload)
         for t in outputs:
             driver.create_subscription(message_class(GRAPH_TOPICS[t]), t,
-                                       lambda data, t=t: answers[t].append(data), T.SAMPLE_QOS,
+                                       lambda data, t=t: answer(data, t), T.SAMPLE_QOS,
                                        raw=True)
         executor.add_node(node)
         executor.add_node(driver)
@@ -128,7 +135,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
         start = time.perf_counter()
         for i, stamp in enumerate(stamps):
             for topic, data in samples[stamp]:
-                pubs[topic].publish(data)
+                pubs[topic].publish(key.sign(pubs[topic].topic_name, data))
             deadline = time.monotonic() + timeout_s
             while any(len(answers[t]) <= i for t in outputs):
                 if time.monotonic() > deadline:

@@ -12,17 +12,28 @@ from rclpy.node import Node
 
 
 class CountingPublisher:
-    """A publisher whose ``publish`` also counts, per topic, in a shared Counter."""
+    """A publisher whose ``publish`` also counts, per topic, in a shared Counter, and signs
+    what it publishes with the node's ``message_key`` (acc_common.trust), if it has one: a
+    message object is serialized first, bytes are taken as they are."""
 
-    __slots__ = ('_pub', '_counts', '_topic')
+    __slots__ = ('_pub', '_counts', '_topic', '_key')
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: Any, counts: Counter):
         from acc_common.topics import local
         self._pub = node.create_publisher(msg_type, local(topic), qos)
         self._counts = counts
         self._topic = self._pub.topic_name
+        from acc_common.trust import UNSIGNED_TOPICS
+        self._key = (None if self._topic in UNSIGNED_TOPICS
+                     else getattr(node, 'message_key', None))
 
     def publish(self, msg: Any) -> None:
+        key = self._key
+        if key is not None:
+            if not isinstance(msg, bytes):
+                from rclpy.serialization import serialize_message
+                msg = serialize_message(msg)
+            msg = key.sign(self._topic, msg)
         self._pub.publish(msg)
         self._counts[self._topic] += 1
 
@@ -103,6 +114,13 @@ class CountedNode(Node):
         self.published: Counter = Counter()
         self._writers: dict[str, CountingPublisher] = {}  # counted writers, by topic
         from acc_common.params import declare_plain
+        self.message_key = self._message_key(declare_plain(
+            self, 'key_file', '', 'The drive\'s message key (acc-run writes one per drive, mode '
+            '0600): every message this node publishes is signed with it and every one it takes '
+            'verified (acc_common.trust); empty: unauthenticated must be set'),
+            declare_plain(self, 'unauthenticated', False, 'Run without a key_file: no message '
+                          'is signed or verified, a writer\'s node name is all that is checked '
+                          '(said at start-up)'))
         self._report_path = declare_plain(self, 'report_path', '', 'Where to write this node\'s '
                                           'publication counts as JSON at shutdown; empty = not')
         self._trusted_text = declare_plain(
@@ -121,6 +139,25 @@ class CountedNode(Node):
         self.parameters_tuned: list[dict] = []
         self.add_on_set_parameters_callback(self._guard_parameters)
         self.add_post_set_parameters_callback(self._note_tuned)
+
+    def _message_key(self, key_file: str, unauthenticated: bool):
+        """The key of ``key_file``; None, said, when running ``unauthenticated``; a
+        ConfigError (one line) for neither or a file that is not a usable key."""
+        from acc_common.config import ConfigError
+        from acc_common.trust import KeyError_, load_key_file
+        if key_file:
+            try:
+                return load_key_file(key_file)
+            except KeyError_ as err:
+                raise ConfigError(str(err)) from None
+        if not unauthenticated:
+            raise ConfigError(f'{self.get_name()}: no key_file, and unauthenticated is not set: '
+                              'acc-run gives each drive a key; to run a node without one, say '
+                              'so (-p unauthenticated:=true)')
+        self.get_logger().warning('UNAUTHENTICATED: no message key (unauthenticated:=true); '
+                                  'messages are neither signed nor verified, a writer\'s node '
+                                  'name is all that is checked')
+        return None
 
     def lock_parameters(self) -> None:
         """The node is built and the drive about to start: from now on a parameter change from
@@ -201,9 +238,9 @@ class CountedNode(Node):
         self._matched_since = 0.0  # monotonic time of the last change reported
         self._matched_msg = DiagnosticStatus(name=self.get_name(), hardware_id='acc_stack',
                                              message='readers matched to each writer')
-        self._matched_pub = self.create_publisher(DiagnosticStatus,
-                                                  topics.local(topics.WRITERS_MATCHED),
-                                                  topics.MATCHED_QOS)
+        # signed like the node's own topics (the simulator's start waits on them), not counted
+        self._matched_pub = CountingPublisher(self, DiagnosticStatus, topics.WRITERS_MATCHED,
+                                              topics.MATCHED_QOS, Counter())
         self._matched_timer = self.create_timer(
             MATCH_POLL_S, self._report_matches, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -303,10 +340,19 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
     ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
     callback with one ``(msg, info)`` tuple where the other executors pass two arguments, so
     the callback takes both forms.
+
+    With the node's ``message_key`` (acc_common.trust) the MAC is judged first, on the bytes
+    (the subscription takes them raw and deserializes what verifies, unless ``raw`` was
+    asked): a message that does not verify is rejected at once, its writer named ``... (no
+    valid MAC)``, and never waits behind or holds another; one that verifies is taken at once
+    where the graph does not know its writer's node yet (the MAC is the credential; a consumer
+    that needs the writer's name, ``with_writer``, waits for it as before), and the writer's
+    name is checked as a second line where it is known.
     """
     import time
     from collections import deque
 
+    from rclpy.serialization import deserialize_message
     from rclpy.subscription import Subscription
 
     from acc_common.writers import IDENTIFY_TIMEOUT_S
@@ -335,21 +381,40 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
 
     retry = _held_retry(node)
     retry.releases.append(release)
+    from acc_common.topics import local
+    from acc_common.trust import UNSIGNED_TOPICS
+    key = getattr(node, 'message_key', None)
+    if key is not None and node.resolve_topic_name(local(topic)) in UNSIGNED_TOPICS:
+        key = None
+    raw = kwargs.pop('raw', False)
+    name = ['']  # the subscription's topic, fully qualified: what the writer signed
 
     def receive(*args: Any) -> None:
         msg, info = args if len(args) == 2 else args[0]
         gid_info = info.get('publisher_gid') if info else None
         gid = bytes(gid_info['data']) if gid_info else b''
         now = time.monotonic()
+        if key is not None:  # the MAC first: what does not verify waits for nothing
+            payload = key.verify(name[0], msg)
+            if payload is None:
+                who = f'{check.verdict(topic, gid)[1]} (no valid MAC)'
+                check.rejected[(topic, who)] += 1
+                on_reject(topic, who, msg if raw else None)
+                return
+            msg = payload if raw else deserialize_message(payload, msg_type)
+            if not with_writer and not held and check.verdict(topic, gid)[0] == 'unknown':
+                callback(msg)  # the MAC is the credential: no wait for the graph's name
+                return
         if held:
             held.append((gid, msg, now))
             release()
         elif not dispatch(gid, msg, now, now):
             held.append((gid, msg, now))
             retry.wake()
-    from acc_common.topics import local
-    sub = node.create_subscription(msg_type, local(topic), receive, qos, **kwargs)
+    sub = node.create_subscription(msg_type, local(topic), receive, qos,
+                                   raw=raw or key is not None, **kwargs)
     sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
+    name[0] = sub.topic_name
     return sub
 
 
