@@ -396,14 +396,19 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
         now = time.monotonic()
         if key is not None:  # the MAC first: what does not verify waits for nothing
             payload = key.verify(name[0], msg)
+            verdict, who = check.verdict(topic, gid)
             if payload is None:
-                who = f'{check.verdict(topic, gid)[1]} (no valid MAC)'
+                who = f'{who} (no valid MAC)'
                 check.rejected[(topic, who)] += 1
                 on_reject(topic, who, msg if raw else None)
                 return
             msg = payload if raw else deserialize_message(payload, msg_type)
-            if not with_writer and not held and check.verdict(topic, gid)[0] == 'unknown':
-                callback(msg)  # the MAC is the credential: no wait for the graph's name
+            if not held and (verdict == 'trusted' or verdict == 'unknown' and not with_writer):
+                # (unknown: the MAC is the credential, no wait for the graph's name)
+                if with_writer:
+                    callback(msg, who)
+                else:
+                    callback(msg)
                 return
         if held:
             held.append((gid, msg, now))

@@ -67,11 +67,12 @@ class MessageKey:
         self._key = bytes(key)
         self._topics: dict[str, hmac.HMAC] = {}  # the MAC with the topic already hashed in
 
-    def _mac(self, topic: str, payload: bytes | memoryview) -> bytes:
+    def _mac(self, topic: str, payload: bytes) -> bytes:
         started = self._topics.get(topic)
         if started is None:
-            started = hmac.new(self._key, topic.encode('utf-8') + b'\x00', hashlib.sha256)
-            self._topics[topic] = started
+            mac = hmac.new(self._key, topic.encode('utf-8') + b'\x00', hashlib.sha256)
+            # the C object under the wrapper where there is one: a third less per message
+            started = self._topics[topic] = getattr(mac, '_hmac', None) or mac
         mac = started.copy()
         mac.update(payload)
         return mac.digest()[:MAC_BYTES]
@@ -83,28 +84,31 @@ class MessageKey:
 
     def verify(self, topic: str, data: bytes) -> bytes | None:
         """The message's bytes without the trailer when it verifies on ``topic``, else None."""
-        view = memoryview(data)
+        at = len(data) - TRAILER_BYTES
+        if at < 0:
+            return None
+        if data[at:at + len(MAGIC)] != MAGIC:  # a transport's padding after it, if any
+            return self._verify_padded(topic, data)
+        pad = data[at + len(MAGIC)]
+        cut = at - pad
+        if pad > 3 or cut < 0 or data[cut:at] != _ZEROS[pad]:
+            return None
+        payload = data[:cut]
+        if not hmac.compare_digest(self._mac(topic, payload), data[at + len(MAGIC) + 1:]):
+            return None
+        return payload
+
+    def _verify_padded(self, topic: str, data: bytes) -> bytes | None:
+        """:meth:`verify` of a message with 1-3 zero bytes after its trailer."""
         end = len(data)
-        for _ in range(4):  # zero bytes a transport padded after the trailer, if any
-            at = end - TRAILER_BYTES
-            if at < 0:
-                return None
-            if view[at:at + len(MAGIC)] == MAGIC:
-                break
-            if view[end - 1] != 0:
+        for _ in range(3):
+            if end == 0 or data[end - 1] != 0:
                 return None
             end -= 1
-        else:
-            return None
-        pad = view[at + len(MAGIC)]
-        cut = at - pad
-        if pad > 3 or cut < 0 or any(view[cut:at]):
-            return None
-        payload = view[:cut]
-        if not hmac.compare_digest(self._mac(topic, payload),
-                                   bytes(view[at + len(MAGIC) + 1:end])):
-            return None
-        return bytes(payload)
+            at = end - TRAILER_BYTES
+            if at >= 0 and data[at:at + len(MAGIC)] == MAGIC:
+                return self.verify(topic, bytes(data[:end]))
+        return None
 
 
 def new_key_file(path: str | Path) -> Path:
