@@ -213,10 +213,11 @@ class Run(Wiring, Launching, Summary):
             stale_report.unlink()
         # a fresh key for this drive, readable by this user only (acc_common.trust)
         from acc_common.trust import drive_key
-        (workdir / 'drive.key').unlink(missing_ok=True)
         self.key_file: Path | None = None
         self.message_key: Any = None
-        if not self.args.unauthenticated:
+        if self.args.unauthenticated:  # no earlier drive's key left beside this one
+            (workdir / 'drive.key').unlink(missing_ok=True)
+        else:
             self.key_file, self.message_key = drive_key(workdir)
         wiring = workdir / 'params.yaml'
         watched = () if self.record else self.expected_topics()

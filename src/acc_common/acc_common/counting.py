@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 
 
 class CountingPublisher:
@@ -31,7 +32,6 @@ class CountingPublisher:
         key = self._key
         if key is not None:
             if not isinstance(msg, bytes):
-                from rclpy.serialization import serialize_message
                 msg = serialize_message(msg)
             msg = key.sign(self._topic, msg)
         self._pub.publish(msg)
@@ -355,14 +355,22 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
     from rclpy.serialization import deserialize_message
     from rclpy.subscription import Subscription
 
+    from acc_common.topics import local
+    from acc_common.trust import UNSIGNED_TOPICS
     from acc_common.writers import IDENTIFY_TIMEOUT_S
     held: deque[tuple[bytes, Any, float]] = deque()  # (gid, msg, wall time) held, in order
+    key = getattr(node, 'message_key', None)
+    if key is not None and node.resolve_topic_name(local(topic)) in UNSIGNED_TOPICS:
+        key = None
+    # what verified is taken from a writer the graph does not know yet: the MAC is the
+    # credential (a consumer that needs the writer's name waits for it)
+    take_unknown = key is not None and not with_writer
 
     def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
         verdict, who = check.verdict(topic, gid)
-        if verdict == 'unknown' and now - since < IDENTIFY_TIMEOUT_S:
+        if verdict == 'unknown' and not take_unknown and now - since < IDENTIFY_TIMEOUT_S:
             return False
-        if verdict == 'trusted':
+        if verdict == 'trusted' or verdict == 'unknown' and take_unknown:
             if with_writer:
                 callback(msg, who)
             else:
@@ -381,11 +389,6 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
 
     retry = _held_retry(node)
     retry.releases.append(release)
-    from acc_common.topics import local
-    from acc_common.trust import UNSIGNED_TOPICS
-    key = getattr(node, 'message_key', None)
-    if key is not None and node.resolve_topic_name(local(topic)) in UNSIGNED_TOPICS:
-        key = None
     raw = kwargs.pop('raw', False)
     name = ['']  # the subscription's topic, fully qualified: what the writer signed
 
@@ -396,20 +399,12 @@ def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, call
         now = time.monotonic()
         if key is not None:  # the MAC first: what does not verify waits for nothing
             payload = key.verify(name[0], msg)
-            verdict, who = check.verdict(topic, gid)
             if payload is None:
-                who = f'{who} (no valid MAC)'
+                who = f'{check.verdict(topic, gid)[1]} (no valid MAC)'
                 check.rejected[(topic, who)] += 1
                 on_reject(topic, who, msg if raw else None)
                 return
             msg = payload if raw else deserialize_message(payload, msg_type)
-            if not held and (verdict == 'trusted' or verdict == 'unknown' and not with_writer):
-                # (unknown: the MAC is the credential, no wait for the graph's name)
-                if with_writer:
-                    callback(msg, who)
-                else:
-                    callback(msg)
-                return
         if held:
             held.append((gid, msg, now))
             release()

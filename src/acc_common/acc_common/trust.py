@@ -32,6 +32,7 @@ import os
 import secrets
 import stat
 from pathlib import Path
+from typing import Any
 
 #: The bytes of a key.
 KEY_BYTES = 32
@@ -65,7 +66,7 @@ class MessageKey:
         if len(key) < 16:
             raise KeyError_(f'a key of {len(key)} bytes; at least 16 are needed')
         self._key = bytes(key)
-        self._topics: dict[str, hmac.HMAC] = {}  # the MAC with the topic already hashed in
+        self._topics: dict[str, Any] = {}  # an HMAC with the topic already hashed in
 
     def _mac(self, topic: str, payload: bytes) -> bytes:
         started = self._topics.get(topic)

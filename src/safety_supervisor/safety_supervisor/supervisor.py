@@ -734,8 +734,8 @@ class Supervisor:
             target = accel + correction_loop
             loop_cmd = limit_rate(self._propulsive, target, max_step)
             # handed over: the loop hands over what it sent, bumpless
-            bumpless = limit_rate(self._propulsive, clip(
-                requested, -cfg.decel_max_mps2, cap), max_step)
+            handed_target = clip(requested, -cfg.decel_max_mps2, cap)
+            bumpless = limit_rate(self._propulsive, handed_target, max_step)
             handed_accel = where(loop_on, bumpless, accel)
             let_go = minimum(clip(requested, -cfg.decel_max_mps2, cfg.accel_max_mps2), 0.0)
             propulsive = select([override, released, rest_release, loop],
@@ -751,8 +751,8 @@ class Supervisor:
             # the ramp out ends where the command has come back to what is asked: the loop's
             # target ramps in step(); handed over, the command ramps here
             self._releasing = select([loop, handed, rest_release], [
-                self._releasing, logical_and(releasing, propulsive < clip(
-                    requested, -cfg.decel_max_mps2, cap) - 1e-9), False], releasing)
+                self._releasing, logical_and(releasing, propulsive < handed_target - 1e-9),
+                False], releasing)
             torque = clip(propulsive / model_gain, cfg.torque_min_nm, cfg.torque_max_nm)
         self._held = logical_or(held, torque <= cfg.torque_min_nm)
         self._propulsive = model_gain * torque
