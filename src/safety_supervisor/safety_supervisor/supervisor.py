@@ -43,6 +43,7 @@ jerks less than the limits.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, NamedTuple
@@ -136,6 +137,14 @@ class SupervisorConfig:
                                   0.0, 15.0)
     jerk_max_mps3: float = param(2.5, 'Jerk limit outside emergency braking [m/s^3]',
                                  0.1, 100.0)
+    ramp_response_window_s: float = param(0.3, 'The braking response (the vehicle\'s gain over '
+                                          'the unladen model\'s) is also learned from the '
+                                          'command\'s braking ramps: the measured '
+                                          'acceleration\'s change over this window against '
+                                          'the command\'s, dead_time_s earlier; the jerk '
+                                          'limit then holds for the vehicle as it is (a laden '
+                                          'truck jerked half the limit) [s]; 0 = only in full '
+                                          'braking', 0.0, 5.0)
     decel_loop_gain_per_s: float = param(8.0, 'Integral gain of the deceleration loop on the '
                                          'measured acceleration (FAULT, FALLBACK, a request '
                                          'clipped at decel_max_mps2); 0 = feedforward only '
@@ -350,7 +359,10 @@ def jerk_step(cfg: SupervisorConfig, mode, dt: float, releasing=False, response=
     model's terms for the same jerk; at the model's, a laden truck released at 6 m/s from
     9 m/s^2 stayed beyond the comfort deceleration for well over a second)."""
     step = where(mode == Mode.PARTIAL, cfg.partial_jerk_mps3, cfg.jerk_max_mps3) * dt
-    return where(releasing, cfg.jerk_max_mps3 * dt / maximum(response, 1e-3), step)
+    vehicle = cfg.jerk_max_mps3 * dt / maximum(response, 1e-3)
+    if cfg.ramp_response_window_s > 0.0:  # learned from ramps too: the limit holds for the
+        return where(mode == Mode.PARTIAL, step, vehicle)  # vehicle as it is
+    return where(releasing, vehicle, step)
 
 
 def decel_loop_step(correction, target_mps2, measured_mps2, v, dt: float,
@@ -463,6 +475,7 @@ class Supervisor:
         self._needed_for = self._full(0.0)       # full braking has been needed this long
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         self._releasing = self._full(False)      # ramping out of full braking
+        self._ramp: deque = deque()              # (command, measured, gear, moving) a sample
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
                                               cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s,
@@ -472,6 +485,51 @@ class Supervisor:
                                               stale_fault_s=cfg.stale_fault_s),
                                    self.batch_shape)
         self.decel_achieved = self._full(math.inf)  # what full braking achieved here [m/s^2]
+
+    def _ramp_response(self, dt: float, accel_meas, v, gear, road_decel):
+        """The braking response learned from a braking ramp of the command (NOMINAL's jerk
+        limit, a comfort braking's onset): the measured acceleration's change over
+        ``ramp_response_window_s`` against the command's change over the same window
+        ``dead_time_s`` earlier, where the command has ramped down at a steady pace through
+        both windows (and the lag before them: a lagging actuator's answer to a ramp is the
+        ramp, late), in one gear, moving, short of the tyres' limit.  Differences, not
+        levels: road load and grade cancel.  Clipped to ``[1 / mass_ratio_max, 1]``, the
+        bound the margin already assumes; elsewhere the response stays what it was."""
+        cfg = self.cfg
+        if not dt > 0.0:  # the first sample: no interval yet
+            return self.response
+        window = max(1, int(round(cfg.ramp_response_window_s / dt)))
+        delay = int(round(cfg.dead_time_s / dt))
+        span = delay + 2 * window
+        ramp = self._ramp
+        # the command of the sample before this one (what accel_meas answers, late)
+        ramp.append((self._propulsive, accel_meas, gear,
+                     logical_and(v > STANDSTILL_SPEED_MPS, -accel_meas < TYRE_BOUND_SHARE
+                                 * road_decel)))
+        while len(ramp) > span + 1:
+            ramp.popleft()
+        if len(ramp) <= span:
+            return self.response
+        cmd = np.array([r[0] for r in ramp])
+        acc = np.array([r[1] for r in ramp])
+        gears = np.array([r[2] for r in ramp])
+        ok = np.array([r[3] for r in ramp])
+        steps = np.diff(cmd, axis=0)
+        # a steady braking ramp: every step down by at least a quarter of the model's jerk
+        # limit and by no more than the heaviest vehicle's (no full-braking step, no release),
+        # all within 5 % of each other (a ramp that slows as it ends read as a lighter vehicle)
+        low = -cfg.mass_ratio_max * cfg.jerk_max_mps3 * dt * (1.0 + 1e-6)
+        pace = np.median(steps, axis=0)
+        steady = np.all((steps <= -0.25 * cfg.jerk_max_mps3 * dt) & (steps >= low)
+                        & (np.abs(steps - pace) <= 0.05 * np.abs(pace)), axis=0)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            fine = (steady & np.all(ok, axis=0)
+                    & np.all(np.isfinite(acc), axis=0) & np.all(gears == gears[-1], axis=0))
+            d_cmd = cmd[-1 - delay] - cmd[-1 - delay - window]
+            d_acc = acc[-1] - acc[-1 - window]
+            measured = clip(d_acc / np.where(fine, d_cmd, -1.0), 1.0 / cfg.mass_ratio_max, 1.0)
+        learned = where(fine, measured, self.response)
+        return float(learned) if self.batch_shape == () else learned
 
     @property
     def mode(self):
@@ -593,7 +651,7 @@ class Supervisor:
             start = where(isfinite(accel_meas_mps2), accel_meas_mps2, -cfg.decel_max_mps2)
             leaving = logical_and(previous == Mode.OVERRIDE, mode != Mode.OVERRIDE)
             releasing = logical_and(mode == Mode.NOMINAL, logical_or(leaving, self._releasing))
-            max_step = jerk_step(cfg, mode, dt, releasing)
+            max_step = jerk_step(cfg, mode, dt, releasing, self.response)
             accel = where(leaving, minimum(start, cfg.accel_max_mps2), self.accel)
             # no controlled deceleration beyond what the road gives (as reported)
             decel_max = minimum(cfg.decel_max_mps2, maximum(road_decel_mps2, DECEL_FLOOR_MPS2))
@@ -694,6 +752,8 @@ class Supervisor:
             self.response = where(answered, clip(
                 (accel_meas_mps2 + grade_term) / where(answered, self._propulsive, -1.0),
                 1.0 / cfg.mass_ratio_max, 1.0), self.response)
+            if cfg.ramp_response_window_s > 0.0:
+                self.response = self._ramp_response(dt, accel_meas_mps2, v, gear, road_decel)
             requested = (self.accel if torque_request is None
                          else gain * self._input(torque_request))
         d = self.step(dt, gap, v, v_lead, where(isfinite(gain), requested, math.nan),

@@ -284,3 +284,31 @@ def test_controlled_decelerations_ask_no_more_than_the_reported_road():
                         0.0, 0.15)
     assert d.mode == Mode.NOMINAL
     assert -d.accel_cmd_mps2 <= 0.15 * 9.81 + 1e-9
+
+
+@pytest.mark.parametrize('mass_ratio', [1.0, 1.5, 2.0])
+def test_the_jerk_limit_holds_for_the_vehicle_as_it_is(mass_ratio):
+    """A comfort braking's onset ramps at the jerk limit in the model's terms; the response
+    learned from that ramp takes the limit to the vehicle's own terms: a laden truck reached
+    3.5 m/s^2 at half the limit (a partial braking in the ordinary sweep, drive 872)."""
+    request = -8.0 / CFG.gear_gains_nominal[0]  # clipped at the comfort limit, 3.5 m/s^2
+
+    def onset(cfg):
+        out = drive_plant(Supervisor(cfg), 500, mass_ratio, 0.0, request=request)
+        assert all(d.mode == Mode.NOMINAL for _, d in out)
+        accel = [a for a, _ in out]
+        reached = next(k for k, a in enumerate(accel) if a <= -0.97 * CFG.decel_max_mps2) * DT
+        second = int(round(1.0 / DT))  # ISO 15622's jerk: averaged over 1 s
+        jerk = max(abs(accel[k + second] - accel[k]) for k in range(1, len(accel) - second))
+        return reached, jerk
+
+    reached, jerk = onset(CFG)
+    assert jerk <= CFG.jerk_max_mps3 * 1.02  # never beyond the limit, laden or not
+    unladen = 0.97 * CFG.decel_max_mps2 / CFG.jerk_max_mps3
+    if mass_ratio == 1.0:
+        assert reached == pytest.approx(unladen, abs=0.05)
+    else:  # the model's terms alone take mass_ratio times as long; learned, far less
+        alone, jerk_alone = onset(replace(CFG, ramp_response_window_s=0.0))
+        assert jerk_alone == pytest.approx(CFG.jerk_max_mps3 / mass_ratio, rel=0.02)
+        assert alone >= 0.95 * mass_ratio * unladen
+        assert reached <= unladen + CFG.dead_time_s + 2 * CFG.ramp_response_window_s
