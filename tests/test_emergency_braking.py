@@ -102,8 +102,8 @@ def test_the_acc_alone_collides_offline_and_the_series_say_so():
     plain = merged_parameters([shipped_params('supervised'), PLAIN_CTH])
     series = simulate(load_scenario('lead_brake_stop'), loop_configs(plain))
     collision = collision_of(series)
-    assert collision is not None and collision['t_s'] == pytest.approx(15.72)
-    assert collision['relative_speed_mps'] == pytest.approx(5.72, abs=0.01)
+    assert collision is not None and collision['t_s'] == pytest.approx(15.71)
+    assert collision['relative_speed_mps'] == pytest.approx(5.75, abs=0.01)
     k = int(np.flatnonzero(np.isfinite(series['collision_speed']))[0])
     assert k == len(series['t']) - 1, 'the drive ends at the sample of contact'
     assert series['gap_true'][k] == pytest.approx(0.0, abs=1e-9)
@@ -127,11 +127,11 @@ def acc_run(out, *extra):
 def assert_collision_fails(proc, metrics):
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert metrics['ok'] is False
-    assert metrics['collision']['t_s'] == pytest.approx(15.72)
+    assert metrics['collision']['t_s'] == pytest.approx(15.71)
     assert metrics['preventable'] is True and metrics['reference_margin_m'] > 30.0
-    assert 'COLLISION at t = 15.72 s, relative speed 5.72 m/s' in proc.stdout
+    assert 'COLLISION at t = 15.71 s, relative speed 5.75 m/s' in proc.stdout
     assert 'result                  FAILED' in proc.stdout
-    assert metrics['samples'] == 1573, 'the drive ended at the contact'
+    assert metrics['samples'] == 1572, 'the drive ended at the contact'
     assert not [e for e in metrics['errors'] if 'missing' in e or 'lost' in e]
 
 
@@ -149,11 +149,11 @@ def test_a_collision_fails_the_drive_with_a_process_per_node_and_in_acc_analyze(
     assert_collision_fails(proc, metrics)
     assert metrics['node_exit_codes']['vehicle_sim'] == 3, 'the simulator says how it ended'
     report = json.loads((out / 'reports' / 'vehicle_sim.json').read_text())
-    assert report['collision']['t_s'] == pytest.approx(15.72)
+    assert report['collision']['t_s'] == pytest.approx(15.71)
     analysis = subprocess.run([sys.executable, '-m', 'acc_bringup.analyze', str(out),
                                '--no-plots'], capture_output=True, text=True, timeout=120)
     assert analysis.returncode == 1, analysis.stdout + analysis.stderr
-    assert 'COLLISION at t = 15.72 s' in analysis.stdout
+    assert 'COLLISION at t = 15.71 s' in analysis.stdout
     analyzed = json.loads((out / 'analysis' / 'metrics.json').read_text())
     assert analyzed['ok'] is False and analyzed['collision'] == metrics['collision']
     assert analyzed['preventable'] is True

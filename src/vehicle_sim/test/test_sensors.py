@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from acc_common.config import ConfigError
+from vehicle_sim.plant import WorldSim
 from vehicle_sim.scenario import load_scenario, scenario_from_dict
 from vehicle_sim.sensors import Actuator, ActuatorFaults, Sensor, SensorFaults, WhiteNoise
 
@@ -76,6 +77,28 @@ def test_actuator_quantisation_dead_time_and_lag():
     step = [float(lag.apply(np.asarray(1000.0))) for _ in range(50)]
     assert step[-1] == pytest.approx(1000.0 * (1 - math.exp(-0.5 / 0.5)), rel=0.02)
     assert all(b > a for a, b in zip(step, step[1:])), 'first order: no overshoot'
+
+
+def test_the_brakes_build_their_pressure_up_and_let_go_at_once():
+    brakes = Actuator(ActuatorFaults(brake_rise_s=0.4), DT, (), full_braking_nm=-10000.0)
+    onset = [float(brakes.apply(np.asarray(-10000.0))) for _ in range(50)]
+    assert onset[0] == pytest.approx(-10000.0 * DT / 0.4)  # a ramp, not a step
+    assert onset[39] == pytest.approx(-10000.0) and min(onset) == -10000.0
+    assert float(brakes.apply(np.asarray(500.0))) == 500.0  # released (and propulsion) at once
+    assert float(brakes.apply(np.asarray(-100.0))) == -100.0  # within one sample's rise
+    assert float(brakes.apply(np.asarray(-10000.0))) == pytest.approx(-100.0 - 250.0)
+    with pytest.raises(ValueError, match='torque_min_nm'):
+        Actuator(ActuatorFaults(brake_rise_s=0.4), DT)  # no full braking to rise to
+    # in the plant: full braking from cruise reaches the brakes' torque after brake_rise_s
+    truck = load_scenario('truck_brake_laden_flat')
+    assert truck.fault_models.actuator.brake_rise_s == 0.4
+    world = WorldSim(truck)
+    applied = []
+    for _ in range(60):
+        world.advance(truck.torque_min_nm)
+        applied.append(float(world.torque_applied))
+    k = int(round(0.4 / truck.dt_s))
+    assert applied[k - 2] > truck.torque_min_nm and applied[k + 1] == truck.torque_min_nm
 
 
 def _scenario(**extra):

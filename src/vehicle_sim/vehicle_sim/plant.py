@@ -129,7 +129,8 @@ class WorldSim:
         self.collision_t = full(np.nan)       #: time of contact [s] (NaN: none)
         self.collision_speed = full(np.nan)   #: v_ego - v_lead at contact [m/s]
         self.sensors = Sensors(sc.fault_models, sc.dt_s, self.batch_shape)
-        self.actuator = Actuator(sc.fault_models.actuator, sc.dt_s, self.batch_shape)
+        self.actuator = Actuator(sc.fault_models.actuator, sc.dt_s, self.batch_shape,
+                                 sc.torque_min_nm)
         self._measured: tuple[int, Measurement] | None = None
         box = sc.gearbox
         self.gear = (box.initial_gear(self.v_ego) if box is not None

@@ -60,11 +60,14 @@ class ActuatorFaults:
     lag_s: float = 0.0        #: first-order lag time constant [s]
     dead_time_s: float = 0.0  #: pure delay of the command [s]
     quantum_nm: float = 0.0   #: torque resolution [N m]
+    #: the brakes' pressure build-up: from released to full braking (the actuator's
+    #: ``torque_min_nm``) in this long at most, at a constant rate; release is not limited [s]
+    brake_rise_s: float = 0.0
 
     @property
     def active(self) -> bool:
         return bool(np.any(self.lag_s > 0.0) or np.any(self.dead_time_s > 0.0)
-                    or np.any(self.quantum_nm > 0.0))
+                    or np.any(self.quantum_nm > 0.0) or np.any(self.brake_rise_s > 0.0))
 
 
 @dataclass(frozen=True)
@@ -165,11 +168,21 @@ class Sensor:
 class Actuator:
     """The torque actuator: call :meth:`apply` once per sample with the command."""
 
-    def __init__(self, faults: ActuatorFaults, dt_s: float, batch_shape: tuple = ()) -> None:
+    def __init__(self, faults: ActuatorFaults, dt_s: float, batch_shape: tuple = (),
+                 full_braking_nm: float = -math.inf) -> None:
         self.faults = faults
         self.dt_s = dt_s
         self.active = faults.active
         self._state = np.zeros(batch_shape)
+        rise = np.asarray(faults.brake_rise_s, dtype=float)
+        self._rising = bool(np.any(rise > 0.0))
+        if self._rising and not math.isfinite(full_braking_nm):
+            raise ValueError('a brake build-up (brake_rise_s) needs the actuator\'s strongest '
+                             'braking torque (torque_min_nm)')
+        #: the largest growth of the braking torque in one sample [N m] (inf: no build-up)
+        self._rise_step = np.where(rise > 0.0, abs(full_braking_nm) * dt_s
+                                   / np.where(rise > 0.0, rise, 1.0), math.inf)
+        self._braking = np.zeros(batch_shape)  # the braking torque applied last (<= 0)
         self._dead = np.rint(np.asarray(faults.dead_time_s, dtype=float) / dt_s).astype(int)
         self._queue: deque = deque(maxlen=int(np.max(self._dead)) + 1)
         self._quantised = bool(np.any(np.asarray(faults.quantum_nm) > 0.0))
@@ -192,6 +205,10 @@ class Actuator:
             self._state = np.where(lag > 0.0, self._state + self.dt_s / (lag + self.dt_s) * (
                 torque - self._state), self._state)
             torque = np.where(lag > 0.0, self._state, torque)
+        if self._rising:  # the pressure builds up at a bounded rate; it is let go at once
+            braking = np.maximum(np.minimum(torque, 0.0), self._braking - self._rise_step)
+            torque = np.where(torque < 0.0, braking, torque)
+            self._braking = np.minimum(torque, 0.0)
         return torque
 
     def rescale_braking(self, factor: Real) -> None:
@@ -208,6 +225,8 @@ class Actuator:
             self._queue[i] = np.where(queued < 0.0, queued * factor, queued)
         if self._lagged:
             self._state = np.where(self._state < 0.0, self._state * factor, self._state)
+        if self._rising:
+            self._braking = self._braking * factor
 
 
 class Measurement:
@@ -293,12 +312,14 @@ def fault_models_from_spec(sensors: dict | None, actuator: dict | None, where: s
             dropouts=_intervals(spec.get('dropouts', []), at))
     actuator = dict(actuator or {})
     at = f'{where}: actuator'
-    if set(actuator) - {'lag_s', 'dead_time_s', 'quantum_nm'}:
-        raise ConfigError(f'{at}: expected lag_s, dead_time_s, quantum_nm; got '
+    if set(actuator) - {'lag_s', 'dead_time_s', 'quantum_nm', 'brake_rise_s'}:
+        raise ConfigError(f'{at}: expected lag_s, dead_time_s, quantum_nm, brake_rise_s; got '
                           f'{sorted(actuator)}')
     return FaultModels(out, ActuatorFaults(number(actuator, 'lag_s', at, 0.0, 10.0, 0.0),
                                            number(actuator, 'dead_time_s', at, 0.0, 10.0, 0.0),
-                                           number(actuator, 'quantum_nm', at, 0.0, 1e4, 0.0)),
+                                           number(actuator, 'quantum_nm', at, 0.0, 1e4, 0.0),
+                                           number(actuator, 'brake_rise_s', at, 0.0, 10.0,
+                                                  0.0)),
                        seed)
 
 

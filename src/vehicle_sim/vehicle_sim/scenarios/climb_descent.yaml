@@ -30,3 +30,6 @@ powertrain:
   downshift_mps: [5.0, 12.0]
   torque_min_nm: -10000.0
   torque_max_nm: 2500.0
+# air brakes build their pressure up: released to full braking in 0.4 s (UN R13 Annex 6 allows
+# 0.6 s to 75 % of the asymptotic pressure); the plant, not the controller, limits the onset
+actuator: {brake_rise_s: 0.4}

@@ -26,3 +26,6 @@ powertrain:
   torque_max_nm: 2500.0
 faults:
   - {at_s: 15.0, node: adaptive_inner, action: hang}
+# air brakes build their pressure up: released to full braking in 0.4 s (UN R13 Annex 6 allows
+# 0.6 s to 75 % of the asymptotic pressure); the plant, not the controller, limits the onset
+actuator: {brake_rise_s: 0.4}
