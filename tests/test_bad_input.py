@@ -272,6 +272,33 @@ def test_sim_never_applies_a_command_that_is_not_a_wrench(sim):
     assert sim.node.report_extra()['faults']['malformed'] == 2
 
 
+def test_sim_judges_every_copy_of_a_command_never_first_copy_wins(sim):
+    """An impostor racing the real command at the awaited stamp once won by being first, and
+    the rest counted as merely stale.  Now the same value again is a duplicate, another value
+    for a stamp taken a conflict, a stamp not published yet a future command: the last two
+    are alarms (the status says ERROR), and none of them moves the car."""
+    assert sim.wait_answers(topics.EGO_TWIST, 1)
+    cmd = sim.pubs[topics.TORQUE_CMD]
+    cmd.publish(wrench(0, 250.0))
+    assert sim.wait_answers(topics.TRUTH, 2)
+    cmd.publish(wrench(0, 250.0))   # the same again
+    cmd.publish(wrench(0, 1e9))     # another value for t_0
+    cmd.publish(wrench(5 * DT_NS, 1e9))  # a sample not published yet
+    stats = sim.node.stats
+    assert spin_until(sim.executor, lambda: stats['duplicate_commands'] == 1
+                      and stats['conflicting_commands'] == 1
+                      and stats['future_commands'] == 1, 5.0), stats
+    assert as_dict(sim.received[topics.TRUTH][1])['torque_applied_nm'] == 250.0
+    faults = sim.node.report_extra()['faults']
+    assert faults['conflict'] == 1 and faults['future'] == 1
+    from acc_common.node_tools import ERROR
+    level, message, _ = sim.node._report()
+    assert level == ERROR and '1 conflicting and 1 future commands refused' in message
+    cmd.publish(wrench(DT_NS, 300.0))  # the real one of the next sample: applied
+    assert sim.wait_answers(topics.TRUTH, 3)
+    assert as_dict(sim.received[topics.TRUTH][2])['torque_applied_nm'] == 300.0
+
+
 def test_sim_is_paced_by_its_sync_topics_writers_only():
     """An out-of-loop consumer's stamp keeps the lockstep simulator in step (sync_topics): once,
     any writer could stamp /rls/estimate 1000 s ahead and the simulator stopped waiting for the
@@ -304,7 +331,7 @@ def test_sim_is_paced_by_its_sync_topics_writers_only():
         assert spin_until(executor, lambda: sim.stats['malformed_sync'] == 1, 5.0)
         assert latest() == 3 * DT_NS
         faults = sim.report_extra()['faults']
-        assert faults == {'foreign_writer': 1, 'malformed': 1}, faults
+        assert faults == {'foreign_writer': 1, 'conflict': 0, 'future': 0, 'malformed': 1}, faults
         for node in (sim, *writers.values()):
             node.destroy_node()
 
@@ -433,6 +460,30 @@ def test_supervisor_watchdog_answers_a_silent_controller_and_recovers(supervisor
     supervisor.request(5 * DT_NS, 500.0)
     answers = supervisor.answers(6, timeout=3.0)
     assert answers[5]['mode'] == 0.0, 'waiting for the controller again, and it answered'
+
+
+def test_supervisor_judges_every_copy_of_a_request(supervisor):
+    """Two requests for one sample with other values: a conflict (an alarm), and the sample
+    is answered as if none had come (the last command held), never with either copy; the same
+    value again is a duplicate; a second copy after the sample was answered is judged too."""
+    for k in range(2):
+        supervisor.state(k * DT_NS)
+        supervisor.request(k * DT_NS, 500.0)
+    supervisor.answers(2)
+    faults = supervisor.node.inputs.faults
+    supervisor.request(DT_NS, 500.0)  # the answered request again: a duplicate
+    supervisor.request(DT_NS, -3.0)   # ... and another value for it: a conflict
+    assert spin_until(supervisor.h.executor,
+                      lambda: faults['duplicate'] == 1 and faults['conflict'] == 1, 3.0)
+    supervisor.request(2 * DT_NS, 800.0)
+    supervisor.request(2 * DT_NS, 1e9)  # the impostor's, for the same sample
+    assert spin_until(supervisor.h.executor, lambda: faults['conflict'] == 2, 3.0)
+    supervisor.state(2 * DT_NS)
+    answers = supervisor.answers(3)
+    torques = [m.wrench.torque.y for m in supervisor.h.received[topics.TORQUE_CMD]]
+    assert math.isnan(answers[2]['torque_request_nm']), 'neither copy taken'
+    assert torques[2] == torques[1], 'the last command held'
+    assert supervisor.node.stats['late_requests'] == 0
 
 
 def test_outer_loop_refuses_finite_but_impossible_lead_states():

@@ -364,3 +364,33 @@ def test_a_stall_in_real_time_fails_the_drive(tmp_path):
     assert metrics['real_time']['longest_stall_wall_s'] > 1.25  # at twice real time
     assert any(e.startswith('real time: the vehicle went') for e in metrics['errors'])
     assert 'longest stall' in proc.stdout
+
+
+@pytest.mark.parametrize('name', ['intruder', 'vehicle_sim'])
+def test_a_forged_clock_moves_neither_the_fault_injector_nor_the_verdict(tmp_path, name):
+    """One forged /clock (30 s sim, at the start) once injected a scenario's 15 s fault at
+    once.  The injector now follows the simulator's signed state; the forgery is counted where
+    it is recorded, and the drive is not ok."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    forger = Outsider(name)
+    clock = forger.node.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
+    forger.node.create_timer(0.01, lambda: clock.publish(ClockMsg(clock=to_time(30 * 10**9))))
+    forger.start()
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--scenario',
+                               'controller_stops', '--supervisor', '--params', 'supervised',
+                               '--in-process', '--duration', '17', '--out', str(tmp_path),
+                               '--quiet'], capture_output=True, text=True, timeout=300)
+    finally:
+        forger.close()
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    injected = metrics['injected_faults']
+    assert len(injected) == 1 and injected[0]['injected_at_sim_s'] == pytest.approx(15.0,
+                                                                                  abs=0.02)
+    assert proc.returncode == 1 and not metrics['ok'], proc.stdout
+    if name == 'intruder':  # the recorder's writer check names it
+        assert metrics['input_faults']['recorder']['foreign_writer'] > 0
+    else:  # under the simulator's name: more /clock recorded than the simulator published
+        assert any(e.startswith('ATTACK: more messages recorded') and '/clock' in e
+                   for e in metrics['errors']), metrics['errors']
+    assert 'lost' not in ' '.join(metrics['errors'])

@@ -26,6 +26,7 @@ from typing import Any, Sequence
 import yaml
 
 from acc_common.config import ConfigError
+from acc_common.bus import claim_domain, parse_domain
 from acc_common.runtime import EXECUTORS, ensure_loopback
 from vehicle_sim import ending
 
@@ -85,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
                              '(ros2 param set); each one is logged and named in the summary, '
                              'and the drive is not a plain ok. Without it every node refuses '
                              'them')
+    parser.add_argument('--domain', type=parse_domain, default=None, metavar='N|auto',
+                        help='the ROS domain of this drive: auto (default, unless ROS_DOMAIN_ID '
+                             'is set) takes one no other graph on this machine uses; a number '
+                             'is refused while another acc-run holds it')
     parser.add_argument('--unauthenticated', action='store_true',
                         help='no message key for this drive: nothing is signed or verified, '
                              'writers are judged by their node names alone (said in the '
@@ -137,9 +142,10 @@ class Run(Wiring, Launching, Summary):
         args.params = [shipped_params(p) for p in args.params]
         self.n_messages = self.scenario.sample_count + 1
         self.record = not args.no_record
-        if args.out is None:
-            stamp = time.strftime('%Y%m%d-%H%M%S')
-            args.out = Path('runs') / f'{self.scenario.name}-{stamp}'
+        made = args.out is None
+        if made:
+            args.out = unique_run_dir(Path('runs') / f'{self.scenario.name}-'
+                                                     f'{time.strftime("%Y%m%d-%H%M%S")}')
         self.out = Path(args.out)
         from acc_bringup.bag import check_writable
         # before anything starts: fail now, naming the path (logs, reports and the summary go
@@ -191,12 +197,37 @@ class Run(Wiring, Launching, Summary):
         self.sim_ended: str | None = None
         self.sim_collision: dict | None = None  # the simulator's report of a contact
         self.sim_stats: dict[str, Any] = {}  # the simulator's counts (its report)
+        # last: a bus of the drive's own (acc_common.bus), held until execute() ends
+        asked = args.domain if args.domain is not None else os.environ.get('ROS_DOMAIN_ID')
+        try:
+            self.lease = claim_domain(asked or 'auto', str(self.out))
+        except ConfigError:
+            if made:  # refused: leave no empty run directory behind
+                self.out.rmdir()
+            raise
 
     # -- parameters ---------------------------------------------------------------------------
 
 
     # -- execution ----------------------------------------------------------------------------
     def execute(self) -> int:
+        """Drive on the domain leased for it, and let the lease go at the end."""
+        os.environ['ROS_DOMAIN_ID'] = str(self.lease.domain)  # this process and its children
+        if not self.args.quiet:
+            print(f'acc-run: ROS domain {self.lease.domain} (join it: '
+                  f'{self.lease.join_hint()})', flush=True)
+        if self.lease.others:
+            self.warnings.append(f'ROS domain {self.lease.domain} is crowded: '
+                                 f'{self.lease.others} DDS participants of other graphs were on '
+                                 'it at the start (their messages are judged by their MACs; '
+                                 '--domain auto takes a domain of its own)')
+            print(f'acc-run: {self.warnings[-1]}', flush=True)
+        try:
+            return self._execute()
+        finally:
+            self.lease.release()
+
+    def _execute(self) -> int:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
@@ -273,6 +304,20 @@ class Run(Wiring, Launching, Summary):
 
 
 
+def unique_run_dir(path: Path) -> Path:
+    """``path``, or ``path-2``, ``path-3``, ... where it exists: two drives started in the same
+    second get directories of their own (created here, atomically)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        candidate = path if n == 1 else path.with_name(f'{path.name}-{n}')
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            continue
+    raise ConfigError(f'{path}: 999 run directories of this second exist already')
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
@@ -292,6 +337,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'acc-run: {err}', file=sys.stderr)
         return EXIT_USAGE
     code = run.execute()
+    run.lease.release()  # the retry's process takes the domain anew
     if code == EXIT_FAILED and run.start_failed and args.startup_retries > 0:
         return retry_start(run, argv, args.startup_retries)
     return code

@@ -74,24 +74,45 @@ class Launching(RunParts):
         if not self.pending_faults:
             return
         import rclpy
+        from rclpy.serialization import deserialize_message
         from rosgraph_msgs.msg import Clock as ClockMsg
+        from std_msgs.msg import Float64MultiArray
 
         from acc_common import topics
-        from acc_common.conversions import stamp_ns
+        from acc_common.conversions import array_stamp_ns, stamp_ns
 
-        def on_clock(msg: Any) -> None:
+        def due(t_s: float) -> None:
             if self.pending_faults:
-                for fault in self._due_faults(stamp_ns(msg.clock) * 1e-9):
+                for fault in self._due_faults(t_s):
                     inject(fault)
+        key = getattr(self, 'message_key', None)
+        self.forged_clock = 0  # states that did not verify: ignored, counted
+
+        def on_state(data: bytes) -> None:  # the drive's own clock: the simulator's signed state
+            assert key is not None
+            payload = key.verify(topics.VEHICLE_STATE, data)
+            if payload is None:
+                self.forged_clock += 1
+                return
+            due(array_stamp_ns(deserialize_message(payload, Float64MultiArray)) * 1e-9)
+
+        def subscribe(node: Any) -> Any:
+            """Follow the drive's time: with a key, the signed state (a forged /clock, which
+            carries no MAC, moved the injector); unauthenticated, /clock."""
+            if key is not None:
+                return node.create_subscription(Float64MultiArray, topics.VEHICLE_STATE,
+                                                on_state, topics.SAMPLE_QOS, raw=True)
+            return node.create_subscription(ClockMsg, '/clock',
+                                            lambda msg: due(stamp_ns(msg.clock) * 1e-9),
+                                            topics.CLOCK_QOS)
         if not own_thread:
-            self._clock_sub = self.monitor.create_subscription(ClockMsg, '/clock', on_clock,
-                                                               topics.CLOCK_QOS)
+            self._clock_sub = subscribe(self.monitor)
             return
         import threading
 
         from rclpy.executors import SingleThreadedExecutor
         node = rclpy.create_node('acc_run_faults')
-        node.create_subscription(ClockMsg, '/clock', on_clock, topics.CLOCK_QOS)
+        subscribe(node)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         stop = threading.Event()

@@ -77,12 +77,22 @@ def run_platoon(args: Any) -> int:
         print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
               f'{"in one process" if args.in_process else "a process per node"}'
               f'{", recorded" if record else ""}', flush=True)
-    if args.in_process:
-        result = _in_process(args, bag if record else None)
-    else:
-        result = _processes(args, out, bag if record else None)
-        samples = int(result['stats'].get('samples_published', 1))
-        result['sim_time_s'] = (samples - 1) * scenario.dt_s
+    from acc_common.bus import own_domain
+    try:
+        with own_domain(getattr(args, 'domain', None), str(out)) as lease:  # a bus of its own
+            if not args.quiet:
+                print(f'acc-run: ROS domain {lease.domain} (join it: {lease.join_hint()})',
+                      flush=True)
+            if args.in_process:
+                result = _in_process(args, bag if record else None)
+            else:
+                result = _processes(args, out, bag if record else None)
+                samples = int(result['stats'].get('samples_published', 1))
+                result['sim_time_s'] = (samples - 1) * scenario.dt_s
+    except ConfigError as err:
+        print(f'acc-run: {err}', file=sys.stderr)
+        return EXIT_USAGE
+    result['ros_domain_id'] = lease.domain
     return _conclude(args, out, result)
 
 
@@ -317,7 +327,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
                'collision': collision, 'errors': errors,
                'warnings': result.get('warnings', []), 'result': verdict,
                'wall_time_s': wall, 'stats': result.get('stats', {}),
-               'recording': result.get('recording'), 'recorded': recorded, 'lost': lost}
+               'recording': result.get('recording'), 'recorded': recorded, 'lost': lost,
+               'ros_domain_id': result.get('ros_domain_id')}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=1))
     print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
           f'{"in one process" if args.in_process else "a process per node"}, lockstep')

@@ -184,6 +184,8 @@ class Summary(RunParts):
         if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
             self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
                                               'malformed': sum(monitor.malformed.values())})
+        if getattr(self, 'forged_clock', 0):  # states that did not verify, at the injector
+            self._note_faults('acc_run_faults', {'foreign_writer': self.forged_clock})
         alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
                   for node, faults in self.faults.items()}
         alarms = {node: kinds for node, kinds in alarms.items() if kinds}
@@ -192,6 +194,9 @@ class Summary(RunParts):
                                f'malformed input dropped: {alarms}')
         self._judge_parameter_changes(metrics)
         metrics['authenticated'] = not self.args.unauthenticated
+        lease = getattr(self, 'lease', None)
+        if lease is not None:
+            metrics['ros_domain_id'] = lease.domain
         if self.args.unauthenticated:
             self.warnings.append('UNAUTHENTICATED (--unauthenticated): no message was signed or '
                                  'verified; writers were judged by their node names alone')
@@ -254,6 +259,7 @@ class Summary(RunParts):
                 entry.update(published=None, rebuilt_from=source,
                              expected=recorded.get(source, 0))
         lost: dict[str, int] = {}
+        extra: dict[str, int] = {}
         per_sample = sorted(unknown & set(topics_) - {DIAGNOSTICS})
         gaps = self._gaps_before_hang(path, per_sample) if path.is_file() and per_sample else {}
         for topic, entry in topics_.items():
@@ -268,10 +274,15 @@ class Summary(RunParts):
             sent, kept = entry['published'], entry['recorded']
             if sent is None and 'rebuilt_from' in entry and topic not in unknown:
                 sent = entry['expected']
-            if sent is not None and kept is not None and sent != kept:
+            if sent is not None and kept is not None and sent > kept:
                 lost[topic] = sent - kept
+            elif sent is not None and kept is not None and sent < kept:
+                extra[topic] = kept - sent
         if lost and not self.interrupted:
             self.errors.append(f'recording lost messages: {lost}')
+        if extra:  # more than the graph's writers sent: somebody wrote under a trusted name
+            self.errors.append(f'ATTACK: more messages recorded than the graph published, '
+                               f'written under its nodes\' names (forged): {extra}')
         return {'path': str(path), 'topics': topics_,
                 'published': sum(c['published'] or 0 for c in topics_.values()),
                 'recorded': sum(c['recorded'] for c in topics_.values()

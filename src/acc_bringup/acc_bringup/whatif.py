@@ -29,6 +29,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
+
+from acc_common.config import ConfigError
 from mcap.reader import make_reader
 
 from acc_bringup.bag import BagWriter, RecordingError, stamp_reader
@@ -219,11 +221,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         overrides = parse_overrides(args.param)
         check_mcap(args.recording)  # a bad file is one line, before anything starts
-        if args.closed_loop:
+        if args.closed_loop:  # acc-run's own: a domain of its own
             return run_closed_loop(args.recording, args.node, overrides, args.out)
-        result = run_whatif(args.recording, args.node, overrides, args.out)
-    except (ValueError, RecordingError, RecordingReadError, RuntimeError, yaml.YAMLError,
-            OSError) as err:
+        from acc_common.bus import own_domain
+        with own_domain():  # the re-run's node on a bus of its own
+            result = run_whatif(args.recording, args.node, overrides, args.out)
+    except (ConfigError, ValueError, RecordingError, RecordingReadError, RuntimeError,
+            yaml.YAMLError, OSError) as err:
         print(f'acc-whatif: {err}', file=sys.stderr)
         return 2
     print(f'acc-whatif: {args.node} re-run on {result["samples"]} samples in '

@@ -173,3 +173,9 @@ class StampJoiner:
             return
         self.stats.complete += 1
         self._on_complete(stamp_ns, pending.parts)
+
+
+def same_copy(first: float, second: float) -> bool:
+    """Two copies of one number the same (NaN as NaN: a repeated non-finite value is a
+    duplicate, not two versions)."""
+    return first == second or (first != first and second != second)

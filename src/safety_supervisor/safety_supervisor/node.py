@@ -37,12 +37,17 @@ from std_msgs.msg import Float64MultiArray
 from acc_common import topics
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.conversions import FieldPicker, header_ns
+from acc_common.joiner import same_copy
 from acc_common.wire import LabelledInput, LabelledOutput, WrenchOutput
 from acc_common.counting import CountedNode
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer, GuardedInputs
 from acc_common.params import ConfigParameters, declare_plain
 from acc_common.runtime import run_node
 from safety_supervisor.supervisor import Mode, Supervisor, SupervisorConfig
+
+
+#: Answered requests kept to judge later copies of them (samples).
+ANSWERED_KEPT = 64
 
 #: Fields of /safety_supervisor/state after stamp_s.
 STATE_FIELDS = LABELLED_FIELDS[topics.SUPERVISOR_STATE]
@@ -90,6 +95,9 @@ class SafetySupervisorNode(CountedNode):
             self.inputs.foreign)
         #: the requests waiting for their sample: stamp -> (torque, wall time it came)
         self._requests: dict[int, tuple[float, float]] = {}
+        #: the requests of the last samples answered (stamp -> torque), to judge later copies
+        self._answered: dict[int, float] = {}
+        self._conflicted: set[int] = set()  # pending stamps with two different requests
         #: (ns, gap, v, v_lead, gear, accel, grade, friction) waiting for its decision
         self._pending: tuple | None = None
         self._waiting_since: float | None = None  # wall time of the first unanswered state
@@ -155,6 +163,8 @@ class SafetySupervisorNode(CountedNode):
         self.core.reset()
         self._pending = None
         self._requests.clear()
+        self._answered.clear()
+        self._conflicted.clear()
         self._waiting_since = None
         self._last_answered_ns = -1
         self._last_ns = None
@@ -167,6 +177,23 @@ class SafetySupervisorNode(CountedNode):
             self.get_logger().warning('request at t = 0 after a drive: a new drive, state reset')
             self._restart()
         now = self._last_request_wall = time.monotonic()
+        # every copy of a request is judged (no first-copy-wins): the same values again is a
+        # duplicate, other values for a stamp already in are a conflict, which the sample
+        # answers with no request at all (the last command held: neither copy is believed)
+        known = (self._requests[ns][0] if ns in self._requests
+                 else self._answered.get(ns))
+        if known is not None:
+            if same_copy(known, torque):
+                self.inputs.fault('duplicate', f'request for {ns * 1e-9:.3f} s again')
+            else:
+                self.inputs.faults['conflict'] += 1
+                self.get_logger().error(
+                    f'two requests for {ns * 1e-9:.3f} s: {known!r} and {torque!r} N m '
+                    '[conflict]: neither is taken', throttle_duration_sec=1.0)
+                if ns in self._requests:
+                    self._requests[ns] = (math.nan, self._requests[ns][1])
+                    self._conflicted.add(ns)
+            return
         if ns <= self._last_answered_ns:
             self.stats['late_requests'] += 1
             self.get_logger().warning(
@@ -179,6 +206,11 @@ class SafetySupervisorNode(CountedNode):
         self._requests[ns] = (torque, now)
         self._try_answer()
 
+    def _remember(self, ns: int, torque: float) -> None:
+        self._answered[ns] = torque
+        while len(self._answered) > ANSWERED_KEPT:
+            del self._answered[next(iter(self._answered))]
+
     def _try_answer(self) -> None:
         if self._pending is None:
             return
@@ -186,7 +218,10 @@ class SafetySupervisorNode(CountedNode):
         for old in [k for k in self._requests if k < ns]:  # superseded (real time) or stale
             del self._requests[old]
         if ns in self._requests:
-            self._decide(self._requests.pop(ns)[0])
+            torque = self._requests.pop(ns)[0]
+            self._remember(ns, torque)
+            self._decide(None if ns in self._conflicted else torque)
+            self._conflicted.discard(ns)
         elif self._controller_silent:
             self._decide(None)
 

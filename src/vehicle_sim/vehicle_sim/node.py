@@ -51,6 +51,7 @@ from acc_common.config import ConfigError
 from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
 from acc_common.elementwise import any_of
 from acc_common.conversions import MalformedMessage, set_time
+from acc_common.joiner import same_copy
 from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
 from acc_common.writers import is_own
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
@@ -73,6 +74,9 @@ MODES = ('lockstep', 'realtime')
 #: What the simulator counts of untrusted writers (their sum is its ``foreign_writer``): commands,
 #: sync messages (sync_topics) and matched-readers reports not of the node they name.
 FOREIGN = ('foreign_commands', 'foreign_sync', 'foreign_reports')
+
+#: Commands kept per vehicle to judge later copies of them (samples).
+TAKEN_KEPT = 64
 
 #: Exit code of a drive that ended in a collision (vehicle_sim.ending has them all).
 EXIT_COLLISION = ending.EXIT_COLLISION
@@ -196,11 +200,14 @@ class VehicleSimNode(CountedNode):
         self.wall_time_s: float | None = None
         self.stats = {'samples_published': 0, 'commands_applied': 0, 'late_commands': 0,
                       'stale_commands': 0, 'nonfinite_commands': 0,
+                      'duplicate_commands': 0, 'conflicting_commands': 0, 'future_commands': 0,
                       'malformed_commands': 0, 'malformed_sync': 0, **dict.fromkeys(FOREIGN, 0),
                       'longest_stall_s': 0.0, 'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
         self._torque = [0.0] * len(self.vehicles)  # commands being applied (zero-order hold)
+        #: the command taken for each (vehicle, stamp) of the last samples, to judge copies
+        self._taken: dict[tuple[int, int], float] = {}
         self._commands_in: set[int] = set()  # lockstep: vehicles whose command has arrived
         self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
         self._wait_since = 0.0
@@ -442,9 +449,29 @@ class VehicleSimNode(CountedNode):
                                     throttle_duration_sec=1.0)
             return
         torque = numbers[TORQUE_Y]
+        # every copy is judged (no first-copy-wins): a command for a stamp already taken is a
+        # duplicate with the same value, a conflict with another (an alarm: two writers hold
+        # the key, or one is broken); the first stays applied, it cannot be taken back
+        taken = self._taken.get((vehicle, ns))
+        if taken is not None:
+            if same_copy(taken, torque):
+                self.stats['duplicate_commands'] += 1
+            else:
+                self.stats['conflicting_commands'] += 1
+                self.get_logger().error(
+                    f'two commands for {ns * 1e-9:.3f} s: {taken!r} applied, {torque!r} N m '
+                    'refused [conflict]', throttle_duration_sec=1.0)
+            return
         if self.mode == 'realtime':
             self._take_command(torque, ns, vehicle)
             self._rt_command_ns = ns
+            return
+        if (self._awaiting_ns is not None and ns > self._awaiting_ns
+                and vehicle not in self._commands_in):
+            self.stats['future_commands'] += 1  # a sample not published yet: made up
+            self.get_logger().error(f'command stamped {ns * 1e-9:.3f} s, before that sample was '
+                                    f'published ({self._awaiting_ns * 1e-9:.3f} s awaited): '
+                                    'refused [future]', throttle_duration_sec=1.0)
             return
         if ns != self._awaiting_ns or vehicle in self._commands_in:
             self.stats['stale_commands'] += 1
@@ -476,6 +503,9 @@ class VehicleSimNode(CountedNode):
         return True
 
     def _take_command(self, torque: float, ns: int, vehicle: int = 0) -> None:
+        self._taken[(vehicle, ns)] = torque
+        while len(self._taken) > TAKEN_KEPT * len(self.vehicles):
+            del self._taken[next(iter(self._taken))]
         if not math.isfinite(torque):
             self.stats['nonfinite_commands'] += 1
             self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: applying '
@@ -636,6 +666,8 @@ class VehicleSimNode(CountedNode):
             return super().report_extra()
         return {**super().report_extra(), 'stats': dict(self.stats),
                 'faults': {'foreign_writer': sum(self.stats[k] for k in FOREIGN),
+                           'conflict': self.stats['conflicting_commands'],
+                           'future': self.stats['future_commands'],
                            'malformed': (self.stats['malformed_commands']
                                          + self.stats['malformed_sync'])},
                 'collision': self.collision, 'error': self.error,
@@ -679,6 +711,10 @@ class VehicleSimNode(CountedNode):
                 **self.stats, 'collision_t_s': f'{c["t_s"]:.3f}',
                 'collision_relative_speed_mps': f'{c["relative_speed_mps"]:.3f}'}
         foreign = [self.stats[k] for k in FOREIGN]
+        if self.stats['conflicting_commands'] or self.stats['future_commands']:
+            return ERROR, (f'{self.stats["conflicting_commands"]} conflicting and '
+                           f'{self.stats["future_commands"]} future commands refused'), {
+                **self.stats, 't_s': f'{self.world.t:.3f}'}
         if any(foreign):
             text = '{} commands, {} sync messages and {} reports from untrusted writers ignored'
             return ERROR, text.format(*foreign), {**self.stats, 't_s': f'{self.world.t:.3f}'}
