@@ -394,3 +394,62 @@ def test_a_forged_clock_moves_neither_the_fault_injector_nor_the_verdict(tmp_pat
         assert any(e.startswith('ATTACK: more messages recorded') and '/clock' in e
                    for e in metrics['errors']), metrics['errors']
     assert 'lost' not in ' '.join(metrics['errors'])
+
+
+def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path):
+    """An idle impostor named ``rls_monitor`` that only declares parameters (forgetting factor
+    0.5) once set what the recording, and acc-whatif after it, holds as the drive's.  Now the
+    recorder takes each node's own signed announcement: the impostor's parameter service is
+    never asked, its forged announcement (unsigned, and one naming another node) is recorded
+    apart and counted, and the drive is not ok."""
+    import json as json_
+    from std_msgs.msg import String
+
+    from acc_bringup.recording import recorded_parameters
+    impostor = Outsider('rls_monitor')
+    impostor.node.declare_parameter('forgetting_factor', 0.5)
+    said = impostor.node.create_publisher(String, topics.PARAMETERS, topics.PARAMETERS_QOS)
+    said.publish(String(data=json_.dumps({'node': '/rls_monitor',
+                                          'parameters': {'forgetting_factor': 0.5}})))
+    impostor.start()
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
+                               '--duration', '3', '--out', str(tmp_path), '--quiet'],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        impostor.close()
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    params = recorded_parameters(tmp_path)
+    assert set(params) == {'vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor'}
+    assert params['rls_monitor']['forgetting_factor'] == 0.997, 'the node\'s own'
+    assert metrics['input_faults']['recorder']['foreign_writer'] >= 1
+    assert proc.returncode == 1 and not metrics['ok']
+
+
+def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):
+    """One untrusted writer once filled the recording with 100 MiB.  Beyond
+    ``untrusted_max_bytes`` its messages are counted, not kept."""
+    params = tmp_path / 'bound.yaml'
+    params.write_text('recorder:\n  ros__parameters:\n    untrusted_max_bytes: 20000\n')
+    flood = Outsider('flooder')
+    pub = flood.node.create_publisher(Float64MultiArray, topics.VEHICLE_STATE,
+                                      topics.SAMPLE_QOS)
+    junk = labelled_array(STATE_FIELDS)
+    fill(junk, 0, {name: 0.0 for name in STATE_FIELDS})
+    flood.node.create_timer(0.002, lambda: pub.publish(junk))
+    flood.start()
+    out = tmp_path / 'run'
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
+                               '--duration', '4', '--out', str(out), '--params', str(params)],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        flood.close()
+    report = json.loads((out / 'reports' / 'recorder.json').read_text())
+    sent = report['untrusted'][topics.VEHICLE_STATE]
+    not_kept = report['untrusted_not_kept'][topics.VEHICLE_STATE]
+    kept = report['recorded'][UNTRUSTED_PREFIX + topics.VEHICLE_STATE]
+    assert not_kept > 0 and kept + not_kept == sent, report
+    from rclpy.serialization import serialize_message
+    assert kept * len(serialize_message(junk)) <= 20000, 'no more than the bound kept'
+    assert proc.returncode == 1 and 'ATTACK' in proc.stdout

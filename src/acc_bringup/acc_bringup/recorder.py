@@ -54,6 +54,8 @@ GRAPH_TOPICS: dict[str, str] = {
     # knows the parameters the drive ran with, which is what a what-if starts from.
     PARAMETER_EVENTS: 'rcl_interfaces/msg/ParameterEvent',
 }
+#: Topics the recorder reads but does not record, whose untrusted messages it keeps apart.
+APART_TYPES: dict[str, str] = {topics.PARAMETERS: 'std_msgs/msg/String'}
 #: Topics only the supervised graph (acc-run --supervisor) has.
 SUPERVISED_TOPICS = (topics.TORQUE_REQUEST, topics.SUPERVISOR_STATE)
 #: What the recorder records by default: the lesson's graph.
@@ -145,7 +147,7 @@ class RecorderNode(CountedNode):
         compression = declare_plain(self, 'compression', 'zstd', 'Chunk compression: zstd, lz4 '
                                     'or none')
         nodes = declare_plain(self, 'parameter_nodes', ','.join(GRAPH_NODES), 'Nodes whose '
-                              'parameters are fetched once the drive runs and stored in the '
+                              'parameters (as each announces them itself) are stored in the '
                               'recording (metadata "acc_stack/parameters"); comma-separated')
         if not output:
             raise RecordingError('recorder: parameter "output" (bag directory) is required')
@@ -175,6 +177,13 @@ class RecorderNode(CountedNode):
         self.received = self.progress.received
         self._records: dict[str, Any] = {}
         self.untrusted: dict[str, int] = {}  # topic -> messages of untrusted writers kept
+        #: topic -> messages of untrusted writers counted but not kept (beyond the bound)
+        self.untrusted_dropped: dict[str, int] = {}
+        self._untrusted_bytes = 0
+        self._untrusted_max = declare_plain(
+            self, 'untrusted_max_bytes', 16 * 2**20, 'What the recording keeps of untrusted '
+            'writers\' messages at most; beyond, they are only counted (one writer kept '
+            '100 MiB before) [bytes]', 0, 2**40)
         self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
         self._subs = [self._diagnostics_subscription() if t == topics.DIAGNOSTICS
@@ -188,31 +197,40 @@ class RecorderNode(CountedNode):
         self._sim_now = 0
         self._param_nodes = comma_list(nodes)
         self.parameters: dict[str, dict] = {}
-        self._param_clients: list = []
+        if self._param_nodes:
+            self._subs.append(self._parameters_subscription())
         self.get_logger().info(f'recording {len(names)} topics to {self.writer.path}')
 
-    def _fetch_parameters(self) -> None:
-        """Ask every graph node for its parameters (asynchronously; answers come as futures)."""
-        from rclpy.parameter import parameter_value_to_python
-        from rclpy.parameter_client import AsyncParameterClient
-        for name in self._param_nodes:
-            client = AsyncParameterClient(self, name)
-            self._param_clients.append(client)
+    def _parameters_subscription(self):
+        """Each node's parameters from the node itself: its own announcement on
+        ``/acc_graph/parameters`` (signed; with a key, the MAC is the credential), whose
+        writer must be the node it names.  Asking the parameter services took whatever
+        process answered first under a node's name (an idle impostor that only declared
+        parameters set what acc-whatif re-ran with)."""
+        import json
 
-            def got_list(future, client=client, name=name):
-                result = future.result()
-                if result is None:
-                    return
-                names = list(result.result.names)
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
 
-                def got_values(values_future):
-                    response = values_future.result()
-                    if response is not None:
-                        self.parameters[name] = {
-                            n: parameter_value_to_python(v) for n, v in zip(names,
-                                                                             response.values)}
-                client.get_parameters(names).add_done_callback(got_values)
-            client.list_parameters().add_done_callback(got_list)
+        from acc_common.counting import identifying_check, trusted_subscription
+        topic = topics.PARAMETERS
+        wanted = {name.lstrip('/') for name in self._param_nodes}
+
+        def receive(data: bytes, writer: str) -> None:
+            try:
+                said = json.loads(deserialize_message(data, String).data)
+                node, values = str(said['node']), dict(said['parameters'])
+            except Exception:  # noqa: BLE001 - bytes that do not parse: kept apart
+                self._untrusted(topic, f'{writer} (unreadable parameters)', data)
+                return
+            if writer != node:
+                self._untrusted(topic, f'{writer} (parameters of {node})', data)
+                return
+            if node.lstrip('/') in wanted:
+                self.parameters[node.lstrip('/')] = values
+        return trusted_subscription(self, identifying_check(self, [topic]), String, topic,
+                                    receive, topics.PARAMETERS_READER_QOS, self._untrusted,
+                                    with_writer=True, raw=True)
 
     def _untrusted(self, topic: str, writer: str, data: bytes) -> None:
         """A message from a writer the graph does not expect: kept for the forensics, on its
@@ -225,6 +243,14 @@ class RecorderNode(CountedNode):
                                     f'recorded apart on {UNTRUSTED_PREFIX}{topic}')
         if self.error:
             return
+        if self._untrusted_bytes + len(data) > self._untrusted_max:  # counted, not kept
+            if not self.untrusted_dropped:
+                self.get_logger().error(f'untrusted writers sent more than '
+                                        f'{self._untrusted_max} bytes: counted from now on, '
+                                        'no longer recorded')
+            self.untrusted_dropped[topic] = self.untrusted_dropped.get(topic, 0) + 1
+            return
+        self._untrusted_bytes += len(data)
         try:
             record = self._record_for(topic, UNTRUSTED_PREFIX + topic)
             log_ns = self._sim_now if self._sim_time else time.time_ns()
@@ -272,7 +298,7 @@ class RecorderNode(CountedNode):
         channel = channel or topic
         record = self._records.get(channel)
         if record is None:
-            type_name = GRAPH_TOPICS[graph_topic(topic) or topic]
+            type_name = GRAPH_TOPICS.get(graph_topic(topic) or topic) or APART_TYPES[topic]
             infos = self.get_publishers_info_by_topic(topic)
             qos = [qos_dict(i.qos_profile) for i in infos]
             type_hash = str(infos[0].topic_type_hash) if infos else ''
@@ -290,8 +316,6 @@ class RecorderNode(CountedNode):
             if is_clock:  # receive time in sim time: the latest /clock taken in (what rclpy's
                 self._sim_now = header_stamp_ns(data)  # time source does, without its cost)
             log_ns = self._sim_now if self._sim_time else time.time_ns()
-            if topic == topics.CLOCK and not self._param_clients and self._param_nodes:
-                self._fetch_parameters()  # the graph is up: every node answers now
             if self.error:
                 seen(topic, None)
                 return
@@ -376,7 +400,7 @@ class RecorderNode(CountedNode):
                 node: yaml.safe_dump(values, sort_keys=True)
                 for node, values in self.parameters.items()})
         missing = [n for n in self._param_nodes if n not in self.parameters]
-        if missing and self._param_clients:
+        if missing:
             self.get_logger().warning(f'no parameters recorded for {missing}')
         info = self.writer.close()
         self.get_logger().info(
@@ -388,6 +412,7 @@ class RecorderNode(CountedNode):
         recorded = {name: t.count for name, t in self.writer.topics.items()}
         return {**super().report_extra(), 'received': self.received, 'recorded': recorded,
                 'untrusted': dict(self.untrusted),
+                'untrusted_not_kept': dict(self.untrusted_dropped),
                 'faults': {'foreign_writer': sum(self.untrusted.values()),
                            'malformed': sum(self.malformed.values())},
                 'error': self.error, 'path': str(self.writer.path)}

@@ -50,6 +50,13 @@ class CountingPublisher:
         return self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as JSON holds it (arrays as lists)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return [_plain(v) for v in value]
+
+
 def write_report(path: str, node_name: str, published: Counter, extra: dict | None = None) -> None:
     """Write ``{"node", "published": {topic: count}, ...}`` as JSON (for acc-run's summary)."""
     if not path:
@@ -165,6 +172,22 @@ class CountedNode(Node):
         taken and named.  rclpy's parameter services do not say who calls them, so every
         change counts as from outside; the node's own parameters are all read at start-up."""
         self._parameters_locked = True
+        self.announce_parameters()
+
+    def announce_parameters(self) -> None:
+        """Say on ``/acc_graph/parameters`` which parameters this node runs with (JSON
+        ``{"node", "parameters"}``, signed like its other messages, the latest kept for late
+        joiners): the recorder stores a node's parameters from the node itself, not from
+        whichever process answers the parameter services under its name."""
+        from std_msgs.msg import String
+
+        from acc_common import topics
+        if getattr(self, '_parameters_pub', None) is None:
+            self._parameters_pub = CountingPublisher(self, String, topics.PARAMETERS,
+                                                     topics.PARAMETERS_QOS, Counter())
+        values = {name: _plain(p.value) for name, p in sorted(self._parameters.items())}
+        self._parameters_pub.publish(String(data=json.dumps(
+            {'node': self.get_fully_qualified_name(), 'parameters': values})))
 
     def _changes(self, parameters: list) -> tuple[list[dict], str]:
         """The changes asked for, ``{'t_s', 'name', 'value'}`` each, and a line naming them."""
@@ -195,6 +218,7 @@ class CountedNode(Node):
         changes, text = self._changes(parameters)
         self.parameters_tuned.extend(changes)
         self.get_logger().warning(f'tuned while driving (tunable): {text}')
+        self.announce_parameters()
 
     @property
     def writer_check(self):

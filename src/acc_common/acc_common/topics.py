@@ -35,6 +35,9 @@ WRITERS_MATCHED = '/acc_graph/writers_matched'
 #: How far the out-of-loop consumers of acc-run have got (acc_common.node_tools.ProgressReporter):
 #: the recorder's and the live monitor's.  With /rls/estimate, what keeps the lockstep simulator
 #: in step (its ``sync_topics``).
+#: Each node's parameters as it runs with them, announced by the node itself (signed, one per
+#: node, kept for late joiners): what the recorder stores (acc_common.counting.CountedNode).
+PARAMETERS = '/acc_graph/parameters'
 RECORDER_PROGRESS = '/recorder/progress'
 MONITOR_PROGRESS = '/run_monitor/progress'
 
@@ -95,6 +98,11 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 MATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /acc_graph/parameters: each node's latest announcement kept for late joiners.
+PARAMETERS_QOS = MATCHED_QOS
+PARAMETERS_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                   reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
