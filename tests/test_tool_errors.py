@@ -1,7 +1,6 @@
 """Every tool answers bad arguments and bad files with one line and exit 2, never a traceback;
 acc-bag-recover keeps every intact chunk around a damaged one."""
 
-import json
 import os
 import struct
 import subprocess
@@ -94,16 +93,26 @@ def test_acc_run_refuses_bad_files_in_one_line(tmp_path):
 
 
 @pytest.mark.ros
-@pytest.mark.slow
 def test_acc_run_refuses_a_parameter_typo_with_the_nearest_name(tmp_path):
+    """A bad file is exit 2 and one line, before anything starts (it once drove and failed
+    with exit 1)."""
     typo = tmp_path / 'typo.yaml'
     typo.write_text('acc_outer:\n  ros__parameters:\n    time_headway: 2.0\n')
     proc = tool('acc-run', '--params', typo, '--in-process', '--no-record', '--out',
                 tmp_path / 'run')
-    assert proc.returncode == 1, proc.stdout + proc.stderr
-    metrics = json.loads((tmp_path / 'run' / 'metrics.json').read_text())
-    assert any("unknown parameter 'time_headway' (did you mean 'time_headway_s'?)" in e
-               for e in metrics['errors']), metrics['errors']
+    assert_one_line(proc, "acc_outer: unknown parameter 'time_headway' (did you mean "
+                    "'time_headway_s'?)", str(typo))
+    assert not (tmp_path / 'run' / 'metrics.json').exists(), 'nothing driven'
+
+
+@pytest.mark.ros
+def test_acc_whatif_refuses_a_parameter_typo_with_the_nearest_name(tmp_path):
+    """``-p forgetting:=0.99`` once ran 47 s on the default and said it used 0.99."""
+    for extra in ([], ['--closed-loop']):
+        proc = tool('acc-whatif', tmp_path / 'any.mcap', '--node', 'rls_monitor', '-p',
+                    'forgetting:=0.99', '--out', tmp_path / 'out', *extra)
+        assert_one_line(proc, "rls_monitor: unknown parameter 'forgetting' (did you mean "
+                        "'forgetting_factor'?)")
 
 
 def _chunks(data: bytes):

@@ -165,6 +165,10 @@ class Run(Wiring, Launching, Summary):
                 raise ConfigError(f'--params: no node {name!r} in the graph'
                                   + (f' (did you mean {near[0]!r}?)' if near else '')
                                   + f'; nodes: {", ".join(known[:-1])}')
+        from acc_bringup.graph import check_parameter_names
+        for path in args.params:  # a typo in a file is one line before anything starts
+            for node, values in merged_parameters([path]).items():
+                check_parameter_names(node, values, f'--params {path}: ')
         names = [spec.name for spec in self.graph]
         tunable = set(names) | ({RECORDER.name} if self.record else set())
         for name in getattr(args, 'tunable', ()):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import math
 import subprocess
 import sys
 import time
@@ -86,25 +87,36 @@ class Launching(RunParts):
                 for fault in self._due_faults(t_s):
                     inject(fault)
         key = getattr(self, 'message_key', None)
-        self.forged_clock = 0  # states that did not verify: ignored, counted
+        # /clock carries no MAC: with a key the injector's time is the earlier of /clock and
+        # the sample after the simulator's last signed state (a forged /clock of 30 s
+        # injected a 15 s fault at once; the signed state alone lands a hang one sample late
+        # in one process, after the node answered the fault's sample, since /clock comes
+        # before the state of its sample).  A /clock ahead of the state waits for it.
+        times = {'clock': -math.inf, 'state': -math.inf}
+        step = self.scenario.dt_s * 1.5
 
-        def on_state(data: bytes) -> None:  # the drive's own clock: the simulator's signed state
+        def now_s() -> float:
+            if key is None:
+                return times['clock']
+            return min(times['clock'], times['state'] + step)
+
+        def on_state(data: bytes) -> None:
             assert key is not None
             payload = key.verify(topics.VEHICLE_STATE, data)
-            if payload is None:
-                self.forged_clock += 1
-                return
-            due(array_stamp_ns(deserialize_message(payload, Float64MultiArray)) * 1e-9)
+            if payload is not None:  # a forgery is the consumers' and the recorder's to count
+                times['state'] = array_stamp_ns(deserialize_message(payload,
+                                                                    Float64MultiArray)) * 1e-9
+                due(now_s())
+
+        def on_clock(msg: Any) -> None:
+            times['clock'] = stamp_ns(msg.clock) * 1e-9
+            due(now_s())
 
         def subscribe(node: Any) -> Any:
-            """Follow the drive's time: with a key, the signed state (a forged /clock, which
-            carries no MAC, moved the injector); unauthenticated, /clock."""
             if key is not None:
-                return node.create_subscription(Float64MultiArray, topics.VEHICLE_STATE,
-                                                on_state, topics.SAMPLE_QOS, raw=True)
-            return node.create_subscription(ClockMsg, '/clock',
-                                            lambda msg: due(stamp_ns(msg.clock) * 1e-9),
-                                            topics.CLOCK_QOS)
+                node.create_subscription(Float64MultiArray, topics.VEHICLE_STATE, on_state,
+                                         topics.SAMPLE_QOS, raw=True)
+            return node.create_subscription(ClockMsg, '/clock', on_clock, topics.CLOCK_QOS)
         if not own_thread:
             self._clock_sub = subscribe(self.monitor)
             return

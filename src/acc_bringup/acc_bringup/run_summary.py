@@ -184,8 +184,6 @@ class Summary(RunParts):
         if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
             self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
                                               'malformed': sum(monitor.malformed.values())})
-        if getattr(self, 'forged_clock', 0):  # states that did not verify, at the injector
-            self._note_faults('acc_run_faults', {'foreign_writer': self.forged_clock})
         alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
                   for node, faults in self.faults.items()}
         alarms = {node: kinds for node, kinds in alarms.items() if kinds}

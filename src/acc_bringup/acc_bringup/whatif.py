@@ -220,6 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         overrides = parse_overrides(args.param)
+        from acc_bringup.graph import check_parameter_names
+        check_parameter_names(args.node, overrides)
         check_mcap(args.recording)  # a bad file is one line, before anything starts
         if args.closed_loop:  # acc-run's own: a domain of its own
             return run_closed_loop(args.recording, args.node, overrides, args.out)

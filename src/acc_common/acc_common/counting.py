@@ -112,6 +112,32 @@ class CountedNode(Node):
     OUTPUTS: tuple = ()
 
     @classmethod
+    def declared_parameters(cls, name: str | None = None) -> list[str]:
+        """The parameters a node of this class declares (built once, quietly, in a context of
+        its own and destroyed): what a tool checks an override's name against."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.logging import LoggingSeverity, set_logger_level
+        from rclpy.parameter import Parameter
+        ctx = Context()
+        rclpy.init(context=ctx, args=[])
+        try:
+            node_name = name or getattr(cls, 'NODE_NAME', None)
+            if node_name:
+                set_logger_level(node_name, LoggingSeverity.ERROR)
+            build: Any = cls  # a concrete node class: its own __init__ names itself
+            node = build(context=ctx, parameter_overrides=[Parameter('unauthenticated',
+                                                                     value=True)])
+            try:
+                return sorted(node._parameters)
+            finally:
+                node.destroy_node()
+                if node_name:
+                    set_logger_level(node_name, LoggingSeverity.INFO)
+        finally:
+            ctx.try_shutdown()
+
+    @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
         """``(inputs, outputs)`` given the node's ROS parameters (override where they matter)."""
         return cls.INPUTS, cls.OUTPUTS

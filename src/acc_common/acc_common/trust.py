@@ -148,11 +148,14 @@ def load_key_file(path: str | Path) -> MessageKey:
 def drive_key(directory: str | Path | None = None) -> tuple[Path, MessageKey]:
     """A fresh key for one drive: ``(its file, the key)``, the file ``drive.key`` in
     ``directory`` (an earlier drive's replaced) or, without one, in a new private temporary
-    directory (mode 0700, left for the drive's processes; the system's tmp cleaning takes
-    it)."""
+    directory (mode 0700, removed when this process ends: 72 of them, each with a key, had
+    piled up in /tmp)."""
     import tempfile
     if directory is None:
+        import atexit
+        import shutil
         directory = tempfile.mkdtemp(prefix='acc-key-')
+        atexit.register(shutil.rmtree, directory, True)
     path = Path(directory) / 'drive.key'
     path.unlink(missing_ok=True)
     new_key_file(path)

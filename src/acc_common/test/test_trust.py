@@ -65,3 +65,10 @@ def test_each_drive_gets_a_fresh_key(tmp_path):
     assert second.verify(TOPIC, first.sign(TOPIC, b'y' * 40)) is None
     private_path, _ = drive_key()
     assert os.stat(private_path.parent).st_mode & 0o777 == 0o700
+    # ... and gone when the process that made it ends (no key left behind in /tmp)
+    import subprocess
+    import sys
+    made = subprocess.run([sys.executable, '-c', 'from acc_common.trust import drive_key;'
+                           'print(drive_key()[0])'], capture_output=True, text=True,
+                          timeout=60, check=True).stdout.strip()
+    assert made and not os.path.exists(os.path.dirname(made))
