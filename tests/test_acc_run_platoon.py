@@ -85,6 +85,18 @@ def test_what_a_platoon_cannot_do_yet_is_refused_in_one_line(tmp_path, extra, me
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_a_platoon_without_a_scenario_drives_a_strings_test_drive(tmp_path):
+    """``acc-run --platoon 3`` alone once drove the reference scenario, whose lead drives off
+    from rest behind no one, and printed an L2 ratio of 1107 to the car ahead, ``ok``."""
+    out = tmp_path / 'plain'
+    proc = acc_run('--platoon', '2', '--in-process', '--duration', '30', '--out', str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['scenario'] == 'platoon_dip' and metrics['result'] == 'ok'
+    ratios = [car['speed_error_l2_ratio'] for car in metrics['cars']]
+    assert all(0.0 < r < 1.5 for r in ratios), ratios
+
+
 def test_a_scenario_with_a_platoon_section_is_driven_as_that_platoon(tmp_path):
     """platoon_mixed: four different followers (gain, rolling resistance, gap); acc-run needs
     no --platoon for it, and every car is recorded and summarised."""

@@ -44,3 +44,14 @@ def test_the_readme_is_a_front_page_and_the_docs_name_nothing_missing():
         text = doc.read_text(encoding='utf-8')
         assert 'DESIGN.md' not in text, doc
         assert not re.search(r'\bissue #?\d', text), doc
+
+
+def test_every_option_of_acc_run_is_in_the_docs_table():
+    """docs/running.md's option table once lacked --platoon and --quiet."""
+    from acc_bringup.run import build_parser
+    rows = [line for line in (ROOT / 'docs' / 'running.md').read_text().splitlines()
+            if line.startswith('| `--')]
+    options = [a.option_strings[0] for a in build_parser()._actions
+               if a.option_strings and a.option_strings[0] not in ('-h', '--help')]
+    missing = [o for o in options if not any(row.startswith(f'| `{o}') for row in rows)]
+    assert not missing, f'options of acc-run --help missing in docs/running.md: {missing}'

@@ -191,3 +191,19 @@ def test_a_resume_after_the_stacks_parameters_changed_is_refused(tmp_path):
         'stop_decel_mps2: 1.0', 'stop_decel_mps2: 1.5'), encoding='utf-8')
     with pytest.raises(Exception, match='another sweep'):
         Sweep(str(spec), out).run(progress=False)
+
+
+def test_the_replay_hint_names_the_worst_failure_and_the_stack_it_ran():
+    """The falsifier once named a 1 m/s touch (drive 6, smallest gap 0) before a 10 m/s crash
+    (drive 102, also 0) and left out --params supervised."""
+    from importlib import resources
+
+    from acc_bringup.sweep import replay_command, severity
+    spec = load_spec(str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml'))
+    table = {'drive': [6, 102, 7, 8], 'collision': [True, True, False, False],
+             'collision_speed_mps': [1.0, 10.0, float('nan'), float('nan')],
+             'min_gap_m': [0.0, 0.0, 1.2, 0.4]}
+    order = sorted(range(4), key=lambda i: severity(table, i))
+    assert [table['drive'][i] for i in order] == [102, 6, 8, 7]
+    line = replay_command(spec, 'failures/drive-102.yaml')
+    assert line == 'acc-run --scenario failures/drive-102.yaml --params supervised --supervisor'

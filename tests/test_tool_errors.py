@@ -150,3 +150,14 @@ def test_acc_bag_recover_keeps_every_intact_chunk_around_a_damaged_one(reference
     # the damaged original: acc-analyze skips the chunk, says so, and reads the rest
     direct = tool('acc-analyze', damaged, '--no-plots', '--out', tmp_path / 'direct')
     assert direct.returncode == 0 and 'WARNING' in direct.stderr and 'chunk' in direct.stderr
+
+
+@pytest.mark.ros
+def test_acc_run_quiet_prints_the_summary_only(tmp_path):
+    """``--quiet`` once still printed the in-process nodes' and the recorder's INFO lines."""
+    proc = tool('acc-run', '--in-process', '--duration', '1', '--out', tmp_path / 'q',
+                '--quiet')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert '[INFO]' not in proc.stdout + proc.stderr
+    assert proc.stdout.startswith('acc-run: scenario ')
+    assert 'result                  ok' in proc.stdout

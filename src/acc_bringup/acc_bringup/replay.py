@@ -91,7 +91,7 @@ def _messages(reader, file, topics, begin):
     :class:`RecordingReadError` (after everything before it was published)."""
     try:
         yield from reader.iter_messages(topics=list(topics) if topics else None,
-                                        start_time=begin, log_time_order=True)
+                                        starting_at=begin, log_time_order=True)
     except RecordingReadError:
         raise
     except Exception as err:  # noqa: BLE001 - mcap, zstd and struct errors of a bad file

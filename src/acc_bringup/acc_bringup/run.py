@@ -42,8 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='acc-run', description='Drive a scenario with the ACC node graph and summarise it.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument('--scenario', default='reference',
-                        help='shipped scenario name or path of a scenario YAML file')
+    parser.add_argument('--scenario', default=None,
+                        help='shipped scenario name or path of a scenario YAML file (default: '
+                             'reference; with --platoon, platoon_dip, a string\'s test drive)')
     parser.add_argument('--params', action='append', default=[], metavar='FILE',
                         help='ROS parameters YAML (node_name: ros__parameters: ...), or the '
                              'name of a shipped one (supervised); repeatable')
@@ -135,6 +136,7 @@ class Run(Wiring, Launching, Summary):
     def __init__(self, args: argparse.Namespace) -> None:
         from vehicle_sim.scenario import load_scenario
         self.args = args
+        args.scenario = args.scenario or 'reference'
         self.scenario = load_scenario(args.scenario)
         if args.duration > 0:
             self.scenario = type(self.scenario)(**{**self.scenario.__dict__,
@@ -259,6 +261,9 @@ class Run(Wiring, Launching, Summary):
         wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))
         ros_args = self.ros_args(wiring)
         rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+        if self.args.quiet:  # the summary only: this process's nodes say warnings and errors
+            from rclpy.logging import LoggingSeverity, set_logger_level
+            set_logger_level('', LoggingSeverity.WARN)
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT,
                                                                    signal.SIGTERM)}
         try:
@@ -325,6 +330,10 @@ def unique_run_dir(path: Path) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if args.scenario is None:  # the reference drive; a platoon's: one whose lead dips (the
+        # reference's lead drives off from 0 m/s behind no one: a ratio of 1107 to the car
+        # ahead, printed as ok)
+        args.scenario = 'platoon_dip' if args.platoon else 'reference'
     if not args.platoon:  # a scenario with a platoon section is a platoon's drive
         from vehicle_sim.platoon import section_vehicles
         args.platoon = section_vehicles(args.scenario)

@@ -500,6 +500,22 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
                            '[{elapsed}<{remaining}, {rate_fmt}]')
 
 
+def replay_command(spec: SweepSpec, path: Path | str) -> str:
+    """The acc-run line that drives a failing drive's scenario file as the sweep drove it
+    (its parameter files and supervisor too: without them the hint drove another stack)."""
+    return (f'acc-run --scenario {path} ' + ' '.join(f'--params {p}' for p in spec.params)
+            + (' --supervisor' if spec.supervisor else '')).strip()
+
+
+def severity(columns: dict, i: int) -> tuple:
+    """Sort key, worst first: collisions by their speed (every one has a smallest gap of
+    0, so the gap alone put a 1 m/s touch before a 10 m/s crash), then the smallest gap."""
+    speed = columns.get('collision_speed_mps', [math.nan] * (i + 1))[i]
+    if bool(columns['collision'][i]):
+        return (0, -(speed if math.isfinite(speed) else math.inf))
+    return (1, columns['min_gap_m'][i])
+
+
 def write_failures(spec: SweepSpec, table, out: Path, limit: int = 1000) -> list[Path]:
     """A scenario file per failing drive (the worst first, at most ``limit``)."""
     from vehicle_sim.families import member_dict
@@ -508,7 +524,7 @@ def write_failures(spec: SweepSpec, table, out: Path, limit: int = 1000) -> list
     folder.mkdir(exist_ok=True)
     columns = table.to_pydict() if hasattr(table, 'to_pydict') else table
     rows = [i for i, v in enumerate(columns['verdict']) if v == 'fail']
-    rows.sort(key=lambda i: columns['min_gap_m'][i])
+    rows.sort(key=lambda i: severity(columns, i))
     written = []
     for i in rows[:limit]:
         index = int(columns['drive'][i])
@@ -520,9 +536,8 @@ def write_failures(spec: SweepSpec, table, out: Path, limit: int = 1000) -> list
                                f'{bool(columns["collision"][i])}')
         path = folder / f'drive-{index}.yaml'
         with open(path, 'w', encoding='utf-8') as handle:
-            handle.write(f'# Replay through the graph, recorded:\n#   acc-run --scenario {path} '
-                         + ' '.join(f'--params {p}' for p in spec.params)
-                         + (' --supervisor' if spec.supervisor else '') + '\n')
+            handle.write(f'# Replay through the graph, recorded:\n#   '
+                         f'{replay_command(spec, path)}\n')
             yaml.safe_dump(data, handle, sort_keys=False)
         written.append(path)
     return written
@@ -634,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'acc-sweep: table {results}, report {args.out / "report.md"}')
     if summary['fail']:
         print(f'acc-sweep: FAILED: {summary["fail"]} preventable drives without the margin; '
-              f'replay: acc-run --scenario {failures[0]} ...', file=sys.stderr)
+              f'the worst: {replay_command(sweep.spec, failures[0])}', file=sys.stderr)
         return 1
     return 0
 
@@ -660,8 +675,8 @@ def _main_falsify(args) -> int:
           f'{worst["verdict"]}) found after {worst["found_after_drives"]} drives: '
           + ', '.join(f'{d.name}={worst[d.name]:.4g}' for d in spec.dimensions))
     if worst['verdict'] == 'fail':
-        print(f'acc-sweep: FAILED: a preventable drive without the margin; replay: '
-              f'acc-run --scenario {failures[0]}', file=sys.stderr)
+        print(f'acc-sweep: FAILED: a preventable drive without the margin; the worst: '
+              f'{replay_command(spec, failures[0])}', file=sys.stderr)
         return 1
     return 0
 

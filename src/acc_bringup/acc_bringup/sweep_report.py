@@ -144,9 +144,8 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
         lines += [f'![{path.stem}]({path.name})', '']
     if failures:
         lines += ['## Failures (worst first)', '']
-        lines += [f'- `{p}`: `acc-run --scenario {p} '
-                  + ' '.join(f'--params {q}' for q in spec.params)
-                  + (' --supervisor' if spec.supervisor else '') + '`' for p in failures[:20]]
+        from acc_bringup.sweep import replay_command
+        lines += [f'- `{p}`: `{replay_command(spec, p)}`' for p in failures[:20]]
         if len(failures) > 20:
             lines.append(f'- ... {len(failures) - 20} more in `failures/`')
         lines.append('')
