@@ -3,6 +3,7 @@ report and failure files; resumable; the same table on local processes and on Da
 falsification; and one-line errors for bad specs."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -129,6 +130,50 @@ def test_a_killed_sweep_resumes_without_running_a_drive_twice(tmp_path, swept):
     with pytest.raises(Exception, match='another sweep'):
         Sweep(str(write_spec(tmp_path, sampling={'method': 'lhs', 'drives': 24, 'seed': 6})),
               out).run(progress=False)
+
+
+def _running(pid: int) -> bool:
+    try:
+        return open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def test_a_killed_sweep_leaves_no_worker_behind(tmp_path):
+    spec = write_spec(tmp_path, sampling={'method': 'lhs', 'drives': 64, 'seed': 9})
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.sweep', str(spec), '--out',
+                             str(out), '--no-progress', '--no-plots', '--workers', '2'],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def children():
+        kids = []
+        for pid in filter(str.isdigit, os.listdir('/proc')):
+            try:
+                stat = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+                worker = b'spawn_main' in open(f'/proc/{pid}/cmdline', 'rb').read()
+            except OSError:  # gone meanwhile
+                continue
+            if int(stat[1]) == proc.pid and stat[0] != 'Z' and worker:  # a pool worker
+                kids.append(int(pid))
+        return kids
+    try:
+        deadline = time.monotonic() + 120
+        while len(children()) < 2:  # the pool's workers are up
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.05)
+        workers = children()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 20
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        alive = [pid for pid in workers if _running(pid)]
+        time.sleep(0.1)
+    assert not alive, f'workers {alive} outlived their sweep'
 
 
 def test_local_processes_and_dask_give_the_same_table(tmp_path, swept):

@@ -445,8 +445,13 @@ class Sweep:
     def _run_processes(self, workers: int, unit, bounds, todo, bar) -> None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
+        from acc_bringup.run_common import die_with_parent
         context = multiprocessing.get_context('spawn')  # no forked DDS or thread state
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        # a worker ends with the sweep, however the sweep ends (a SIGKILLed sweep once left
+        # its workers running)
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                 initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(_chunk_task, self.spec_path, unit[bounds[k][0]:bounds[k][1]],
                                    np.arange(*bounds[k])): k for k in todo}
             for future in as_completed(futures):
