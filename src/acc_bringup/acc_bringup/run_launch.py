@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 
+from acc_common import topics
 from acc_common.config import ConfigError
 from acc_common.runtime import TEARDOWN_LIMIT_S, TEARDOWN_MARK
 
@@ -52,6 +53,29 @@ def teardown_warning(name: str, log: Path) -> str:
     """What the summary says of a node that :func:`teardown_hung`."""
     return (f'{name} hung in rclpy\'s teardown after writing its report and ended itself '
             f'after {TEARDOWN_LIMIT_S:.0f} s; its stacks are in {log}')
+
+
+class DriveProgress:
+    """A progress bar of the drive in sim time (tqdm), on a terminal only and never with
+    ``--quiet``: a drive takes from seconds to minutes, and the summary comes at the end."""
+
+    def __init__(self, total_s: float, enabled: bool) -> None:
+        from tqdm import tqdm
+        self._bar = tqdm(total=round(total_s, 2), unit='s sim', desc='acc-run: drive',
+                         disable=not enabled, leave=False, dynamic_ncols=True,
+                         bar_format='{desc} {n:.1f}/{total:.1f} s sim |{bar}| '
+                                    '[{elapsed}<{remaining}]')
+
+    def update(self, t_s: float) -> None:
+        if not self._bar.disable and t_s > self._bar.n:
+            self._bar.update(round(min(t_s, self._bar.total) - self._bar.n, 2))
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def drive_progress(args: Any, total_s: float) -> DriveProgress:
+    return DriveProgress(total_s, sys.stdout.isatty() and not args.quiet)
 
 
 class Launching(RunParts):
@@ -193,13 +217,16 @@ class Launching(RunParts):
         def hang(fault: Any) -> None:  # the node is no longer executed: alive, but silent
             executor.remove_node(by_name[fault.node])
         self._follow_clock(hang)
+        bar = drive_progress(self.args, self.scenario.duration_s)
         try:
             while not sim.done.done() and not self.interrupted:
+                bar.update(float(sim.world.t))
                 try:
                     executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
                 except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
                     self.errors.append(f'a node raised {type(err).__name__}: {err}')
                     break
+            bar.close()
             self._note_sim_end(sim.collision, sim.stats)
             deadline = time.monotonic() + 10.0
             expected = self.expected_topics(self.hung)
@@ -286,8 +313,12 @@ class Launching(RunParts):
                 os.kill(procs[fault.node].pid,
                         signal.SIGSTOP if fault.action == 'hang' else signal.SIGKILL)
             self._follow_clock(inject, own_thread=True)
+            bar = drive_progress(self.args, self.scenario.duration_s)
+            dt = self.scenario.dt_s
             while not self.interrupted:
                 spin(0.05)
+                bar.update(recorder._sim_now * 1e-9 if recorder is not None
+                           else self.monitor.counts.get(topics.VEHICLE_STATE, 0) * dt)
                 if sim.poll() is not None:
                     break
                 dead = [n for n, p in procs.items() if p.poll() is not None]
@@ -298,6 +329,7 @@ class Launching(RunParts):
                     break
                 if recorder is not None and recorder.error:
                     break
+            bar.close()
             deadline = time.monotonic() + 10.0
             expected = self.expected_topics(self.hung)
             while (sim.returncode == 0 and not self.interrupted
