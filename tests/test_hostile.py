@@ -32,7 +32,7 @@ from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_arr
 from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
 from acc_common.fields import LABELLED_FIELDS
 from acc_common.trust import new_key_file
-from acc_common.writers import UNTRUSTED_PREFIX
+from acc_common.trust import UNTRUSTED_PREFIX
 from rostools import Outsider
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario
@@ -409,12 +409,13 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     impostor = Outsider('rls_monitor')
     impostor.node.declare_parameter('forgetting_factor', 0.5)
     said = impostor.node.create_publisher(String, topics.PARAMETERS, topics.PARAMETERS_QOS)
-    said.publish(String(data=json_.dumps({'node': '/rls_monitor',
-                                          'parameters': {'forgetting_factor': 0.5}})))
+    forged = String(data=json_.dumps({'node': '/rls_monitor',
+                                      'parameters': {'forgetting_factor': 0.5}}))
+    impostor.node.create_timer(0.05, lambda: said.publish(forged))  # all through the drive
     impostor.start()
     try:
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '3', '--out', str(tmp_path), '--quiet'],
+                               '--duration', '20', '--out', str(tmp_path), '--quiet'],
                               capture_output=True, text=True, timeout=300)
     finally:
         impostor.close()
@@ -441,7 +442,7 @@ def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):
     out = tmp_path / 'run'
     try:
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '4', '--out', str(out), '--params', str(params)],
+                               '--duration', '20', '--out', str(out), '--params', str(params)],
                               capture_output=True, text=True, timeout=300)
     finally:
         flood.close()

@@ -35,7 +35,7 @@ SUPERVISOR = NodeSpec('safety_supervisor', 'safety_supervisor.node', 'SafetySupe
 
 #: Parameters the supervised graph gives its nodes (the wiring, not tuning).
 #: The consumers of /powertrain/torque_cmd then trust the supervisor's command, not the
-#: inner loop's (acc_common.writers).
+#: inner loop's (acc_common.trust).
 SUPERVISED_WIRING: dict[str, dict[str, Any]] = {
     'adaptive_inner': {'supervised': True, 'use_powertrain_status': True},
     'vehicle_sim': {'trusted_writers': f'{topics.TORQUE_CMD}=safety_supervisor'},
@@ -173,7 +173,7 @@ def platoon_start_condition(n: int, extra_subscriptions: Iterable[str] = (),
 def platoon_trusted_writers(inputs: Iterable[str], simulator: str = '/vehicle_sim') -> str:
     """``trusted_writers`` for a car's node in a platoon: what the simulator publishes comes
     from ``simulator`` (outside the car's namespace); the car's own nodes keep the defaults."""
-    from acc_common.writers import DEFAULT_WRITERS
+    from acc_common.trust import DEFAULT_WRITERS
     return ','.join(f'{t}={simulator}' for t in inputs
                     if DEFAULT_WRITERS.get(t) == ('vehicle_sim',))
 
@@ -185,7 +185,7 @@ def platoon_recorder_params(n: int, supervised: bool = False) -> dict[str, str]:
     writer it trusts on each: the simulator for what it publishes, the car's own node for the
     rest (the supervisor for the command when ``supervised``)."""
     from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
-    from acc_common.writers import DEFAULT_WRITERS
+    from acc_common.trust import DEFAULT_WRITERS
     recorded, followed, trusted = [], [], []
     writers = dict(DEFAULT_WRITERS)
     if supervised:

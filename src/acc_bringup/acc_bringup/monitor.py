@@ -150,8 +150,8 @@ class RunMonitor(Node):
         self.untrusted: Counter = Counter()
         self.malformed: Counter = Counter()
         if watch_series:
-            from acc_common.counting import trusted_subscription, writers_of
-            from acc_common.writers import WriterCheck, trusted_writers
+            from acc_common.trust import trusted_subscription, writers_of
+            from acc_common.trust import WriterCheck, trusted_writers
             check = WriterCheck(trusted_writers(trusted, self.watched),
                                 lambda t: writers_of(self, topics.local(t)),
                                 self.get_namespace())

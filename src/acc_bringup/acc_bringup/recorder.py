@@ -26,7 +26,7 @@ from acc_common.derived import SerializedDerived, source_of
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
-from acc_common.writers import UNTRUSTED_PREFIX
+from acc_common.trust import UNTRUSTED_PREFIX
 
 PROGRESS = topics.RECORDER_PROGRESS
 PARAMETER_EVENTS = '/parameter_events'
@@ -212,7 +212,7 @@ class RecorderNode(CountedNode):
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import String
 
-        from acc_common.counting import identifying_check, trusted_subscription
+        from acc_common.trust import identifying_check, trusted_subscription
         topic = topics.PARAMETERS
         wanted = {name.lstrip('/') for name in self._param_nodes}
 
@@ -270,8 +270,8 @@ class RecorderNode(CountedNode):
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
 
-        from acc_common.counting import identifying_check, trusted_subscription
-        from acc_common.writers import is_own
+        from acc_common.trust import identifying_check, trusted_subscription
+        from acc_common.trust import is_own
         topic = topics.DIAGNOSTICS
         record = self._callback(topic)
         if self.writer_check.allowed is None:  # trusted_writers "*": every writer

@@ -159,7 +159,7 @@ class CountedNode(Node):
         self._trusted_text = declare_plain(
             self, 'trusted_writers', '', 'Writers this node accepts on its inputs, over the '
             'graph\'s defaults: "/topic=node[|node...],..."; "*" accepts any writer (see '
-            'acc_common.writers)')
+            'acc_common.trust)')
         self._writer_check = None
         self._tunable = declare_plain(
             self, 'tunable', False, 'Accept parameter changes from outside once the drive has '
@@ -248,10 +248,11 @@ class CountedNode(Node):
 
     @property
     def writer_check(self):
-        """The :class:`~acc_common.writers.WriterCheck` of this node's inputs."""
+        """The :class:`~acc_common.trust.WriterCheck` of this node's inputs."""
         if self._writer_check is None:
             from acc_common.config import ConfigError
-            from acc_common.writers import WriterCheck, WritersError, trusted_writers
+            from acc_common.trust import (WriterCheck, WritersError, trusted_writers,
+                                          writers_of)
             inputs = self.io(self._param_values())[0]
             try:
                 allowed = trusted_writers(self._trusted_text, inputs)
@@ -269,6 +270,7 @@ class CountedNode(Node):
                                     **kwargs):
         """A subscription that hands ``callback(msg)`` only the messages of ``topic`` whose
         writer this node trusts (see :func:`trusted_subscription`)."""
+        from acc_common.trust import trusted_subscription
         return trusted_subscription(self, self.writer_check, msg_type, topic, callback, qos,
                                     on_reject, **kwargs)
 
@@ -353,145 +355,3 @@ class CountedNode(Node):
                          {**self.report_extra(), **({'unacknowledged': late} if late else {})})
         finally:
             super().destroy_node()
-
-
-def writers_of(node: Node, topic: str):
-    """``(node_name, fully_qualified_name, gid_bytes)`` of every writer of ``topic`` (a name
-    relative to the node's namespace, or absolute) the graph knows now (the lookup of
-    :class:`acc_common.writers.WriterCheck`)."""
-    for info in node.get_publishers_info_by_topic(topic):
-        ns = info.node_namespace.rstrip('/')
-        yield info.node_name, f'{ns}/{info.node_name}', bytes(info.endpoint_gid)
-
-
-def identifying_check(node: Node, names: Any) -> Any:
-    """A :class:`~acc_common.writers.WriterCheck` that trusts every writer of the topics
-    ``names`` whose node the graph knows, and names it (for a consumer that judges a message
-    by its writer, with :func:`trusted_subscription`'s ``with_writer``)."""
-    from acc_common.topics import local
-    from acc_common.writers import ANYONE, WriterCheck
-    return WriterCheck({t: [ANYONE] for t in names}, lambda t: writers_of(node, local(t)),
-                       node.get_namespace())
-
-
-def trusted_subscription(node: Node, check: Any, msg_type: Any, topic: str, callback: Any,
-                         qos: Any, on_reject: Any, with_writer: bool = False,
-                         **kwargs: Any) -> Any:
-    """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
-    whose writer ``check`` (a :class:`~acc_common.writers.WriterCheck`) trusts, and calls
-    ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
-    ``create_subscription`` (e.g. ``raw``).  With ``with_writer`` it calls
-    ``callback(msg, writer)``, the writer's fully qualified node name.
-
-    The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
-    deliver a writer's first messages before the ROS graph knows the node that made it; those
-    are held, in order, and judged once it does (asked again on every message, and every 20 ms
-    by one timer of the node that runs only while something is held), or rejected after
-    ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
-    callback with one ``(msg, info)`` tuple where the other executors pass two arguments, so
-    the callback takes both forms.
-
-    With the node's ``message_key`` (acc_common.trust) the MAC is judged first, on the bytes
-    (the subscription takes them raw and deserializes what verifies, unless ``raw`` was
-    asked): a message that does not verify is rejected at once, its writer named ``... (no
-    valid MAC)``, and never waits behind or holds another; one that verifies is taken at once
-    where the graph does not know its writer's node yet (the MAC is the credential; a consumer
-    that needs the writer's name, ``with_writer``, waits for it as before), and the writer's
-    name is checked as a second line where it is known.
-    """
-    import time
-    from collections import deque
-
-    from rclpy.serialization import deserialize_message
-    from rclpy.subscription import Subscription
-
-    from acc_common.topics import local
-    from acc_common.trust import UNSIGNED_TOPICS
-    from acc_common.writers import IDENTIFY_TIMEOUT_S
-    held: deque[tuple[bytes, Any, float]] = deque()  # (gid, msg, wall time) held, in order
-    key = getattr(node, 'message_key', None)
-    if key is not None and node.resolve_topic_name(local(topic)) in UNSIGNED_TOPICS:
-        key = None
-    # what verified is taken from a writer the graph does not know yet: the MAC is the
-    # credential (a consumer that needs the writer's name waits for it)
-    take_unknown = key is not None and not with_writer
-
-    def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
-        verdict, who = check.verdict(topic, gid)
-        if verdict == 'unknown' and not take_unknown and now - since < IDENTIFY_TIMEOUT_S:
-            return False
-        if verdict == 'trusted' or verdict == 'unknown' and take_unknown:
-            if with_writer:
-                callback(msg, who)
-            else:
-                callback(msg)
-        else:
-            check.rejected[(topic, who)] += 1
-            on_reject(topic, who, msg)
-        return True
-
-    def release() -> bool:
-        """Judge what is held, in order; True while something is still held."""
-        now = time.monotonic()
-        while held and dispatch(held[0][0], held[0][1], held[0][2], now):
-            held.popleft()
-        return bool(held)
-
-    retry = _held_retry(node)
-    retry.releases.append(release)
-    raw = kwargs.pop('raw', False)
-    name = ['']  # the subscription's topic, fully qualified: what the writer signed
-
-    def receive(*args: Any) -> None:
-        msg, info = args if len(args) == 2 else args[0]
-        gid_info = info.get('publisher_gid') if info else None
-        gid = bytes(gid_info['data']) if gid_info else b''
-        now = time.monotonic()
-        if key is not None:  # the MAC first: what does not verify waits for nothing
-            payload = key.verify(name[0], msg)
-            if payload is None:
-                who = f'{check.verdict(topic, gid)[1]} (no valid MAC)'
-                check.rejected[(topic, who)] += 1
-                on_reject(topic, who, msg if raw else None)
-                return
-            msg = payload if raw else deserialize_message(payload, msg_type)
-        if held:
-            held.append((gid, msg, now))
-            release()
-        elif not dispatch(gid, msg, now, now):
-            held.append((gid, msg, now))
-            retry.wake()
-    sub = node.create_subscription(msg_type, local(topic), receive, qos,
-                                   raw=raw or key is not None, **kwargs)
-    sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
-    name[0] = sub.topic_name
-    return sub
-
-
-class _HeldRetry:
-    """One 20 ms timer per node that judges the held messages of all its trusted
-    subscriptions again; cancelled while nothing is held (no wake-ups in a normal drive)."""
-
-    def __init__(self, node: Node) -> None:
-        from rclpy.clock import Clock, ClockType
-        self.releases: list = []
-        self.timer = node.create_timer(0.02, self._tick,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.timer.cancel()
-
-    def wake(self) -> None:
-        if self.timer.is_canceled():
-            self.timer.reset()
-
-    def _tick(self) -> None:
-        still = [release() for release in self.releases]  # every queue, in its order
-        if not any(still):
-            self.timer.cancel()
-
-
-def _held_retry(node: Node) -> _HeldRetry:
-    retry = getattr(node, '_acc_held_retry', None)
-    if retry is None:
-        retry = _HeldRetry(node)
-        setattr(node, '_acc_held_retry', retry)
-    return retry

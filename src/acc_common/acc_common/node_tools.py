@@ -25,7 +25,7 @@ from acc_common.joiner import StampJoiner
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
 #: Fault kinds counted by every node.  ``foreign_writer``: a message from a writer the node
-#: does not trust (acc_common.writers); ``conflict``: two different messages on one topic for
+#: does not trust (acc_common.trust); ``conflict``: two different messages on one topic for
 #: one sample; ``future``: a stamp too far ahead; ``malformed``: a message that cannot be read
 #: (a labelled array with other labels, a wrong length, a NaN stamp); ``implausible``: a finite
 #: value outside physical ranges (acc_common.plausible).

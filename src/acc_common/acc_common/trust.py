@@ -1,5 +1,5 @@
 """Message authentication on the graph's bus, as AUTOSAR SecOC does where the transport has none
-(no ROS import).
+(the cores need no ROS graph).
 
 Fast DDS as PyPI ships it has no security plugins (docs/threat_model.md), so a node name is all
 DDS says of a writer, and any process on the domain can take one.  Each drive gets a fresh key
@@ -22,6 +22,15 @@ message, which every consumer already holds against the last sample (a replayed 
 What it does not stop: a process running as the same user can read the key file (the threat
 model says so); a message whose bytes and MAC are copied unchanged onto the same topic is the
 same message (the consumers' stamp rules judge it).
+
+**Who may write what** (:class:`WriterCheck`, :data:`DEFAULT_WRITERS`) is the second line: each
+consumer also checks the *writer* of every message, the endpoint GID DDS delivers with it,
+looked up in the ROS graph; its node must be one the graph's wiring expects on the topic (or the
+node's ``trusted_writers``).  A node name is not a credential (any process can take one): the
+MAC is.  :func:`trusted_subscription` is the one interface every consumer uses for both (a
+node's ``create_trusted_subscription``); publishers sign through
+:class:`acc_common.counting.CountingPublisher`.  Everything here but that subscription works
+without a ROS graph (the graph lookup is injected), so it is testable alone.
 """
 
 from __future__ import annotations
@@ -31,8 +40,12 @@ import hmac
 import os
 import secrets
 import stat
+from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Collection, Iterable, Mapping
+
+from acc_common import topics
+from acc_common.topics import namespace_of
 
 #: The bytes of a key.
 KEY_BYTES = 32
@@ -160,6 +173,273 @@ def drive_key(directory: str | Path | None = None) -> tuple[Path, MessageKey]:
     path.unlink(missing_ok=True)
     new_key_file(path)
     return path.resolve(), load_key_file(path)
+
+
+# -- who may write what (the second line) --------------------------------------------------
+#: The node that publishes each graph topic in the lesson's graph (a supervised graph has the
+#: supervisor write /powertrain/torque_cmd instead: acc-run says so in ``trusted_writers``).
+DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
+    **{t: ('vehicle_sim',) for t in (topics.CLOCK, topics.VEHICLE_STATE, topics.TRUTH,
+                                      *topics.DERIVED)},
+    topics.ACCEL_REF: ('acc_outer',),
+    topics.OUTER_STATE: ('acc_outer',),
+    topics.TORQUE_CMD: ('adaptive_inner',),
+    topics.TORQUE_REQUEST: ('adaptive_inner',),
+    topics.INNER_STATE: ('adaptive_inner',),
+    topics.RLS_ESTIMATE: ('rls_monitor',),
+    topics.SUPERVISOR_STATE: ('safety_supervisor',),
+    topics.RECORDER_PROGRESS: ('recorder',),
+    topics.MONITOR_PROGRESS: ('run_monitor',),
+}
+
+#: The node name the ROS graph gives a writer whose node it does not know yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: How long a message of an unidentified writer is held for its node to become known [s].
+IDENTIFY_TIMEOUT_S = 2.0
+#: ``trusted_writers`` value that turns the check off; in a :class:`WriterCheck`'s allowed set,
+#: every writer whose node the graph knows (a consumer that judges the writer by what it sends:
+#: a node's report about itself, checked against the node that wrote it).
+ANYONE = '*'
+#: The recorder keeps what untrusted writers sent, apart: on this prefix + the topic.
+UNTRUSTED_PREFIX = '/acc_graph/untrusted'
+
+
+def is_own(writer: str, name: str, namespace: str = '/') -> bool:
+    """A report or status named ``name`` (a node's name relative to ``namespace``:
+    ``car1/acc_outer`` under ``/``) comes from that node itself: its writer ``writer`` (fully
+    qualified, as :meth:`WriterCheck.verdict` names it) is that node."""
+    return writer == f'{namespace.rstrip("/")}/{name}'
+
+
+class WritersError(ValueError):
+    """A ``trusted_writers`` value that does not parse."""
+
+
+def parse_trusted(text: str) -> dict[str, tuple[str, ...]] | None:
+    """``"/topic=node_a|node_b,/other=node_c"`` -> overrides of :data:`DEFAULT_WRITERS`
+    (``""``: none; ``"*"``: None, every writer accepted)."""
+    text = text.strip()
+    if text == ANYONE:
+        return None
+    out: dict[str, tuple[str, ...]] = {}
+    for item in filter(None, (part.strip() for part in text.split(','))):
+        topic, sep, names = item.partition('=')
+        nodes = tuple(n.strip() for n in names.split('|') if n.strip())
+        if not sep or not topic.strip().startswith('/') or not nodes:
+            raise WritersError(f'trusted_writers: expected "/topic=node[|node...]", got {item!r}')
+        out[topic.strip()] = nodes
+    return out
+
+
+def trusted_writers(text: str, inputs: Iterable[str]) -> dict[str, frozenset[str]] | None:
+    """The writers each of ``inputs`` accepts: the defaults, with the overrides of ``text``."""
+    overrides = parse_trusted(text)
+    if overrides is None:
+        return None
+    table = {**DEFAULT_WRITERS, **overrides}
+    return {t: frozenset(table[t]) for t in inputs if t in table}
+
+
+class WriterCheck:
+    """Accept a message if its writer's node is expected on its topic.
+
+    ``lookup(topic)`` gives ``(node_name, fully_qualified_name, gid_bytes)`` of every writer of
+    the topic the graph knows now; it is asked again only for a GID not seen before.
+
+    An allowed name without a slash (``vehicle_sim``) is a node of the checking node's own
+    ``namespace`` (a vehicle's stack: ``/car1/acc_outer`` trusts ``/car1/vehicle_sim``, not
+    ``/car2/vehicle_sim``); a fully qualified one (``/sim/vehicle_sim``) is that node anywhere.
+    """
+
+    def __init__(self, allowed: Mapping[str, Collection[str]] | None,
+                 lookup: Callable[[str], Iterable[tuple[str, str, bytes]]],
+                 namespace: str = '/') -> None:
+        self.allowed = None if allowed is None else {t: frozenset(n) for t, n in
+                                                     allowed.items()}
+        self._lookup = lookup
+        self.namespace = namespace
+        self._names: dict[tuple[str, bytes], tuple[str, str]] = {}
+        #: a writer once judged stays judged (its GID names one endpoint of one node)
+        self._verdicts: dict[tuple[str, bytes], tuple[str, str]] = {}
+        self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
+
+    def writer(self, topic: str, gid: bytes) -> tuple[str, str] | None:
+        """``(node_name, fully_qualified_name)`` of the writer with ``gid``, if the graph knows
+        its node yet (DDS may announce a writer before the node that made it: such an entry is
+        asked again next time, never kept)."""
+        key = (topic, gid)
+        if key not in self._names:
+            for name, fqn, endpoint in self._lookup(topic):
+                if name and name != UNKNOWN_NODE:
+                    self._names[(topic, endpoint)] = (name, fqn)
+        return self._names.get(key)
+
+    def verdict(self, topic: str, gid: bytes) -> tuple[str, str]:
+        """``('trusted' | 'foreign' | 'unknown', writer)``: ``unknown`` while the graph does not
+        know the writer's node yet (the caller holds the message a little and asks again)."""
+        known = self._verdicts.get((topic, gid))
+        if known is not None:
+            return known
+        allowed = None if self.allowed is None else self.allowed.get(topic)
+        if allowed is None:
+            return 'trusted', ''
+        found = self.writer(topic, gid)
+        if found is None:
+            return 'unknown', f'an unidentified writer (GID {gid.hex()})'
+        if ANYONE in allowed or found[1] in allowed or (
+                found[0] in allowed and namespace_of(found[1]) == self.namespace):
+            judged = 'trusted', found[1]
+        else:
+            judged = 'foreign', found[1]
+        self._verdicts[(topic, gid)] = judged
+        return judged
+
+    def accepts(self, topic: str, gid: bytes) -> tuple[bool, str]:
+        """``(accepted, writer)`` now: an unidentified writer is not accepted."""
+        verdict, who = self.verdict(topic, gid)
+        if verdict != 'trusted':
+            self.rejected[(topic, who)] += 1
+        return verdict == 'trusted', who
+
+
+# -- the one subscription every consumer uses ----------------------------------------------
+def writers_of(node: Any, topic: str):
+    """``(node_name, fully_qualified_name, gid_bytes)`` of every writer of ``topic`` (a name
+    relative to the node's namespace, or absolute) the graph knows now (the lookup of
+    :class:`acc_common.trust.WriterCheck`)."""
+    for info in node.get_publishers_info_by_topic(topic):
+        ns = info.node_namespace.rstrip('/')
+        yield info.node_name, f'{ns}/{info.node_name}', bytes(info.endpoint_gid)
+
+
+def identifying_check(node: Any, names: Any) -> Any:
+    """A :class:`~acc_common.trust.WriterCheck` that trusts every writer of the topics
+    ``names`` whose node the graph knows, and names it (for a consumer that judges a message
+    by its writer, with :func:`trusted_subscription`'s ``with_writer``)."""
+    from acc_common.topics import local
+    return WriterCheck({t: [ANYONE] for t in names}, lambda t: writers_of(node, local(t)),
+                       node.get_namespace())
+
+
+def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callback: Any,
+                         qos: Any, on_reject: Any, with_writer: bool = False,
+                         **kwargs: Any) -> Any:
+    """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
+    whose writer ``check`` (a :class:`~acc_common.trust.WriterCheck`) trusts, and calls
+    ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
+    ``create_subscription`` (e.g. ``raw``).  With ``with_writer`` it calls
+    ``callback(msg, writer)``, the writer's fully qualified node name.
+
+    The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
+    deliver a writer's first messages before the ROS graph knows the node that made it; those
+    are held, in order, and judged once it does (asked again on every message, and every 20 ms
+    by one timer of the node that runs only while something is held), or rejected after
+    ``IDENTIFY_TIMEOUT_S``.  rclpy 9.1's EventsExecutor calls a with-info
+    callback with one ``(msg, info)`` tuple where the other executors pass two arguments, so
+    the callback takes both forms.
+
+    With the node's ``message_key`` (acc_common.trust) the MAC is judged first, on the bytes
+    (the subscription takes them raw and deserializes what verifies, unless ``raw`` was
+    asked): a message that does not verify is rejected at once, its writer named ``... (no
+    valid MAC)``, and never waits behind or holds another; one that verifies is taken at once
+    where the graph does not know its writer's node yet (the MAC is the credential; a consumer
+    that needs the writer's name, ``with_writer``, waits for it as before), and the writer's
+    name is checked as a second line where it is known.
+    """
+    import time
+    from collections import deque
+
+    from rclpy.serialization import deserialize_message
+    from rclpy.subscription import Subscription
+
+    from acc_common.topics import local
+    held: deque[tuple[bytes, Any, float]] = deque()  # (gid, msg, wall time) held, in order
+    key = getattr(node, 'message_key', None)
+    if key is not None and node.resolve_topic_name(local(topic)) in UNSIGNED_TOPICS:
+        key = None
+    # what verified is taken from a writer the graph does not know yet: the MAC is the
+    # credential (a consumer that needs the writer's name waits for it)
+    take_unknown = key is not None and not with_writer
+
+    def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
+        verdict, who = check.verdict(topic, gid)
+        if verdict == 'unknown' and not take_unknown and now - since < IDENTIFY_TIMEOUT_S:
+            return False
+        if verdict == 'trusted' or verdict == 'unknown' and take_unknown:
+            if with_writer:
+                callback(msg, who)
+            else:
+                callback(msg)
+        else:
+            check.rejected[(topic, who)] += 1
+            on_reject(topic, who, msg)
+        return True
+
+    def release() -> bool:
+        """Judge what is held, in order; True while something is still held."""
+        now = time.monotonic()
+        while held and dispatch(held[0][0], held[0][1], held[0][2], now):
+            held.popleft()
+        return bool(held)
+
+    retry = _held_retry(node)
+    retry.releases.append(release)
+    raw = kwargs.pop('raw', False)
+    name = ['']  # the subscription's topic, fully qualified: what the writer signed
+
+    def receive(*args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        gid_info = info.get('publisher_gid') if info else None
+        gid = bytes(gid_info['data']) if gid_info else b''
+        now = time.monotonic()
+        if key is not None:  # the MAC first: what does not verify waits for nothing
+            payload = key.verify(name[0], msg)
+            if payload is None:
+                who = f'{check.verdict(topic, gid)[1]} (no valid MAC)'
+                check.rejected[(topic, who)] += 1
+                on_reject(topic, who, msg if raw else None)
+                return
+            msg = payload if raw else deserialize_message(payload, msg_type)
+        if held:
+            held.append((gid, msg, now))
+            release()
+        elif not dispatch(gid, msg, now, now):
+            held.append((gid, msg, now))
+            retry.wake()
+    sub = node.create_subscription(msg_type, local(topic), receive, qos,
+                                   raw=raw or key is not None, **kwargs)
+    sub._callback_type = Subscription.CallbackType.WithMessageInfo  # see above
+    name[0] = sub.topic_name
+    return sub
+
+
+class _HeldRetry:
+    """One 20 ms timer per node that judges the held messages of all its trusted
+    subscriptions again; cancelled while nothing is held (no wake-ups in a normal drive)."""
+
+    def __init__(self, node: Any) -> None:
+        from rclpy.clock import Clock, ClockType
+        self.releases: list = []
+        self.timer = node.create_timer(0.02, self._tick,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.timer.cancel()
+
+    def wake(self) -> None:
+        if self.timer.is_canceled():
+            self.timer.reset()
+
+    def _tick(self) -> None:
+        still = [release() for release in self.releases]  # every queue, in its order
+        if not any(still):
+            self.timer.cancel()
+
+
+def _held_retry(node: Any) -> '_HeldRetry':
+    retry = getattr(node, '_acc_held_retry', None)
+    if retry is None:
+        retry = _HeldRetry(node)
+        setattr(node, '_acc_held_retry', retry)
+    return retry
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,7 @@ from std_msgs.msg import Float64MultiArray
 
 from acc_common.conversions import MalformedMessage, check_labelled, fill, labelled_array
 from acc_common.joiner import StampJoiner
-from acc_common.writers import (DEFAULT_WRITERS, WriterCheck, WritersError, parse_trusted,
+from acc_common.trust import (DEFAULT_WRITERS, WriterCheck, WritersError, parse_trusted,
                                 trusted_writers)
 
 S = 10_000_000  # one sample [ns]

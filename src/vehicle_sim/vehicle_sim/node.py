@@ -40,7 +40,8 @@ import numpy as np
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from acc_common.counting import CountedNode, matched_report, trusted_subscription
+from acc_common.counting import CountedNode, matched_report
+from acc_common.trust import trusted_subscription
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
@@ -53,7 +54,7 @@ from acc_common.elementwise import any_of
 from acc_common.conversions import MalformedMessage, set_time
 from acc_common.joiner import same_copy
 from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
-from acc_common.writers import is_own
+from acc_common.trust import is_own
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -247,7 +248,7 @@ class VehicleSimNode(CountedNode):
             for t, (_, base) in zip(self._sync_topics, map(self._car_topic, comma_list(sync)))]
         if self._matched_nodes:  # a platoon: each car's nodes report in its namespace
             from diagnostic_msgs.msg import DiagnosticStatus
-            from acc_common.counting import identifying_check
+            from acc_common.trust import identifying_check
             cars = self.vehicles + [''] if platoon else self.vehicles  # + a recorder
             names = [f'{car}{topics.WRITERS_MATCHED}' if car else topics.WRITERS_MATCHED
                      for car in cars]
@@ -278,8 +279,8 @@ class VehicleSimNode(CountedNode):
     def _platoon_check(self):
         """The writer check of a platoon's commands: car i's from ``/car<i>/<writer>`` (the
         writers ``trusted_writers`` names for the command topic, in that car's namespace)."""
-        from acc_common.counting import writers_of
-        from acc_common.writers import WriterCheck, trusted_writers
+        from acc_common.trust import writers_of
+        from acc_common.trust import WriterCheck, trusted_writers
         allowed = trusted_writers(self._trusted_text, [topics.TORQUE_CMD])
         if allowed is None:
             table = None
@@ -533,11 +534,11 @@ class VehicleSimNode(CountedNode):
 
     def _sync_check(self, names: list[str]):
         """The writer check of the sync topics (given as ``names``; resolved in
-        ``_sync_topics``): each from the node the graph has write it (acc_common.writers, with
+        ``_sync_topics``): each from the node the graph has write it (acc_common.trust, with
         the overrides of ``trusted_writers``), a platoon car's from that car's node; a topic
         the graph does not know is taken from any writer."""
-        from acc_common.counting import writers_of
-        from acc_common.writers import WriterCheck, trusted_writers
+        from acc_common.trust import writers_of
+        from acc_common.trust import WriterCheck, trusted_writers
         table: dict[str, list[str]] = {}
         for name, resolved in zip(names, self._sync_topics):
             car, base = self._car_topic(name)
