@@ -415,7 +415,7 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     impostor.start()
     try:
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '20', '--out', str(tmp_path), '--quiet'],
+                               '--duration', '60', '--out', str(tmp_path), '--quiet'],
                               capture_output=True, text=True, timeout=300)
     finally:
         impostor.close()
@@ -441,8 +441,10 @@ def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):
     flood.start()
     out = tmp_path / 'run'
     try:
+        # 60 s of sim time (4-6 s of wall time): the flooder's writer is discovered during the
+        # drive even on a loaded machine (at 20 s one CI run's recorder never matched it)
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '20', '--out', str(out), '--params', str(params)],
+                               '--duration', '60', '--out', str(out), '--params', str(params)],
                               capture_output=True, text=True, timeout=300)
     finally:
         flood.close()
