@@ -77,19 +77,11 @@ def check_parameter_names(node: str, names: Iterable[str], where: str = '') -> N
     override: the drive would run on the default and say nothing).  Nodes this registry does
     not build alone (the recorder needs its output) are not checked here; they refuse at
     start-up."""
-    import difflib
-
-    from acc_common.config import ConfigError
+    from acc_common.params import refuse_undeclared
     spec = REGISTRY.get(node)
     if spec is None or spec is RECORDER:
         return
-    declared = set(spec.cls.declared_parameters(node))
-    unknown = sorted(set(names) - declared)
-    if unknown:
-        hints = [f'{n!r}' + (f' (did you mean {near[0]!r}?)' if (near := difflib.get_close_matches(
-            n, declared, n=1, cutoff=0.5)) else '') for n in unknown]
-        raise ConfigError(f'{where}{node}: unknown parameter{"s" if len(unknown) > 1 else ""} '
-                          f'{", ".join(hints)}')
+    refuse_undeclared(node, names, spec.cls.declared_parameters(node), where)
 
 
 #: The recorder, started by acc-run unless --no-record.

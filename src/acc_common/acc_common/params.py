@@ -137,15 +137,21 @@ def refuse_unknown_parameters(node: Node) -> None:
     """Raise :class:`ConfigError` when the node was given a parameter it does not declare
     (a typo in a parameters file, ``time_headway`` for ``time_headway_s``), naming the nearest
     declared one: rclpy ignores such overrides, so the drive would run on defaults."""
+    refuse_undeclared(node.get_name(), node._parameter_overrides, node._parameters)
+
+
+def refuse_undeclared(node_name: str, names, declared, where: str = '') -> None:
+    """Raise :class:`ConfigError` in one line when ``names`` holds a name not in
+    ``declared``, naming the nearest declared one for each."""
     import difflib
-    declared = set(node._parameters)
-    unknown = sorted(set(node._parameter_overrides) - declared)
+    declared = set(declared)
+    unknown = sorted(set(names) - declared)
     if not unknown:
         return
     hints = []
     for name in unknown:
         near = difflib.get_close_matches(name, declared, n=1, cutoff=0.5)
         hints.append(f'{name!r}' + (f' (did you mean {near[0]!r}?)' if near else ''))
-    raise ConfigError(f'{node.get_name()}: unknown parameter{"s" if len(unknown) > 1 else ""} '
+    raise ConfigError(f'{where}{node_name}: unknown parameter{"s" if len(unknown) > 1 else ""} '
                       f'{", ".join(hints)}')
 
