@@ -165,7 +165,9 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
     echo drops samples, as it would from any publisher) while acc-run drives with a process
     per node; from the first message it gets on, it gets every sample, 0.01 s of sim time
     apart, on /ego/twist and /lead/pose (the simulator's) and /acc/accel_ref (acc_outer's),
-    and /clock at every 10th sample and the last."""
+    and /clock at every 10th sample and the last. The drive is 40 s of sim time (about 6 s
+    of wall time here): in one loaded CI run the echo had not matched acc_outer's writer by
+    the end of a 10 s drive (1.5 s of wall time), which says nothing about the samples."""
     from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
     from rosgraph_msgs.msg import Clock
 
@@ -174,7 +176,7 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
 
     got: dict[str, list[int]] = {'/ego/twist': [], '/lead/pose': [], '/acc/accel_ref': [],
                                  '/clock': []}
-    proc = subprocess.Popen(ACC_RUN + ['--duration', '10', '--out', str(tmp_path), '--quiet',
+    proc = subprocess.Popen(ACC_RUN + ['--duration', '40', '--out', str(tmp_path), '--quiet',
                                        '--no-record'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -198,7 +200,7 @@ def test_an_outside_subscriber_echoes_the_standard_topics_during_a_drive(tmp_pat
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, output
-    last = 1001 * 10_000_000  # 1001 control samples of 10 s, then the final state
+    last = 4001 * 10_000_000  # 4001 control samples of 40 s, then the final state
     for topic in ('/ego/twist', '/lead/pose', '/acc/accel_ref'):
         stamps = got[topic]
         assert len(stamps) > 500 and stamps[-1] == last, (topic, len(stamps))
