@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """What a message's MAC costs (acc_common.trust): microseconds to sign and to verify a message
-of the graph's sizes, against copying its bytes (the least any trailer costs), interleaved
-rounds, medians.  Usage: bench/bench_mac.py [--repeat N]; nothing is asserted."""
+of the graph's sizes (verified anew, and known: the same bytes at a second subscription of the
+process), against copying its bytes (the least any trailer costs), interleaved rounds, medians.
+Usage: bench/bench_mac.py [--repeat N]; nothing is asserted."""
 
 from __future__ import annotations
 
@@ -33,7 +34,13 @@ def main() -> int:
         signed = key.sign(topic, payload)
         cases[f'{size} B: copy (baseline)'] = lambda p=payload: p + b'x'
         cases[f'{size} B: sign'] = lambda p=payload: key.sign(topic, p)
-        cases[f'{size} B: verify'] = lambda d=signed: key.verify(topic, d)
+        # a consumer in another process: the bytes not verified before (its memory of
+        # verified messages emptied each call, which costs about 0.05 us)
+        taker = MessageKey(bytes(range(32)))
+        cases[f'{size} B: verify'] = lambda d=signed, k=taker: (k._known.clear(),
+                                                               k.verify(topic, d))
+        # a second subscription of the same process: the bytes already verified
+        cases[f'{size} B: verify, known'] = lambda d=signed: key.verify(topic, d)
     got: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(opts.repeat):  # interleaved: every case once per round
         for name, fn in cases.items():

@@ -401,8 +401,14 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     0.5) once set what the recording, and acc-whatif after it, holds as the drive's.  Now the
     recorder takes each node's own signed announcement: the impostor's parameter service is
     never asked, its forged announcement (unsigned, and one naming another node) is recorded
-    apart and counted, and the drive is not ok."""
+    apart and counted, and the drive is not ok.  Its forged /parameter_events (rclpy's own
+    topic, unsigned), the forgetting factor 0.5 under its own name (the real node's, from
+    another process) and a 0.1 s time headway of acc_outer's, were recorded as the drive's
+    own; now the recording's /parameter_events hold none of them, they are kept apart."""
     import json as json_
+
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterEvent, ParameterType, ParameterValue
     from std_msgs.msg import String
 
     from acc_bringup.recording import recorded_parameters
@@ -412,6 +418,15 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     forged = String(data=json_.dumps({'node': '/rls_monitor',
                                       'parameters': {'forgetting_factor': 0.5}}))
     impostor.node.create_timer(0.05, lambda: said.publish(forged))  # all through the drive
+    events = impostor.node.create_publisher(ParameterEvent, '/parameter_events', 10)
+
+    def change(node: str, name: str, value: float) -> ParameterEvent:
+        return ParameterEvent(node=node, changed_parameters=[ParameterMsg(
+            name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                            double_value=value))])
+    forged_events = [change('/rls_monitor', 'forgetting_factor', 0.5),
+                     change('/acc_outer', 'time_headway_s', 0.1)]
+    impostor.node.create_timer(0.05, lambda: [events.publish(e) for e in forged_events])
     impostor.start()
     try:
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
@@ -425,6 +440,21 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     assert params['rls_monitor']['forgetting_factor'] == 0.997, 'the node\'s own'
     assert metrics['input_faults']['recorder']['foreign_writer'] >= 1
     assert proc.returncode == 1 and not metrics['ok']
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from acc_bringup.recording import mcap_path
+    changed = {'/parameter_events': [], UNTRUSTED_PREFIX + '/parameter_events': []}
+    with open(mcap_path(tmp_path), 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(changed)):
+            changed[channel.topic] += [(msg.node, p.name, p.value.double_value)
+                                       for p in msg.changed_parameters + msg.new_parameters]
+    assert ('/rls_monitor', 'forgetting_factor', 0.5) not in changed['/parameter_events']
+    assert ('/acc_outer', 'time_headway_s', 0.1) not in changed['/parameter_events']
+    apart = set(changed[UNTRUSTED_PREFIX + '/parameter_events'])
+    assert {('/rls_monitor', 'forgetting_factor', 0.5),
+            ('/acc_outer', 'time_headway_s', 0.1)} <= apart, apart
 
 
 def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):

@@ -30,6 +30,8 @@ from acc_common.trust import UNTRUSTED_PREFIX
 
 PROGRESS = topics.RECORDER_PROGRESS
 PARAMETER_EVENTS = '/parameter_events'
+#: /parameter_events held for their node's first signed announcement, at most.
+EVENTS_HELD = 256
 
 #: Topics of the graph and their types (recorded by default).
 GRAPH_TOPICS: dict[str, str] = {
@@ -186,7 +188,14 @@ class RecorderNode(CountedNode):
             '100 MiB before) [bytes]', 0, 2**40)
         self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
+        self._param_nodes = comma_list(nodes)
+        #: node -> the DDS participants (GUID prefixes) its verified announcements came from
+        self._participants: dict[str, set[bytes]] = {}
+        #: /parameter_events of a node whose announcement has not come yet: (node, gid, bytes)
+        self._events_held: list[tuple[str, bytes, bytes]] = []
         self._subs = [self._diagnostics_subscription() if t == topics.DIAGNOSTICS
+                      else self._parameter_events_subscription() if t == PARAMETER_EVENTS
+                      and self.writer_check.allowed is not None
                       else self.create_trusted_subscription(
                           message_class(GRAPH_TOPICS[graph_topic(t) or t]), t,
                           self._callback(t), topics.SAMPLE_QOS, self._untrusted, raw=True)
@@ -195,10 +204,10 @@ class RecorderNode(CountedNode):
         self._sim_time = declare_plain(self, 'sim_time_log', True, 'Log times in sim time (the '
                                        'latest /clock recorded) rather than wall time')
         self._sim_now = 0
-        self._param_nodes = comma_list(nodes)
         self.parameters: dict[str, dict] = {}
-        if self._param_nodes:
-            self._subs.append(self._parameters_subscription())
+        # always: the announcements also show each node's process (its own, the recorder's,
+        # included) for /parameter_events
+        self._subs.append(self._parameters_subscription())
         self.get_logger().info(f'recording {len(names)} topics to {self.writer.path}')
 
     def _parameters_subscription(self):
@@ -216,7 +225,7 @@ class RecorderNode(CountedNode):
         topic = topics.PARAMETERS
         wanted = {name.lstrip('/') for name in self._param_nodes}
 
-        def receive(data: bytes, writer: str) -> None:
+        def receive(data: bytes, writer: str, gid: bytes) -> None:
             try:
                 said = json.loads(deserialize_message(data, String).data)
                 node, values = str(said['node']), dict(said['parameters'])
@@ -228,9 +237,78 @@ class RecorderNode(CountedNode):
                 return
             if node.lstrip('/') in wanted:
                 self.parameters[node.lstrip('/')] = values
+            if self.message_key is not None:  # verified: this process is the node's
+                self._participants.setdefault(node.lstrip('/'), set()).add(gid[:12])
+                self._release_events()
         return trusted_subscription(self, identifying_check(self, [topic]), String, topic,
                                     receive, topics.PARAMETERS_READER_QOS, self._untrusted,
-                                    with_writer=True, raw=True)
+                                    with_gid=True, raw=True)
+
+    def _parameter_events_subscription(self):
+        """/parameter_events, rclpy's own and unsigned: each event from the node it is about
+        (its writer), a node of the graph (a ``parameter_nodes`` one or a trusted writer of a
+        graph topic), and on an authenticated drive from a process that node's signed
+        messages came from (the writer's DDS participant, the first 12 bytes of its GID): an
+        impostor under a graph node's name writes from another process.  Forged events were
+        recorded as the drive's own; now they are kept apart, as an untrusted writer's
+        messages are.  An event of a node none of whose signed messages has come yet waits
+        for one (at most :data:`EVENTS_HELD`; kept apart when the recording closes without
+        it)."""
+        from rcl_interfaces.msg import ParameterEvent
+        from rclpy.serialization import deserialize_message
+
+        from acc_common.trust import identifying_check, is_own, trusted_subscription
+        topic = PARAMETER_EVENTS
+        from acc_common.trust import ANYONE, DEFAULT_WRITERS
+        wanted = {name.lstrip('/') for name in self._param_nodes}
+        wanted |= {name.lstrip('/') for names in (self.writer_check.allowed or {}).values()
+                   for name in names if name != ANYONE}
+        wanted |= {self.get_fully_qualified_name().lstrip('/'),
+                   *(name.lstrip('/') for name in DEFAULT_WRITERS[topics.MONITOR_PROGRESS])}
+        self._record_events = self._callback(topic)
+
+        def receive(data: bytes, writer: str, gid: bytes) -> None:
+            try:
+                node = deserialize_message(data, ParameterEvent).node.lstrip('/')
+            except Exception:  # noqa: BLE001 - bytes that do not parse: kept apart
+                self._untrusted(topic, f'{writer} (unreadable events)', data)
+                return
+            if not is_own(writer, node) or wanted and node not in wanted:
+                self._untrusted(topic, f'{writer} (events of /{node})', data)
+            elif self.message_key is None:  # the name is all there is to check
+                self._record_events(data)
+            elif self._signed_from(node):
+                self._judge_event(node, gid, data)
+            elif len(self._events_held) < EVENTS_HELD:
+                self._events_held.append((node, gid, data))
+            else:
+                self._untrusted(topic, f'{writer} (events before any signed message)', data)
+        return trusted_subscription(self, identifying_check(self, [topic]), ParameterEvent,
+                                    topic, receive, topics.SAMPLE_QOS, self._untrusted,
+                                    with_gid=True, raw=True)
+
+    def _signed_from(self, node: str) -> set[bytes]:
+        """The processes (DDS participants) signed messages of ``node`` came from so far:
+        its parameter announcements and whatever else this recorder verified of it."""
+        return self._participants.get(node, set()) | self.writer_check.signed_participants(
+            f'/{node}')
+
+    def _judge_event(self, node: str, gid: bytes, data: bytes) -> None:
+        if gid[:12] in self._signed_from(node):
+            self._record_events(data)
+        else:
+            self._untrusted(PARAMETER_EVENTS, f'/{node} (events from another process than its '
+                            'signed messages)', data)
+
+    def _release_events(self) -> None:
+        """Judge the held events whose node has now shown its process, in order."""
+        if self._events_held:
+            held, self._events_held = self._events_held, []
+            for node, gid, data in held:
+                if self._signed_from(node):
+                    self._judge_event(node, gid, data)
+                else:
+                    self._events_held.append((node, gid, data))
 
     def _untrusted(self, topic: str, writer: str, data: bytes) -> None:
         """A message from a writer the graph does not expect: kept for the forensics, on its
@@ -395,6 +473,11 @@ class RecorderNode(CountedNode):
             return self.writer.metadata()
         start = time.monotonic()
         import yaml
+        self._release_events()
+        for node, _, data in self._events_held:  # their node never showed its process
+            self._untrusted(PARAMETER_EVENTS, f'/{node} (events of a node that sent no signed '
+                            'message)', data)
+        self._events_held = []
         if self.parameters:
             self.writer.add_metadata('acc_stack/parameters', {
                 node: yaml.safe_dump(values, sort_keys=True)

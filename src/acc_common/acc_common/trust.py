@@ -61,6 +61,10 @@ MAC_BYTES = 16
 TRAILER_BYTES = len(MAGIC) + 1 + MAC_BYTES  # without the alignment's zero bytes
 
 
+#: Signed messages a key remembers per topic as verified (:class:`MessageKey`): more than the
+#: subscriptions of one process take of one sample before the next.
+KNOWN_PER_TOPIC = 8
+
 _ZEROS = tuple(b'\x00' * k for k in range(4))
 _TAGS = tuple(MAGIC + bytes([k]) for k in range(4))
 
@@ -71,15 +75,22 @@ class KeyError_(ValueError):
 
 class MessageKey:
     """A drive's key: :meth:`sign` appends the trailer to a message's bytes, :meth:`verify`
-    gives them back without it, or None when the trailer is missing or wrong."""
+    gives them back without it, or None when the trailer is missing or wrong.
 
-    __slots__ = ('_topics', '_key')
+    One process holds one object per key (:func:`load_key_file`), and it remembers, per topic,
+    the last :data:`KNOWN_PER_TOPIC` signed messages it signed or verified: the same bytes
+    arriving at a second subscription of the process (the recorder's, the supervisor's) are
+    the bytes already verified, found by one dictionary lookup (a hash and a compare of every
+    byte) instead of a second HMAC. Only bytes whose MAC this key computed are ever kept."""
+
+    __slots__ = ('_topics', '_key', '_known')
 
     def __init__(self, key: bytes) -> None:
         if len(key) < 16:
             raise KeyError_(f'a key of {len(key)} bytes; at least 16 are needed')
         self._key = bytes(key)
         self._topics: dict[str, Any] = {}  # an HMAC with the topic already hashed in
+        self._known: dict[str, dict[bytes, bytes]] = {}  # topic -> signed bytes -> payload
 
     def _mac(self, topic: str, payload: bytes) -> bytes:
         started = self._topics.get(topic)
@@ -91,13 +102,28 @@ class MessageKey:
         mac.update(payload)
         return mac.digest()[:MAC_BYTES]
 
+    def _remember(self, topic: str, data: bytes, payload: bytes) -> None:
+        known = self._known.get(topic)
+        if known is None:
+            known = self._known[topic] = {}
+        elif len(known) >= KNOWN_PER_TOPIC:
+            del known[next(iter(known))]  # the oldest (dicts keep their order)
+        known[data] = payload
+
     def sign(self, topic: str, payload: bytes) -> bytes:
         """``payload`` with its trailer for ``topic`` (the fully qualified topic name)."""
         pad = -len(payload) % 4
-        return payload + _ZEROS[pad] + _TAGS[pad] + self._mac(topic, payload)
+        data = payload + _ZEROS[pad] + _TAGS[pad] + self._mac(topic, payload)
+        self._remember(topic, data, payload)
+        return data
 
     def verify(self, topic: str, data: bytes) -> bytes | None:
         """The message's bytes without the trailer when it verifies on ``topic``, else None."""
+        known = self._known.get(topic)
+        if known is not None:
+            payload = known.get(data)
+            if payload is not None:
+                return payload
         at = len(data) - TRAILER_BYTES
         if at < 0:
             return None
@@ -110,6 +136,7 @@ class MessageKey:
         payload = data[:cut]
         if not hmac.compare_digest(self._mac(topic, payload), data[at + len(MAGIC) + 1:]):
             return None
+        self._remember(topic, bytes(data), payload)
         return payload
 
     def _verify_padded(self, topic: str, data: bytes) -> bytes | None:
@@ -155,7 +182,15 @@ def load_key_file(path: str | Path) -> MessageKey:
         key = bytes.fromhex(text)
     except ValueError:
         raise KeyError_(f'key file {path}: not a hex key (acc-run writes one per drive)') from None
-    return MessageKey(key)
+    loaded = _LOADED.get(key)
+    if loaded is None:
+        loaded = _LOADED[key] = MessageKey(key)
+    return loaded
+
+
+#: One :class:`MessageKey` per key in this process (the nodes of one process share what
+#: they verified); the file is checked every time.
+_LOADED: dict[bytes, MessageKey] = {}
 
 
 def drive_key(directory: str | Path | None = None) -> tuple[Path, MessageKey]:
@@ -262,6 +297,14 @@ class WriterCheck:
         #: a writer once judged stays judged (its GID names one endpoint of one node)
         self._verdicts: dict[tuple[str, bytes], tuple[str, str]] = {}
         self.rejected: Counter = Counter()  # (topic, writer) -> messages dropped
+        #: writer GID -> its node, for every writer a message verified from (its MAC)
+        self.signed: dict[bytes, str] = {}
+
+    def signed_participants(self, writer: str) -> set[bytes]:
+        """The DDS participants (GUID prefixes: the first 12 bytes of a GID, one process)
+        that messages of ``writer`` (a fully qualified node name) came from with a MAC that
+        verified."""
+        return {gid[:12] for gid, who in self.signed.items() if who == writer}
 
     def writer(self, topic: str, gid: bytes) -> tuple[str, str] | None:
         """``(node_name, fully_qualified_name)`` of the writer with ``gid``, if the graph knows
@@ -323,12 +366,14 @@ def identifying_check(node: Any, names: Any) -> Any:
 
 def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callback: Any,
                          qos: Any, on_reject: Any, with_writer: bool = False,
-                         **kwargs: Any) -> Any:
+                         with_gid: bool = False, **kwargs: Any) -> Any:
     """A subscription of ``node`` that hands ``callback(msg)`` only the messages of ``topic``
     whose writer ``check`` (a :class:`~acc_common.trust.WriterCheck`) trusts, and calls
     ``on_reject(topic, writer, msg)`` for the others (dropped); ``kwargs`` go to
     ``create_subscription`` (e.g. ``raw``).  With ``with_writer`` it calls
-    ``callback(msg, writer)``, the writer's fully qualified node name.
+    ``callback(msg, writer)``, the writer's fully qualified node name; with ``with_gid``
+    (which implies it) ``callback(msg, writer, gid)``, the writer's GID as well (its first 12
+    bytes, the GUID prefix of a DDS participant, name the process that wrote it).
 
     The writer is the GID DDS delivers with each message (rclpy's message info).  DDS can
     deliver a writer's first messages before the ROS graph knows the node that made it; those
@@ -359,6 +404,7 @@ def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callb
         key = None
     # what verified is taken from a writer the graph does not know yet: the MAC is the
     # credential (a consumer that needs the writer's name waits for it)
+    with_writer = with_writer or with_gid
     take_unknown = key is not None and not with_writer
 
     def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
@@ -366,7 +412,11 @@ def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callb
         if verdict == 'unknown' and not take_unknown and now - since < IDENTIFY_TIMEOUT_S:
             return False
         if verdict == 'trusted' or verdict == 'unknown' and take_unknown:
-            if with_writer:
+            if key is not None and verdict == 'trusted' and gid not in check.signed:
+                check.signed[gid] = who
+            if with_gid:
+                callback(msg, who, gid)
+            elif with_writer:
                 callback(msg, who)
             else:
                 callback(msg)

@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from acc_common.trust import (MAC_BYTES, MAGIC, KeyError_, MessageKey, drive_key,
-                              load_key_file, new_key_file)
+from acc_common.trust import (KNOWN_PER_TOPIC, MAC_BYTES, MAGIC, KeyError_, MessageKey,
+                              drive_key, load_key_file, new_key_file)
 
 KEY = MessageKey(bytes(range(32)))
 TOPIC = '/vehicle_sim/state'
@@ -35,6 +35,36 @@ def test_what_does_not_verify():
         assert KEY.verify(TOPIC, bytes(forged)) is None, f'byte {at} changed'
     assert KEY.verify(TOPIC, data + b'\x01') is None, 'bytes appended'
     assert KEY.verify(TOPIC, b'') is None and KEY.verify(TOPIC, MAGIC) is None
+
+
+def test_bytes_a_key_verified_are_known_without_a_second_mac_and_nothing_else(monkeypatch):
+    """The second subscription of a process that gets the same signed bytes finds them
+    verified; a forged copy is never taken for them, however often it is tried, and what is
+    remembered stays bounded."""
+    macs = []
+    real = MessageKey._mac
+    monkeypatch.setattr(MessageKey, '_mac', lambda self, t, p: macs.append(t) or real(self, t, p))
+    signer, taker = MessageKey(bytes(range(32))), MessageKey(bytes(range(32)))
+    payload = bytes(range(80))
+    data = signer.sign(TOPIC, payload)
+    assert signer.verify(TOPIC, bytes(bytearray(data))) == payload and len(macs) == 1, 'signed'
+    assert taker.verify(TOPIC, data) == payload and len(macs) == 2
+    assert taker.verify(TOPIC, bytes(bytearray(data))) == payload and len(macs) == 2, 'known'
+    assert taker.verify('/safety_supervisor/torque_cmd', data) is None, 'known on its topic only'
+    forged = bytearray(data)
+    forged[3] ^= 0x01
+    for _ in range(3):
+        assert taker.verify(TOPIC, bytes(forged)) is None
+    for k in range(3 * KNOWN_PER_TOPIC):
+        assert taker.verify(TOPIC, signer.sign(TOPIC, bytes([k]) * 40)) == bytes([k]) * 40
+    assert all(len(known) <= KNOWN_PER_TOPIC for known in taker._known.values())
+
+
+def test_one_key_object_per_key_in_a_process(tmp_path):
+    new_key_file(tmp_path / 'a.key')
+    assert load_key_file(tmp_path / 'a.key') is load_key_file(tmp_path / 'a.key')
+    new_key_file(tmp_path / 'b.key')
+    assert load_key_file(tmp_path / 'b.key') is not load_key_file(tmp_path / 'a.key')
 
 
 def test_a_key_file_is_the_users_own_and_private(tmp_path):
