@@ -273,9 +273,11 @@ class RecorderNode(CountedNode):
             except Exception:  # noqa: BLE001 - bytes that do not parse: kept apart
                 self._untrusted(topic, f'{writer} (unreadable events)', data)
                 return
-            if not is_own(writer, node) or wanted and node not in wanted:
+            if not is_own(writer, node):
                 self._untrusted(topic, f'{writer} (events of /{node})', data)
-            elif self.message_key is None:  # the name is all there is to check
+            elif self.message_key is None or node not in wanted:
+                # the name is all there is to check; or a node outside the graph's (acc-run's
+                # fault injector, a tool) saying its own parameters, as any node does
                 self._record_events(data)
             elif self._signed_from(node):
                 self._judge_event(node, gid, data)
