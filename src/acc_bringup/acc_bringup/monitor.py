@@ -174,7 +174,6 @@ class RunMonitor(Node):
         each of them in Python cost 0.8 s of a 30 s drive, a fifth of the drive's time)."""
         from operator import itemgetter
 
-        from acc_common.fields import LABELLED_FIELDS
         from acc_common.wire import labelled_input
         rows = self._rows[topic]
         decode = labelled_input(LABELLED_FIELDS[topic]).decode

@@ -189,8 +189,8 @@ class RecorderNode(CountedNode):
         self.malformed: dict[str, int] = {}  # topic -> messages whose stamp did not parse
         self._untrusted_seen: set = set()
         self._param_nodes = comma_list(nodes)
-        #: node -> the DDS participants (GUID prefixes) its verified announcements came from
-        self._participants: dict[str, set[bytes]] = {}
+        #: the writer check of the parameter announcements (which writers' MACs verified)
+        self._announcements: Any = None
         #: /parameter_events of a node whose announcement has not come yet: (node, gid, bytes)
         self._events_held: list[tuple[str, bytes, bytes]] = []
         self._subs = [self._diagnostics_subscription() if t == topics.DIAGNOSTICS
@@ -225,7 +225,7 @@ class RecorderNode(CountedNode):
         topic = topics.PARAMETERS
         wanted = {name.lstrip('/') for name in self._param_nodes}
 
-        def receive(data: bytes, writer: str, gid: bytes) -> None:
+        def receive(data: bytes, writer: str) -> None:
             try:
                 said = json.loads(deserialize_message(data, String).data)
                 node, values = str(said['node']), dict(said['parameters'])
@@ -237,12 +237,11 @@ class RecorderNode(CountedNode):
                 return
             if node.lstrip('/') in wanted:
                 self.parameters[node.lstrip('/')] = values
-            if self.message_key is not None:  # verified: this process is the node's
-                self._participants.setdefault(node.lstrip('/'), set()).add(gid[:12])
-                self._release_events()
-        return trusted_subscription(self, identifying_check(self, [topic]), String, topic,
-                                    receive, topics.PARAMETERS_READER_QOS, self._untrusted,
-                                    with_gid=True, raw=True)
+            self._release_events()  # a verified announcement shows the node's process
+        self._announcements = identifying_check(self, [topic])
+        return trusted_subscription(self, self._announcements, String, topic, receive,
+                                    topics.PARAMETERS_READER_QOS, self._untrusted,
+                                    with_writer=True, raw=True)
 
     def _parameter_events_subscription(self):
         """/parameter_events, rclpy's own and unsigned: each event from the node it is about
@@ -257,9 +256,9 @@ class RecorderNode(CountedNode):
         from rcl_interfaces.msg import ParameterEvent
         from rclpy.serialization import deserialize_message
 
-        from acc_common.trust import identifying_check, is_own, trusted_subscription
+        from acc_common.trust import (ANYONE, DEFAULT_WRITERS, identifying_check, is_own,
+                                      trusted_subscription)
         topic = PARAMETER_EVENTS
-        from acc_common.trust import ANYONE, DEFAULT_WRITERS
         wanted = {name.lstrip('/') for name in self._param_nodes}
         wanted |= {name.lstrip('/') for names in (self.writer_check.allowed or {}).values()
                    for name in names if name != ANYONE}
@@ -279,38 +278,36 @@ class RecorderNode(CountedNode):
                 # the name is all there is to check; or a node outside the graph's (acc-run's
                 # fault injector, a tool) saying its own parameters, as any node does
                 self._record_events(data)
-            elif self._signed_from(node):
-                self._judge_event(node, gid, data)
-            elif len(self._events_held) < EVENTS_HELD:
-                self._events_held.append((node, gid, data))
-            else:
-                self._untrusted(topic, f'{writer} (events before any signed message)', data)
+            elif not self._judge_event(node, gid, data):  # none of its signed messages yet
+                if len(self._events_held) < EVENTS_HELD:
+                    self._events_held.append((node, gid, data))
+                else:
+                    self._untrusted(topic, f'{writer} (events before any signed message)', data)
         return trusted_subscription(self, identifying_check(self, [topic]), ParameterEvent,
                                     topic, receive, topics.SAMPLE_QOS, self._untrusted,
                                     with_gid=True, raw=True)
 
-    def _signed_from(self, node: str) -> set[bytes]:
-        """The processes (DDS participants) signed messages of ``node`` came from so far:
-        its parameter announcements and whatever else this recorder verified of it."""
-        return self._participants.get(node, set()) | self.writer_check.signed_participants(
-            f'/{node}')
-
-    def _judge_event(self, node: str, gid: bytes, data: bytes) -> None:
-        if gid[:12] in self._signed_from(node):
+    def _judge_event(self, node: str, gid: bytes, data: bytes) -> bool:
+        """Record a graph node's event, or keep it apart, by the processes (DDS participants)
+        its signed messages came from so far (its parameter announcements and whatever else
+        this recorder verified of it); False, nothing done, while none has come."""
+        fqn = f'/{node}'
+        signed = self.writer_check.signed_participants(fqn)
+        if self._announcements is not None:
+            signed |= self._announcements.signed_participants(fqn)
+        if not signed:
+            return False
+        if gid[:12] in signed:
             self._record_events(data)
         else:
             self._untrusted(PARAMETER_EVENTS, f'/{node} (events from another process than its '
                             'signed messages)', data)
+        return True
 
     def _release_events(self) -> None:
         """Judge the held events whose node has now shown its process, in order."""
         if self._events_held:
-            held, self._events_held = self._events_held, []
-            for node, gid, data in held:
-                if self._signed_from(node):
-                    self._judge_event(node, gid, data)
-                else:
-                    self._events_held.append((node, gid, data))
+            self._events_held = [e for e in self._events_held if not self._judge_event(*e)]
 
     def _untrusted(self, topic: str, writer: str, data: bytes) -> None:
         """A message from a writer the graph does not expect: kept for the forensics, on its
