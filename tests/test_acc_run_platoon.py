@@ -144,3 +144,46 @@ def test_a_car_whose_node_refuses_its_parameters_fails_the_platoon_in_plain_word
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['result'] == 'FAILED'
     assert any('acc_outer' in e for e in metrics['errors']), metrics['errors']
+
+
+@pytest.mark.parametrize('where', [[], ['--in-process']], ids=['processes', 'in-process'])
+def test_an_attacked_platoon_is_never_ok_and_names_what_was_tried(tmp_path, where):
+    """The platoon's verdict once read only collisions and dead nodes: a string whose car2
+    got forged commands all along and whose car1 ACC got an outside parameter change said
+    ``ok``.  Now each node's counted alarms and refused changes are the single drive's
+    verdict lines (ATTACK), and the string drives as if unattacked."""
+    from geometry_msgs.msg import WrenchStamped
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    from acc_common import topics
+    from rostools import Outsider
+    outsider = Outsider('adaptive_inner')
+    forged = outsider.node.create_publisher(WrenchStamped, '/car2/powertrain/torque_cmd',
+                                            topics.SAMPLE_QOS)
+    outsider.node.create_timer(0.01, lambda: forged.publish(
+        WrenchStamped(wrench=WrenchStamped().wrench.__class__())))
+    tuner = outsider.node.create_client(SetParameters, '/car1/acc_outer/set_parameters')
+    asked: list = []
+
+    def tune() -> None:
+        if not asked and tuner.service_is_ready():
+            asked.append(tuner.call_async(SetParameters.Request(parameters=[
+                Parameter('time_headway_s', value=0.2).to_parameter_msg()])))
+    outsider.node.create_timer(0.1, tune)
+    outsider.start()
+    out = tmp_path / 'attacked'
+    try:
+        proc = acc_run('--platoon', '2', '--scenario', 'platoon_dip', '--duration',
+                       str(DURATION_S), '--out', str(out), *where)
+    finally:
+        outsider.close()
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'FAILED' and metrics['collision'] is None
+    errors = ' | '.join(metrics['errors'])
+    assert 'ATTACK or broken graph' in errors and 'vehicle_sim' in errors, errors
+    assert asked, 'the tuner never found /car1/acc_outer'
+    assert 'ATTACK: parameter changes' in errors and 'time_headway_s=0.2' in errors, errors
+    assert 'result                  FAILED' in proc.stdout
+    assert metrics['lost'] == {}

@@ -115,9 +115,14 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             from acc_bringup.recorder import published_by
             recorder.catch_up(lambda: published_by(n for n in nodes if n is not recorder),
                               lambda: executor.spin_once(timeout_sec=0.05), timeout_s=30.0)
+            recorder_name = recorder.get_fully_qualified_name()
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}
+        named = [(n.get_fully_qualified_name(), n) for n in nodes if n not in watchers]
+        if recorder is not None:
+            named.append((recorder_name, recorder))
+        faults, changes = _node_faults(named, watchers)
         series = [m.series() for m in watchers]
         if not watch and recorder is not None and recorder.error is None:
             series = series_of_recording(recorder.writer.path)
@@ -127,13 +132,35 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
                 'published': dict(sim.published), 'wall_time_s': sim.wall_time_s,
                 'sim_time_s': sim.world.t, 'scenario': sim.scenario, 'recorded': recorded,
                 'recording': str(recorder.writer.path) if recorder is not None else None,
-                'recorder_error': recorder.error if recorder is not None else None}
+                'recorder_error': recorder.error if recorder is not None else None,
+                'faults': faults, 'parameter_changes': changes}
     finally:
         executor.shutdown()
         for node in nodes:
             node.destroy_node()
         if own:
             context.try_shutdown()
+
+
+def _node_faults(named: Sequence[tuple[str, Any]],
+                 watchers: Sequence[Any]) -> tuple[dict, dict]:
+    """Per node (its fully qualified name): the input faults it counted and the parameter
+    changes it refused or took, as a drive's reports give them (``report_extra``); a live
+    monitor's untrusted messages count as foreign writers, as acc-run's own monitor's do."""
+    faults: dict[str, dict[str, int]] = {}
+    changes: dict[str, dict[str, list]] = {}
+    for name, node in named:
+        report = getattr(node, 'report_extra', None)
+        extra = report() if report is not None else {}
+        if extra.get('faults'):
+            faults[name] = dict(extra['faults'])
+        if extra.get('parameters'):
+            changes[name] = extra['parameters']
+    for monitor in watchers:
+        faults[f'{monitor.get_fully_qualified_name()} (monitor)'] = {
+            'foreign_writer': sum(monitor.untrusted.values()),
+            'malformed': sum(monitor.malformed.values())}
+    return faults, changes
 
 
 def is_platoon_recording(path: str | Path) -> bool:

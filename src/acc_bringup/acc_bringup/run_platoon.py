@@ -228,12 +228,23 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
                 series = series_of_recording(recorder.writer.path)
             except RecordingReadError as err:  # nothing driven: the errors above say why
                 errors.append(f'the recording holds no drive: {err}')
+    faults: dict[str, dict[str, int]] = {}
+    changes: dict[str, dict[str, list]] = {}
+    extras = [(path.stem, _read(path)) for path in sorted((out / 'reports').glob('*.json'))]
+    if recorder is not None:
+        extras.append(('recorder', recorder.report_extra()))
+    for label, extra in extras:  # each node's word on what it dropped and was asked to change
+        if extra.get('faults'):
+            faults[label] = dict(extra['faults'])
+        if extra.get('parameters'):
+            changes[label] = extra['parameters']
     stats = report.get('stats', {})
     return {'code': sims_code(procs['vehicle_sim'].returncode), 'error': report.get('error'),
             'stats': stats, 'collision': report.get('collision'), 'series': series,
             'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
             'recording': str(recorder.writer.path) if recorder is not None else None,
-            'errors': errors, 'warnings': warnings, 'published_by_node': published}
+            'errors': errors, 'warnings': warnings, 'published_by_node': published,
+            'faults': faults, 'parameter_changes': changes}
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -242,6 +253,15 @@ class _PlainDumper(yaml.SafeDumper):
 
     def ignore_aliases(self, data: Any) -> bool:
         return True
+
+
+def _finite(value: float) -> float | None:
+    """A ratio to a car ahead whose speed never varied is no figure (inf or nan): None."""
+    return float(value) if np.isfinite(value) else None
+
+
+def _ratio(value: float | None) -> str:
+    return 'n/a (the car ahead kept its speed)' if value is None else f'{value:.3f}'
 
 
 def sims_code(code: int | None) -> int:
@@ -308,8 +328,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
             cars.append({'car': f'car{i + 1}', 'min_gap_m': float(np.nanmin(one['gap'])),
                          'max_speed_difference_mps': float(np.nanmax(np.abs(
                              one['v_ego'] - one['v_lead']))),
-                         'speed_error_l2_ratio': ratios[i],
-                         'predicted_speed_error_l2_ratio': float(predicted.speed_l2[i]),
+                         'speed_error_l2_ratio': _finite(ratios[i]),
+                         'predicted_speed_error_l2_ratio': _finite(predicted.speed_l2[i]),
                          'samples': int(len(one['t']))})
         space_time_figure(drive, f'platoon of {args.platoon} ({args.scenario})',
                           out / 'platoon_space_time.png')
@@ -321,6 +341,10 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     collision = result.get('collision')
     if result.get('error') and not any('vehicle_sim' in e for e in errors):
         errors.append(f'vehicle_sim: {result["error"]}')
+    from acc_bringup.run_summary import alarm_errors, parameter_change_errors
+    faults = result.get('faults', {})
+    changes = result.get('parameter_changes', {})
+    errors += alarm_errors(faults) + parameter_change_errors(changes)  # never a plain ok
     verdict = 'COLLISION' if collision else ('FAILED' if errors else 'ok')
     wall = result.get('wall_time_s')
     metrics = {'vehicles': args.platoon, 'scenario': args.scenario, 'cars': cars,
@@ -328,7 +352,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
                'warnings': result.get('warnings', []), 'result': verdict,
                'wall_time_s': wall, 'stats': result.get('stats', {}),
                'recording': result.get('recording'), 'recorded': recorded, 'lost': lost,
-               'ros_domain_id': result.get('ros_domain_id')}
+               'ros_domain_id': result.get('ros_domain_id'), 'input_faults': faults,
+               'parameter_changes': changes}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=1))
     print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
           f'{"in one process" if args.in_process else "a process per node"}, lockstep')
@@ -338,8 +363,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
               f'({sim_s / wall:.2f}x real time)')
     for car in cars:
         print(f'  {car["car"]:<6} min gap {car["min_gap_m"]:8.2f} m, speed-error L2 ratio to '
-              f'the car ahead {car["speed_error_l2_ratio"]:.3f} (predicted '
-              f'{car["predicted_speed_error_l2_ratio"]:.3f})')
+              f'the car ahead {_ratio(car["speed_error_l2_ratio"])} (predicted '
+              f'{_ratio(car["predicted_speed_error_l2_ratio"])})')
     if recorded:
         print(f'  recorded                {sum(recorded.values())} messages '
               f'({sum(lost.values())} lost) in {result.get("recording")}')

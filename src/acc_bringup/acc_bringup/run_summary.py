@@ -20,6 +20,37 @@ from acc_bringup.run_common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, SILE
                                      RunParts)
 
 
+def alarm_errors(faults: dict[str, dict[str, int]]) -> list[str]:
+    """The verdict's line for the alarms among the nodes' counted input faults (untrusted,
+    conflicting, future or malformed input): an attack or a broken graph, never ok."""
+    from acc_common.node_tools import ALARMS
+    alarms = {node: {k: v for k, v in kinds.items() if k in ALARMS and v}
+              for node, kinds in faults.items()}
+    alarms = {node: kinds for node, kinds in alarms.items() if kinds}
+    if not alarms:
+        return []
+    return [f'ATTACK or broken graph: untrusted, conflicting, future or malformed input '
+            f'dropped: {alarms}']
+
+
+def parameter_change_errors(changes: dict[str, dict[str, list]]) -> list[str]:
+    """Parameter changes from outside: refused ones are an attack (or a mistake) on the drive,
+    taken ones (``--tunable``) make it another drive than its files say; either way it is not
+    a plain ok, and the line names what was tried."""
+    def listed(kind: str) -> str:
+        items = [(node, c) for node, one in changes.items() for c in one.get(kind, [])]
+        text = '; '.join(f'{node} {c["name"]}={c["value"]} at t = {c["t_s"]:.2f} s'
+                         for node, c in items[:6])
+        return text + (f' (and {len(items) - 6} more)' if len(items) > 6 else '')
+    errors = []
+    if any(c.get('refused') for c in changes.values()):
+        errors.append('ATTACK: parameter changes from outside refused (the parameters are '
+                      f'locked while the drive runs): {listed("refused")}')
+    if any(c.get('tuned') for c in changes.values()):
+        errors.append(f'TUNED while driving (--tunable): {listed("tuned")}')
+    return errors
+
+
 class Summary(RunParts):
     """The summary part of a drive (see the module notes); ``Run`` holds the state."""
 
@@ -50,21 +81,8 @@ class Summary(RunParts):
                 self.n_messages = int(published)
 
     def _judge_parameter_changes(self, metrics: dict) -> None:
-        """Parameter changes from outside: refused ones are an attack (or a mistake) on the
-        drive, taken ones (``--tunable``) make it another drive than its files say; either
-        way it is not a plain ok, and the summary names what was tried."""
-        def listed(kind: str) -> str:
-            items = [(node, c) for node, changes in self.parameter_changes.items()
-                     for c in changes.get(kind, [])]
-            text = '; '.join(f'{node} {c["name"]}={c["value"]} at t = {c["t_s"]:.2f} s'
-                             for node, c in items[:6])
-            return text + (f' (and {len(items) - 6} more)' if len(items) > 6 else '')
         metrics['parameter_changes'] = self.parameter_changes
-        if any(c.get('refused') for c in self.parameter_changes.values()):
-            self.errors.append('ATTACK: parameter changes from outside refused (the parameters '
-                               f'are locked while the drive runs): {listed("refused")}')
-        if any(c.get('tuned') for c in self.parameter_changes.values()):
-            self.errors.append(f'TUNED while driving (--tunable): {listed("tuned")}')
+        self.errors += parameter_change_errors(self.parameter_changes)
 
     def _note_faults(self, node: str, faults: dict[str, int]) -> None:
         bad = {k: v for k, v in faults.items() if v}
@@ -144,7 +162,6 @@ class Summary(RunParts):
     def _conclude(self) -> int:
         from acc_bringup.closed_loop import collision_of
         from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
-        from acc_common.node_tools import ALARMS
         from vehicle_sim.preventability import collision_line, judge
         series, counts = self._series()
         expected = self.expected_topics(self.hung)
@@ -184,12 +201,7 @@ class Summary(RunParts):
         if monitor is not None:  # acc-run's own subscriptions (the series without a recording)
             self._note_faults('run_monitor', {'foreign_writer': sum(monitor.untrusted.values()),
                                               'malformed': sum(monitor.malformed.values())})
-        alarms = {node: {k: v for k, v in faults.items() if k in ALARMS}
-                  for node, faults in self.faults.items()}
-        alarms = {node: kinds for node, kinds in alarms.items() if kinds}
-        if alarms:  # an attack or a broken graph: the drive is not the one asked for
-            self.errors.append(f'ATTACK or broken graph: untrusted, conflicting, future or '
-                               f'malformed input dropped: {alarms}')
+        self.errors += alarm_errors(self.faults)  # the drive is not the one asked for
         self._judge_parameter_changes(metrics)
         metrics['authenticated'] = not self.args.unauthenticated
         lease = getattr(self, 'lease', None)
