@@ -185,3 +185,34 @@ def test_comfort_is_not_judged_on_the_placeholder_at_t0_nor_across_a_stop():
     scenario, configs = _sweep_drives('lead_braking_truck', rows)
     figures = simulate_batch(scenario, configs)
     assert np.all(figures['comfort_violation_s'] == 0.0), figures['comfort_violation_s']
+
+
+def test_a_drive_mid_approach_at_the_horizon_goes_on_until_it_is_not():
+    """A sweep once cut 116 of its lead-braking drives off at the 25 s horizon while the truck
+    was still closing in; 103 of them came closer later.  With a horizon each member drives
+    on while it is mid-approach (closing or braking), its figures those of its own drive to
+    that end; a member at rest by the horizon is cut off there as before; one still closing at
+    the longest horizon is ``approaching_at_end``."""
+    values = {'speed_mps': np.array([25.0, 12.0]), 'headway_s': np.array([1.5, 1.5]),
+              'decel_mps2': np.array([1.5, 6.0]), 'brake_at_s': np.array([3.0, 3.0]),
+              'powertrain.payload_kg': np.array([12500.0, 0.0])}
+    horizon, longest = 14.0, 40.0
+    cut = simulate_batch(batch_scenario('lead_braking', BASE, values, horizon), CONFIGS)
+    assert list(cut['approaching_at_end']) == [True, False]  # 25 m/s at 1.5 m/s^2: not yet
+    figures = simulate_batch(batch_scenario('lead_braking', BASE, values, longest), CONFIGS,
+                             horizon_s=horizon)
+    assert not figures['approaching_at_end'].any()
+    dt = BASE['dt_s']
+    assert figures['end_t_s'][1] == pytest.approx(horizon + dt)  # at rest already: as cut
+    assert horizon + 2 * dt < figures['end_t_s'][0] < longest
+    assert figures['min_gap_m'][0] < cut['min_gap_m'][0] - 1.0, 'it came closer after'
+    for name in ('min_gap_m', 'override_s', 'partial_s', 'peak_jerk_mps3', 'final_speed_mps'):
+        assert figures[name][1] == cut[name][1], name
+    own = simulate(scenario_from_dict(member_dict(
+        'lead_braking', BASE, values, 0, round(figures['end_t_s'][0] - dt, 9))), CONFIGS)
+    assert own['t'][-1] == pytest.approx(figures['end_t_s'][0])
+    assert figures['min_gap_m'][0] == safety_metrics(own)['min_gap_m']
+    assert figures['final_speed_mps'][0] == own['v_ego'][-1] <= 0.1
+    short = simulate_batch(batch_scenario('lead_braking', BASE, values, horizon + 1.0),
+                           CONFIGS, horizon_s=horizon)
+    assert list(short['approaching_at_end']) == [True, False]

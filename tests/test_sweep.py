@@ -211,6 +211,7 @@ def test_falsification_reports_the_worst_case_it_found(tmp_path):
     ({'sampling': {'method': 'magic', 'drives': 3}}, "method 'magic'"),
     ({'colour': 'red'}, 'unknown keys'),
     ({'parameters': {'speed_mps': [1, 2]}}, 'expected one of'),
+    ({'horizon_max_s': 5.0}, 'is below the duration'),
 ])
 def test_bad_specs_are_refused_in_one_line(tmp_path, capsys, change, message):
     spec = write_spec(tmp_path, **change)
@@ -252,3 +253,37 @@ def test_the_replay_hint_names_the_worst_failure_and_the_stack_it_ran():
     assert [table['drive'][i] for i in order] == [102, 6, 8, 7]
     line = replay_command(spec, 'failures/drive-102.yaml')
     assert line == 'acc-run --scenario failures/drive-102.yaml --params supervised --supervisor'
+
+
+def test_a_drive_still_mid_approach_at_the_longest_horizon_is_undecided_never_a_pass():
+    from acc_bringup.sweep import verdicts
+    figures = {'preventable': np.array([1.0, 1.0, 0.0]), 'collision': np.array([False] * 3),
+               'min_gap_m': np.array([10.0, 10.0, 10.0]), 'stuck': np.array([False] * 3),
+               'approaching_at_end': np.array([False, True, True])}
+    assert list(verdicts(figures, 2.0)) == ['pass', 'undecided', 'undecided']
+    figures['min_gap_m'][1] = 1.0  # below the margin already: a failure whatever comes
+    assert list(verdicts(figures, 2.0))[1] == 'fail'
+
+
+def test_the_bar_moves_per_drive_within_a_chunk():
+    """With --workers the bar once moved only when a whole chunk (512 drives) was done."""
+    from importlib import resources
+
+    from acc_bringup.sweep import _drive_ticks
+    spec = load_spec(str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml'))
+    said = []
+    progress = _drive_ticks(spec, 512, 3, lambda k, now: said.append((k, now)))
+    for _ in range(2501 // 200 + 1):
+        progress(200)
+    assert len(said) > 10 and all(k == 3 for k, _ in said)
+    counts = [now for _, now in said]
+    assert counts == sorted(set(counts)) and counts[-1] == 511  # the chunk's end says the last
+
+
+def test_an_unreachable_dask_scheduler_is_one_line_and_no_bar(tmp_path, capsys):
+    spec = write_spec(tmp_path)
+    code = main([str(spec), '--out', str(tmp_path / 'o'), '--scheduler', 'tcp://127.0.0.1:9'])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith('acc-sweep: could not reach the Dask scheduler at '
+                                        'tcp://127.0.0.1:9'), err
+    assert len(err.splitlines()) == 1 and 'drives' not in err

@@ -32,8 +32,9 @@ def test_a_drive_of_the_sweep_through_the_graph_is_the_batch_drive(tmp_path, nam
     spec = load_spec(str(SWEEPS / f'{name}.yaml'))
     unit = unit_samples(spec)
     table = run_chunk(spec, unit[[drive]], np.array([drive]))
-    data = member_dict(spec.family, spec.base, row_values(spec, table, 0), 0, spec.duration_s,
-                       f'{name}-drive-{drive}')
+    # the member's own end: past the horizon while it was mid-approach
+    data = member_dict(spec.family, spec.base, row_values(spec, table, 0), 0,
+                       spec.member_duration_s(table['end_t_s'][0]), f'{name}-drive-{drive}')
     scenario = tmp_path / 'drive.yaml'
     scenario.write_text(yaml.safe_dump(data, sort_keys=False), encoding='utf-8')
     out = tmp_path / 'run'

@@ -40,7 +40,14 @@ FIGURES = ('min_gap_m', 't_min_gap_s', 'min_ttc_s', 'peak_jerk_mps3', 'max_track
            'warning_s', 'takeover_s', 'first_warning_s', 'first_partial_s', 'first_full_s',
            'transitions', 'collision', 'collision_t_s', 'collision_speed_mps', 'final_speed_mps',
            'preventable', 'reference_margin_m', 'comfort_margin_m', 'needless_emergency',
-           'needless_partial', 'stuck_s', 'stuck', 'comfort_violation_s')
+           'needless_partial', 'stuck_s', 'stuck', 'comfort_violation_s', 'end_t_s',
+           'approaching_at_end')
+#: Mid-approach: the ego moving (above 0.1 m/s) and closing on the lead faster than
+#: APPROACH_CLOSING_MPS, or braking harder than APPROACH_BRAKING_MPS2 (true values).  A drive
+#: given a horizon (:func:`simulate_batch`) ends at its first sample from the horizon on that
+#: is not mid-approach, so its smallest gap is never cut off by the clock.
+APPROACH_CLOSING_MPS = 0.2
+APPROACH_BRAKING_MPS2 = 0.3
 #: An emergency is needless where the comfort reference keeps at least this gap [m].
 NEEDLESS_GAP_M = 2.0
 #: Standing this long while the lead drives away and the ACC asks to go is ``stuck`` [s].
@@ -77,9 +84,14 @@ KEPT_SERIES = ('t', 'gap_true', 'v_ego_true', 'v_lead_true', 'accel_true', 'sup_
 class RunningFigures:
     """The figures of :data:`FIGURES`, folded in one sample at a time (arrays per member)."""
 
-    def __init__(self, batch_shape: tuple, dt_s: float) -> None:
+    def __init__(self, batch_shape: tuple, dt_s: float, horizon_k: int | None = None) -> None:
         full = lambda value: np.full(batch_shape, value, dtype=float)  # noqa: E731
         self.dt = dt_s
+        #: the sample index from which a member's drive may end (None: the scenario's end)
+        self.horizon_k = horizon_k
+        self.ended = np.zeros(batch_shape, dtype=bool)  # its figures are final
+        self.end_t = full(np.nan)
+        self.approaching = np.zeros(batch_shape, dtype=bool)  # at the last sample folded in
         self.min_gap = full(np.inf)
         self.t_min_gap = full(np.nan)
         self.min_ttc = full(np.inf)
@@ -108,9 +120,10 @@ class RunningFigures:
         obs = values['truth']
         t = obs.t
         collided = np.isfinite(obs.collision_speed_mps)
-        live = ~collided  # members still driving
+        ended = self.ended
+        live = ~collided & ~ended  # members still driving
         gap = np.where(collided, 0.0, obs.gap_m)  # at rest against the lead from contact on
-        closer = gap < self.min_gap
+        closer = (gap < self.min_gap) & ~ended
         self.t_min_gap = np.where(closer, t, self.t_min_gap)
         self.min_gap = np.where(closer, gap, self.min_gap)
         ttc = time_to_collision(obs.gap_m, obs.v_ego, obs.v_lead)
@@ -128,7 +141,7 @@ class RunningFigures:
         self.max_error = np.where(live, np.fmax(self.max_error, e), self.max_error)
         with np.errstate(divide='ignore', invalid='ignore'):
             error = np.abs(np.asarray(values['b_hat']) / obs.gain - 1.0)
-        self.settled_now = error <= RLS_SETTLED_REL
+        self.settled_now = np.where(ended, self.settled_now, error <= RLS_SETTLED_REL)
         self.last_unsettled = np.where(live & ~self.settled_now, t, self.last_unsettled)
         for m, total in self.in_mode.items():
             total += np.where(live & (mode == float(m)), self.dt, 0.0)
@@ -150,7 +163,13 @@ class RunningFigures:
         self.transitions += changed
         self._mode = [mode.copy(), self._mode[0]]
         self._accel, self._v = np.asarray(accel, dtype=float), np.asarray(v, dtype=float)
-        self.final_speed = np.asarray(v, dtype=float)
+        self.final_speed = np.where(ended, self.final_speed, np.asarray(v, dtype=float))
+        self.approaching = np.where(ended, self.approaching, (v > 0.1) & (
+            (v - obs.v_lead > APPROACH_CLOSING_MPS) | (accel < -APPROACH_BRAKING_MPS2)))
+        if self.horizon_k is not None and self.k >= self.horizon_k:
+            done = live & ~self.approaching
+            self.end_t = np.where(done, t, self.end_t)
+            self.ended = ended | done
         self.k += 1
 
     def _comfort(self, t: float, live, mode, accel, v) -> None:
@@ -190,25 +209,39 @@ class RunningFigures:
                 'comfort_violation_s': self.comfort_violation_s,
                 'collision': collided.copy(), 'collision_t_s': np.array(world.collision_t),
                 'collision_speed_mps': np.array(world.collision_speed),
-                'final_speed_mps': self.final_speed}
+                'final_speed_mps': self.final_speed,
+                'end_t_s': np.where(self.ended, self.end_t, np.where(
+                    collided, np.array(world.collision_t), world.t)),
+                'approaching_at_end': ~self.ended & ~collided & self.approaching}
 
 
 def simulate_batch(scenario: Scenario, configs: LoopConfigs | None = None,
                    keep_every: int | None = None, judge: bool = True,
-                   progress=None) -> dict[str, np.ndarray]:
+                   progress=None, horizon_s: float | None = None) -> dict[str, np.ndarray]:
     """Drive every member of ``scenario`` (a batch scenario, or one world) with the stack of
     ``configs``; returns the figures of :data:`FIGURES` per member (arrays of the batch
     shape) and, with ``keep_every``, the series of :data:`KEPT_SERIES` at every
     ``keep_every``-th sample (``series/<name>``, shape ``(samples, members)``).
 
+    ``horizon_s`` (below the scenario's duration, which is then the longest a drive may
+    take): each member's drive ends at its first sample from the horizon's last on that is not
+    mid-approach (:data:`APPROACH_CLOSING_MPS`), its figures final from there (``end_t_s``,
+    that sample's time; a drive of the member's scenario with ``end_t_s - dt`` as its duration
+    is the same drive); the batch stops when every member has ended.  A member still
+    mid-approach at the scenario's end is ``approaching_at_end``.  Without it every member
+    drives the whole scenario.
+
     ``judge`` runs the preventability reference on the same batch; ``progress(samples)`` is
     called now and then with the samples done since the last call.
     """
     loop = Loop(scenario, configs)
-    figures = RunningFigures(loop.batch_shape, scenario.dt_s)
+    horizon_k = None
+    if horizon_s is not None and horizon_s < scenario.duration_s:
+        horizon_k = int(horizon_s / scenario.dt_s + 1e-6) + 1  # the last sample's index
+    figures = RunningFigures(loop.batch_shape, scenario.dt_s, horizon_k)
     kept: dict[str, list] = {name: [] for name in KEPT_SERIES} if keep_every else {}
     done = 0
-    while not loop.finished:
+    while not loop.finished and not np.all(figures.ended | loop.world.collided):
         values = loop.step()
         figures.add(values)
         if keep_every and (figures.k - 1) % keep_every == 0:

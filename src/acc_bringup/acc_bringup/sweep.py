@@ -25,307 +25,46 @@ worst case with the number of drives it took.
 which others in its batch (member i of a batch is its own drive bit for bit), so the table is
 the same whichever way.
 
-Spec (YAML)::
-
-    name: lead_braking_truck          # default: the file's name
-    family: lead_braking
-    base: truck_brake_laden_flat      # shipped scenario name or file
-    duration_s: 30.0                  # default: the base's
-    stack: {params: [supervised], supervisor: true}
-    parameters:                       # family parameters or dotted scenario paths
-      speed_mps: {range: [10.0, 30.0]}
-      decel_mps2: {range: [2.0, 8.0]}
-      sensors.lead_position.noise_std: {values: [0.0, 0.2]}
-      road.grade_rad: {normal: [0.0, 0.02], clip: [-0.06, 0.06]}
-    fixed: {brake_at_s: 5.0}
-    sampling: {method: sobol, drives: 2048, seed: 1}   # grid (points: k) | random | lhs | sobol
-    chunk: 512
-    pass: {min_gap_m: 2.0}
+The spec and what is derived from it (sampling, seeds, the stack): :mod:`acc_bringup.sweep_spec`.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from acc_common.config import ConfigError, read_yaml
+from acc_common.config import ConfigError
 
-METHODS = ('grid', 'random', 'lhs', 'sobol')
-_SPEC_KEYS = {'name', 'family', 'base', 'duration_s', 'stack', 'parameters', 'fixed',
-              'sampling', 'chunk', 'pass', 'description', 'plot'}
-
-
-@dataclass(frozen=True)
-class Dimension:
-    """One swept parameter and how a unit number in [0, 1) maps onto it."""
-
-    name: str
-    kind: str              #: 'range', 'values', 'normal' or 'integers'
-    lo: float = math.nan
-    hi: float = math.nan
-    values: tuple = ()
-    mean: float = math.nan
-    std: float = math.nan
-    points: int = 0        #: grid points (range, normal, integers)
-
-    def grid(self, points: int) -> np.ndarray:
-        """The unit numbers of the grid's points (the values of a list, evenly spaced
-        otherwise, ends included)."""
-        if self.kind == 'values':
-            count = len(self.values)
-            return (np.arange(count) + 0.5) / count
-        k = self.points or points
-        return np.linspace(0.0, 1.0, k) if k > 1 else np.array([0.5])
-
-    def value(self, unit: Any) -> np.ndarray:
-        u = np.clip(np.asarray(unit, dtype=float), 0.0, 1.0)
-        if self.kind == 'range':
-            return self.lo + u * (self.hi - self.lo)
-        if self.kind == 'integers':
-            return np.minimum(np.floor(self.lo + u * (self.hi - self.lo + 1)), self.hi)
-        if self.kind == 'values':
-            index = np.minimum((u * len(self.values)).astype(int), len(self.values) - 1)
-            return np.asarray(self.values, dtype=float)[index]
-        from scipy.stats import norm
-        eps = 1e-12
-        x = norm.ppf(np.clip(u, eps, 1 - eps), self.mean, self.std)
-        return np.clip(x, self.lo, self.hi) if math.isfinite(self.lo) else x
-
-
-@dataclass(frozen=True)
-class SweepSpec:
-    name: str
-    family: str
-    base: dict
-    base_name: str
-    duration_s: float | None
-    params: tuple
-    supervisor: bool
-    dimensions: tuple
-    fixed: dict
-    method: str
-    drives: int
-    seed: int
-    points: int
-    chunk: int
-    min_gap_m: float
-    plot: tuple = ()
-    raw: dict = field(default_factory=dict, compare=False)
-
-    @property
-    def digest(self) -> str:
-        """What identifies the sweep: its spec, the base scenario it resolved to and the
-        stack's parameters it resolved to (a resume must use the same ones: a parameter file
-        or a base scenario edited since would otherwise mix two stacks in one table)."""
-        text = json.dumps([self.raw, self.base], sort_keys=True, default=str)
-        text += repr(stack_configs(self))
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _number(section: dict, key: str, where: str, default: Any = None, lo: float = -math.inf,
-            hi: float = math.inf) -> float:
-    if key not in section:
-        if default is None:
-            raise ConfigError(f'{where}: missing "{key}"')
-        return default
-    value = section[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
-            value) or not lo <= value <= hi:
-        raise ConfigError(f'{where}: "{key}" must be a number in [{lo}, {hi}], got {value!r}')
-    return float(value)
-
-
-def _dimension(name: str, spec: Any, where: str) -> Dimension:
-    at = f'{where}: parameters.{name}'
-    if not isinstance(spec, dict) or len(set(spec) & {'range', 'values', 'normal',
-                                                       'integers'}) != 1:
-        raise ConfigError(f'{at}: expected one of {{range: [lo, hi]}}, {{values: [...]}}, '
-                          f'{{normal: [mean, std], clip: [lo, hi]}}, {{integers: [lo, hi]}}; '
-                          f'got {spec!r}')
-    unknown = set(spec) - {'range', 'values', 'normal', 'integers', 'clip', 'points'}
-    if unknown:
-        raise ConfigError(f'{at}: unknown keys {sorted(unknown)}')
-    points = int(_number(spec, 'points', at, 0, 0, 10_000))
-
-    def pair(key: str) -> tuple[float, float]:
-        value = spec[key]
-        if (not isinstance(value, (list, tuple)) or len(value) != 2
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                           and math.isfinite(v) for v in value)):
-            raise ConfigError(f'{at}: "{key}" must be two numbers, got {value!r}')
-        return float(value[0]), float(value[1])
-    if 'range' in spec or 'integers' in spec:
-        kind = 'range' if 'range' in spec else 'integers'
-        lo, hi = pair(kind)
-        if not lo <= hi:
-            raise ConfigError(f'{at}: {kind} [{lo}, {hi}] is empty')
-        return Dimension(name, kind, lo, hi, points=points)
-    if 'values' in spec:
-        values = spec['values']
-        if (not isinstance(values, (list, tuple)) or not values
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                           and math.isfinite(v) for v in values)):
-            raise ConfigError(f'{at}: "values" must be a non-empty list of numbers')
-        return Dimension(name, 'values', values=tuple(float(v) for v in values))
-    mean, std = pair('normal')
-    if std <= 0:
-        raise ConfigError(f'{at}: normal std must be positive, got {std}')
-    lo, hi = pair('clip') if 'clip' in spec else (-math.inf, math.inf)
-    return Dimension(name, 'normal', lo, hi, mean=mean, std=std, points=points)
-
-
-def load_spec(path: str) -> SweepSpec:
-    """Read and validate a sweep spec; errors are one line naming the key."""
-    from vehicle_sim.families import FAMILIES
-    from vehicle_sim.scenario import scenario_path
-    data = read_yaml(path, 'sweep spec')
-    if not isinstance(data, dict):
-        raise ConfigError(f'sweep spec {path}: expected a mapping')
-    unknown = set(data) - _SPEC_KEYS
-    if unknown:
-        raise ConfigError(f'sweep spec {path}: unknown keys {sorted(unknown)} (allowed: '
-                          f'{sorted(_SPEC_KEYS)})')
-    family = data.get('family')
-    if family not in FAMILIES:
-        raise ConfigError(f'sweep spec {path}: family {family!r} is not one of '
-                          f'{sorted(FAMILIES)}')
-    base_name = str(data.get('base', 'truck_brake_laden_flat'))
-    base_file = base_name
-    if not Path(base_name).is_absolute() and not Path(base_name).exists() and (
-            Path(path).parent / base_name).exists():
-        base_file = str(Path(path).parent / base_name)
-    base = read_yaml(scenario_path(base_file), 'base scenario')
-    stack = data.get('stack', {}) or {}
-    if not isinstance(stack, dict) or set(stack) - {'params', 'supervisor'}:
-        raise ConfigError(f'sweep spec {path}: "stack" takes params (a list) and supervisor')
-    params = stack.get('params', [])
-    params = [params] if isinstance(params, str) else list(params)
-    parameters = data.get('parameters', {}) or {}
-    if not isinstance(parameters, dict) or not parameters:
-        raise ConfigError(f'sweep spec {path}: "parameters" must map at least one parameter '
-                          'to its range')
-    dims = tuple(_dimension(str(k), v, f'sweep spec {path}') for k, v in parameters.items())
-    fixed = data.get('fixed', {}) or {}
-    if not isinstance(fixed, dict):
-        raise ConfigError(f'sweep spec {path}: "fixed" must be a mapping')
-    sampling = data.get('sampling', {}) or {}
-    if not isinstance(sampling, dict) or set(sampling) - {'method', 'drives', 'seed',
-                                                           'points'}:
-        raise ConfigError(f'sweep spec {path}: "sampling" takes method, drives, seed, points')
-    method = sampling.get('method', 'sobol')
-    if method not in METHODS:
-        raise ConfigError(f'sweep spec {path}: sampling method {method!r} is not one of '
-                          f'{METHODS}')
-    where = f'sweep spec {path}: sampling'
-    passing = data.get('pass', {}) or {}
-    from acc_bringup.batch import FIGURES
-    plot = data.get('plot', [d.name for d in dims[:2]] + (['min_gap_m'] if len(dims) < 2
-                                                           else []))
-    if not isinstance(plot, list) or len(plot) != 2 or not set(plot) <= {
-            d.name for d in dims} | set(FIGURES):
-        raise ConfigError(f'sweep spec {path}: "plot" must name two swept parameters (or '
-                          f'figures of the table), got {plot!r}')
-    spec = SweepSpec(
-        name=str(data.get('name', Path(path).stem)), family=str(family), base=base,
-        base_name=base_name,
-        duration_s=_number(data, 'duration_s', f'sweep spec {path}', 0.0, 0.0, 1e5) or None,
-        params=tuple(params), supervisor=bool(stack.get('supervisor', False)),
-        dimensions=dims, fixed=dict(fixed), method=method,
-        drives=int(_number(sampling, 'drives', where, 0 if method == 'grid' else None, 0,
-                           1e9)),
-        seed=int(_number(sampling, 'seed', where, 0, 0, 2**31 - 1)),
-        points=int(_number(sampling, 'points', where, 3, 1, 10_000)),
-        chunk=int(_number(data, 'chunk', f'sweep spec {path}', 512, 1, 1e6)),
-        min_gap_m=_number(passing, 'min_gap_m', f'sweep spec {path}: pass', 2.0, 0.0, 1e3),
-        plot=tuple(plot), raw=data)
-    if method != 'grid' and spec.drives < 1:
-        raise ConfigError(f'{where}: "drives" must be at least 1')
-    # the family must accept the names (checked once, on the defaults)
-    from vehicle_sim.families import family_dict
-    family_dict(family, base, {**{d.name: d.value(0.5) for d in dims}, **fixed},
-                spec.duration_s)
-    return spec
-
-
-def unit_samples(spec: SweepSpec) -> np.ndarray:
-    """The sample in the unit cube, shape ``(drives, dims)`` (seeded, scipy.stats.qmc)."""
-    from scipy.stats import qmc
-    d = len(spec.dimensions)
-    if spec.method == 'grid':
-        axes = [dim.grid(spec.points) for dim in spec.dimensions]
-        mesh = np.meshgrid(*axes, indexing='ij')
-        grid = np.stack([m.reshape(-1) for m in mesh], axis=-1)
-        return grid[:spec.drives] if spec.drives else grid
-    if spec.method == 'random':
-        return np.random.default_rng(spec.seed).random((spec.drives, d))
-    if spec.method == 'lhs':
-        return qmc.LatinHypercube(d=d, seed=spec.seed).random(spec.drives)
-    import warnings
-    with warnings.catch_warnings():  # balance wants a power of two; any count is still valid
-        warnings.simplefilter('ignore', UserWarning)
-        return qmc.Sobol(d=d, scramble=True, seed=spec.seed).random(spec.drives)
-
-
-def drive_seed(spec: SweepSpec, index: np.ndarray) -> np.ndarray:
-    """The noise seed of each drive: from the sweep's seed and the drive's index, so a drive is
-    reproducible alone (acc-run of its scenario file) and wherever it ran."""
-    index = np.asarray(index, dtype=np.int64)
-    with np.errstate(over='ignore'):  # a hash: multiplication modulo 2^64 on purpose
-        mixed = (np.uint64(spec.seed) * np.uint64(0x9E3779B97F4A7C15)
-                 + index.astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9))
-        mixed ^= mixed >> np.uint64(31)
-        mixed *= np.uint64(0x94D049BB133111EB)
-    return ((mixed >> np.uint64(33)) % np.uint64(2**31 - 1)).astype(np.int64)
-
-
-def values_of(spec: SweepSpec, unit: np.ndarray, index: np.ndarray) -> dict[str, Any]:
-    """The family values of the drives of ``unit`` rows (arrays, one per drive)."""
-    values: dict[str, Any] = {k: v for k, v in spec.fixed.items()}
-    for j, dim in enumerate(spec.dimensions):
-        values[dim.name] = dim.value(unit[:, j])
-    if 'sensors.seed' not in values:
-        values['sensors.seed'] = drive_seed(spec, index)
-    return values
-
-
-def row_values(spec: SweepSpec, columns: dict, i: int) -> dict[str, Any]:
-    """The family values of row ``i`` of a sweep's table (numbers): the fixed ones, the swept
-    ones and the drive's noise seed, so the drive can be run again alone."""
-    values: dict[str, Any] = dict(spec.fixed)
-    values.update({d.name: float(columns[d.name][i]) for d in spec.dimensions})
-    values.setdefault('sensors.seed', int(columns['seed'][i]))
-    return values
-
-
-def stack_configs(spec: SweepSpec):
-    from acc_bringup.closed_loop import loop_configs
-    from acc_bringup.graph import merged_parameters
-    from acc_bringup.run import shipped_params
-    return loop_configs(merged_parameters([shipped_params(p) for p in spec.params]),
-                        supervised=spec.supervisor)
-
+from acc_bringup.sweep_spec import (SweepSpec, load_spec, replay_command,  # noqa: F401
+                                    row_values, stack_configs, unit_samples, values_of)
 
 def verdicts(figures: dict, min_gap_m: float) -> np.ndarray:
     """'fail': the reference avoids the collision and the stack does not keep ``min_gap_m``,
     or the vehicle stood for nothing (``stuck``: at rest for more than 3 s while the lead drove
     away and the ACC asked to go); 'unavoidable': a collision the reference does not avoid
-    either; 'pass' otherwise."""
+    either; 'undecided': still mid-approach at the longest horizon, so its smallest gap is not
+    known (never a pass); 'pass' otherwise."""
     preventable = np.asarray(figures['preventable'], dtype=float) == 1.0
     collided = np.asarray(figures['collision'], dtype=bool)
     short = np.asarray(figures['min_gap_m']) < min_gap_m
-    stuck = np.asarray(figures.get('stuck', np.zeros(np.shape(collided))), dtype=bool)
+    none = np.zeros(np.shape(collided), dtype=bool)
+    stuck = np.asarray(figures.get('stuck', none), dtype=bool)
+    open_ = np.asarray(figures.get('approaching_at_end', none), dtype=bool)
     return np.where((preventable & (collided | short)) | (stuck & ~collided), 'fail',
-                    np.where(collided, 'unavoidable', 'pass'))
+                    np.where(collided, 'unavoidable', np.where(open_, 'undecided', 'pass')))
+
+
+def _end_of(columns: dict, i: int) -> float:
+    ends = columns.get('end_t_s')
+    return float(ends[i]) if ends is not None else math.nan
 
 
 def run_chunk(spec: SweepSpec, unit: np.ndarray, index: np.ndarray, progress=None) -> dict:
@@ -334,9 +73,11 @@ def run_chunk(spec: SweepSpec, unit: np.ndarray, index: np.ndarray, progress=Non
     from vehicle_sim.families import batch_scenario
     values = values_of(spec, unit, index)
     # a batch of one is one world: arrays of one keep it a batch all the same
-    scenario = batch_scenario(spec.family, spec.base, values, spec.duration_s,
+    # each drive ends once past the horizon and not mid-approach, at the longest at longest_s
+    scenario = batch_scenario(spec.family, spec.base, values, spec.longest_s,
                               source=f'sweep {spec.name}')
-    figures = simulate_batch(scenario, stack_configs(spec), progress=progress)
+    figures = simulate_batch(scenario, stack_configs(spec), progress=progress,
+                             horizon_s=spec.horizon_s)
     n = len(index)
     table: dict[str, Any] = {'drive': np.asarray(index, dtype=np.int64),
                              'seed': np.broadcast_to(values['sensors.seed'], (n,)).astype(
@@ -345,7 +86,8 @@ def run_chunk(spec: SweepSpec, unit: np.ndarray, index: np.ndarray, progress=Non
         table[dim.name] = np.broadcast_to(values[dim.name], (n,)).astype(float)
     for name in FIGURES:
         array = np.broadcast_to(np.asarray(figures[name]), (n,))
-        table[name] = array.astype(bool) if name == 'collision' else array.astype(float)
+        table[name] = (array.astype(bool) if name in ('collision', 'approaching_at_end')
+                       else array.astype(float))
     table['verdict'] = verdicts(table, spec.min_gap_m)
     return table
 
@@ -358,9 +100,41 @@ def _write_table(table: dict, path: Path) -> None:
     os.replace(tmp, path)  # whole or not at all: a killed sweep never leaves half a chunk
 
 
-def _chunk_task(spec_path: str, unit: np.ndarray, index: np.ndarray) -> dict:
-    """A chunk in a worker (a process or a Dask task): the spec is read again there."""
-    return run_chunk(load_spec(spec_path), unit, index)
+def _chunk_task(spec_path: str, unit: np.ndarray, index: np.ndarray, k: int = 0,
+                ticks: Any = None) -> dict:
+    """A chunk in a worker process: the spec is read again there; its progress, if asked
+    for, goes to the ``ticks`` queue as ``(k, drives done)``."""
+    spec = load_spec(spec_path)
+    progress = (_drive_ticks(spec, len(index), k, lambda k, now: ticks.put((k, now)))
+                if ticks is not None else None)
+    return run_chunk(spec, unit, index, progress=progress)
+
+
+def _drive_ticks(spec: SweepSpec, size: int, k: int, say):
+    """A batch's ``progress(samples)`` as drives of its chunk: ``say(k, drives)`` whenever
+    the count grows, the samples to the horizon counting as all but the last drive (the
+    chunk's end says the rest: drives mid-approach drive on past the horizon)."""
+    samples = spec.horizon_s / float(spec.base.get('dt_s', 0.01)) + 1
+    state = {'samples': 0, 'shown': 0}
+
+    def progress(count: int) -> None:
+        state['samples'] += count
+        now = min(size - 1, int(size * state['samples'] / samples))
+        if now > state['shown']:
+            state['shown'] = now
+            say(k, now)
+    return progress
+
+
+def _dask_client(address: str):
+    """A client of the Dask scheduler at ``address``, or a ConfigError in one line (no bar
+    is shown before the connection exists)."""
+    from distributed import Client
+    try:
+        return Client(address, timeout='20s')
+    except (OSError, TimeoutError, ValueError) as err:
+        raise ConfigError(f'could not reach the Dask scheduler at {address}: '
+                          f'{err or type(err).__name__}') from err
 
 
 class Sweep:
@@ -406,7 +180,9 @@ class Sweep:
 
     def run(self, workers: int = 1, scheduler: str | None = None,
             progress: bool = True) -> dict:
-        """Run every chunk not yet done; returns counts."""
+        """Run every chunk not yet done; returns counts.  The bar moves per drive: within a
+        chunk by the samples its batch has driven (in this process or, through a queue, in
+        the pool's), per chunk on a Dask cluster, whose tasks report only when done."""
         spec = self.spec
         self.prepare()
         unit = unit_samples(spec)
@@ -414,25 +190,25 @@ class Sweep:
         bounds = [(a, min(a + spec.chunk, n)) for a in range(0, n, spec.chunk)]
         todo = [k for k in range(len(bounds)) if not self.done(k)]
         before = n - sum(bounds[k][1] - bounds[k][0] for k in todo)
+        client = _dask_client(scheduler) if scheduler and todo else None  # before any bar
         bar = _progress(n, before, f'{spec.name}', progress)
         started = time.perf_counter()
-        samples = (spec.duration_s or self.spec.base.get('duration_s', 0.0)) / spec.base.get(
-            'dt_s', 0.01) + 1
         try:
-            if scheduler:
-                self._run_dask(scheduler, unit, bounds, todo, bar)
+            if client is not None:
+                with client:
+                    self._run_dask(client, unit, bounds, todo, bar)
             elif workers > 1:
                 self._run_processes(workers, unit, bounds, todo, bar)
             else:
                 for k in todo:
                     a, b = bounds[k]
-                    start, done = bar.n, [0]
+                    start = bar.n
 
-                    def tick(count, start=start, size=b - a, done=done):
-                        done[0] += count
-                        bar.n = start + min(size, int(size * done[0] / samples))
+                    def tick(k: int, shown: int, start: int = start) -> None:
+                        bar.n = start + shown
                         bar.refresh()
-                    table = run_chunk(spec, unit[a:b], np.arange(a, b), progress=tick)
+                    table = run_chunk(spec, unit[a:b], np.arange(a, b),
+                                      progress=_drive_ticks(spec, b - a, k, tick))
                     _write_table(table, self.chunk_path(k))
                     bar.n = start + b - a
                     bar.refresh()
@@ -444,31 +220,48 @@ class Sweep:
 
     def _run_processes(self, workers: int, unit, bounds, todo, bar) -> None:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        import queue as queue_
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from acc_bringup.run_common import die_with_parent
         context = multiprocessing.get_context('spawn')  # no forked DDS or thread state
-        # a worker ends with the sweep, however the sweep ends (a SIGKILLed sweep once left
-        # its workers running)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                 initializer=die_with_parent,
-                                 initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(_chunk_task, self.spec_path, unit[bounds[k][0]:bounds[k][1]],
-                                   np.arange(*bounds[k])): k for k in todo}
-            for future in as_completed(futures):
-                k = futures[future]
-                _write_table(future.result(), self.chunk_path(k))
-                bar.update(bounds[k][1] - bounds[k][0])
+        shown = {k: 0 for k in todo}  # drives shown on the bar, per chunk
+        with context.Manager() as manager:
+            ticks = manager.Queue()  # (chunk, drives done so far) from the workers
+            # a worker ends with the sweep, however the sweep ends (a SIGKILLed sweep once
+            # left its workers running)
+            with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                     initializer=die_with_parent,
+                                     initargs=(os.getpid(),)) as pool:
+                futures = {pool.submit(_chunk_task, self.spec_path,
+                                       unit[bounds[k][0]:bounds[k][1]], np.arange(*bounds[k]),
+                                       k, ticks): k for k in todo}
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    while True:
+                        try:
+                            k, now = ticks.get_nowait()
+                        except queue_.Empty:
+                            break
+                        if now > shown[k]:
+                            bar.update(now - shown[k])
+                            shown[k] = now
+                    for future in done:
+                        k = futures[future]
+                        _write_table(future.result(), self.chunk_path(k))
+                        size = bounds[k][1] - bounds[k][0]
+                        bar.update(size - shown[k])
+                        shown[k] = size
 
-    def _run_dask(self, address: str, unit, bounds, todo, bar) -> None:
-        from distributed import Client, as_completed
-        with Client(address, timeout='20s') as client:
-            spec_future = client.scatter(self.spec, broadcast=True)
-            futures = {client.submit(run_chunk, spec_future, unit[bounds[k][0]:bounds[k][1]],
-                                     np.arange(*bounds[k]), pure=False): k for k in todo}
-            for future in as_completed(futures):
-                k = futures[future]
-                _write_table(future.result(), self.chunk_path(k))
-                bar.update(bounds[k][1] - bounds[k][0])
+    def _run_dask(self, client, unit, bounds, todo, bar) -> None:
+        from distributed import as_completed
+        spec_future = client.scatter(self.spec, broadcast=True)
+        futures = {client.submit(run_chunk, spec_future, unit[bounds[k][0]:bounds[k][1]],
+                                 np.arange(*bounds[k]), pure=False): k for k in todo}
+        for future in as_completed(futures):
+            k = futures[future]
+            _write_table(future.result(), self.chunk_path(k))
+            bar.update(bounds[k][1] - bounds[k][0])
 
     def table(self):
         """All chunks as one pyarrow table, in drive order."""
@@ -499,17 +292,13 @@ class Sweep:
 
 def _progress(total: int, initial: int, name: str, enabled: bool):
     from tqdm import tqdm
-    return tqdm(total=total, initial=initial, desc=name, unit='drive', disable=not enabled,
+
+    from acc_bringup.progress import shown
+    return tqdm(total=total, initial=initial, desc=name, unit='drive',
+                disable=not (enabled and shown()),
                 dynamic_ncols=True, file=sys.stderr,
                 bar_format='{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total} drives '
                            '[{elapsed}<{remaining}, {rate_fmt}]')
-
-
-def replay_command(spec: SweepSpec, path: Path | str) -> str:
-    """The acc-run line that drives a failing drive's scenario file as the sweep drove it
-    (its parameter files and supervisor too: without them the hint drove another stack)."""
-    return (f'acc-run --scenario {path} ' + ' '.join(f'--params {p}' for p in spec.params)
-            + (' --supervisor' if spec.supervisor else '')).strip()
 
 
 def severity(columns: dict, i: int) -> tuple:
@@ -535,7 +324,7 @@ def write_failures(spec: SweepSpec, table, out: Path, limit: int = 1000) -> list
         index = int(columns['drive'][i])
         name = f'{spec.name}-drive-{index}'
         data = member_dict(spec.family, spec.base, row_values(spec, columns, i), 0,
-                           spec.duration_s, name)
+                           spec.member_duration_s(_end_of(columns, i)), name)
         data['description'] = (f'{data["description"]}; drive {index} of sweep {spec.name}: '
                                f'min gap {columns["min_gap_m"][i]:.2f} m, collision '
                                f'{bool(columns["collision"][i])}')
@@ -623,7 +412,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='drives the falsification may spend (default 512)')
     parser.add_argument('--population', type=int, default=32, metavar='N',
                         help='CMA-ES population: drives per generation (default 32)')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--no-progress', '--quiet', action='store_true', dest='no_progress',
+                        help='no progress bar (none either where stderr is no terminal)')
     parser.add_argument('--no-plots', action='store_true', help='no plots in the report')
     args = parser.parse_args(argv)
     try:
@@ -644,17 +434,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f'acc-sweep: {err}', file=sys.stderr)
         return 2
     except OSError as err:
-        print(f'acc-sweep: {err.filename or ""}: {err.strerror or err}', file=sys.stderr)
+        where = f'{err.filename}: ' if err.filename else ''
+        print(f'acc-sweep: {where}{err.strerror or err}', file=sys.stderr)
         return 2
     summary = report['summary']
     print(f'acc-sweep: {summary["drives"]} drives ({counts["run"]} run, {counts["resumed"]} '
           f'resumed) in {counts["wall_s"]:.1f} s: {summary["preventable"]} preventable, '
-          f'{summary["fail"]} failures, {summary["unavoidable"]} unavoidable collisions; '
-          f'worst min gap {summary["worst_min_gap_m"]:.2f} m (drive {summary["worst_drive"]})')
+          f'{summary["fail"]} failures, {summary["unavoidable"]} unavoidable collisions, '
+          f'{summary["undecided"]} undecided; worst min gap {summary["worst_min_gap_m"]:.2f} m '
+          f'(drive {summary["worst_drive"]}); {summary["extended"]} drove past the '
+          f'{sweep.spec.horizon_s:g} s horizon (mid-approach there)')
     print(f'acc-sweep: table {results}, report {args.out / "report.md"}')
     if summary['fail']:
         print(f'acc-sweep: FAILED: {summary["fail"]} preventable drives without the margin; '
               f'the worst: {replay_command(sweep.spec, failures[0])}', file=sys.stderr)
+        return 1
+    if summary['undecided']:
+        print(f'acc-sweep: UNDECIDED: {summary["undecided"]} drives still mid-approach at '
+              f'{sweep.spec.longest_s:g} s (horizon_max_s): their smallest gap is not known',
+              file=sys.stderr)
         return 1
     return 0
 

@@ -33,6 +33,12 @@ def summarise(spec, table) -> dict:
            'fail': int(np.count_nonzero(verdict == 'fail')),
            'stuck': int(np.count_nonzero(c['stuck'])) if 'stuck' in c else 0,
            'unavoidable': int(np.count_nonzero(verdict == 'unavoidable')),
+           'undecided': int(np.count_nonzero(verdict == 'undecided')),
+           'extended': int(np.count_nonzero(c['end_t_s'] > spec.horizon_s + 1.5 * float(
+               spec.base.get('dt_s', 0.01))))
+           if 'end_t_s' in c else 0,
+           'longest_end_s': float(np.nanmax(c['end_t_s'])) if 'end_t_s' in c and len(
+               verdict) else math.nan,
            'worst_drive': int(c['drive'][worst]) if worst is not None else None,
            'worst_min_gap_m': float(c['min_gap_m'][worst]) if worst is not None else math.nan,
            'worst_parameters': ({d.name: float(c[d.name][worst]) for d in spec.dimensions}
@@ -105,6 +111,11 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
              f'{summary["unavoidable"]} |',
              f'| stuck (at rest > 3 s while the lead drove away and the ACC asked to go; '
              f'failures) | {summary["stuck"]} |',
+             f'| drives past the {spec.horizon_s:g} s horizon (mid-approach there; each ends '
+             f'once it is not, at most at {spec.longest_s:g} s), the latest end | '
+             f'{summary["extended"]}, {summary["longest_end_s"]:.2f} s |',
+             f'| undecided (still mid-approach at {spec.longest_s:g} s; never a pass) | '
+             f'{summary["undecided"]} |',
              f'| worst preventable drive | {summary["worst_drive"]}: min gap '
              f'{summary["worst_min_gap_m"]:.2f} m |',
              '| its parameters | ' + ', '.join(f'{k} = {v:.4g}' for k, v in
@@ -144,7 +155,7 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
         lines += [f'![{path.stem}]({path.name})', '']
     if failures:
         lines += ['## Failures (worst first)', '']
-        from acc_bringup.sweep import replay_command
+        from acc_bringup.sweep_spec import replay_command
         lines += [f'- `{p}`: `{replay_command(spec, p)}`' for p in failures[:20]]
         if len(failures) > 20:
             lines.append(f'- ... {len(failures) - 20} more in `failures/`')
@@ -243,7 +254,7 @@ def _histograms(table, out: Path) -> Path:
 def _worst(spec, table, out: Path, count: int = 3) -> Path:
     """The worst preventable drives again, single, whole series (the same core loop)."""
     from acc_bringup.closed_loop import simulate
-    from acc_bringup.sweep import row_values, stack_configs
+    from acc_bringup.sweep_spec import row_values, stack_configs
     from safety_supervisor.supervisor import Mode
     from vehicle_sim.families import member_dict
     from vehicle_sim.scenario import scenario_from_dict
@@ -254,8 +265,9 @@ def _worst(spec, table, out: Path, count: int = 3) -> Path:
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     configs = stack_configs(spec)
     for i in rows:
+        duration = spec.member_duration_s(float(c['end_t_s'][i]) if 'end_t_s' in c else None)
         scenario = scenario_from_dict(member_dict(spec.family, spec.base,
-                                                  row_values(spec, c, i), 0, spec.duration_s))
+                                                  row_values(spec, c, i), 0, duration))
         s = simulate(scenario, configs)
         label = f'drive {int(c["drive"][i])}: min gap {c["min_gap_m"][i]:.2f} m'
         axes[0].plot(s['t'], s['gap_true'], label=label)

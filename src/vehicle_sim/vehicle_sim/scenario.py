@@ -109,7 +109,9 @@ class Scenario:
     @property
     def sample_count(self) -> int:
         """Control samples ``t_k = k dt``, ``k = 0 .. n-1`` (the listing's ``int(T/dt) + 1``)."""
-        return int(self.duration_s / self.dt_s) + 1
+        # the listing's int(T/dt) + 1, robust to a T/dt one rounding below a whole number (a
+        # duration written as k dt, e.g. a sweep member's end at 0.29 s, is 28.999... dt)
+        return int(self.duration_s / self.dt_s + 1e-6) + 1
 
     @property
     def dt_ns(self) -> int:
