@@ -187,3 +187,28 @@ def test_an_attacked_platoon_is_never_ok_and_names_what_was_tried(tmp_path, wher
     assert 'ATTACK: parameter changes' in errors and 'time_headway_s=0.2' in errors, errors
     assert 'result                  FAILED' in proc.stdout
     assert metrics['lost'] == {}
+
+
+def test_a_platoon_recording_knows_how_it_was_made(tmp_path):
+    """A platoon's recording once lacked the acc_stack/parameters and acc_stack/scenario
+    metadata every acc-run recording has: each car's nodes' parameters, as each announced
+    them, and the scenario with the number of vehicles; acc-whatif refuses it in one line."""
+    from acc_bringup.recording import recorded_parameters, recorded_scenario
+    out = tmp_path / 'made'
+    proc = acc_run('--platoon', '2', '--scenario', 'platoon_dip', '--in-process', '--duration',
+                   '3', '--out', str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    params = recorded_parameters(out)
+    assert set(params) == {'vehicle_sim', 'car1/acc_outer', 'car1/adaptive_inner',
+                           'car1/rls_monitor', 'car2/acc_outer', 'car2/adaptive_inner',
+                           'car2/rls_monitor'}, set(params)
+    assert params['car2/acc_outer']['time_headway_s'] > 0
+    scenario = recorded_scenario(out)
+    assert scenario is not None and scenario['name'].startswith('platoon_dip')
+    assert scenario['vehicles'] == '2' and float(scenario['duration_s']) == 3.0
+    assert 'platoon' in scenario['yaml']
+    whatif = subprocess.run([sys.executable, '-m', 'acc_bringup.whatif', str(out), '--node',
+                             'acc_outer', '-p', 'time_headway_s:=2.0', '--out',
+                             str(tmp_path / 'w')], capture_output=True, text=True, timeout=120)
+    assert whatif.returncode == 2 and 'holds a platoon' in whatif.stderr
+    assert len(whatif.stderr.strip().splitlines()) == 1

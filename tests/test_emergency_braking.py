@@ -96,7 +96,7 @@ def test_the_acc_alone_collides_offline_and_the_series_say_so():
     """The graph acc_run() below drives, offline: the same collision, to the sample.  The ACC
     with its kinematic braking (as shipped) stops 4.5 m behind the same lead by itself."""
     from acc_bringup.graph import merged_parameters
-    from acc_bringup.run import shipped_params
+    from acc_bringup.graph import shipped_params
     kinematic = simulate(load_scenario('lead_brake_stop'), loop_configs(SUPERVISED))
     assert collision_of(kinematic) is None and np.min(kinematic['gap_true']) > 4.0
     plain = merged_parameters([shipped_params('supervised'), PLAIN_CTH])

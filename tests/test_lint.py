@@ -22,3 +22,46 @@ def test_mypy_finds_nothing_in_src():
     proc = run('mypy', '--cache-dir', '/tmp/acc-mypy-cache')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'Success' in proc.stdout
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the project's modules it imports, at the top or inside a function (an import
+    inside a function hides a circle from Python, not from a reader)."""
+    import ast
+    modules = {}
+    for path in (ROOT / 'src').glob('*/*/*.py'):
+        if path.parent.parent.name == path.parent.name:  # src/<pkg>/<pkg>/<module>.py
+            name = path.parent.name + ('' if path.stem == '__init__' else f'.{path.stem}')
+            modules[name] = path
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found = [node.module] + [f'{node.module}.{a.name}' for a in node.names]
+            elif isinstance(node, ast.Import):
+                found = [a.name for a in node.names]
+            else:
+                continue
+            graph[name] |= {f for f in found if f in modules and f != name}
+    return graph
+
+
+def test_no_import_circle_in_src():
+    """graph <-> recorder, run <-> run_platoon and sweep <-> sweep_report once imported each
+    other, hidden by imports inside functions; the topic tables, the shipped parameter files
+    and the sweep spec now live below both."""
+    graph = import_graph()
+    assert len(graph) > 50 and 'acc_bringup.recorder' in graph['acc_bringup.run_launch'] | {
+        'acc_bringup.recorder'}
+    circles = []
+    for start in graph:  # a path back to itself, found depth first
+        stack, seen = [(start, [start])], set()
+        while stack:
+            node, path = stack.pop()
+            for nxt in graph[node]:
+                if nxt == start:
+                    circles.append(' -> '.join(path + [start]))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, path + [nxt]))
+    assert not circles, 'import circles:\n' + '\n'.join(sorted(set(circles))[:10])

@@ -120,7 +120,7 @@ def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
     result = recorded_platoon
     assert (result['code'], result['error'], result['recorder_error']) == (0, None, None)
     recorded, published = result['recorded'], result['published']
-    from acc_bringup.recorder import derived_source
+    from acc_bringup.graph_topics import derived_source
     for topic, count in published.items():  # the simulator's: every car's, and /clock
         if (topic in recorded and topic != topics.DIAGNOSTICS  # (every node writes that)
                 and derived_source(topic) is None):  # (rebuilt: one per state, below)

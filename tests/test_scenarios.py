@@ -17,7 +17,7 @@ import pytest
 from acc_bringup.closed_loop import LoopConfigs, collision_of, loop_configs, simulate
 from acc_bringup.graph import merged_parameters
 from acc_bringup.monitor import safety_metrics
-from acc_bringup.run import shipped_params
+from acc_bringup.graph import shipped_params
 from acc_common.config import replace
 from safety_supervisor.supervisor import Mode
 from vehicle_sim.scenario import load_scenario

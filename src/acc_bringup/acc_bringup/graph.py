@@ -49,6 +49,23 @@ def graph_nodes(supervised: bool = False) -> tuple[NodeSpec, ...]:
     return NODES + ((SUPERVISOR,) if supervised else ())
 
 
+def shipped_params(name_or_path: str) -> str:
+    """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
+    from importlib import resources
+    from pathlib import Path
+
+    from acc_common.config import ConfigError
+    if Path(name_or_path).is_file():
+        return name_or_path
+    shipped = resources.files('acc_bringup') / 'config' / f'{name_or_path}.yaml'
+    if '/' not in name_or_path and shipped.is_file():
+        return str(shipped)
+    names = sorted(p.name[:-5] for p in (resources.files('acc_bringup') / 'config').iterdir()
+                   if p.name.endswith('.yaml'))
+    raise ConfigError(f'--params {name_or_path}: no such file, nor a shipped parameters file '
+                      f'({names})')
+
+
 def merged_parameters(files: Iterable[str], wiring: dict | None = None) -> dict[str, dict]:
     """Per node name, the ``ros__parameters`` of the YAML ``files`` (later wins), then
     ``wiring``; what decides a node's inputs and outputs (see ``CountedNode.io``)."""
@@ -176,7 +193,7 @@ def platoon_recorder_params(n: int, supervised: bool = False) -> dict[str, str]:
     ``/clock`` and ``/diagnostics``, its progress on every car's per-sample topics, and the
     writer it trusts on each: the simulator for what it publishes, the car's own node for the
     rest (the supervisor for the command when ``supervised``)."""
-    from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
+    from acc_bringup.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
     from acc_common.trust import DEFAULT_WRITERS
     recorded, followed, trusted = [], [], []
     writers = dict(DEFAULT_WRITERS)
@@ -194,9 +211,12 @@ def platoon_recorder_params(n: int, supervised: bool = False) -> dict[str, str]:
             trusted.append(f'{name}=' + '|'.join(
                 '/vehicle_sim' if w == 'vehicle_sim' else f'/car{i}/{w}'
                 for w in writers.get(topic, ())))
+    # every node's parameters, as each announces them (the simulator's, each car's stack's)
+    nodes = [NODES[0].name] + [f'car{i}/{spec.name}' for i in range(1, n + 1)
+                               for spec in platoon_stack(supervised)]
     return {'topics': ','.join(recorded), 'progress_topics': ','.join(followed),
             'trusted_writers': ','.join(t for t in trusted if not t.endswith('=')),
-            'parameter_nodes': ''}
+            'parameter_nodes': ','.join(nodes)}
 
 
 def platoon_stack(supervised: bool = False) -> tuple[NodeSpec, ...]:

@@ -116,6 +116,11 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             recorder.catch_up(lambda: published_by(n for n in nodes if n is not recorder),
                               lambda: executor.spin_once(timeout_sec=0.05), timeout_s=30.0)
             recorder_name = recorder.get_fully_qualified_name()
+            try:  # what was driven, as acc-run stores it for one vehicle
+                recorder.store_scenario(sim.scenario.source, sim.scenario.name,
+                                        duration_s or sim.scenario.duration_s, vehicles)
+            except OSError as err:
+                recorder.error = recorder.error or f'could not store the scenario: {err}'
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}
@@ -170,7 +175,7 @@ def is_platoon_recording(path: str | Path) -> bool:
 
     from mcap.reader import make_reader
 
-    from acc_bringup.recorder import graph_topic
+    from acc_bringup.graph_topics import graph_topic
     from acc_bringup.recording import mcap_path
     try:
         with open(mcap_path(path), 'rb') as handle:
@@ -189,7 +194,7 @@ def series_of_recording(path: str | Path) -> list[dict[str, np.ndarray]]:
     import re
 
     from acc_bringup.monitor import series_from_recording
-    from acc_bringup.recorder import graph_topic
+    from acc_bringup.graph_topics import graph_topic
     from acc_bringup.recording import read_recording
     channels = read_recording(path)
     cars: dict[int, dict[str, Any]] = {}

@@ -20,6 +20,7 @@ from typing import Sequence
 
 from mcap.reader import make_reader
 
+from acc_bringup.progress import seconds_bar
 from acc_bringup.recording import RecordingReadError, check_mcap
 
 
@@ -35,12 +36,14 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
 
 def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
            topics: Sequence[str] | None = None, remap: dict[str, str] | None = None,
-           loop: bool = False, context=None, should_stop=lambda: False) -> dict[str, int]:
-    """Publish the recording; returns the number of messages published per (output) topic."""
+           loop: bool = False, context=None, should_stop=lambda: False,
+           quiet: bool = True) -> dict[str, int]:
+    """Publish the recording; returns the number of messages published per (output) topic
+    (a bar of the recording's time on a terminal unless ``quiet``)."""
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from acc_bringup.recorder import message_class
+    from acc_bringup.graph_topics import message_class
     if not rate > 0 or not math.isfinite(rate):
         raise ValueError(f'--rate must be positive and finite, got {rate}')
     if not math.isfinite(start_s) or start_s < 0:
@@ -64,9 +67,13 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
                 first = summary.statistics.message_start_time
                 begin = first + int(start_s * 1e9)
                 wall0 = time.monotonic()
+                shown = seconds_bar((summary.statistics.message_end_time - begin) * 1e-9,
+                                    'acc-replay: recording', quiet)
                 for schema, channel, message in _messages(reader, file, topics, begin):
                     if should_stop():
+                        shown.close()
                         return counts
+                    shown.update_to((message.log_time - begin) * 1e-9)
                     out_topic = remap.get(channel.topic, channel.topic)
                     pub = publishers.get(out_topic)
                     if pub is None:
@@ -78,6 +85,7 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
                         time.sleep(delay)
                     pub.publish(message.data)
                     counts[out_topic] = counts.get(out_topic, 0) + 1
+                shown.close()
             if not loop:
                 return counts
     finally:
@@ -108,11 +116,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--topics', nargs='+', help='replay only these topics')
     parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW')
     parser.add_argument('--loop', action='store_true', help='start over at the end')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar')
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         counts = replay(args.recording, args.rate, args.start, args.topics,
-                        parse_remaps(args.remap), args.loop)
+                        parse_remaps(args.remap), args.loop, quiet=args.quiet)
     except (ValueError, RecordingReadError) as err:
         print(f'acc-replay: {err}', file=sys.stderr)
         return 2

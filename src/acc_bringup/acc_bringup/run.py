@@ -30,6 +30,7 @@ from acc_common.bus import claim_domain, parse_domain
 from acc_common.runtime import EXECUTORS, ensure_loopback
 from vehicle_sim import ending
 
+from acc_bringup.graph import shipped_params
 from acc_bringup.run_common import (CONTROLLERS, EXIT_COLLISION, EXIT_FAILED,  # noqa: F401
                                      EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, SILENCING,
                                      die_with_parent)
@@ -109,20 +110,6 @@ def seconds(text: str) -> float:
     if not math.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f'{text!r}: give a finite number of seconds >= 0')
     return value
-
-
-def shipped_params(name_or_path: str) -> str:
-    """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
-    from importlib import resources
-    if Path(name_or_path).is_file():
-        return name_or_path
-    shipped = resources.files('acc_bringup') / 'config' / f'{name_or_path}.yaml'
-    if '/' not in name_or_path and shipped.is_file():
-        return str(shipped)
-    names = sorted(p.name[:-5] for p in (resources.files('acc_bringup') / 'config').iterdir()
-                   if p.name.endswith('.yaml'))
-    raise ConfigError(f'--params {name_or_path}: no such file, nor a shipped parameters file '
-                      f'({names})')
 
 
 class Run(Wiring, Launching, Summary):

@@ -451,9 +451,7 @@ class Launching(RunParts):
     def _annotate(self, recorder: Any) -> None:
         """Store the scenario in the recording, so a closed-loop what-if can drive it again."""
         try:
-            recorder.writer.add_metadata('acc_stack/scenario', {
-                'name': self.scenario.name,
-                'yaml': Path(self.scenario.source).read_text(encoding='utf-8'),
-                'duration_s': str(self.args.duration or self.scenario.duration_s)})
+            recorder.store_scenario(self.scenario.source, self.scenario.name,
+                                    self.args.duration or self.scenario.duration_s)
         except (OSError, ConfigError) as err:
             self.errors.append(f'could not store the scenario in the recording: {err}')

@@ -42,7 +42,7 @@ def refusal(args: Any) -> str | None:
 def _base_params(args: Any) -> dict[str, dict]:
     """Per node name, the parameters of the ``--params`` files."""
     from acc_bringup.graph import merged_parameters
-    from acc_bringup.run import shipped_params
+    from acc_bringup.graph import shipped_params
     return merged_parameters([shipped_params(p) for p in args.params])
 
 
@@ -194,6 +194,13 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             recorder.catch_up(lambda: published,
                               lambda: executor.spin_until_future_complete(never,
                                                                           timeout_sec=0.05))
+            from vehicle_sim.platoon import load_platoon
+            driven = load_platoon(args.scenario, args.platoon)
+            try:  # what was driven, as acc-run stores it for one vehicle
+                recorder.store_scenario(driven.source, driven.name,
+                                        float(args.duration) or driven.duration_s, args.platoon)
+            except OSError as err:
+                errors.append(f'could not store the scenario in the recording: {err}')
     finally:
         _stop(procs)
         for handle in handles:
@@ -233,11 +240,11 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     extras = [(path.stem, _read(path)) for path in sorted((out / 'reports').glob('*.json'))]
     if recorder is not None:
         extras.append(('recorder', recorder.report_extra()))
-    for label, extra in extras:  # each node's word on what it dropped and was asked to change
-        if extra.get('faults'):
-            faults[label] = dict(extra['faults'])
-        if extra.get('parameters'):
-            changes[label] = extra['parameters']
+    for label, said in extras:  # each node's word on what it dropped and was asked to change
+        if said.get('faults'):
+            faults[label] = dict(said['faults'])
+        if said.get('parameters'):
+            changes[label] = said['parameters']
     stats = report.get('stats', {})
     return {'code': sims_code(procs['vehicle_sim'].returncode), 'error': report.get('error'),
             'stats': stats, 'collision': report.get('collision'), 'series': series,

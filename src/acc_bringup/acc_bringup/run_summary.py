@@ -246,7 +246,7 @@ class Summary(RunParts):
         compared node by node (each node's statuses carry its name) for the nodes that did
         report.
         """
-        from acc_bringup.recorder import derived_source
+        from acc_bringup.graph_topics import derived_source
         from acc_common.topics import DIAGNOSTICS
         if not self.record:
             return None

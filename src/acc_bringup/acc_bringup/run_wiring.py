@@ -69,7 +69,7 @@ class Wiring(RunParts):
     def _recorder_params(self) -> dict[str, str]:
         """What the recorder records, and the topics its progress follows: all but those of
         nodes the scenario will hang (they stop, and the simulator must not wait for them)."""
-        from acc_bringup.recorder import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
+        from acc_bringup.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
         recorded = list(DEFAULT_TOPICS) + (list(SUPERVISED_TOPICS) if self.args.supervisor
                                            else [])
         silenced = self._outputs(self.planned_hangs)

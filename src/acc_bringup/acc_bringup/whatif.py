@@ -65,7 +65,7 @@ def load_raw(path: Path) -> tuple[dict[str, list], dict[str, Any]]:
 
 
 def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
-               out_dir: Path, timeout_s: float = 10.0) -> dict[str, Any]:
+               out_dir: Path, timeout_s: float = 10.0, quiet: bool = True) -> dict[str, Any]:
     """Drive ``node_name`` with the recorded inputs; write the new recording to ``out_dir``.
 
     The node's topics are those its recorded parameters give it (``cls.io``): a supervised
@@ -75,7 +75,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from acc_bringup.recorder import GRAPH_TOPICS, message_class
+    from acc_bringup.graph_topics import GRAPH_TOPICS, message_class
     from acc_common import topics as T
     from acc_common.runtime import ensure_loopback, make_executor
 
@@ -135,7 +135,11 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                 raise RuntimeError(f'{node_name} did not connect within {timeout_s} s')
             executor.spin_once(timeout_sec=0.02)
         start = time.perf_counter()
+        from acc_bringup.progress import seconds_bar
+        shown = seconds_bar((stamps[-1] - stamps[0]) * 1e-9 if stamps else 0.0,
+                            f'acc-whatif: {node_name} re-run', quiet)
         for i, stamp in enumerate(stamps):
+            shown.update_to((stamp - stamps[0]) * 1e-9)
             for topic, data in samples[stamp]:
                 pubs[topic].publish(key.sign(pubs[topic].topic_name, data))
             deadline = time.monotonic() + timeout_s
@@ -144,6 +148,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                     raise RuntimeError(f'{node_name} gave no answer for t={stamp * 1e-9:.3f} s')
                 executor.spin_once(timeout_sec=0.01)
         wall = time.perf_counter() - start
+        shown.close()
         node.destroy_node()
         driver.destroy_node()
     finally:
@@ -178,7 +183,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
 
 
 def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, Any],
-                    out_dir: Path, in_process: bool = True) -> int:
+                    out_dir: Path, in_process: bool = True, quiet: bool = False) -> int:
     """Drive the recorded scenario again through the graph with ``overrides`` on one node."""
     from acc_bringup.recording import recorded_scenario
     from acc_bringup.run import Run, build_parser
@@ -204,6 +209,8 @@ def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, 
         argv.append('--in-process')
     if 'safety_supervisor' in recorded:  # the recorded drive was supervised: so is this one
         argv.append('--supervisor')
+    if quiet:  # acc-run's own: its summary only, no bar of the drive
+        argv.append('--quiet')
     return Run(build_parser().parse_args(argv)).execute()
 
 
@@ -216,6 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='parameter override, repeatable')
     parser.add_argument('--out', type=Path, required=True, help='bag directory to create')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar')
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
@@ -223,11 +231,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         from acc_bringup.graph import check_parameter_names
         check_parameter_names(args.node, overrides)
         check_mcap(args.recording)  # a bad file is one line, before anything starts
+        from acc_bringup.platoon_graph import is_platoon_recording
+        if is_platoon_recording(args.recording):  # its nodes are /car<i>/...: another graph
+            raise ConfigError(f'{args.recording} holds a platoon: acc-whatif re-runs one '
+                              'vehicle\'s drive (drive the platoon again with acc-run '
+                              '--platoon and --params)')
         if args.closed_loop:  # acc-run's own: a domain of its own
-            return run_closed_loop(args.recording, args.node, overrides, args.out)
+            return run_closed_loop(args.recording, args.node, overrides, args.out,
+                                   quiet=args.quiet)
         from acc_common.bus import own_domain
         with own_domain():  # the re-run's node on a bus of its own
-            result = run_whatif(args.recording, args.node, overrides, args.out)
+            result = run_whatif(args.recording, args.node, overrides, args.out,
+                                quiet=args.quiet)
     except (ConfigError, ValueError, RecordingError, RecordingReadError, RuntimeError,
             yaml.YAMLError, OSError) as err:
         print(f'acc-whatif: {err}', file=sys.stderr)
