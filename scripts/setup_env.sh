@@ -24,15 +24,33 @@ if [ -z "$python" ]; then
   exit 1
 fi
 
+# Progress: four numbered steps with the time so far; on a terminal the wheels are counted as
+# pip takes them (about 100 s in all on a fresh machine here, most of it the wheels).
+started=$SECONDS
+step() { echo "setup [$1/4] $2 ($((SECONDS - started)) s so far)"; }
+
 lock_hash=$(sha256sum requirements.lock | cut -d' ' -f1)
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.lock-hash" 2>/dev/null)" != "$lock_hash" ]; then
-  echo "setup: creating $VENV with $($python --version) and the pinned wheels"
+  step 1 "creating $VENV with $($python --version) and the pinned wheels"
   "$python" -m venv "$VENV"
   # The machine's pip configuration may name extra local indexes that do not exist; their
   # warnings are noise, real errors still stop the setup.
-  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements.lock \
-    2> >(grep -v '^WARNING: Location' >&2)
+  if [ -t 1 ]; then
+    wheels=$(grep -cE '^[A-Za-z0-9]' requirements.lock)
+    "$VENV/bin/python" -m pip install --disable-pip-version-check --progress-bar off \
+      -r requirements.lock 2> >(grep -v '^WARNING: Location' >&2) |
+      { k=0; while IFS= read -r line; do
+          case $line in Collecting*|Processing*) k=$((k + 1))
+            printf '\rsetup [1/4] wheels %d/%d' "$k" "$wheels";; esac
+        done; printf '\rsetup [1/4] %d pinned wheels installed\n' "$wheels"; }
+    [ "${PIPESTATUS[0]}" -eq 0 ] || { echo "setup: installing the wheels failed" >&2; exit 1; }
+  else
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements.lock \
+      2> >(grep -v '^WARNING: Location' >&2)
+  fi
   echo "$lock_hash" > "$VENV/.lock-hash"
+else
+  step 1 "$VENV has the pinned wheels already"
 fi
 
 # Editable installs: source changes take effect without reinstalling.
@@ -47,7 +65,7 @@ for pkg in "${PACKAGES[@]}"; do
   fi
 done
 if [ ${#missing[@]} -gt 0 ]; then
-  echo "setup: installing the stack's packages into $VENV"
+  step 2 "installing the stack's $((${#missing[@]} / 2)) packages into $VENV (editable)"
   if ! "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
       --no-build-isolation "${missing[@]}" > "$VENV/editable-install.log" 2>&1; then
     grep -v '^WARNING: Location' "$VENV/editable-install.log" >&2
@@ -55,6 +73,8 @@ if [ ${#missing[@]} -gt 0 ]; then
     exit 1
   fi
   for pkg in "${PACKAGES[@]}"; do touch "$VENV/.installed-$pkg"; done
+else
+  step 2 "the stack's packages are installed (editable)"
 fi
 
 # Console scripts on PATH: the packages' setup.cfg sends scripts to lib/<pkg>/ (the layout
@@ -67,7 +87,7 @@ for pkg in "${PACKAGES[@]}"; do
 done
 
 # colcon workspace: what `ros2 run <pkg> <exe>` resolves on a ROS 2 installation.
-echo "setup: colcon build in ros2_ws/"
+step 3 "colcon build in ros2_ws/ (the layout ros2 run resolves)"
 (
   cd ros2_ws
   export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
@@ -75,4 +95,4 @@ echo "setup: colcon build in ros2_ws/"
     { cat build.err >&2; exit 1; }
   rm -f build.err
 )
-echo "setup: ready (activate with: source scripts/env.sh)"
+step 4 "ready (activate with: source scripts/env.sh)"

@@ -353,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='put two recordings side by side')
     parser.add_argument('--out', type=Path, help='output directory (default RECORDING/analysis)')
     parser.add_argument('--no-plots', action='store_true', help='metrics only')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar')
     for option, key, kind in THRESHOLDS:
         side = 'below' if kind == 'min' else 'above'
         parser.add_argument(f'--{option.replace("_", "-")}', type=float, default=None,
@@ -374,32 +375,66 @@ def main(argv: Sequence[str] | None = None) -> int:
         return platoon_main(['--analyze', str(sources[0]),
                              '--out', str(args.out or folder / 'analysis')])
     start = time.perf_counter()
-    runs, metrics = {}, {}
+    runs: dict[str, dict[str, np.ndarray]] = {}
+    metrics: dict[str, dict[str, Any]] = {}
+    from acc_bringup.progress import bar
+    steps = bar(2 * len(sources) + (0 if args.no_plots else 1), 'acc-analyze', 'step',
+                args.quiet)  # reading is most of it: a recording of a minute took 25 s
+    try:
+        code = _analyze(args, sources, runs, metrics, steps)
+    finally:
+        steps.close()
+    if code is not None:
+        return code
+    return _conclude(args, sources, runs, metrics, start)
+
+
+def _analyze(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
+             steps: Any) -> int | None:
+    """Read and judge each recording (a step each on the bar); an exit code on failure."""
     for i, source in enumerate(sources):
         name = Path(source).name or f'run{i}'
         if name in runs:
             name = f'{name}#{i}'
         problems: list[str] = []
+        steps.set_description(f'acc-analyze: reading {name}')
         try:
             runs[name] = load_series(source, problems)
         except (RecordingReadError, OSError) as err:
+            steps.close()
             print(f'acc-analyze: {err}', file=sys.stderr)
             return EXIT_USAGE
+        steps.update()
+        steps.set_description(f'acc-analyze: judging {name}')
         for problem in problems:
             print(f'acc-analyze: WARNING: {problem}', file=sys.stderr)
         if len(runs[name]['t']) < 2:
+            steps.close()
             print(f'acc-analyze: {source}: no drive in it (fewer than 2 samples)',
                   file=sys.stderr)
             return EXIT_USAGE
         metrics[name] = validation_metrics(runs[name])
         metrics[name]['recording_problems'] = problems
         metrics[name].update(drive_verdict(runs[name], source))
+        steps.update()
     out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else
                        Path(sources[0]).parent) / ('comparison' if args.compare else 'analysis')
     out.mkdir(parents=True, exist_ok=True)
+    args.plots = []
+    if not args.no_plots:
+        steps.set_description('acc-analyze: plotting')
+        args.plots = make_plots(runs, out)
+        steps.update()
+    args.out = out
+    return None
+
+
+def _conclude(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
+              start: float) -> int:
+    """Write metrics.json and the report, print the figures, return the exit code."""
+    out, plots = args.out, args.plots
     payload = metrics[next(iter(metrics))] if len(metrics) == 1 else metrics
     (out / 'metrics.json').write_text(json.dumps(payload, indent=2) + '\n')
-    plots = [] if args.no_plots else make_plots(runs, out)
     report = write_report(out, metrics, plots, dict(zip(runs, sources)))
     took = time.perf_counter() - start
     for name, m in metrics.items():
