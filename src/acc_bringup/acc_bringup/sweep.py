@@ -100,11 +100,24 @@ def _write_table(table: dict, path: Path) -> None:
     os.replace(tmp, path)  # whole or not at all: a killed sweep never leaves half a chunk
 
 
-def _chunk_task(spec_path: str, unit: np.ndarray, index: np.ndarray, k: int = 0,
-                ticks: Any = None) -> dict:
-    """A chunk in a worker process: the spec is read again there; its progress, if asked
-    for, goes to the ``ticks`` queue as ``(k, drives done)``."""
+#: In a pool worker: the queue its chunks' progress goes to, ``(chunk, drives done)``.
+_TICKS: Any = None
+
+
+def _worker_start(parent_pid: int, ticks: Any) -> None:
+    """A pool worker's start: it ends with the sweep, however the sweep ends (a SIGKILLed
+    sweep once left its workers running), and reports progress on ``ticks``."""
+    from acc_bringup.run_common import die_with_parent
+    global _TICKS
+    _TICKS = ticks
+    die_with_parent(parent_pid)
+
+
+def _chunk_task(spec_path: str, unit: np.ndarray, index: np.ndarray, k: int = 0) -> dict:
+    """A chunk in a worker process: the spec is read again there; its progress goes to the
+    worker's queue (:func:`_worker_start`), if it has one."""
     spec = load_spec(spec_path)
+    ticks = _TICKS
     progress = (_drive_ticks(spec, len(index), k, lambda k, now: ticks.put((k, now)))
                 if ticks is not None else None)
     return run_chunk(spec, unit, index, progress=progress)
@@ -222,36 +235,34 @@ class Sweep:
         import multiprocessing
         import queue as queue_
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-        from acc_bringup.run_common import die_with_parent
         context = multiprocessing.get_context('spawn')  # no forked DDS or thread state
         shown = {k: 0 for k in todo}  # drives shown on the bar, per chunk
-        with context.Manager() as manager:
-            ticks = manager.Queue()  # (chunk, drives done so far) from the workers
-            # a worker ends with the sweep, however the sweep ends (a SIGKILLed sweep once
-            # left its workers running)
-            with ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                     initializer=die_with_parent,
-                                     initargs=(os.getpid(),)) as pool:
-                futures = {pool.submit(_chunk_task, self.spec_path,
-                                       unit[bounds[k][0]:bounds[k][1]], np.arange(*bounds[k]),
-                                       k, ticks): k for k in todo}
-                pending = set(futures)
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    while True:
-                        try:
-                            k, now = ticks.get_nowait()
-                        except queue_.Empty:
-                            break
-                        if now > shown[k]:
-                            bar.update(now - shown[k])
-                            shown[k] = now
-                    for future in done:
-                        k = futures[future]
-                        _write_table(future.result(), self.chunk_path(k))
-                        size = bounds[k][1] - bounds[k][0]
-                        bar.update(size - shown[k])
-                        shown[k] = size
+        # a pipe, no server process (a Manager's outlived a SIGKILLed sweep)
+        ticks = context.Queue()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                 initializer=_worker_start,
+                                 initargs=(os.getpid(), ticks)) as pool:
+            futures = {pool.submit(_chunk_task, self.spec_path,
+                                   unit[bounds[k][0]:bounds[k][1]], np.arange(*bounds[k]),
+                                   k): k for k in todo}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        k, now = ticks.get_nowait()
+                    except queue_.Empty:
+                        break
+                    if now > shown[k]:
+                        bar.update(now - shown[k])
+                        shown[k] = now
+                for future in done:
+                    k = futures[future]
+                    _write_table(future.result(), self.chunk_path(k))
+                    size = bounds[k][1] - bounds[k][0]
+                    bar.update(size - shown[k])
+                    shown[k] = size
+        ticks.close()
 
     def _run_dask(self, client, unit, bounds, todo, bar) -> None:
         from distributed import as_completed
