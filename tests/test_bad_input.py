@@ -321,7 +321,7 @@ def test_sim_is_paced_by_its_sync_topics_writers_only():
         assert spin_until(executor, lambda: all(p.get_subscription_count() for p in
                                                 pubs.values()), 10.0)
         estimate = lambda ns: fill(labelled_array(fields), ns, dict.fromkeys(fields, 0.0))  # noqa
-        latest = lambda: sim._sync_latest[sim.resolve_topic_name(topics.RLS_ESTIMATE)]  # noqa
+        latest = lambda: sim.gate.sync_latest[sim.resolve_topic_name(topics.RLS_ESTIMATE)]  # noqa
         pubs['intruder'].publish(estimate(1000 * 10**9))  # "the RLS is 1000 s ahead"
         assert spin_until(executor, lambda: sim.stats['foreign_sync'] == 1, 5.0)
         assert latest() == -1, 'a forged stamp paced the simulator'

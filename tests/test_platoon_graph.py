@@ -176,7 +176,7 @@ def test_a_platoon_waits_for_every_car_and_names_the_one_that_is_silent():
         sent = []
 
         def answer():
-            if sim._awaiting_ns is not None and not sent:
+            if sim.gate.awaiting_ns is not None and not sent:
                 command.publish(WrenchStamped())  # stamped t_0 = 0
                 sent.append(1)
         car1.create_timer(0.05, answer)

@@ -6,6 +6,9 @@ command that does not come within ``command_timeout_s`` ends the drive with an e
 ``t_0`` the node waits until the graph is connected (``start_subscribers``/``start_publishers``)
 and, during the drive, keeps consumers that are outside the loop (``sync_topics``) within
 ``sync_window_samples`` of the loop, and waits for them at the end, so nothing is dropped.
+What to start, apply, step or hold is decided without ROS in :mod:`vehicle_sim.lockstep`
+(:class:`~vehicle_sim.lockstep.StartGate`, :class:`~vehicle_sim.lockstep.CommandGate`); this
+node steps the world, publishes, and says what it refused.
 
 Real time: steps on a wall-clock timer at ``dt / real_time_factor`` and applies the latest
 command (zero-order hold), counting late commands.
@@ -52,7 +55,6 @@ from acc_common.config import ConfigError
 from acc_common.derived import TYPES as DERIVED_TYPES, SerializedDerived
 from acc_common.elementwise import any_of
 from acc_common.conversions import MalformedMessage, set_time
-from acc_common.joiner import same_copy
 from acc_common.wire import TORQUE_Y, LabelledOutput, labelled_input, wrench_input
 from acc_common.trust import is_own
 from acc_common.node_tools import ERROR, OK, WARN, DiagnosticsTimer
@@ -60,6 +62,7 @@ from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
 from vehicle_sim import ending
 from vehicle_sim.dynamics import pitch_from_grade
+from vehicle_sim.lockstep import CommandGate, Offer, Start, StartGate, Step
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.platoon import MAX_VEHICLES, load_platoon, section_vehicles
 from vehicle_sim.scenario import load_scenario
@@ -76,8 +79,6 @@ MODES = ('lockstep', 'realtime')
 #: sync messages (sync_topics) and matched-readers reports not of the node they name.
 FOREIGN = ('foreign_commands', 'foreign_sync', 'foreign_reports')
 
-#: Commands kept per vehicle to judge later copies of them (samples).
-TAKEN_KEPT = 64
 
 #: Exit code of a drive that ended in a collision (vehicle_sim.ending has them all).
 EXIT_COLLISION = ending.EXIT_COLLISION
@@ -175,11 +176,11 @@ class VehicleSimNode(CountedNode):
         if self.mode not in MODES:
             raise ConfigError(f'vehicle_sim: mode={self.mode!r} is not one of {MODES}')
         try:
-            self._holds_ns = sorted(round(float(t) * 1e9) for t in comma_list(holds))
+            holds_ns = sorted(round(float(t) * 1e9) for t in comma_list(holds))
         except ValueError:
             raise ConfigError(f'vehicle_sim: hold_at_s={holds!r} is not a comma-separated list '
                               'of times [s]') from None
-        if self._holds_ns and self.hold_s >= self.command_timeout_s:
+        if holds_ns and self.hold_s >= self.command_timeout_s:
             raise ConfigError(f'vehicle_sim: hold_s={self.hold_s} must be below '
                               f'command_timeout_s={self.command_timeout_s}')
         self._holding: Any = None  # the timer of a hold under way
@@ -206,11 +207,6 @@ class VehicleSimNode(CountedNode):
                       'longest_stall_s': 0.0, 'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
         self._foreign_seen: set = set()
-        self._torque = [0.0] * len(self.vehicles)  # commands being applied (zero-order hold)
-        #: the command taken for each (vehicle, stamp) of the last samples, to judge copies
-        self._taken: dict[tuple[int, int], float] = {}
-        self._commands_in: set[int] = set()  # lockstep: vehicles whose command has arrived
-        self._awaiting_ns: int | None = None   # lockstep: stamp whose command we wait for
         self._wait_since = 0.0
         # every topic named in a parameter, resolved in this node's namespace (a vehicle topic
         # moves with it, see acc_common.topics.local), so that all of them compare with the
@@ -219,7 +215,10 @@ class VehicleSimNode(CountedNode):
         self._start_subs = {here(t): n for t, n in self._start_subs.items()}
         self._start_pubs = {here(t): n for t, n in self._start_pubs.items()}
         self._sync_topics = [here(t) for t in comma_list(sync)]
-        self._sync_latest = {t: -1 for t in self._sync_topics}
+        #: which command is applied, when the world steps and holds (vehicle_sim.lockstep)
+        self.gate = CommandGate(len(self.vehicles), self.stats, self._sync_topics,
+                                self.sync_window, self.scenario.dt_ns, holds_ns,
+                                realtime=self.mode == 'realtime')
         self._ready_topics = [here(t) for t in comma_list(ready)]
         self._ready_seen: set[str] = set()
         unknown = set(self._ready_topics) - set(self._sync_topics)
@@ -228,9 +227,7 @@ class VehicleSimNode(CountedNode):
                               'sync_topics')
         self._matched_nodes = comma_list(matched)
         self._matched: dict[str, dict[str, int]] = {}  # node -> topic -> readers matched
-        self._started = False
-        self._start_ok_since: float | None = None
-        self._start_begin = time.monotonic()
+        self.start_gate = StartGate(self.start_settle_s, self.start_timeout_s, time.monotonic())
         self._final_ns: int | None = None
         self._make_publishers()
         if platoon:  # each car's command from that car's writer
@@ -397,24 +394,19 @@ class VehicleSimNode(CountedNode):
                 and not self._unmatched_writers())
 
     def _try_start(self, now: float) -> None:
-        if not self._graph_ready():
-            self._start_ok_since = None
-            if now - self._start_begin > self.start_timeout_s:
-                missing = [f'{t} has {self._subscriber_count(t)}/{n} subscribers'
-                           for t, n in self._start_subs.items() if self._subscriber_count(t) < n]
-                missing += [f'no ready message on {t}' for t in self._ready_topics
-                            if t not in self._ready_seen]
-                missing += [f'{t} has {self.count_publishers(t)}/{n} publishers'
-                            for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
-                missing += self._unmatched_writers()
-                self._fail(f'graph not connected after {self.start_timeout_s} s: '
-                           + '; '.join(missing), ending.START_FAILED)
+        state = self.start_gate.update(now, self._graph_ready())
+        if state is Start.TIMEOUT:
+            missing = [f'{t} has {self._subscriber_count(t)}/{n} subscribers'
+                       for t, n in self._start_subs.items() if self._subscriber_count(t) < n]
+            missing += [f'no ready message on {t}' for t in self._ready_topics
+                        if t not in self._ready_seen]
+            missing += [f'{t} has {self.count_publishers(t)}/{n} publishers'
+                        for t, n in self._start_pubs.items() if self.count_publishers(t) < n]
+            missing += self._unmatched_writers()
+            self._fail(f'graph not connected after {self.start_timeout_s} s: '
+                       + '; '.join(missing), ending.START_FAILED)
+        if state is not Start.START:
             return
-        if self._start_ok_since is None:
-            self._start_ok_since = now
-        if now - self._start_ok_since < self.start_settle_s:
-            return
-        self._started = True
         self.get_logger().info(f'graph connected; driving {self.scenario.name!r}')
         self._t_start = time.monotonic()
         if self.mode == 'lockstep':
@@ -427,14 +419,8 @@ class VehicleSimNode(CountedNode):
 
     # -- lockstep -----------------------------------------------------------------------------
     def _await(self, ns: int) -> None:
-        self._awaiting_ns = ns
-        self._commands_in = set()
+        self.gate.await_sample(ns)
         self._wait_since = time.monotonic()
-
-    @property
-    def _command_ready(self) -> bool:
-        """Lockstep: the command of every vehicle for the awaited sample is in."""
-        return len(self._commands_in) == len(self.vehicles)
 
     def _command_cb(self, vehicle: int):
         return lambda data: self._on_command(data, vehicle)
@@ -450,47 +436,34 @@ class VehicleSimNode(CountedNode):
                                     throttle_duration_sec=1.0)
             return
         torque = numbers[TORQUE_Y]
-        # every copy is judged (no first-copy-wins): a command for a stamp already taken is a
-        # duplicate with the same value, a conflict with another (an alarm: two writers hold
-        # the key, or one is broken); the first stays applied, it cannot be taken back
-        taken = self._taken.get((vehicle, ns))
-        if taken is not None:
-            if same_copy(taken, torque):
-                self.stats['duplicate_commands'] += 1
-            else:
-                self.stats['conflicting_commands'] += 1
-                self.get_logger().error(
-                    f'two commands for {ns * 1e-9:.3f} s: {taken!r} applied, {torque!r} N m '
-                    'refused [conflict]', throttle_duration_sec=1.0)
-            return
-        if self.mode == 'realtime':
-            self._take_command(torque, ns, vehicle)
-            self._rt_command_ns = ns
-            return
-        if (self._awaiting_ns is not None and ns > self._awaiting_ns
-                and vehicle not in self._commands_in):
-            self.stats['future_commands'] += 1  # a sample not published yet: made up
+        gate = self.gate
+        taken = gate.taken(vehicle, ns)
+        verdict = gate.offer(vehicle, ns, torque)  # every copy judged (vehicle_sim.lockstep)
+        if verdict is Offer.CONFLICT:
+            self.get_logger().error(
+                f'two commands for {ns * 1e-9:.3f} s: {taken!r} applied, {torque!r} N m '
+                'refused [conflict]', throttle_duration_sec=1.0)
+        elif verdict is Offer.FUTURE:
             self.get_logger().error(f'command stamped {ns * 1e-9:.3f} s, before that sample was '
-                                    f'published ({self._awaiting_ns * 1e-9:.3f} s awaited): '
-                                    'refused [future]', throttle_duration_sec=1.0)
-            return
-        if ns != self._awaiting_ns or vehicle in self._commands_in:
-            self.stats['stale_commands'] += 1
+                                    f'published ({(gate.awaiting_ns or 0) * 1e-9:.3f} s '
+                                    'awaited): refused [future]', throttle_duration_sec=1.0)
+        elif verdict is Offer.STALE:
             car = f' of {self.vehicles[vehicle]}' if self.vehicles[vehicle] else ''
             self.get_logger().warning(f'command{car} stamped {ns * 1e-9:.3f} s ignored: waiting '
-                                      f'for {(self._awaiting_ns or 0) * 1e-9:.3f} s',
+                                      f'for {(gate.awaiting_ns or 0) * 1e-9:.3f} s',
                                       throttle_duration_sec=1.0)
-            return
-        self._take_command(torque, ns, vehicle)
-        self._commands_in.add(vehicle)
-        if self._command_ready:
-            self._maybe_step()
+        elif verdict is Offer.TAKEN:
+            if not math.isfinite(torque):
+                self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: '
+                                        'applying no propulsion', throttle_duration_sec=1.0)
+            if not gate.realtime and gate.ready:
+                self._maybe_step()
 
     def _foreign(self, topic: str, writer: str, msg=None) -> None:
         """A command from a writer the simulator does not trust: never applied."""
         if (self._refuse('foreign_commands', topic,
                          f'command from {writer}, which is not a trusted writer')
-                and self._started):
+                and self.start_gate.started):
             self.diagnostics.publish(self.world.observe().stamp_ns)
 
     def _refuse(self, stat: str, topic: str, what: str) -> bool:
@@ -503,20 +476,10 @@ class VehicleSimNode(CountedNode):
         self.get_logger().error(f'{topic}: {what}: ignored (and every further one)')
         return True
 
-    def _take_command(self, torque: float, ns: int, vehicle: int = 0) -> None:
-        self._taken[(vehicle, ns)] = torque
-        while len(self._taken) > TAKEN_KEPT * len(self.vehicles):
-            del self._taken[next(iter(self._taken))]
-        if not math.isfinite(torque):
-            self.stats['nonfinite_commands'] += 1
-            self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: applying '
-                                    'no propulsion', throttle_duration_sec=1.0)
-            torque = min(self._torque[vehicle], 0.0)
-        self._torque[vehicle] = torque
-
     def _applied(self) -> Any:
         """The commands to apply: a number for the one ego, an array for a platoon."""
-        return np.array(self._torque) if self.vehicles != [''] else self._torque[0]
+        torque = self.gate.torque
+        return np.array(torque) if self.vehicles != [''] else torque[0]
 
     def _car_topic(self, topic: str) -> tuple[str, str]:
         """``('car1', '/rls/estimate')`` of ``/car1/rls/estimate`` in a platoon; ``('',
@@ -565,38 +528,26 @@ class VehicleSimNode(CountedNode):
                                         throttle_duration_sec=1.0)
                 return
             self._ready_seen.add(topic)
-            self._sync_latest[topic] = max(self._sync_latest[topic], stamp)
-            if self._command_ready:
+            self.gate.sync(topic, stamp)
+            if self.gate.ready:
                 self._maybe_step()
         return receive
 
-    def _sync_ok(self, ns: int, window: int) -> bool:
-        floor = ns - window * self.scenario.dt_ns
-        return all(latest >= floor for latest in self._sync_latest.values())
-
     def _maybe_step(self) -> None:
-        ns = self._awaiting_ns
-        if ns is None:  # nothing published yet: no sample to wait for
-            return
-        if self.world.finished or self.collision is not None:  # a platoon: the first contact
-            if self._sync_ok(ns, 0):
-                self._finish()
-            return
-        if not self._sync_ok(ns, self.sync_window):
-            return
-        if self._holding is not None:
-            return
-        if self._holds_ns and ns >= self._holds_ns[0] and self.mode == 'lockstep':
-            while self._holds_ns and self._holds_ns[0] <= ns:
-                self._holds_ns.pop(0)
+        over = self.world.finished or self.collision is not None  # a platoon: the first contact
+        step = self.gate.next_step(over, self._holding is not None)
+        if step is Step.FINISH:
+            self._finish()
+        elif step is Step.HOLD:
+            ns = self.gate.awaiting_ns or 0
             self.get_logger().info(f'holding at t={ns * 1e-9:.3f} s for {self.hold_s} s of '
                                    'wall time (hold_at_s)')
             self._holding = self.create_timer(self.hold_s, self._end_hold,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-            return
-        self.world.advance(self._applied())
-        self.stats['commands_applied'] += 1
-        self._await(self._publish_state())
+        elif step is Step.STEP:
+            self.world.advance(self._applied())
+            self.stats['commands_applied'] += 1
+            self._await(self._publish_state())
 
     def _end_hold(self) -> None:
         timer, self._holding = self._holding, None
@@ -611,7 +562,7 @@ class VehicleSimNode(CountedNode):
         if self.world.finished:
             self._finish()
             return
-        if getattr(self, '_rt_command_ns', None) != self.world.observe().stamp_ns:
+        if self.gate.last_ns != self.world.observe().stamp_ns:
             self.stats['late_commands'] += 1  # the last command is held (zero-order hold)
             self._late_run += 1
             self.stats['longest_stall_s'] = max(self.stats['longest_stall_s'],
@@ -629,19 +580,20 @@ class VehicleSimNode(CountedNode):
         if self.done.done():
             return
         now = time.monotonic()
-        if not self._started:
+        if not self.start_gate.started:
             self._try_start(now)
             return
         if self.mode != 'lockstep' or now - self._wait_since < self.command_timeout_s:
             return
-        ns = self._awaiting_ns or 0
-        if not self._command_ready:
-            missing = [car for i, car in enumerate(self.vehicles) if i not in self._commands_in]
+        ns = self.gate.awaiting_ns or 0
+        if not self.gate.ready:
+            missing = [car for i, car in enumerate(self.vehicles)
+                       if i not in self.gate.commands_in]
             whose = f' from {", ".join(missing)}' if missing != [''] else ''
             self._fail(f'no torque command{whose} for t={ns * 1e-9:.3f} s within '
                        f'{self.command_timeout_s} s (is adaptive_inner running?)')
         else:
-            late = {t: s * 1e-9 for t, s in self._sync_latest.items()}
+            late = {t: s * 1e-9 for t, s in self.gate.sync_latest.items()}
             self._fail(f'sync topics lag at t={ns * 1e-9:.3f} s for {self.command_timeout_s} s: '
                        f'latest stamps {late}')
 
