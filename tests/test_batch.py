@@ -57,6 +57,7 @@ def swept():
     return values, batch, simulate(batch, CONFIGS)
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_member_i_of_a_batch_equals_its_own_drive_at_every_sample(swept):
     values, batch, series = swept
     collided = 0
@@ -71,6 +72,7 @@ def test_member_i_of_a_batch_equals_its_own_drive_at_every_sample(swept):
     assert 0 < collided < batch.batch_shape[0], 'the sample holds drives that collide and not'
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_batch_figures_are_the_drives_figures():
     """Without sensor faults the measured gap is the true one: the running figures of a batch
     equal safety_metrics of each drive and the preventability judgement of each scenario."""
@@ -115,6 +117,7 @@ def test_per_member_gains_and_forgetting_are_each_members_own():
         RlsConfig(forgetting_factor=np.array([0.99, 1.5]))
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_comfort_violation_is_counted_only_outside_the_interventions():
     """``comfort_violation_s``: the ACC of the supervised stack braking for a lead at 2 m/s^2
     stays within ISO 15622 (3.5 m/s^2 above 20 m/s, 2.5 m/s^3 over 1 s); the same ACC allowed
@@ -139,6 +142,7 @@ def _sweep_drives(spec_name: str, rows: list[dict]):
     return batch_scenario(spec.family, spec.base, values, spec.duration_s), stack_configs(spec)
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_the_release_from_full_braking_ramps_out_within_iso15622():
     """Drives of the shipped sweeps that broke ISO 15622's comfort after full braking: the
     release stepped the command to the comfort limit, which the actuator's lag turned into
@@ -168,6 +172,7 @@ def test_the_release_from_full_braking_ramps_out_within_iso15622():
     assert figures['comfort_violation_s'][0] == 0.0
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_comfort_is_not_judged_on_the_placeholder_at_t0_nor_across_a_stop():
     """t_0's acceleration is a placeholder (nothing was applied before it): a truck that
     starts inside its headway behind a lead and brakes from the first sample at 2.2 m/s^3
@@ -187,6 +192,7 @@ def test_comfort_is_not_judged_on_the_placeholder_at_t0_nor_across_a_stop():
     assert np.all(figures['comfort_violation_s'] == 0.0), figures['comfort_violation_s']
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_drive_mid_approach_at_the_horizon_goes_on_until_it_is_not():
     """A sweep once cut 116 of its lead-braking drives off at the 25 s horizon while the truck
     was still closing in; 103 of them came closer later.  With a horizon each member drives

@@ -74,6 +74,7 @@ def family_member(base: dict, decel: float, grade: float, payload: float, v0: fl
     return data
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_no_preventable_collision_across_the_lead_braking_family():
     """A Latin hypercube over deceleration 6-8 m/s^2, grade +-5 %, payload 0-12.5 t and speed
     15-30 m/s (seeded): wherever the reference stops in time, so does the stack.  The 16 drives
@@ -166,6 +167,7 @@ def test_a_collision_fails_the_drive_without_a_recording(tmp_path):
     assert_collision_fails(*acc_run(tmp_path / 'crash', '--in-process', '--no-record'))
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_stale_lead_speed_during_hard_braking_is_caught_and_the_truck_stops_behind():
     """Issue 21's stale sensor: the laden truck at 25 m/s, the lead braking at 6-7 m/s^2 and its
     range rate repeating its last value for 1.5 s from the moment it brakes.  Believing the

@@ -80,6 +80,7 @@ def test_lead_brakes_at_6_to_standstill_from_25():
     assert alone['min_gap_m'] < 1e-9 and crash['t'][-1] == collision['t_s'] < 30.0
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_cut_in_halving_the_gap():
     s, m = drive('cut_in')
     k = at(s, 10.0)
@@ -92,6 +93,7 @@ def test_cut_in_halving_the_gap():
     assert abs(s['gap'][end] - s['desired_gap'][end]) < 2.0, 'settled on the new lead'
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_stop_and_go_through_standstill():
     s, m = drive('stop_and_go')
     assert_common(s, m, min_gap_m=SUPERVISOR.standstill_gap_m)  # 8.7 m here
@@ -110,6 +112,7 @@ def test_stop_and_go_through_standstill():
     assert np.all(np.isfinite(b_hat))
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_climb_and_descent_at_8_percent():
     s, m = drive('climb_descent')
     assert_common(s, m, min_gap_m=30.0)
@@ -118,6 +121,7 @@ def test_climb_and_descent_at_8_percent():
     assert np.max(np.abs(s['e'])) < 0.05
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_payload_doubling_and_shifts_per_gear_banks():
     s, m = drive('payload_doubling')
     assert_common(s, m, min_gap_m=15.0)
@@ -159,6 +163,7 @@ def test_controller_that_stops_publishing():
     assert decel.max() <= SUPERVISOR.fallback_decel_mps2 + road_load, 'controlled, no emergency'
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_laden_truck_drives_off_behind_its_lead_on_every_grade_it_can_climb():
     """Stop-and-go behind a lead, unladen and laden (25 t), -8 % to +10 %: the truck is never
     at rest for more than 3 s while the lead drives away and the ACC asks to go (measured

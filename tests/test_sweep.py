@@ -63,6 +63,7 @@ def swept(tmp_path_factory):
     return spec, out, code
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_sweep_writes_a_row_per_drive_a_report_and_a_scenario_per_failure(swept):
     spec, out, code = swept
     table = table_of(out)
@@ -81,6 +82,7 @@ def test_a_sweep_writes_a_row_per_drive_a_report_and_a_scenario_per_failure(swep
     assert set(table['sensors.lead_position.noise_std']) == {0.0, 0.2}
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_failure_replays_through_the_graph_recorded(swept, tmp_path):
     """acc-run of a failure's scenario file drives the graph (a process per node, recorded)
     to the same smallest gap as the sweep's batch."""
@@ -101,6 +103,7 @@ def test_a_failure_replays_through_the_graph_recorded(swept, tmp_path):
     assert metrics['preventable'] and metrics['recording'] and list(run.glob('*.mcap'))
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_killed_sweep_resumes_without_running_a_drive_twice(tmp_path, swept):
     _, reference_out, _ = swept
     spec = write_spec(tmp_path)
@@ -139,6 +142,7 @@ def _running(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_a_killed_sweep_leaves_no_worker_behind(tmp_path):
     spec = write_spec(tmp_path, sampling={'method': 'lhs', 'drives': 64, 'seed': 9})
     out = tmp_path / 'out'
@@ -176,6 +180,7 @@ def test_a_killed_sweep_leaves_no_worker_behind(tmp_path):
     assert not alive, f'workers {alive} outlived their sweep'
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_local_processes_and_dask_give_the_same_table(tmp_path, swept):
     from distributed import Client, LocalCluster
     _, reference_out, _ = swept
@@ -192,6 +197,7 @@ def test_local_processes_and_dask_give_the_same_table(tmp_path, swept):
     assert same_table(table_of(tmp_path / 'dask'), table_of(reference_out))
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_falsification_reports_the_worst_case_it_found(tmp_path):
     spec = load_spec(str(write_spec(tmp_path)))
     result = falsify(spec, budget=32, population=16, progress=False)
@@ -280,6 +286,7 @@ def test_the_bar_moves_per_drive_within_a_chunk():
     assert counts == sorted(set(counts)) and counts[-1] == 511  # the chunk's end says the last
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_an_unreachable_dask_scheduler_is_one_line_and_no_bar(tmp_path, capsys):
     spec = write_spec(tmp_path)
     code = main([str(spec), '--out', str(tmp_path / 'o'), '--scheduler', 'tcp://127.0.0.1:9'])

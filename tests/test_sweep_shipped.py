@@ -11,6 +11,8 @@ import pytest
 
 from acc_bringup.sweep import main
 
+pytestmark = pytest.mark.slow  # minutes: the full suite, not the fast tier
+
 SHIPPED = str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml')
 FRICTION = str(resources.files('acc_bringup') / 'sweeps' / 'friction_truck.yaml')
 

@@ -112,6 +112,7 @@ def test_problem_6_constant_cruise_window_is_rank_one_and_freezes_the_estimate()
     assert np.array_equal(est.covariance, before)  # no wind-up while frozen
 
 
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_covariance_trace_bound_stops_wind_up_in_unexcited_directions():
     """Torque varies, speed does not: the speed directions are unexcited and, with lambda < 1,
     their variance grows without bound (the lesson's law went unusable after ~28 min of
