@@ -554,3 +554,42 @@ def test_start_only_parameters_are_read_only_and_a_typo_is_refused_by_name():
                                               r"\(did you mean 'time_headway_s'\?\)"):
             refuse_unknown_parameters(typo)
         typo.destroy_node()
+
+
+def test_a_node_ends_with_the_drive_only_on_the_simulator_s_own_signed_word(tmp_path):
+    """Nodes started by hand once ran on after the simulator's drive had ended.  With
+    exit_with_drive (the default for a node started by itself) a node ends on the simulator's
+    last /diagnostics (``ended``), and only on the simulator's own: the same status unsigned
+    under its name, or signed by another node, ends nothing."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    from acc_common.trust import load_key_file, new_key_file
+    key_file = new_key_file(tmp_path / 'graph.key')
+    key = load_key_file(key_file)
+    ended = DiagnosticArray(status=[DiagnosticStatus(name='vehicle_sim', values=[
+        KeyValue(key='ended', value='complete')])])
+    with ros_context() as (ctx, executor):
+        node = AccOuterNode(context=ctx, parameter_overrides=[
+            Parameter('key_file', value=str(key_file))])
+        assert node.exit_with_drive is True
+        done = node.drive_end()
+        writers = {name: rclpy.create_node(name, context=ctx)
+                   for name in ('intruder', 'vehicle_sim')}
+        pubs = {name: w.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.SAMPLE_QOS)
+                for name, w in writers.items()}
+        for one in (node, *writers.values()):
+            executor.add_node(one)
+        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in
+                                                pubs.values()), 10.0)
+        data = serialize_message(ended)
+        pubs['vehicle_sim'].publish(data)  # under its name, unsigned: no MAC
+        pubs['intruder'].publish(key.sign(topics.DIAGNOSTICS, data))  # signed, not its status
+        spin_until(executor, lambda: done.done(), 1.5)
+        assert not done.done(), 'a forged end of the drive ended the node'
+        pubs['vehicle_sim'].publish(key.sign(topics.DIAGNOSTICS, data))
+        assert spin_until(executor, lambda: done.done(), 5.0)
+        assert done.result() == 'complete'
+        for one in (node, *writers.values()):
+            one.destroy_node()

@@ -12,6 +12,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -66,9 +67,11 @@ def resolve(env: dict) -> dict:
     return json.loads(proc.stdout)
 
 
-def run_graph(commands: dict[str, list[str]], env: dict, logs: Path) -> tuple[dict, dict]:
+def run_graph(commands: dict[str, list[str]], env: dict, logs: Path,
+              ended: list | None = None) -> tuple[dict, dict]:
     """Start each command (name: argv, in order; the simulator last) with its output in
-    ``logs/<name>.log``, wait for the simulator to end the drive, stop the rest; returns the
+    ``logs/<name>.log``, wait for the simulator to end the drive and up to 20 s for the others
+    to end with it (``ended`` gets the names of those that did), stop the rest; returns the
     exit codes and the logs by name."""
     procs = {}
     try:
@@ -77,6 +80,11 @@ def run_graph(commands: dict[str, list[str]], env: dict, logs: Path) -> tuple[di
                 procs[name] = subprocess.Popen(argv, env=env, stdout=log,
                                                stderr=subprocess.STDOUT)
         procs['vehicle_sim'].wait(timeout=120)
+        deadline = time.monotonic() + 20.0
+        while any(p.poll() is None for p in procs.values()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if ended is not None:
+            ended += [name for name, p in procs.items() if p.poll() is not None]
     finally:
         codes = stop_all(procs)
     return codes, {name: (logs / f'{name}.log').read_text() for name in procs}
@@ -127,11 +135,16 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
                 for arg in ('-p', f'{key}:={value}')]
     pkgs = ('acc_outer', 'adaptive_inner', 'rls_monitor', 'vehicle_sim')
     key = new_key_file(tmp_path / 'graph.key')  # as docs/running.md has it
+    ended: list = []
     codes, logs = run_graph({pkg: [executables[pkg], '--ros-args', '-p',
                                    f'report_path:={tmp_path / pkg}.json', '-p', f'key_file:={key}',
                                    *(sim_args if pkg == 'vehicle_sim' else [])]
-                             for pkg in pkgs}, env, tmp_path)
+                             for pkg in pkgs}, env, tmp_path, ended)
     assert codes == dict.fromkeys(pkgs, 0), logs
+    # each ended with the drive, on the simulator's last word (they once ran on until Ctrl-C)
+    assert sorted(ended) == sorted(pkgs), logs
+    for pkg in pkgs[:3]:
+        assert "the simulator's drive has ended (complete): ending" in logs[pkg], logs[pkg]
     published = {pkg: json.loads((tmp_path / f'{pkg}.json').read_text())['published']
                  for pkg in pkgs}
     # 301 control samples and the final state, on every per-sample topic of every node.

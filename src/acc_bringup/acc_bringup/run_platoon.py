@@ -129,7 +129,8 @@ def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     for i in range(1, n + 1):
         for name, own in car_params.items():
             params[f'/car{i}/{name}'] = {'ros__parameters': {
-                **own, 'report_path': str(reports / f'car{i}.{name}.json')}}
+                **own, 'report_path': str(reports / f'car{i}.{name}.json'),
+                'exit_with_drive': False}}  # acc-run ends them
     return params
 
 

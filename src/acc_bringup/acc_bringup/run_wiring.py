@@ -41,6 +41,7 @@ class Wiring(RunParts):
         params: dict[str, Any] = {}
         for spec in self.specs:
             own = {'use_sim_time': sim_time, 'report_path': str(reports / f'{spec.name}.json'),
+                   'exit_with_drive': False,  # acc-run ends them, after the recorder's catch-up
                    **({'unauthenticated': True} if self.key_file is None
                       else {'key_file': str(self.key_file)})}
             if spec.name in getattr(args, 'tunable', ()):

@@ -142,6 +142,9 @@ class CountedNode(Node):
         """``(inputs, outputs)`` given the node's ROS parameters (override where they matter)."""
         return cls.INPUTS, cls.OUTPUTS
 
+    #: The default of ``exit_with_drive`` (the simulator and the recorder end otherwise).
+    EXIT_WITH_DRIVE = True
+
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.published: Counter = Counter()
@@ -166,6 +169,12 @@ class CountedNode(Node):
             'started, each one logged, in the report and named in acc-run\'s summary (a tuned '
             'drive is not a plain ok); off, they are refused (get, list and describe keep '
             'working)')
+        #: run_node ends the node once the simulator says its drive has ended
+        self.exit_with_drive = declare_plain(
+            self, 'exit_with_drive', self.EXIT_WITH_DRIVE, 'End this node (started by itself: '
+            'ros2 run, python -m) once the simulator says on its last /diagnostics, signed, '
+            'that its drive has ended; false keeps it for the next drive (it follows a '
+            'simulator that starts again at t = 0); acc-run ends its nodes itself')
         self._parameters_locked = False
         #: parameter changes refused / taken since the lock, ``{'t_s', 'name', 'value'}`` each
         self.parameters_refused: list[dict] = []
@@ -191,6 +200,31 @@ class CountedNode(Node):
                                   'messages are neither signed nor verified, a writer\'s node '
                                   'name is all that is checked')
         return None
+
+    def drive_end(self) -> Any:
+        """A future done once the simulator's last /diagnostics says its drive has ended
+        (``ended``), from the simulator itself (signed, its own status), so an outsider's
+        status cannot end the node."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.task import Future
+
+        from acc_common import topics
+        from acc_common.trust import identifying_check, is_own, trusted_subscription
+        done: Future = Future()
+
+        def receive(msg: Any, writer: str) -> None:
+            for status in msg.status:
+                if (status.name == 'vehicle_sim' and is_own(writer, status.name)
+                        and any(kv.key == 'ended' for kv in status.values)
+                        and not done.done()):
+                    ended = next(kv.value for kv in status.values if kv.key == 'ended')
+                    self.get_logger().info(f'the simulator\'s drive has ended ({ended}): '
+                                           'ending (exit_with_drive)')
+                    done.set_result(ended)
+        self._drive_end_sub = trusted_subscription(
+            self, identifying_check(self, [topics.DIAGNOSTICS]), DiagnosticArray,
+            topics.DIAGNOSTICS, receive, topics.SAMPLE_QOS, lambda *a: None, with_writer=True)
+        return done
 
     def lock_parameters(self) -> None:
         """The node is built and the drive about to start: from now on a parameter change from

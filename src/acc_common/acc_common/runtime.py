@@ -243,7 +243,10 @@ def run_node(factory: Callable[[], 'rclpy.node.Node'], args: Sequence[str] | Non
             return 2
         executor = make_executor()
         executor.add_node(node)
-        done = getattr(node, 'done', None) or Future()
+        done = getattr(node, 'done', None)
+        if done is None:  # a controller or a recorder: with the drive, or at Ctrl-C
+            ends = getattr(node, 'exit_with_drive', False) and getattr(node, 'drive_end', None)
+            done = ends() if ends else Future()
         spin_until(executor, done)
         code = getattr(node, 'exit_code', 0)
     except (KeyboardInterrupt, ExternalShutdownException):

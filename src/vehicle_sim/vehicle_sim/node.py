@@ -655,6 +655,12 @@ class VehicleSimNode(CountedNode):
             self.done.set_result(self.exit_code)
 
     def _report(self):
+        level, message, values = self._status()
+        if self.ended is not None:  # the last status: nodes started by hand end with the drive
+            values = {**values, 'ended': self.ended}
+        return level, message, values
+
+    def _status(self):
         if self.error:
             return ERROR, self.error, dict(self.stats)
         if self.collision is not None:
