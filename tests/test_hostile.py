@@ -486,3 +486,39 @@ def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):
     from rclpy.serialization import serialize_message
     assert kept * len(serialize_message(junk)) <= 20000, 'no more than the bound kept'
     assert proc.returncode == 1 and 'ATTACK' in proc.stdout
+
+
+def test_an_outside_node_s_own_parameter_events_are_neither_the_drive_s_nor_an_attack(tmp_path):
+    """A node outside the graph that says its own parameters (any rclpy node does, at least
+    use_sim_time; a tool, an echo) once had its events recorded on the drive's
+    /parameter_events, among the graph's own.  They are kept on a channel of their own now, and
+    the drive is still ok: no attack was made."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from acc_bringup.recorder import OUTSIDE_PREFIX
+    from acc_bringup.recording import mcap_path
+    tool = Outsider('some_tool')
+    said = [0]
+
+    def declare() -> None:  # a new parameter now and then, during the drive
+        said[0] += 1
+        tool.node.declare_parameter(f'setting_{said[0]}', float(said[0]))
+    tool.node.create_timer(0.2, declare)
+    tool.start()
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
+                               '--duration', '60', '--out', str(tmp_path), '--quiet'],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        tool.close()
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert proc.returncode == 0 and metrics['ok'], proc.stdout + proc.stderr
+    nodes: dict = {'/parameter_events': set(), OUTSIDE_PREFIX + '/parameter_events': set()}
+    with open(mcap_path(tmp_path), 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(nodes)):
+            nodes[channel.topic].add(msg.node)
+    assert '/some_tool' in nodes[OUTSIDE_PREFIX + '/parameter_events'], nodes
+    assert '/some_tool' not in nodes['/parameter_events'], nodes
+    assert '/recorder' in nodes['/parameter_events'], nodes  # the graph's own stay there

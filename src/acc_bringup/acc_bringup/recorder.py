@@ -32,6 +32,8 @@ from acc_common.runtime import run_node
 from acc_common.trust import UNTRUSTED_PREFIX
 
 PROGRESS = topics.RECORDER_PROGRESS
+#: The channel prefix of outside nodes' messages about themselves (not the drive's, no attack).
+OUTSIDE_PREFIX = '/acc_graph/outside'
 #: /parameter_events held for their node's first signed announcement, at most.
 EVENTS_HELD = 256
 #: Nodes whose parameters the recording stores.
@@ -56,6 +58,9 @@ class RecorderNode(CountedNode):
 
     INPUTS = DEFAULT_TOPICS
     OUTPUTS = (PROGRESS,)
+    #: a recorder started by hand closes its file at Ctrl-C, not at the simulator's last word
+    #: (the other nodes' last statuses may still be on the way)
+    EXIT_WITH_DRIVE = False
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:
@@ -111,6 +116,8 @@ class RecorderNode(CountedNode):
         self.untrusted: dict[str, int] = {}  # topic -> messages of untrusted writers kept
         #: topic -> messages of untrusted writers counted but not kept (beyond the bound)
         self.untrusted_dropped: dict[str, int] = {}
+        self.outside: dict[str, int] = {}  # outsiders' messages about themselves, kept apart
+        self._own_prefix = b''
         self._untrusted_bytes = 0
         self._untrusted_max = declare_plain(
             self, 'untrusted_max_bytes', 16 * 2**20, 'What the recording keeps of untrusted '
@@ -204,10 +211,13 @@ class RecorderNode(CountedNode):
                 return
             if not is_own(writer, node):
                 self._untrusted(topic, f'{writer} (events of /{node})', data)
-            elif self.message_key is None or node not in wanted:
-                # the name is all there is to check; or a node outside the graph's (acc-run's
-                # fault injector, a tool) saying its own parameters, as any node does
+            elif self.message_key is None:  # the name is all there is to check
                 self._record_events(data)
+            elif node not in wanted:  # a node outside the graph saying its own parameters
+                if gid[:12] == self._own_participant():  # acc-run's own (its fault injector)
+                    self._record_events(data)
+                else:  # an outsider's (a tool, an echo): no attack, and not the drive's
+                    self._outside(topic, data)
             elif not self._judge_event(node, gid, data):  # none of its signed messages yet
                 if len(self._events_held) < EVENTS_HELD:
                     self._events_held.append((node, gid, data))
@@ -216,6 +226,29 @@ class RecorderNode(CountedNode):
         return trusted_subscription(self, identifying_check(self, [topic]), ParameterEvent,
                                     topic, receive, topics.SAMPLE_QOS, self._untrusted,
                                     with_gid=True, raw=True)
+
+    def _own_participant(self) -> bytes:
+        """The first 12 bytes of this process's DDS participant's GIDs (its writers')."""
+        if not self._own_prefix:
+            for info in self.get_publishers_info_by_topic(PROGRESS):
+                if info.node_name == self.get_name():
+                    self._own_prefix = bytes(info.endpoint_gid)[:12]
+        return self._own_prefix
+
+    def _outside(self, topic: str, data: bytes) -> None:
+        """A message of a node outside the graph about itself (its own /parameter_events):
+        kept on a channel of its own (``OUTSIDE_PREFIX`` + topic), neither the drive's nor an
+        attack's.  An outside subscriber's node says its use_sim_time at its start; recorded as
+        the drive's own, it stood among the graph's parameter changes."""
+        self.outside[topic] = self.outside.get(topic, 0) + 1
+        if self.error:
+            return
+        try:
+            record = self._record_for(topic, OUTSIDE_PREFIX + topic)
+            log_ns = self._sim_now if self._sim_time else time.time_ns()
+            self.writer.write(record, log_ns, log_ns, data)
+        except RecordingError as err:
+            self._fail(str(err))
 
     def _judge_event(self, node: str, gid: bytes, data: bytes) -> bool:
         """Record a graph node's event, or keep it apart, by the processes (DDS participants)
@@ -436,6 +469,7 @@ class RecorderNode(CountedNode):
         return {**super().report_extra(), 'received': self.received, 'recorded': recorded,
                 'untrusted': dict(self.untrusted),
                 'untrusted_not_kept': dict(self.untrusted_dropped),
+                'outside': dict(self.outside),
                 'faults': {'foreign_writer': sum(self.untrusted.values()),
                            'malformed': sum(self.malformed.values())},
                 'error': self.error, 'path': str(self.writer.path)}
