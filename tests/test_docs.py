@@ -81,3 +81,12 @@ def test_every_option_of_every_tool_is_in_running_md(tool, module):
                                                    for row in rows))
     assert not missing, f'{tool} --help options missing in docs/running.md: {missing}'
     assert f'{tool}' in section
+
+
+def test_every_test_file_is_named_in_tests_md():
+    """docs/tests.md once missed a test file: each one says there what it shows."""
+    text = (ROOT / 'docs' / 'tests.md').read_text(encoding='utf-8')
+    files = sorted([*(ROOT / 'tests').glob('test_*.py'), *(ROOT / 'src').glob('*/test/test_*.py')])
+    assert len(files) > 40
+    missing = [str(f.relative_to(ROOT)) for f in files if f'`{f.relative_to(ROOT)}`' not in text]
+    assert not missing, f'test files not in docs/tests.md: {missing}'
