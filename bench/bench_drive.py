@@ -19,7 +19,9 @@ and discovery excluded; the whole process time is the next to last column), and 
 core-seconds the whole case used, every process of it (start-up included; 2 cores here).
 
 Usage: bench/bench_drive.py [--repeat N] [--duration S] [--no-processes]
-Prints a table; nothing here is asserted (speed is never a test).
+Prints a table of each case's median, 90th percentile and maximum over the N rounds, and the
+ratio to the listing timed in the same run (with the full reference drive); nothing here is
+asserted (speed is never a test).
 """
 
 from __future__ import annotations
@@ -61,6 +63,15 @@ def cpu_s() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def spread(values: list[float]) -> tuple[float, float, float]:
+    """Median, 90th percentile (inclusive, between the samples) and maximum: a drive's time
+    is a spread, not one number (seven drives of one kind once took 13.9 to 32.0 s)."""
+    med = statistics.median(values)
+    p90 = statistics.quantiles(values, n=10, method='inclusive')[8] if len(values) > 1 \
+        else values[0]
+    return med, p90, max(values)
 
 
 def ring_case(steps: int, pattern: str = 'graph',
@@ -158,18 +169,22 @@ def main() -> int:
           f'rounds, medians; timer resolution {res:.0e} s; python {sys.version.split()[0]}')
     ring_s = statistics.median(
         t for t, _ in timings['bare rclpy ring, the same messages, one process (baseline)'])
-    print('| case | drive time (min) | x real time | per sample | / offline | / ring | process '
-          '| CPU |')
-    print('|---|---|---|---|---|---|---|---|')
+    listing_name = 'lesson listing (baseline)'
+    listing_s = (statistics.median(t for t, _ in timings[listing_name])
+                 if listing_name in timings else None)
+    print('| case | drive time: median, p90, max | p90 / median, max / median | x real time '
+          '| per sample | / listing | / offline | / ring | process | CPU |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for name, _ in cases:
         drives = [t for t, _ in timings[name]]
-        med = statistics.median(drives)
+        med, p90, top = spread(drives)
         total = statistics.median(t for _, t in timings[name])
         per = med / steps * 1e6
         per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
-        print(f'| {name} | {med:.2f} s ({min(drives):.2f}) | {sim_s / med:.1f} | {per_text} | '
-              f'{med / base:.2f} | {med / ring_s:.2f} | {total:.1f} s | '
-              f'{statistics.median(cpu[name]):.1f} s |')
+        to_listing = f'{med / listing_s:.1f}' if listing_s else '-'
+        print(f'| {name} | {med:.2f} s, {p90:.2f}, {top:.2f} | {p90 / med:.2f}, {top / med:.2f} '
+              f'| {sim_s / med:.1f} | {per_text} | {to_listing} | {med / base:.2f} | '
+              f'{med / ring_s:.2f} | {total:.1f} s | {statistics.median(cpu[name]):.1f} s |')
     if RING_PROCESSES in timings:
         ring_pp = statistics.median(t for t, _ in timings[RING_PROCESSES])
         graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])
