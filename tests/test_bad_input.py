@@ -558,9 +558,9 @@ def test_start_only_parameters_are_read_only_and_a_typo_is_refused_by_name():
 
 def test_a_node_ends_with_the_drive_only_on_the_simulator_s_own_signed_word(tmp_path):
     """Nodes started by hand once ran on after the simulator's drive had ended.  With
-    exit_with_drive (the default for a node started by itself) a node ends on the simulator's
-    last /diagnostics (``ended``), and only on the simulator's own: the same status unsigned
-    under its name, or signed by another node, ends nothing."""
+    exit_with_drive (asked for: -p exit_with_drive:=true) a node ends on the simulator's last
+    /diagnostics (``ended``), and only on the simulator's own: the same status unsigned under
+    its name, or signed by another node, ends nothing."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.serialization import serialize_message
@@ -572,7 +572,7 @@ def test_a_node_ends_with_the_drive_only_on_the_simulator_s_own_signed_word(tmp_
         KeyValue(key='ended', value='complete')])])
     with ros_context() as (ctx, executor):
         node = AccOuterNode(context=ctx, parameter_overrides=[
-            Parameter('key_file', value=str(key_file))])
+            Parameter('key_file', value=str(key_file)), Parameter('exit_with_drive', value=True)])
         assert node.exit_with_drive is True
         done = node.drive_end()
         writers = {name: rclpy.create_node(name, context=ctx)

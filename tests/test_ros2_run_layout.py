@@ -138,10 +138,11 @@ def test_executables_started_like_ros2_run_form_the_graph_and_drive(workspace, t
     ended: list = []
     codes, logs = run_graph({pkg: [executables[pkg], '--ros-args', '-p',
                                    f'report_path:={tmp_path / pkg}.json', '-p', f'key_file:={key}',
-                                   *(sim_args if pkg == 'vehicle_sim' else [])]
+                                   *(sim_args if pkg == 'vehicle_sim' else
+                                     ['-p', 'exit_with_drive:=true'])]
                              for pkg in pkgs}, env, tmp_path, ended)
     assert codes == dict.fromkeys(pkgs, 0), logs
-    # each ended with the drive, on the simulator's last word (they once ran on until Ctrl-C)
+    # asked to, each ended with the drive, on the simulator's last word (else: Ctrl-C)
     assert sorted(ended) == sorted(pkgs), logs
     for pkg in pkgs[:3]:
         assert "the simulator's drive has ended (complete): ending" in logs[pkg], logs[pkg]

@@ -58,9 +58,6 @@ class RecorderNode(CountedNode):
 
     INPUTS = DEFAULT_TOPICS
     OUTPUTS = (PROGRESS,)
-    #: a recorder started by hand closes its file at Ctrl-C, not at the simulator's last word
-    #: (the other nodes' last statuses may still be on the way)
-    EXIT_WITH_DRIVE = False
 
     @classmethod
     def io(cls, params: dict) -> tuple[tuple, tuple]:

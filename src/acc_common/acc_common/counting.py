@@ -142,8 +142,11 @@ class CountedNode(Node):
         """``(inputs, outputs)`` given the node's ROS parameters (override where they matter)."""
         return cls.INPUTS, cls.OUTPUTS
 
-    #: The default of ``exit_with_drive`` (the simulator and the recorder end otherwise).
-    EXIT_WITH_DRIVE = True
+    #: The default of ``exit_with_drive``: off.  On by default, every node of a platoon
+    #: started by hand left at the same moment as the simulator, and one of them hung in the
+    #: process's teardown (Fast DDS destroying a participant while its peers go) until it was
+    #: killed 40 s later, in a clean-clone CI run; asked for, a node ends with the drive.
+    EXIT_WITH_DRIVE = False
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -173,8 +176,9 @@ class CountedNode(Node):
         self.exit_with_drive = declare_plain(
             self, 'exit_with_drive', self.EXIT_WITH_DRIVE, 'End this node (started by itself: '
             'ros2 run, python -m) once the simulator says on its last /diagnostics, signed, '
-            'that its drive has ended; false keeps it for the next drive (it follows a '
-            'simulator that starts again at t = 0); acc-run ends its nodes itself')
+            'that its drive has ended; false (the default) keeps it for the next drive (it '
+            'follows a simulator that starts again at t = 0) until Ctrl-C; acc-run ends its '
+            'nodes itself')
         self._parameters_locked = False
         #: parameter changes refused / taken since the lock, ``{'t_s', 'name', 'value'}`` each
         self.parameters_refused: list[dict] = []
