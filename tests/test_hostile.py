@@ -19,6 +19,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from geometry_msgs.msg import AccelStamped, PoseStamped, WrenchStamped
@@ -396,6 +397,21 @@ def test_a_forged_clock_moves_neither_the_fault_injector_nor_the_verdict(tmp_pat
     assert 'lost' not in ' '.join(metrics['errors'])
 
 
+def drive_beside(outsider: Outsider, out, *extra: str) -> tuple:
+    """``(process, metrics)`` of a 60 s drive in one process with ``outsider`` on the bus
+    (started here, closed after): 60 s of sim time (4-6 s of wall time) so that its writers are
+    discovered during the drive even on a loaded machine (at 20 s one CI run's recorder never
+    matched a flooder's)."""
+    outsider.start()
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
+                               '--duration', '60', '--out', str(out), *extra],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        outsider.close()
+    return proc, json.loads((Path(out) / 'metrics.json').read_text())
+
+
 def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path):
     """An idle impostor named ``rls_monitor`` that only declares parameters (forgetting factor
     0.5) once set what the recording, and acc-whatif after it, holds as the drive's.  Now the
@@ -427,14 +443,7 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     forged_events = [change('/rls_monitor', 'forgetting_factor', 0.5),
                      change('/acc_outer', 'time_headway_s', 0.1)]
     impostor.node.create_timer(0.05, lambda: [events.publish(e) for e in forged_events])
-    impostor.start()
-    try:
-        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '60', '--out', str(tmp_path), '--quiet'],
-                              capture_output=True, text=True, timeout=300)
-    finally:
-        impostor.close()
-    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    proc, metrics = drive_beside(impostor, tmp_path, '--quiet')
     params = recorded_parameters(tmp_path)
     assert set(params) == {'vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor'}
     assert params['rls_monitor']['forgetting_factor'] == 0.997, 'the node\'s own'
@@ -468,16 +477,8 @@ def test_the_recorder_bounds_what_it_keeps_of_untrusted_writers(tmp_path):
     junk = labelled_array(STATE_FIELDS)
     fill(junk, 0, {name: 0.0 for name in STATE_FIELDS})
     flood.node.create_timer(0.002, lambda: pub.publish(junk))
-    flood.start()
     out = tmp_path / 'run'
-    try:
-        # 60 s of sim time (4-6 s of wall time): the flooder's writer is discovered during the
-        # drive even on a loaded machine (at 20 s one CI run's recorder never matched it)
-        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '60', '--out', str(out), '--params', str(params)],
-                              capture_output=True, text=True, timeout=300)
-    finally:
-        flood.close()
+    proc, _ = drive_beside(flood, out, '--params', str(params))
     report = json.loads((out / 'reports' / 'recorder.json').read_text())
     sent = report['untrusted'][topics.VEHICLE_STATE]
     not_kept = report['untrusted_not_kept'][topics.VEHICLE_STATE]
@@ -505,14 +506,7 @@ def test_an_outside_node_s_own_parameter_events_are_neither_the_drive_s_nor_an_a
         said[0] += 1
         tool.node.declare_parameter(f'setting_{said[0]}', float(said[0]))
     tool.node.create_timer(0.2, declare)
-    tool.start()
-    try:
-        proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--in-process',
-                               '--duration', '60', '--out', str(tmp_path), '--quiet'],
-                              capture_output=True, text=True, timeout=300)
-    finally:
-        tool.close()
-    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    proc, metrics = drive_beside(tool, tmp_path, '--quiet')
     assert proc.returncode == 0 and metrics['ok'], proc.stdout + proc.stderr
     nodes: dict = {'/parameter_events': set(), OUTSIDE_PREFIX + '/parameter_events': set()}
     with open(mcap_path(tmp_path), 'rb') as handle:

@@ -381,16 +381,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     steps = bar(2 * len(sources) + (0 if args.no_plots else 1), 'acc-analyze', 'step',
                 args.quiet)  # reading is most of it: a recording of a minute took 25 s
     try:
-        code = _analyze(args, sources, runs, metrics, steps)
+        code = _analyze(sources, runs, metrics, steps)
+        if code is not None:
+            return code
+        out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else Path(
+            sources[0]).parent) / ('comparison' if args.compare else 'analysis')
+        out.mkdir(parents=True, exist_ok=True)
+        plots: list[Path] = []
+        if not args.no_plots:
+            steps.set_description('acc-analyze: plotting')
+            plots = make_plots(runs, out)
+            steps.update()
     finally:
         steps.close()
-    if code is not None:
-        return code
-    return _conclude(args, sources, runs, metrics, start)
+    return _conclude(args, out, plots, sources, runs, metrics, start)
 
 
-def _analyze(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
-             steps: Any) -> int | None:
+def _analyze(sources: list, runs: dict, metrics: dict, steps: Any) -> int | None:
     """Read and judge each recording (a step each on the bar); an exit code on failure."""
     for i, source in enumerate(sources):
         name = Path(source).name or f'run{i}'
@@ -401,7 +408,7 @@ def _analyze(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
         try:
             runs[name] = load_series(source, problems)
         except (RecordingReadError, OSError) as err:
-            steps.close()
+            steps.close()  # before the line, so it is not drawn over
             print(f'acc-analyze: {err}', file=sys.stderr)
             return EXIT_USAGE
         steps.update()
@@ -417,22 +424,12 @@ def _analyze(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
         metrics[name]['recording_problems'] = problems
         metrics[name].update(drive_verdict(runs[name], source))
         steps.update()
-    out = args.out or (Path(sources[0]) if Path(sources[0]).is_dir() else
-                       Path(sources[0]).parent) / ('comparison' if args.compare else 'analysis')
-    out.mkdir(parents=True, exist_ok=True)
-    args.plots = []
-    if not args.no_plots:
-        steps.set_description('acc-analyze: plotting')
-        args.plots = make_plots(runs, out)
-        steps.update()
-    args.out = out
     return None
 
 
-def _conclude(args: argparse.Namespace, sources: list, runs: dict, metrics: dict,
-              start: float) -> int:
+def _conclude(args: argparse.Namespace, out: Path, plots: list[Path], sources: list,
+              runs: dict, metrics: dict, start: float) -> int:
     """Write metrics.json and the report, print the figures, return the exit code."""
-    out, plots = args.out, args.plots
     payload = metrics[next(iter(metrics))] if len(metrics) == 1 else metrics
     (out / 'metrics.json').write_text(json.dumps(payload, indent=2) + '\n')
     report = write_report(out, metrics, plots, dict(zip(runs, sources)))

@@ -18,7 +18,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -124,10 +124,16 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             recorder.destroy_node()  # finalizes the file
             nodes.remove(recorder)
             recorded = {t: r.count for t, r in recorder.writer.topics.items()}
-        named = [(n.get_fully_qualified_name(), n) for n in nodes if n not in watchers]
+        # what each node counted; a live monitor's untrusted messages are foreign writers, as
+        # acc-run's own monitor's are
+        reports = [(n.get_fully_qualified_name(), n.report_extra()) for n in nodes
+                   if n not in watchers and hasattr(n, 'report_extra')]
         if recorder is not None:
-            named.append((recorder_name, recorder))
-        faults, changes = _node_faults(named, watchers)
+            reports.append((recorder_name, recorder.report_extra()))
+        reports += [(f'{m.get_fully_qualified_name()} (monitor)', {'faults': {
+            'foreign_writer': sum(m.untrusted.values()),
+            'malformed': sum(m.malformed.values())}}) for m in watchers]
+        faults, changes = faults_and_changes(reports)
         series = [m.series() for m in watchers]
         if not watch and recorder is not None and recorder.error is None:
             series = series_of_recording(recorder.writer.path)
@@ -147,24 +153,16 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
             context.try_shutdown()
 
 
-def _node_faults(named: Sequence[tuple[str, Any]],
-                 watchers: Sequence[Any]) -> tuple[dict, dict]:
-    """Per node (its fully qualified name): the input faults it counted and the parameter
-    changes it refused or took, as a drive's reports give them (``report_extra``); a live
-    monitor's untrusted messages count as foreign writers, as acc-run's own monitor's do."""
+def faults_and_changes(reports: Iterable[tuple[str, dict]]) -> tuple[dict, dict]:
+    """Per node: the input faults it counted and the parameter changes it refused or took,
+    from ``(name, report)`` pairs (a node's ``report_extra()`` or its JSON report)."""
     faults: dict[str, dict[str, int]] = {}
     changes: dict[str, dict[str, list]] = {}
-    for name, node in named:
-        report = getattr(node, 'report_extra', None)
-        extra = report() if report is not None else {}
-        if extra.get('faults'):
-            faults[name] = dict(extra['faults'])
-        if extra.get('parameters'):
-            changes[name] = extra['parameters']
-    for monitor in watchers:
-        faults[f'{monitor.get_fully_qualified_name()} (monitor)'] = {
-            'foreign_writer': sum(monitor.untrusted.values()),
-            'malformed': sum(monitor.malformed.values())}
+    for name, report in reports:
+        if report.get('faults'):
+            faults[name] = dict(report['faults'])
+        if report.get('parameters'):
+            changes[name] = report['parameters']
     return faults, changes
 
 

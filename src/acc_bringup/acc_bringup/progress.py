@@ -20,15 +20,17 @@ def bar(total: float, desc: str, unit: str, quiet: bool = False, fmt: str | None
                 dynamic_ncols=True, file=sys.stderr, bar_format=fmt)
 
 
-def seconds_bar(total_s: float, desc: str, quiet: bool = False) -> Any:
-    """A bar over a recording's or a drive's seconds (``update_to`` with the time reached)."""
-    return _Seconds(total_s, desc, quiet)
+def seconds_bar(total_s: float, desc: str, quiet: bool = False, unit: str = 's') -> Any:
+    """A bar over a recording's or a drive's seconds (``update_to`` with the time reached;
+    ``unit`` 's sim' for a drive's sim time)."""
+    return _Seconds(total_s, desc, quiet, unit)
 
 
 class _Seconds:
-    def __init__(self, total_s: float, desc: str, quiet: bool) -> None:
-        self._bar = bar(round(max(total_s, 0.0), 2), desc, 's', quiet,
-                        '{desc} {n:.1f}/{total:.1f} s |{bar}| [{elapsed}<{remaining}]')
+    def __init__(self, total_s: float, desc: str, quiet: bool, unit: str) -> None:
+        self._bar = bar(round(max(total_s, 0.0), 2), desc, unit, quiet,
+                        f'{{desc}} {{n:.1f}}/{{total:.1f}} {unit} |{{bar}}| '
+                        '[{elapsed}<{remaining}]')
 
     def update_to(self, t_s: float) -> None:
         if not self._bar.disable and t_s > self._bar.n:

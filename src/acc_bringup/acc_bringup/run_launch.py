@@ -55,27 +55,11 @@ def teardown_warning(name: str, log: Path) -> str:
             f'after {TEARDOWN_LIMIT_S:.0f} s; its stacks are in {log}')
 
 
-class DriveProgress:
-    """A progress bar of the drive in sim time (tqdm), on a terminal only and never with
-    ``--quiet``: a drive takes from seconds to minutes, and the summary comes at the end."""
-
-    def __init__(self, total_s: float, enabled: bool) -> None:
-        from tqdm import tqdm
-        self._bar = tqdm(total=round(total_s, 2), unit='s sim', desc='acc-run: drive',
-                         disable=not enabled, leave=False, dynamic_ncols=True,
-                         bar_format='{desc} {n:.1f}/{total:.1f} s sim |{bar}| '
-                                    '[{elapsed}<{remaining}]')
-
-    def update(self, t_s: float) -> None:
-        if not self._bar.disable and t_s > self._bar.n:
-            self._bar.update(round(min(t_s, self._bar.total) - self._bar.n, 2))
-
-    def close(self) -> None:
-        self._bar.close()
-
-
-def drive_progress(args: Any, total_s: float) -> DriveProgress:
-    return DriveProgress(total_s, sys.stdout.isatty() and not args.quiet)
+def drive_progress(args: Any, total_s: float) -> Any:
+    """A bar of the drive in sim time, on a terminal only and never with ``--quiet``: a drive
+    takes from seconds to minutes, and the summary comes at the end."""
+    from acc_bringup.progress import seconds_bar
+    return seconds_bar(total_s, 'acc-run: drive', args.quiet, 's sim')
 
 
 class Launching(RunParts):
@@ -220,7 +204,7 @@ class Launching(RunParts):
         bar = drive_progress(self.args, self.scenario.duration_s)
         try:
             while not sim.done.done() and not self.interrupted:
-                bar.update(float(sim.world.t))
+                bar.update_to(float(sim.world.t))
                 try:
                     executor.spin_until_future_complete(sim.done, timeout_sec=0.2)
                 except Exception as err:  # noqa: BLE001 - a node's callback raised: report it
@@ -317,7 +301,7 @@ class Launching(RunParts):
             dt = self.scenario.dt_s
             while not self.interrupted:
                 spin(0.05)
-                bar.update(recorder._sim_now * 1e-9 if recorder is not None
+                bar.update_to(recorder._sim_now * 1e-9 if recorder is not None
                            else self.monitor.counts.get(topics.VEHICLE_STATE, 0) * dt)
                 if sim.poll() is not None:
                     break

@@ -236,16 +236,11 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
                 series = series_of_recording(recorder.writer.path)
             except RecordingReadError as err:  # nothing driven: the errors above say why
                 errors.append(f'the recording holds no drive: {err}')
-    faults: dict[str, dict[str, int]] = {}
-    changes: dict[str, dict[str, list]] = {}
-    extras = [(path.stem, _read(path)) for path in sorted((out / 'reports').glob('*.json'))]
+    from acc_bringup.platoon_graph import faults_and_changes
+    reports = [(path.stem, _read(path)) for path in sorted((out / 'reports').glob('*.json'))]
     if recorder is not None:
-        extras.append(('recorder', recorder.report_extra()))
-    for label, said in extras:  # each node's word on what it dropped and was asked to change
-        if said.get('faults'):
-            faults[label] = dict(said['faults'])
-        if said.get('parameters'):
-            changes[label] = said['parameters']
+        reports.append(('recorder', recorder.report_extra()))
+    faults, changes = faults_and_changes(reports)  # what each node dropped, was asked to change
     stats = report.get('stats', {})
     return {'code': sims_code(procs['vehicle_sim'].returncode), 'error': report.get('error'),
             'stats': stats, 'collision': report.get('collision'), 'series': series,
