@@ -173,6 +173,29 @@ def test_the_release_from_full_braking_ramps_out_within_iso15622():
 
 
 @pytest.mark.slow  # over 5 s: the full suite, not the fast tier
+def test_a_release_under_0_3_s_of_lag_and_0_1_s_of_dead_time_keeps_comfort_and_the_gap():
+    """The actuator slower than any shipped sweep (0.3 s lag, 0.1 s dead time): a truck
+    released from full braking once brakes on at nearly full braking for a while (14-20 m/s^2
+    in NOMINAL, 635 m/s^3, before the ramp out started from the measured deceleration).  Eight
+    drives at 20 and 28 m/s, a 1.4 s headway, a lead braking at 6 or 7.5 m/s^2, unladen and
+    laden: no comfort violation outside the interventions, no preventable collision, and full
+    braking released in most (so the test sees releases)."""
+    rows = [{'speed_mps': v, 'headway_s': 1.4, 'decel_mps2': d, 'road.grade_rad': 0.0,
+             'powertrain.payload_kg': p, 'sensors.lead_position.noise_std': 0.1,
+             'actuator.lag_s': 0.3, 'actuator.dead_time_s': 0.1, 'sensors.seed': 5,
+             'brake_at_s': 5.0}
+            for v in (20.0, 28.0) for d in (6.0, 7.5) for p in (0.0, 12500.0)]
+    scenario, configs = _sweep_drives('lead_braking_truck', rows)
+    figures = simulate_batch(scenario, configs)
+    assert np.sum(figures['override_s'] > 0.0) >= 4
+    assert np.all(figures['comfort_violation_s'] == 0.0), figures['comfort_violation_s']
+    preventable = np.asarray(figures['preventable'], bool)
+    assert preventable.sum() >= 5
+    assert not np.any(np.asarray(figures['collision'], bool) & preventable)
+    assert np.all(figures['min_gap_m'][preventable] >= 2.0), figures['min_gap_m']
+
+
+@pytest.mark.slow  # over 5 s: the full suite, not the fast tier
 def test_comfort_is_not_judged_on_the_placeholder_at_t0_nor_across_a_stop():
     """t_0's acceleration is a placeholder (nothing was applied before it): a truck that
     starts inside its headway behind a lead and brakes from the first sample at 2.2 m/s^3

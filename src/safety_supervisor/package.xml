@@ -15,6 +15,9 @@
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- test_barrier.py checks the barrier filter's closed form against OSQP -->
+  <test_depend>python3-osqp</test_depend>
+  <test_depend>python3-scipy</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

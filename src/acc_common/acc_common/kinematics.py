@@ -62,3 +62,32 @@ def required_decel(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m
     a_stop = v * v / (2.0 * (s_pos + v_l * v_l / (2.0 * d_l)))
     a = where(first, a_stop, where(closing > 0.0, a_meet, where(braking, a_stop, 0.0)))
     return where(s > 0.0, a, where(v > 0.0, math.inf, 0.0))
+
+
+def barrier_accel_bound(gap: Real, v: Real, v_lead: Real, lead_decel: Real, gap_min_m: float,
+                        delay_s: float, decel: Real, rate_per_s: float) -> Real:
+    """The largest acceleration [m/s^2] a control-barrier-function filter lets the ego have.
+
+    The barrier is the stopping-distance margin (both vehicles brake to rest; the ego after
+    ``delay_s`` at ``decel``, the lead at ``a_L = max(lead_decel, decel)``: no softer than the
+    ego can, as the lesson's margin assumes, or harder as measured)::
+
+        h = gap - gap_min - v delay - v^2 / (2 decel) + v_L^2 / (2 a_L)
+
+    and the filter keeps ``dh/dt >= -rate h`` (Ames et al., "Control barrier function based
+    quadratic programs with application to adaptive cruise control", CDC 2014; with ``a_L``
+    held over the sample)::
+
+        dh/dt = (v_L - v) - (delay + v / decel) u - (v_L / a_L) lead_decel
+
+    so ``u <= ((v_L - v) - (v_L / a_L) lead_decel + rate h) / (delay + v / decel)``.  The
+    filter's quadratic program, ``min (u - u_ACC)^2`` under this one bound and the actuator's
+    range, has the closed form ``clip(min(u_ACC, bound), lo, hi)`` (the min-norm controller);
+    ``src/safety_supervisor/test/test_barrier.py`` checks it against OSQP.  ``delay_s`` and
+    ``decel`` must be positive.
+    """
+    a_l = maximum(lead_decel, decel)
+    h = (gap - gap_min_m - v * delay_s - v * v / (2.0 * decel)
+         + v_lead * v_lead / (2.0 * a_l))
+    slope = delay_s + v / decel
+    return ((v_lead - v) - (v_lead / a_l) * lead_decel + rate_per_s * h) / slope

@@ -55,7 +55,7 @@ from acc_common.types import Real
 from acc_common.config import check_ranges, param, require
 from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
-from acc_common.kinematics import iso15622_decel, required_decel
+from acc_common.kinematics import barrier_accel_bound, iso15622_decel, required_decel
 from acc_common.road import accel_range, plausible_friction, tyre_limits
 from acc_common.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
@@ -96,6 +96,10 @@ LOOP_HYSTERESIS_MPS2 = 0.5
 #: The achievable deceleration is never taken below this (a steep descent with weak brakes
 #: would otherwise make the margin infinite) [m/s^2].
 DECEL_FLOOR_MPS2 = 0.1
+
+#: The barrier filter acts where its bound is this far below the request (a bound that grazes
+#: the request is no intervention) [m/s^2].
+BARRIER_TOLERANCE_MPS2 = 0.05
 
 
 @dataclass(frozen=True)
@@ -213,6 +217,12 @@ class SupervisorConfig:
     full_onset_s: float = param(0.1, 'Full braking starts once it has been needed this long '
                                 '(partial braking, already asking for what the brakes give, '
                                 'meanwhile; 0: at once) [s]', 0.0, 1.0)
+    cbf_rate_per_s: float = param(0.0, 'A control-barrier-function filter instead of the '
+                                  'partial stage: the ACC\'s request is lowered only as much as '
+                                  'keeping the stopping-distance barrier at the ACC\'s authority '
+                                  '(dh/dt >= -rate h) needs, and that is partial braking; this '
+                                  'is the rate [1/s]; 0: the staged partial braking',
+                                  0.0, 20.0)
     stage_release_s: float = param(0.5, 'A stage ends once what it was for has held off this '
                                    'long [s]', 0.0, 10.0)
     lead_speed_tolerance_mps: float = param(1.0, 'A measured lead speed down to minus this is '
@@ -621,13 +631,21 @@ class Supervisor:
                 violated = logical_and(needed, logical_or(
                     self._needed_for >= cfg.full_onset_s - 1e-9, previous == Mode.OVERRIDE,
                     a_req >= best, gap <= 0.0))
-                # partial braking once the take-over request has held for stage_onset_s (a
-                # noisy track's spike past the ACC's authority is not a situation)
-                self._takeover_for = where(takeover, self._takeover_for + dt, 0.0)
-                partial = logical_and(takeover, logical_not(violated), logical_or(
+                if cfg.cbf_rate_per_s > 0.0:  # the barrier filter: partial braking is
+                    # where the ACC's request would leave the barrier at its own authority
+                    bound = where(target_on, barrier_accel_bound(
+                        gap, v, v_lead, lead_decel, cfg.gap_min_m, cfg.dead_time_s,
+                        maximum(a_acc, DECEL_FLOOR_MPS2), cfg.cbf_rate_per_s), math.inf)
+                    stage = logical_and(target_on, bound < requested_mps2 - BARRIER_TOLERANCE_MPS2)
+                else:
+                    stage = takeover
+                # partial braking once its cause has held for stage_onset_s (a noisy track's
+                # spike past the ACC's authority is not a situation)
+                self._takeover_for = where(stage, self._takeover_for + dt, 0.0)
+                partial = logical_and(stage, logical_not(violated), logical_or(
                     self._takeover_for >= cfg.stage_onset_s - 1e-9, previous == Mode.PARTIAL))
                 clear = logical_and(valid, a_req <= 0.5 * full)
-                self._partial_clear = where(logical_or(takeover, previous == Mode.OVERRIDE), 0.0,
+                self._partial_clear = where(logical_or(stage, previous == Mode.OVERRIDE), 0.0,
                                             self._partial_clear + dt)
             else:
                 # released, the vehicle brakes at most at the comfort limit: clear only if that
@@ -659,8 +677,12 @@ class Supervisor:
             target = clip(requested_mps2, -decel_max, cap)
             # partial braking: what is needed with a margin, at most the achievable deceleration
             # (the controller's own request when it brakes harder)
-            partial_decel = minimum(cfg.partial_gain * a_req, maximum(road_decel_mps2, a_e))
-            target = where(mode == Mode.PARTIAL, minimum(target, -partial_decel), target)
+            most = maximum(road_decel_mps2, a_e)
+            if cfg.staged_response and cfg.cbf_rate_per_s > 0.0:  # the barrier's bound: the
+                limit = maximum(bound, -most)  # filter's QP in closed form (the clip below)
+            else:
+                limit = -minimum(cfg.partial_gain * a_req, most)
+            target = where(mode == Mode.PARTIAL, minimum(target, limit), target)
             controlled = logical_or(mode == Mode.FAULT, mode == Mode.FALLBACK)
             self.accel = where(
                 mode == Mode.OVERRIDE, -cfg.emergency_decel_mps2,  # emergency: no jerk limit
