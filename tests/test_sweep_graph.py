@@ -4,6 +4,7 @@ recorded) gives the smallest true gap and the time in full and partial braking o
 batch, sample for sample: in one process for every sweep, with a process per node for the
 lead-braking and the stale-sensor sweeps."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -19,17 +20,20 @@ from vehicle_sim.families import member_dict
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SWEEPS = resources.files('acc_bringup') / 'sweeps'
-#: (spec, drive, a process per node): the drive is an ordinary member, not a chosen one
-CASES = [('lead_braking_truck', 11, True), ('friction_truck', 11, False),
-         ('ordinary_driving_truck', 11, False), ('approach_truck', 11, False),
-         ('cut_out_truck', 11, False), ('stop_and_go_truck', 11, False),
-         ('sensor_dropout_truck', 11, True), ('range_dropout_truck', 11, False)]
+#: (spec, drive, a process per node, a parameter file added to the spec's): the drive is an
+#: ordinary member, not a chosen one; the barrier filter's drive is one where it brakes
+CASES = [('lead_braking_truck', 11, True, ''), ('friction_truck', 11, False, ''),
+         ('ordinary_driving_truck', 11, False, ''), ('approach_truck', 11, False, ''),
+         ('cut_out_truck', 11, False, ''), ('stop_and_go_truck', 11, False, ''),
+         ('sensor_dropout_truck', 11, True, ''), ('range_dropout_truck', 11, False, ''),
+         ('lead_braking_truck', 10, False, 'barrier')]
 
 
-@pytest.mark.parametrize('name, drive, per_node', CASES)
+@pytest.mark.parametrize('name, drive, per_node, extra', CASES)
 def test_a_drive_of_the_sweep_through_the_graph_is_the_batch_drive(tmp_path, name, drive,
-                                                                    per_node):
+                                                                    per_node, extra):
     spec = load_spec(str(SWEEPS / f'{name}.yaml'))
+    spec = dataclasses.replace(spec, params=spec.params + ((extra,) if extra else ()))
     unit = unit_samples(spec)
     table = run_chunk(spec, unit[[drive]], np.array([drive]))
     # the member's own end: past the horizon while it was mid-approach
@@ -48,3 +52,5 @@ def test_a_drive_of_the_sweep_through_the_graph_is_the_batch_drive(tmp_path, nam
     assert safety['min_true_gap_m'] == pytest.approx(table['min_gap_m'][0], abs=1e-9)
     assert safety['override_s'] == pytest.approx(table['override_s'][0], abs=1e-9)
     assert safety['partial_s'] == pytest.approx(table['partial_s'][0], abs=1e-9)
+    if extra:  # the barrier's drive: it braked partially
+        assert table['partial_s'][0] > 0.5

@@ -854,6 +854,9 @@ class Supervisor:
         elif d.mode == Mode.OVERRIDE:
             reason = (f'gap {gap:.2f} m within the safe gap {d.safe_gap_m:.2f} m '
                       f'(achievable deceleration {a_e:.2f} m/s^2): full braking')
+        elif d.mode == Mode.PARTIAL and cfg.cbf_rate_per_s > 0.0:
+            reason = (f'the barrier at the ACC\'s {acc_authority(cfg, v):.2f} m/s^2 lowers the '
+                      f'request ({d.required_decel_mps2:.2f} m/s^2 needed): partial braking')
         elif d.mode == Mode.PARTIAL:
             reason = (f'{d.required_decel_mps2:.2f} m/s^2 needed, beyond the ACC\'s '
                       f'{acc_authority(cfg, v):.2f}: take-over request, partial braking')
