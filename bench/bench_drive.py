@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sweep import lesson_listing  # noqa: E402
 import ring  # noqa: E402
 
-from acc_bringup.closed_loop import simulate  # noqa: E402
+from acc_studies.closed_loop import simulate  # noqa: E402
 from acc_bringup.run import Run, build_parser  # noqa: E402
 from vehicle_sim.scenario import load_scenario  # noqa: E402
 

@@ -50,8 +50,8 @@ def overhead(repeat: int) -> None:
 
 
 def analysis(path: str, repeat: int) -> None:
-    from acc_bringup.analyze import load_series, main as analyze_main, validation_metrics
-    from acc_bringup.recording import mcap_path
+    from acc_recordings.analyze import load_series, main as analyze_main, validation_metrics
+    from acc_recordings.recording import mcap_path
     file = mcap_path(path)
     size = file.stat().st_size
 

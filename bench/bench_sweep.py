@@ -33,12 +33,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.sweep import Sweep, load_spec, stack_configs, unit_samples, values_of
+from acc_studies.closed_loop import simulate
+from acc_studies.sweep import Sweep, load_spec, stack_configs, unit_samples, values_of
 from vehicle_sim.families import member_dict
 from vehicle_sim.scenario import scenario_from_dict
 
-SPEC = Path(__file__).resolve().parents[1] / 'src/acc_bringup/acc_bringup/sweeps/' \
+SPEC = Path(__file__).resolve().parents[1] / 'src/acc_studies/acc_studies/sweeps/' \
     'lead_braking_truck.yaml'
 
 
@@ -98,7 +98,7 @@ def member_memory(spec_path: Path, members: int = 2000) -> float:
     """Bytes of state per member of a batch: the peak traced allocation of a short batch."""
     import tracemalloc
 
-    from acc_bringup.batch import simulate_batch
+    from acc_studies.batch import simulate_batch
     from vehicle_sim.families import batch_scenario
     spec = load_spec(str(spec_path))
     unit = np.random.default_rng(0).random((members, len(spec.dimensions)))

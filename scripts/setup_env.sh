@@ -8,7 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 VENV=${ACC_VENV:-$ROOT/.venv}
-PACKAGES=(acc_common vehicle_sim acc_outer adaptive_inner rls_monitor safety_supervisor acc_bringup)
+PACKAGES=(acc_common vehicle_sim acc_outer adaptive_inner rls_monitor safety_supervisor acc_studies
+          acc_recordings acc_bringup)
 
 python=${PYTHON:-}
 if [ -z "$python" ]; then
@@ -62,6 +63,8 @@ for pkg in "${PACKAGES[@]}"; do
   if ! "$VENV/bin/python" -c "import $pkg" >/dev/null 2>&1 || [ ! -f "$stamp" ] ||
       [ "src/$pkg/setup.py" -nt "$stamp" ] || [ "src/$pkg/setup.cfg" -nt "$stamp" ]; then
     missing+=("-e" "src/$pkg")
+    # its console scripts are rewritten: none a moved script left behind stays on PATH
+    rm -rf "$VENV/lib/$pkg"
   fi
 done
 if [ ${#missing[@]} -gt 0 ]; then

@@ -22,6 +22,6 @@ def reference_run(tmp_path_factory):
 @pytest.fixture(scope='session')
 def reference_offline():
     """The reference drive through the offline loop of the cores (the graph's oracle), once."""
-    from acc_bringup.closed_loop import simulate
+    from acc_studies.closed_loop import simulate
     from vehicle_sim.scenario import load_scenario
     return simulate(load_scenario('reference'))

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.platoon_graph import series_of_recording
+from acc_studies.closed_loop import simulate
+from acc_recordings.platoon_recording import series_of_recording
 from vehicle_sim.platoon import load_platoon
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -52,7 +52,7 @@ def test_a_recorded_platoon_of_two_is_the_offline_platoon(tmp_path, offline, whe
     for name in ('platoon_space_time.png', 'platoon_amplification.png'):
         assert (out / name).stat().st_size > 10_000, name
     # acc-analyze knows a platoon's recording: each car, the string, measured and predicted
-    analysed = subprocess.run([sys.executable, '-m', 'acc_bringup.analyze', str(out)],
+    analysed = subprocess.run([sys.executable, '-m', 'acc_recordings.analyze', str(out)],
                               capture_output=True, text=True, timeout=120)
     assert analysed.returncode == 0, analysed.stdout + analysed.stderr
     assert 'platoon of 2 in' in analysed.stdout and 'measured / predicted' in analysed.stdout
@@ -193,7 +193,7 @@ def test_a_platoon_recording_knows_how_it_was_made(tmp_path):
     """A platoon's recording once lacked the acc_stack/parameters and acc_stack/scenario
     metadata every acc-run recording has: each car's nodes' parameters, as each announced
     them, and the scenario with the number of vehicles; acc-whatif refuses it in one line."""
-    from acc_bringup.recording import recorded_parameters, recorded_scenario
+    from acc_recordings.recording import recorded_parameters, recorded_scenario
     out = tmp_path / 'made'
     proc = acc_run('--platoon', '2', '--scenario', 'platoon_dip', '--in-process', '--duration',
                    '3', '--out', str(out))

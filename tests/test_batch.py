@@ -14,10 +14,10 @@ import pytest
 import yaml
 from scipy.stats import qmc
 
-from acc_bringup.batch import FIGURES, simulate_batch
-from acc_bringup.closed_loop import SERIES, LoopConfigs, simulate
-from acc_bringup.monitor import safety_metrics
-from acc_bringup.sweep import load_spec, stack_configs
+from acc_studies.batch import FIGURES, simulate_batch
+from acc_studies.closed_loop import SERIES, LoopConfigs, simulate
+from acc_studies.metrics import safety_metrics
+from acc_studies.sweep import load_spec, stack_configs
 from acc_common.config import replace
 from adaptive_inner.law import AdaptiveConfig
 from rls_monitor.rls import RlsConfig
@@ -29,7 +29,7 @@ from vehicle_sim.scenario import load_scenario, scenario_from_dict, scenario_pat
 with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as _handle:
     BASE = yaml.safe_load(_handle)
 DURATION_S = 14.0
-SWEEPS = resources.files('acc_bringup') / 'sweeps'
+SWEEPS = resources.files('acc_studies') / 'sweeps'
 
 
 def sweep_values(n: int = 8) -> dict:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import lesson_table, simulate
+from acc_studies.closed_loop import lesson_table, simulate
 from reference_figures import (COLUMNS, FINAL_B_HAT, MAX_TRACKING_ERROR_MPS, MIN_GAP_M, ROWS,
                                SAMPLE_COUNT)
 from vehicle_sim.scenario import load_scenario

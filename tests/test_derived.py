@@ -7,7 +7,7 @@ import math
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from acc_bringup.graph_topics import DEFAULT_TOPICS, derived_source, subscribed
+from acc_common.graph_topics import DEFAULT_TOPICS, derived_source, subscribed
 from acc_bringup.recorder import RecorderNode
 from acc_common import topics
 from acc_common.conversions import as_dict, quaternion_pitch, stamp_ns
@@ -91,9 +91,9 @@ def test_the_recorder_subscribes_to_the_sources_in_place_of_the_derived_topics()
 def test_a_recording_made_before_the_state_topic_still_gives_its_series(tmp_path):
     """acc-analyze of an older recording, which has the standard topics and no state: its
     speeds, acceleration and gear come from those, as they did."""
-    from acc_bringup.analyze import load_series
-    from acc_bringup.bag import BagWriter
-    from acc_bringup.graph_topics import GRAPH_TOPICS
+    from acc_recordings.analyze import load_series
+    from acc_recordings.bag import BagWriter
+    from acc_common.graph_topics import GRAPH_TOPICS
     writer = BagWriter(tmp_path / 'old', compression='none')
     derived = DerivedMessages()
     records = {t: writer.add_topic(t, GRAPH_TOPICS[t], [], '') for t in topics.DERIVED}

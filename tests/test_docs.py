@@ -60,15 +60,16 @@ def test_every_option_of_acc_run_is_in_the_docs_table():
 
 
 @pytest.mark.parametrize('tool, module', [
-    ('acc-run', 'run'), ('acc-analyze', 'analyze'), ('acc-replay', 'replay'),
-    ('acc-whatif', 'whatif'), ('acc-sweep', 'sweep'), ('acc-bag-recover', 'recover')])
+    ('acc-run', 'acc_bringup.run'), ('acc-analyze', 'acc_recordings.analyze'),
+    ('acc-replay', 'acc_recordings.replay'), ('acc-whatif', 'acc_bringup.whatif'),
+    ('acc-sweep', 'acc_studies.sweep'), ('acc-bag-recover', 'acc_recordings.recover')])
 def test_every_option_of_every_tool_is_in_running_md(tool, module):
     """What ``--help`` offers, docs/running.md names (in a table row of the tool's own
     section, or for acc-run the option table): the docs once lacked options of acc-run and
     held none of the other tools'."""
     import subprocess
     import sys
-    shown = subprocess.run([sys.executable, '-m', f'acc_bringup.{module}', '--help'],
+    shown = subprocess.run([sys.executable, '-m', module, '--help'],
                            capture_output=True, text=True, timeout=60)
     assert shown.returncode == 0, shown.stderr
     options = set(re.findall(r'(?<![\w-])(--[a-z][a-z-]+|-p\b)', shown.stdout)) - {'--help'}

@@ -18,8 +18,8 @@ import pytest
 import yaml
 from scipy.stats import qmc
 
-from acc_bringup.closed_loop import collision_of, loop_configs, simulate
-from acc_bringup.monitor import safety_metrics
+from acc_studies.closed_loop import collision_of, loop_configs, simulate
+from acc_studies.metrics import safety_metrics
 from safety_supervisor.supervisor import Mode
 from test_scenarios import CONFIGS, JERK_BOUND, SUPERVISED, modes
 from vehicle_sim.preventability import judge
@@ -79,7 +79,7 @@ def test_no_preventable_collision_across_the_lead_braking_family():
     """A Latin hypercube over deceleration 6-8 m/s^2, grade +-5 %, payload 0-12.5 t and speed
     15-30 m/s (seeded): wherever the reference stops in time, so does the stack.  The 16 drives
     run as one batch (member i is its own drive bit for bit, tests/test_batch.py)."""
-    from acc_bringup.batch import simulate_batch
+    from acc_studies.batch import simulate_batch
     with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
         base = yaml.safe_load(handle)
     decel, grade, payload, v0 = qmc.scale(qmc.LatinHypercube(d=4, seed=8).random(16),
@@ -96,8 +96,8 @@ def test_no_preventable_collision_across_the_lead_braking_family():
 def test_the_acc_alone_collides_offline_and_the_series_say_so():
     """The graph acc_run() below drives, offline: the same collision, to the sample.  The ACC
     with its kinematic braking (as shipped) stops 4.5 m behind the same lead by itself."""
-    from acc_bringup.graph import merged_parameters
-    from acc_bringup.graph import shipped_params
+    from acc_common.shipped import merged_parameters
+    from acc_common.shipped import shipped_params
     kinematic = simulate(load_scenario('lead_brake_stop'), loop_configs(SUPERVISED))
     assert collision_of(kinematic) is None and np.min(kinematic['gap_true']) > 4.0
     plain = merged_parameters([shipped_params('supervised'), PLAIN_CTH])
@@ -151,7 +151,7 @@ def test_a_collision_fails_the_drive_with_a_process_per_node_and_in_acc_analyze(
     assert metrics['node_exit_codes']['vehicle_sim'] == 3, 'the simulator says how it ended'
     report = json.loads((out / 'reports' / 'vehicle_sim.json').read_text())
     assert report['collision']['t_s'] == pytest.approx(15.71)
-    analysis = subprocess.run([sys.executable, '-m', 'acc_bringup.analyze', str(out),
+    analysis = subprocess.run([sys.executable, '-m', 'acc_recordings.analyze', str(out),
                                '--no-plots'], capture_output=True, text=True, timeout=120)
     assert analysis.returncode == 1, analysis.stdout + analysis.stderr
     assert 'COLLISION at t = 15.71 s' in analysis.stdout
@@ -178,7 +178,7 @@ def test_a_stale_lead_speed_during_hard_braking_is_caught_and_the_truck_stops_be
     the range against the range rate by catching it (a FAULT of the sensor)."""
     import dataclasses
 
-    from acc_bringup.batch import simulate_batch
+    from acc_studies.batch import simulate_batch
     from vehicle_sim.families import batch_scenario
     with open(scenario_path('truck_brake_laden_flat'), encoding='utf-8') as handle:
         base = yaml.safe_load(handle)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from acc_bringup.closed_loop import lesson_table, simulate
-from acc_bringup.monitor import safety_metrics
+from acc_studies.closed_loop import lesson_table, simulate
+from acc_studies.metrics import safety_metrics
 from test_scenarios import CONFIGS
 from vehicle_sim.scenario import load_scenario, scenario_path
 

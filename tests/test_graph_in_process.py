@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import lesson_table
+from acc_studies.closed_loop import lesson_table
 from acc_bringup.graph import NODES, start_condition
-from acc_bringup.monitor import RunMonitor, summary_metrics
+from acc_bringup.monitor import RunMonitor
+from acc_studies.metrics import summary_metrics
 from acc_common.trust import drive_key
 from reference_figures import (COLUMNS, FINAL_B_HAT, MAX_TRACKING_ERROR_MPS, MIN_GAP_M, ROWS,
                                SAMPLE_COUNT)

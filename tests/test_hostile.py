@@ -26,8 +26,8 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, WrenchStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.monitor import safety_metrics
+from acc_studies.closed_loop import simulate
+from acc_studies.metrics import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns, fill, header_ns, labelled_array, to_time
 from acc_common.derived import OUTER_FIELDS, STATE_FIELDS
@@ -427,7 +427,7 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     from rcl_interfaces.msg import ParameterEvent, ParameterType, ParameterValue
     from std_msgs.msg import String
 
-    from acc_bringup.recording import recorded_parameters
+    from acc_recordings.recording import recorded_parameters
     impostor = Outsider('rls_monitor')
     impostor.node.declare_parameter('forgetting_factor', 0.5)
     said = impostor.node.create_publisher(String, topics.PARAMETERS, topics.PARAMETERS_QOS)
@@ -452,7 +452,7 @@ def test_the_recording_keeps_each_nodes_parameters_from_the_node_itself(tmp_path
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from acc_bringup.recording import mcap_path
+    from acc_recordings.recording import mcap_path
     changed = {'/parameter_events': [], UNTRUSTED_PREFIX + '/parameter_events': []}
     with open(mcap_path(tmp_path), 'rb') as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
@@ -498,7 +498,7 @@ def test_an_outside_node_s_own_parameter_events_are_neither_the_drive_s_nor_an_a
     from mcap_ros2.decoder import DecoderFactory
 
     from acc_bringup.recorder import OUTSIDE_PREFIX
-    from acc_bringup.recording import mcap_path
+    from acc_recordings.recording import mcap_path
     tool = Outsider('some_tool')
     said = [0]
 

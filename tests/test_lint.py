@@ -65,3 +65,29 @@ def test_no_import_circle_in_src():
                     seen.add(nxt)
                     stack.append((nxt, path + [nxt]))
     assert not circles, 'import circles:\n' + '\n'.join(sorted(set(circles))[:10])
+
+
+#: The packages in layers, each importing only from the layers before it (and its own): the
+#: shared helpers, the cores with their nodes, the studies without ROS, the recordings, and
+#: the bringup that launches the graph.
+LAYERS = (('acc_common',),
+          ('vehicle_sim', 'acc_outer', 'adaptive_inner', 'rls_monitor', 'safety_supervisor'),
+          ('acc_studies',), ('acc_recordings',), ('acc_bringup',))
+
+
+def test_every_package_imports_only_from_the_layers_below_it():
+    """acc_bringup once held the studies, the recordings and the launch together (39 % of the
+    house, seven tools); split by what their users do, no package reaches up: a study runs
+    without the graph's launch code, a recording is read without it, and none without the
+    cores it needs."""
+    layer_of = {pkg: k for k, layer in enumerate(LAYERS) for pkg in layer}
+    packages = {p.parent.name for p in (ROOT / 'src').glob('*/package.xml')}
+    assert packages == set(layer_of), f'a package without a layer: {packages ^ set(layer_of)}'
+    upward = []
+    for module, imported in import_graph().items():
+        own = module.split('.')[0]
+        for target in imported:
+            other = target.split('.')[0]
+            if other != own and layer_of[other] >= layer_of[own]:
+                upward.append(f'{module} imports {target}')
+    assert not upward, 'imports that reach up or sideways:\n' + '\n'.join(sorted(upward))

@@ -18,8 +18,8 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.monitor import safety_metrics
+from acc_studies.closed_loop import simulate
+from acc_studies.metrics import safety_metrics
 from acc_common import topics
 from acc_common.conversions import array_stamp_ns
 from rostools import UNAUTHENTICATED, Outsider

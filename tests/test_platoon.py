@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.platoon import (amplification, full_stack_platoon, kinematic_string,
+from acc_studies.closed_loop import simulate
+from acc_studies.platoon import (amplification, full_stack_platoon, kinematic_string,
                                  lead_pulse, main, platoon_scenario, tone_gain)
 from acc_outer.policy import OuterConfig
 from acc_outer.string_stability import peak_gain
@@ -163,7 +163,7 @@ def test_a_lead_change_does_not_make_a_string():
 
 def test_the_prediction_for_a_measured_string_is_the_model_driven_by_its_lead():
     """Fed a kinematic string (the model itself), predicted_for gives its own ratios back."""
-    from acc_bringup.platoon import predicted_for
+    from acc_studies.platoon import predicted_for
     pulse = kinematic_string(LESSON, lead_pulse(20.0, 0.01, 120.0), 0.01, 5)
     again = predicted_for(pulse)
     assert np.array_equal(again.speed_l2, amplification(pulse).speed_l2)

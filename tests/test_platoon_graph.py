@@ -8,7 +8,7 @@ import pytest
 from rclpy.node import Node
 from geometry_msgs.msg import WrenchStamped
 
-from acc_bringup.closed_loop import simulate
+from acc_studies.closed_loop import simulate
 from acc_bringup.platoon_graph import drive_platoon, main
 from acc_common import topics
 from reference_figures import clock_messages
@@ -120,7 +120,7 @@ def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
     result = recorded_platoon
     assert (result['code'], result['error'], result['recorder_error']) == (0, None, None)
     recorded, published = result['recorded'], result['published']
-    from acc_bringup.graph_topics import derived_source
+    from acc_common.graph_topics import derived_source
     for topic, count in published.items():  # the simulator's: every car's, and /clock
         if (topic in recorded and topic != topics.DIAGNOSTICS  # (every node writes that)
                 and derived_source(topic) is None):  # (rebuilt: one per state, below)
@@ -136,8 +136,8 @@ def test_a_recorded_platoon_holds_every_car_s_every_message(recorded_platoon):
 
 
 def test_the_recording_gives_the_live_series_back(recorded_platoon):
-    from acc_bringup.platoon_graph import series_of_recording, string_of
-    from acc_bringup.platoon import amplification
+    from acc_recordings.platoon_recording import series_of_recording, string_of
+    from acc_studies.platoon import amplification
     back = series_of_recording(recorded_platoon['recording'])
     assert len(back) == 2
     for live, again in zip(recorded_platoon['series'], back):

@@ -16,7 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from acc_bringup.bag import BagWriter, RecordingError, message_definition
+from acc_recordings.bag import BagWriter, RecordingError, message_definition
 from reference_figures import FINAL_B_HAT, MIN_GAP_M, SAMPLE_COUNT, clock_messages
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -238,7 +238,7 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
         with pytest.raises(Exception):
             make_reader(handle).get_summary()
     fixed = tmp_path / 'recovered'
-    proc = subprocess.run([sys.executable, '-m', 'acc_bringup.recover', str(mcap_file),
+    proc = subprocess.run([sys.executable, '-m', 'acc_recordings.recover', str(mcap_file),
                            str(fixed)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     recovered = int(proc.stdout.split('recovered ')[1].split()[0])
@@ -258,7 +258,7 @@ def test_sigkill_leaves_recoverable_chunks(tmp_path):
     assert max(ends) - min(ends) < 200 * 10_000_000  # 200 samples of 0.01 s
 
 
-ANALYZE = [sys.executable, '-m', 'acc_bringup.analyze']
+ANALYZE = [sys.executable, '-m', 'acc_recordings.analyze']
 
 
 def test_analysis_of_the_recording_matches_the_run_summary(reference_run, tmp_path):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray
 
-from acc_bringup.analyze import load_series, validation_metrics
-from acc_bringup.recording import read_recording, recorded_parameters
-from acc_bringup.replay import replay
+from acc_recordings.analyze import load_series, validation_metrics
+from acc_recordings.recording import read_recording, recorded_parameters
+from acc_recordings.replay import replay
 from acc_common import topics
 from rostools import ros_context, spin_until
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import LoopConfigs, simulate
+from acc_studies.closed_loop import LoopConfigs, simulate
 from acc_common.config import replace
 from adaptive_inner.law import AdaptiveConfig, AdaptiveInnerLoop
 from vehicle_sim.scenario import scenario_from_dict

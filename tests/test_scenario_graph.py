@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from acc_bringup.closed_loop import simulate
-from acc_bringup.monitor import safety_metrics
+from acc_studies.closed_loop import simulate
+from acc_studies.metrics import safety_metrics
 from test_scenarios import CONFIGS, drive, modes
 from vehicle_sim.scenario import load_scenario
 
@@ -64,7 +64,7 @@ def test_graph_gives_the_offline_figures_and_records_every_transition(tmp_path, 
         line = f'{transition["from"]} -> {transition["to"]} at {transition["t_s"]:.3f} s'
         assert logs.count(line) == 1, line
     # acc-analyze reads the same figures back from the recording, with the supervisor's plot
-    from acc_bringup.analyze import main as analyze
+    from acc_recordings.analyze import main as analyze
     assert analyze([str(out), '--out', str(tmp_path / 'analysis')]) == 0
     analysis = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
     assert analysis['override_s'] == graph['override_s']

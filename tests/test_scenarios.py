@@ -1,7 +1,7 @@
 """The six section-6 scenarios and what each must show (issue #4), on the supervised stack.
 
 Every scenario is a file of vehicle_sim/scenarios, driven with the shipped ``supervised``
-parameters (acc_bringup/config/supervised.yaml) through the offline closed loop of the same
+parameters (acc_common/param_files/supervised.yaml) through the offline closed loop of the same
 cores the nodes run (fast and deterministic).  Common to all: the gap stays above a stated
 margin, the vehicle's jerk stays within the supervisor's limit outside emergency braking,
 theta_hat stays finite and inside its (gear-scaled) box, and the supervisor visits the modes it
@@ -14,10 +14,10 @@ import functools
 import numpy as np
 import pytest
 
-from acc_bringup.closed_loop import LoopConfigs, collision_of, loop_configs, simulate
-from acc_bringup.graph import merged_parameters
-from acc_bringup.monitor import safety_metrics
-from acc_bringup.graph import shipped_params
+from acc_studies.closed_loop import LoopConfigs, collision_of, loop_configs, simulate
+from acc_common.shipped import merged_parameters
+from acc_studies.metrics import safety_metrics
+from acc_common.shipped import shipped_params
 from acc_common.config import replace
 from safety_supervisor.supervisor import Mode
 from vehicle_sim.scenario import load_scenario
@@ -169,7 +169,7 @@ def test_a_laden_truck_drives_off_behind_its_lead_on_every_grade_it_can_climb():
     at rest for more than 3 s while the lead drives away and the ACC asks to go (measured
     before: 23 s at -8 %, -6 % and +10 % laden, a fixed point of the inner loop and the
     supervisor, and a verdict of ok)."""
-    from acc_bringup.batch import STUCK_S, simulate_batch
+    from acc_studies.batch import STUCK_S, simulate_batch
     from acc_common.config import read_yaml
     from vehicle_sim.families import batch_scenario
     from vehicle_sim.scenario import scenario_path

@@ -1,10 +1,11 @@
-"""The series of a recording (acc_bringup.monitor) and of the offline loop (closed_loop.SERIES)
+"""The series of a recording (acc_recordings.series) and of the offline loop (closed_loop.SERIES)
 name the same quantity the same way, and the monitor reads only declared fields."""
 
 import pytest
 
-from acc_bringup.closed_loop import SERIES
-from acc_bringup.monitor import SERIES_SPEC, _checked
+from acc_studies.closed_loop import SERIES
+from acc_recordings.series import _checked
+from acc_recordings.series import SERIES_SPEC
 from acc_common import topics
 
 #: What only the graph's messages carry (the offline loop has no such series).

@@ -14,8 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from acc_bringup.batch import FIGURES
-from acc_bringup.sweep import Sweep, falsify, load_spec, main
+from acc_studies.batch import FIGURES
+from acc_studies.sweep import Sweep, falsify, load_spec, main
 
 SPEC = {
     'name': 'small', 'family': 'lead_braking', 'base': 'truck_brake_laden_flat',
@@ -108,7 +108,7 @@ def test_a_killed_sweep_resumes_without_running_a_drive_twice(tmp_path, swept):
     _, reference_out, _ = swept
     spec = write_spec(tmp_path)
     out = tmp_path / 'out'
-    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.sweep', str(spec), '--out',
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_studies.sweep', str(spec), '--out',
                              str(out), '--no-progress', '--no-plots'],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -146,7 +146,7 @@ def _running(pid: int) -> bool:
 def test_a_killed_sweep_leaves_no_worker_behind(tmp_path):
     spec = write_spec(tmp_path, sampling={'method': 'lhs', 'drives': 64, 'seed': 9})
     out = tmp_path / 'out'
-    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.sweep', str(spec), '--out',
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_studies.sweep', str(spec), '--out',
                              str(out), '--no-progress', '--no-plots', '--workers', '2'],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -231,7 +231,7 @@ def test_a_resume_after_the_stacks_parameters_changed_is_refused(tmp_path):
     ones (measured before: a sweep resumed all its chunks after supervised.yaml changed)."""
     from importlib import resources
     params = tmp_path / 'stack.yaml'
-    params.write_text((resources.files('acc_bringup') / 'config' / 'supervised.yaml')
+    params.write_text((resources.files('acc_common') / 'param_files' / 'supervised.yaml')
                       .read_text(encoding='utf-8'), encoding='utf-8')
     spec = write_spec(tmp_path, duration_s=1.0, stack={'params': [str(params)],
                                                        'supervisor': True},
@@ -250,8 +250,8 @@ def test_the_replay_hint_names_the_worst_failure_and_the_stack_it_ran():
     (drive 102, also 0) and left out --params supervised."""
     from importlib import resources
 
-    from acc_bringup.sweep import replay_command, severity
-    spec = load_spec(str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml'))
+    from acc_studies.sweep import replay_command, severity
+    spec = load_spec(str(resources.files('acc_studies') / 'sweeps' / 'lead_braking_truck.yaml'))
     table = {'drive': [6, 102, 7, 8], 'collision': [True, True, False, False],
              'collision_speed_mps': [1.0, 10.0, float('nan'), float('nan')],
              'min_gap_m': [0.0, 0.0, 1.2, 0.4]}
@@ -262,7 +262,7 @@ def test_the_replay_hint_names_the_worst_failure_and_the_stack_it_ran():
 
 
 def test_a_drive_still_mid_approach_at_the_longest_horizon_is_undecided_never_a_pass():
-    from acc_bringup.sweep import verdicts
+    from acc_studies.sweep import verdicts
     figures = {'preventable': np.array([1.0, 1.0, 0.0]), 'collision': np.array([False] * 3),
                'min_gap_m': np.array([10.0, 10.0, 10.0]), 'stuck': np.array([False] * 3),
                'approaching_at_end': np.array([False, True, True])}
@@ -275,8 +275,8 @@ def test_the_bar_moves_per_drive_within_a_chunk():
     """With --workers the bar once moved only when a whole chunk (512 drives) was done."""
     from importlib import resources
 
-    from acc_bringup.sweep import _drive_ticks
-    spec = load_spec(str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml'))
+    from acc_studies.sweep import _drive_ticks
+    spec = load_spec(str(resources.files('acc_studies') / 'sweeps' / 'lead_braking_truck.yaml'))
     said = []
     progress = _drive_ticks(spec, 512, 3, lambda k, now: said.append((k, now)))
     for _ in range(2501 // 200 + 1):

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import yaml
 
-from acc_bringup.sweep import load_spec, row_values, run_chunk, unit_samples
+from acc_studies.sweep import load_spec, row_values, run_chunk, unit_samples
 from vehicle_sim.families import member_dict
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-SWEEPS = resources.files('acc_bringup') / 'sweeps'
+SWEEPS = resources.files('acc_studies') / 'sweeps'
 #: (spec, drive, a process per node, a parameter file added to the spec's): the drive is an
 #: ordinary member, not a chosen one; the barrier filter's drive is one where it brakes
 CASES = [('lead_braking_truck', 11, True, ''), ('friction_truck', 11, False, ''),

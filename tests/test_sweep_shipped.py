@@ -9,12 +9,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from acc_bringup.sweep import main
+from acc_studies.sweep import main
 
 pytestmark = pytest.mark.slow  # minutes: the full suite, not the fast tier
 
-SHIPPED = str(resources.files('acc_bringup') / 'sweeps' / 'lead_braking_truck.yaml')
-FRICTION = str(resources.files('acc_bringup') / 'sweeps' / 'friction_truck.yaml')
+SHIPPED = str(resources.files('acc_studies') / 'sweeps' / 'lead_braking_truck.yaml')
+FRICTION = str(resources.files('acc_studies') / 'sweeps' / 'friction_truck.yaml')
 
 
 def test_the_shipped_lead_braking_sweep_has_no_preventable_collision(tmp_path):
@@ -55,7 +55,7 @@ def test_the_other_shipped_sweeps_keep_every_preventable_drive_off_the_lead(tmp_
     """Issue 21's sweeps: ordinary traffic without a single full braking, CCRs/CCRm approaches,
     cut-outs, stop-and-go on -8 % to +10 % without standing for nothing, and a stale radar
     during hard braking: no failure, no preventable drive within 2 m, none stuck."""
-    spec = str(resources.files('acc_bringup') / 'sweeps' / f'{name}.yaml')
+    spec = str(resources.files('acc_studies') / 'sweeps' / f'{name}.yaml')
     out = tmp_path / 'sweep'
     code = main([spec, '--out', str(out), '--workers', '2', '--no-progress', '--no-plots'])
     table = {k: np.array(v) for k, v in pq.read_table(out / 'results.parquet').to_pydict().items()}

@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-MODULES = {'acc-run': 'acc_bringup.run', 'acc-analyze': 'acc_bringup.analyze',
-           'acc-replay': 'acc_bringup.replay', 'acc-whatif': 'acc_bringup.whatif',
-           'acc-bag-recover': 'acc_bringup.recover'}
+MODULES = {'acc-run': 'acc_bringup.run', 'acc-analyze': 'acc_recordings.analyze',
+           'acc-replay': 'acc_recordings.replay', 'acc-whatif': 'acc_bringup.whatif',
+           'acc-bag-recover': 'acc_recordings.recover'}
 
 
 def tool(name, *args, timeout=120):

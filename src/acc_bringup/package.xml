@@ -3,17 +3,19 @@
 <package format="3">
   <name>acc_bringup</name>
   <version>0.1.0</version>
-  <description>Starts the ACC graph in lockstep, records it, sweeps scenario families, analyses and replays recordings.</description>
+  <description>Starts the ACC graph in lockstep (a drive or a platoon), records it, summarises it, and re-runs a recording with other parameters (what-if).</description>
   <maintainer email="acc-maintainers@example.com">ACC stack maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>acc_common</exec_depend>
+  <exec_depend>acc_studies</exec_depend>
+  <exec_depend>acc_recordings</exec_depend>
   <exec_depend>vehicle_sim</exec_depend>
   <exec_depend>acc_outer</exec_depend>
   <exec_depend>adaptive_inner</exec_depend>
   <exec_depend>rls_monitor</exec_depend>
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>safety_supervisor</exec_depend>
+  <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
@@ -21,16 +23,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
-  <exec_depend>python3-mcap-ros2-support</exec_depend>
-  <exec_depend>python3-zstandard</exec_depend>
-  <exec_depend>python3-lz4</exec_depend>
-  <exec_depend>python3-pyarrow</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-cma</exec_depend>
-  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'acc_common'
@@ -9,7 +11,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/param_files', glob(package_name + '/param_files/*.yaml')),
     ],
+    package_data={package_name: ['param_files/*.yaml']},
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='ACC stack maintainers',

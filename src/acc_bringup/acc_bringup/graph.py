@@ -49,45 +49,6 @@ def graph_nodes(supervised: bool = False) -> tuple[NodeSpec, ...]:
     return NODES + ((SUPERVISOR,) if supervised else ())
 
 
-def shipped_params(name_or_path: str) -> str:
-    """A parameters file by path, or by the name of one shipped in acc_bringup/config."""
-    from importlib import resources
-    from pathlib import Path
-
-    from acc_common.config import ConfigError
-    if Path(name_or_path).is_file():
-        return name_or_path
-    shipped = resources.files('acc_bringup') / 'config' / f'{name_or_path}.yaml'
-    if '/' not in name_or_path and shipped.is_file():
-        return str(shipped)
-    names = sorted(p.name[:-5] for p in (resources.files('acc_bringup') / 'config').iterdir()
-                   if p.name.endswith('.yaml'))
-    raise ConfigError(f'--params {name_or_path}: no such file, nor a shipped parameters file '
-                      f'({names})')
-
-
-def merged_parameters(files: Iterable[str], wiring: dict | None = None) -> dict[str, dict]:
-    """Per node name, the ``ros__parameters`` of the YAML ``files`` (later wins), then
-    ``wiring``; what decides a node's inputs and outputs (see ``CountedNode.io``)."""
-    from acc_common.config import ConfigError
-    from acc_common.config import read_yaml
-    merged: dict[str, dict] = {}
-    for path in files:
-        data = read_yaml(path, 'parameters file') or {}
-        if not isinstance(data, dict):
-            raise ConfigError(f'parameters file {path}: expected a mapping of node names, got '
-                              f'{type(data).__name__}')
-        for name, section in data.items():
-            params = section.get('ros__parameters', {}) if isinstance(section, dict) else None
-            if not isinstance(params, dict):
-                raise ConfigError(f'parameters file {path}: {name}: expected '
-                                  '"ros__parameters:" with a mapping of parameters')
-            merged.setdefault(str(name).lstrip('/'), {}).update(params)
-    for name, params in (wiring or {}).items():
-        merged.setdefault(name, {}).update(params)
-    return merged
-
-
 def check_parameter_names(node: str, names: Iterable[str], where: str = '') -> None:
     """Raise :class:`ConfigError` in one line when ``names`` holds a parameter the node
     ``node`` does not declare, naming the nearest declared one (rclpy ignores such an
@@ -193,7 +154,7 @@ def platoon_recorder_params(n: int, supervised: bool = False) -> dict[str, str]:
     ``/clock`` and ``/diagnostics``, its progress on every car's per-sample topics, and the
     writer it trusts on each: the simulator for what it publishes, the car's own node for the
     rest (the supervisor for the command when ``supervised``)."""
-    from acc_bringup.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
+    from acc_common.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
     from acc_common.trust import DEFAULT_WRITERS
     recorded, followed, trusted = [], [], []
     writers = dict(DEFAULT_WRITERS)

@@ -4,7 +4,7 @@ under ``/car<i>`` (acc_outer, adaptive_inner, rls_monitor), in lockstep, with a 
 ``python -m acc_bringup.platoon_graph --vehicles 10`` drives the ``platoon_dip`` scenario (a
 lead's 2 m/s speed dip) as a string of ten and prints each car's figures and the measured
 amplification down the string (speed error L2 ratios,
-:func:`acc_bringup.platoon.amplification`), with a space-time plot when ``--out`` is given;
+:func:`acc_studies.platoon.amplification`), with a space-time plot when ``--out`` is given;
 ``--record`` records every car into one MCAP file (``OUT/bag``), and ``--analyze BAG`` reads a
 platoon's recording back to the same figures.
 The simulator's platoon and the wiring are those of ``vehicle_sim.platoon`` and
@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-import numpy as np
 
 
 def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: float = 0.0,
@@ -136,6 +135,7 @@ def drive_platoon(vehicles: int, scenario: str = 'platoon_dip', duration_s: floa
         faults, changes = faults_and_changes(reports)
         series = [m.series() for m in watchers]
         if not watch and recorder is not None and recorder.error is None:
+            from acc_recordings.platoon_recording import series_of_recording
             series = series_of_recording(recorder.writer.path)
         return {'code': sim.exit_code, 'error': sim.error, 'stats': dict(sim.stats),
                 'collision': sim.collision, 'series': series,
@@ -166,71 +166,6 @@ def faults_and_changes(reports: Iterable[tuple[str, dict]]) -> tuple[dict, dict]
     return faults, changes
 
 
-def is_platoon_recording(path: str | Path) -> bool:
-    """Whether the recording holds a platoon (``/car<i>/`` channels of the graph's topics);
-    False for anything that is not a readable recording (its reader says why)."""
-    import re
-
-    from mcap.reader import make_reader
-
-    from acc_bringup.graph_topics import graph_topic
-    from acc_bringup.recording import mcap_path
-    try:
-        with open(mcap_path(path), 'rb') as handle:
-            summary = make_reader(handle).get_summary()
-    except Exception:  # noqa: BLE001 - not a recording: the single-vehicle reader reports it
-        return False
-    if summary is None:
-        return False
-    return any(re.match(r'^/car\d+/', ch.topic) and graph_topic(ch.topic)
-               for ch in summary.channels.values())
-
-
-def series_of_recording(path: str | Path) -> list[dict[str, np.ndarray]]:
-    """Each car's series from a platoon's recording (car 1 first), as the monitors assemble
-    them live: the channels under ``/car<i>`` are that car's graph topics."""
-    import re
-
-    from acc_bringup.monitor import series_from_recording
-    from acc_bringup.graph_topics import graph_topic
-    from acc_bringup.recording import read_recording
-    channels = read_recording(path)
-    cars: dict[int, dict[str, Any]] = {}
-    for name, channel in channels.items():
-        match = re.match(r'^/car(\d+)(/.*)$', name)
-        if match and graph_topic(name) == match.group(2):
-            cars.setdefault(int(match.group(1)), {})[match.group(2)] = channel
-    if not cars:
-        from acc_bringup.recording import RecordingReadError
-        raise RecordingReadError(f'{path}: no platoon in it (no /car<i>/ topics)')
-    return [series_from_recording(cars[i]) for i in sorted(cars)]
-
-
-def string_of(result: dict[str, Any], reference_mps: float | None = None) -> Any:
-    """The drive as an :class:`acc_bringup.platoon.StringDrive` (lead, then car 1..N)."""
-    from acc_bringup.platoon import StringDrive
-    from acc_outer.policy import OuterConfig
-    series = result['series']
-    cfg = OuterConfig()
-    size = min(len(s['t']) for s in series)
-    speeds = np.column_stack([series[0]['v_lead'][:size]]
-                             + [s['v_ego'][:size] for s in series])
-    gaps = np.column_stack([s['gap'][:size] for s in series])
-    spacing = gaps - (cfg.standstill_gap_m + cfg.time_headway_s * speeds[:, 1:])
-    return StringDrive(series[0]['t'][:size], speeds, gaps, spacing, np.any(gaps <= 0, axis=0))
-
-
-def _print_cars(series: list[dict[str, np.ndarray]], amp: Any, reference_mps: float,
-                predicted: Any = None) -> None:
-    print('car  min gap [m]  max |v - v_lead| [m/s]  speed-error L2 ratio to the car ahead '
-          f'(errors against {reference_mps:g} m/s): measured / predicted')
-    for i, one in enumerate(series):
-        guess = f' / {predicted.speed_l2[i]:.3f}' if predicted is not None else ''
-        print(f'{i + 1:>3}  {np.nanmin(one["gap"]):11.2f}  '
-              f'{np.nanmax(np.abs(one["v_ego"] - one["v_lead"])):22.3f}  '
-              f'{amp.speed_l2[i]:.3f}{guess}')
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m acc_bringup.platoon_graph', description=(
         'Drive a platoon on the bus in one process: one simulator, a namespaced stack per car '
@@ -255,56 +190,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.record and args.out is None:
         print('platoon_graph: --record needs --out', file=sys.stderr)
         return 2
-    from acc_bringup.platoon import (amplification, amplification_figure, predicted_for,
-                                     space_time_figure)
-    from acc_bringup.recording import RecordingReadError
     from acc_common.config import ConfigError
+    from acc_recordings.platoon_recording import analyze, report
     if args.analyze is not None:
-        try:
-            series = series_of_recording(args.analyze)
-        except (RecordingReadError, OSError) as err:
-            print(f'platoon_graph: {err}', file=sys.stderr)
-            return 2
-        result: dict[str, Any] = {'series': series, 'collision': None}
-        print(f'platoon of {len(series)} in {args.analyze}: {len(series[0]["t"])} samples')
-    else:
-        if args.out is not None:
-            args.out.mkdir(parents=True, exist_ok=True)
-        bag = args.out / 'bag' if args.record else None
-        if bag is not None and bag.exists():
-            print(f'platoon_graph: {bag} exists: choose another --out', file=sys.stderr)
-            return 2
-        try:
-            result = drive_platoon(args.vehicles, args.scenario, args.duration, record=bag)
-        except ConfigError as err:
-            print(f'platoon_graph: {err}', file=sys.stderr)
-            return 2
-        if result['error'] or result.get('recorder_error'):
-            print(f'platoon_graph: the drive failed: {result["error"] or ""}'
-                  f'{result.get("recorder_error") or ""}', file=sys.stderr)
-            return 1
-        wall = result['wall_time_s'] or float('nan')
-        print(f'platoon of {args.vehicles} on {args.scenario!r}: {result["sim_time_s"]:.2f} s '
-              f'sim in {wall:.2f} s wall ({result["sim_time_s"] / wall:.2f}x real time), '
-              f'{result["stats"]["commands_applied"]} samples, every car in lockstep')
-        if bag is not None:
-            print(f'recorded {sum(result["recorded"].values())} messages in '
-                  f'{result["recording"]}')
-    drive = string_of(result)
-    amp = amplification(drive)  # speed errors against the lead's first speed
-    predicted = predicted_for(drive)
-    _print_cars(result['series'], amp, float(drive.speed_mps[0, 0]), predicted)
-    if result['collision']:
-        print(f'COLLISION: {result["collision"]}')
-    if args.out:
+        return analyze(args.analyze, args.out, 'platoon_graph')
+    if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        space_time_figure(drive, f'platoon of {drive.followers} on the bus',
-                          args.out / 'platoon_space_time.png')
-        amplification_figure(amp, predicted, f'platoon of {drive.followers}: measured and '
-                             'predicted', args.out / 'platoon_amplification.png')
-        print(f'plots: {args.out / "platoon_space_time.png"}, '
-              f'{args.out / "platoon_amplification.png"}')
-    return 3 if result['collision'] else 0
+    bag = args.out / 'bag' if args.record else None
+    if bag is not None and bag.exists():
+        print(f'platoon_graph: {bag} exists: choose another --out', file=sys.stderr)
+        return 2
+    try:
+        result = drive_platoon(args.vehicles, args.scenario, args.duration, record=bag)
+    except ConfigError as err:
+        print(f'platoon_graph: {err}', file=sys.stderr)
+        return 2
+    if result['error'] or result.get('recorder_error'):
+        print(f'platoon_graph: the drive failed: {result["error"] or ""}'
+              f'{result.get("recorder_error") or ""}', file=sys.stderr)
+        return 1
+    wall = result['wall_time_s'] or float('nan')
+    print(f'platoon of {args.vehicles} on {args.scenario!r}: {result["sim_time_s"]:.2f} s '
+          f'sim in {wall:.2f} s wall ({result["sim_time_s"] / wall:.2f}x real time), '
+          f'{result["stats"]["commands_applied"]} samples, every car in lockstep')
+    if bag is not None:
+        print(f'recorded {sum(result["recorded"].values())} messages in '
+              f'{result["recording"]}')
+    return report(result, args.out)
 
 
 if __name__ == '__main__':

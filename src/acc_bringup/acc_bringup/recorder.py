@@ -17,10 +17,10 @@ from typing import Any, Callable, Iterable, Mapping
 
 
 from acc_bringup.graph import NODES
-from acc_bringup.graph_topics import (APART_TYPES, DEFAULT_TOPICS, GRAPH_TOPICS,
+from acc_common.graph_topics import (APART_TYPES, DEFAULT_TOPICS, GRAPH_TOPICS,
                                      PARAMETER_EVENTS, PER_SAMPLE, SUPERVISED_TOPICS, graph_topic,
                                      message_class, subscribed)
-from acc_bringup.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
+from acc_recordings.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
 from acc_common.conversions import MalformedMessage

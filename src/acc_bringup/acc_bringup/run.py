@@ -30,10 +30,9 @@ from acc_common.bus import claim_domain, parse_domain
 from acc_common.runtime import EXECUTORS, ensure_loopback
 from vehicle_sim import ending
 
-from acc_bringup.graph import shipped_params
+from acc_common.shipped import shipped_params
 from acc_bringup.run_common import (CONTROLLERS, EXIT_COLLISION, EXIT_FAILED,  # noqa: F401
-                                     EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, SILENCING,
-                                     die_with_parent)
+                                     EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, SILENCING)
 from acc_bringup.run_launch import Launching
 from acc_bringup.run_summary import Summary
 from acc_bringup.run_wiring import Wiring
@@ -136,11 +135,12 @@ class Run(Wiring, Launching, Summary):
             args.out = unique_run_dir(Path('runs') / f'{self.scenario.name}-'
                                                      f'{time.strftime("%Y%m%d-%H%M%S")}')
         self.out = Path(args.out)
-        from acc_bringup.bag import check_writable
+        from acc_recordings.bag import check_writable
         # before anything starts: fail now, naming the path (logs, reports and the summary go
         # there even without a recording)
         check_writable(self.out, min_free_bytes=64 * 2**20 if self.record else 2**20)
-        from acc_bringup.graph import RECORDER, SUPERVISED_WIRING, graph_nodes, merged_parameters
+        from acc_bringup.graph import RECORDER, SUPERVISED_WIRING, graph_nodes
+        from acc_common.shipped import merged_parameters
         self.graph = graph_nodes(args.supervisor)
         self.specs = self.graph + ((RECORDER,) if self.record else ())
         self.wiring = SUPERVISED_WIRING if args.supervisor else {}

@@ -20,7 +20,8 @@ from acc_common import topics
 from acc_common.config import ConfigError
 from acc_common.runtime import TEARDOWN_LIMIT_S, TEARDOWN_MARK
 
-from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts, die_with_parent
+from acc_bringup.run_common import CONTROLLERS, EXIT_COLLISION, RunParts
+from acc_common.processes import die_with_parent
 
 #: With a process per node in lockstep the simulator holds for this wall time at each fault's
 #: time (vehicle_sim hold_at_s), once that sample is answered [s] ...
@@ -58,7 +59,7 @@ def teardown_warning(name: str, log: Path) -> str:
 def drive_progress(args: Any, total_s: float) -> Any:
     """A bar of the drive in sim time, on a terminal only and never with ``--quiet``: a drive
     takes from seconds to minutes, and the summary comes at the end."""
-    from acc_bringup.progress import seconds_bar
+    from acc_common.progress import seconds_bar
     return seconds_bar(total_s, 'acc-run: drive', args.quiet, 's sim')
 
 

@@ -41,8 +41,8 @@ def refusal(args: Any) -> str | None:
 
 def _base_params(args: Any) -> dict[str, dict]:
     """Per node name, the parameters of the ``--params`` files."""
-    from acc_bringup.graph import merged_parameters
-    from acc_bringup.graph import shipped_params
+    from acc_common.shipped import merged_parameters
+    from acc_common.shipped import shipped_params
     return merged_parameters([shipped_params(p) for p in args.params])
 
 
@@ -230,8 +230,8 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
         if recorder.error:
             errors.append(f'recorder: {recorder.error}')
         else:
-            from acc_bringup.platoon_graph import series_of_recording
-            from acc_bringup.recording import RecordingReadError
+            from acc_recordings.platoon_recording import series_of_recording
+            from acc_recordings.recording import RecordingReadError
             try:
                 series = series_of_recording(recorder.writer.path)
             except RecordingReadError as err:  # nothing driven: the errors above say why
@@ -305,9 +305,9 @@ def _published(reports: Path) -> Counter:
 
 def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     """Print the summary, write metrics.json, return the exit code."""
-    from acc_bringup.platoon import (amplification, amplification_figure, predicted_for,
+    from acc_studies.platoon import (amplification, amplification_figure, predicted_for,
                                      space_time_figure)
-    from acc_bringup.platoon_graph import string_of
+    from acc_recordings.platoon_recording import string_of
     errors = list(result.get('errors', []))
     series = result['series']
     cars: list[dict[str, Any]] = []

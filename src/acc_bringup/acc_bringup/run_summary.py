@@ -141,10 +141,10 @@ class Summary(RunParts):
     def _series(self) -> tuple[dict, dict[str, int]]:
         import numpy as np
 
-        from acc_bringup.monitor import SERIES_SPEC
+        from acc_recordings.series import SERIES_SPEC
         """The drive's series and message counts per topic: from the recording if any."""
-        from acc_bringup.analyze import load_series
-        from acc_bringup.recording import RecordingReadError
+        from acc_recordings.analyze import load_series
+        from acc_recordings.recording import RecordingReadError
         if not self.record:
             return self.monitor.series(), {t: self.monitor.counts[t] for t in self.monitor.topics}
         try:  # the same reading as acc-analyze: the two agree by construction
@@ -160,8 +160,8 @@ class Summary(RunParts):
         return series, counts
 
     def _conclude(self) -> int:
-        from acc_bringup.closed_loop import collision_of
-        from acc_bringup.monitor import safety_metrics, summary_metrics, write_trajectory
+        from acc_studies.closed_loop import collision_of
+        from acc_studies.metrics import safety_metrics, summary_metrics, write_trajectory
         from vehicle_sim.preventability import collision_line, judge
         series, counts = self._series()
         expected = self.expected_topics(self.hung)
@@ -246,7 +246,7 @@ class Summary(RunParts):
         compared node by node (each node's statuses carry its name) for the nodes that did
         report.
         """
-        from acc_bringup.graph_topics import derived_source
+        from acc_common.graph_topics import derived_source
         from acc_common.topics import DIAGNOSTICS
         if not self.record:
             return None
@@ -302,7 +302,7 @@ class Summary(RunParts):
     def _diagnostics_by_node(self, path: Path) -> dict[str, Any]:
         """/diagnostics of the nodes that reported, published against recorded, node by node
         (the recorded statuses of killed nodes are listed, but cannot be checked)."""
-        from acc_bringup.recording import diagnostics_by_node
+        from acc_recordings.recording import diagnostics_by_node
         from acc_common.topics import DIAGNOSTICS
         found = diagnostics_by_node(path)
         reporting = {n: c[DIAGNOSTICS] for n, c in self.published_by.items() if DIAGNOSTICS in c}
@@ -318,7 +318,7 @@ class Summary(RunParts):
         every few samples; the recording is read once for all of them)."""
         import numpy as np
 
-        from acc_bringup.recording import read_recording
+        from acc_recordings.recording import read_recording
         from acc_common.topics import VEHICLE_STATE
         none = np.zeros(0, np.int64)
         channels = read_recording(path, {*topics_, VEHICLE_STATE}, columns=dict.fromkeys(

@@ -70,7 +70,7 @@ class Wiring(RunParts):
     def _recorder_params(self) -> dict[str, str]:
         """What the recorder records, and the topics its progress follows: all but those of
         nodes the scenario will hang (they stop, and the simulator must not wait for them)."""
-        from acc_bringup.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
+        from acc_common.graph_topics import DEFAULT_TOPICS, PER_SAMPLE, SUPERVISED_TOPICS
         recorded = list(DEFAULT_TOPICS) + (list(SUPERVISED_TOPICS) if self.args.supervisor
                                            else [])
         silenced = self._outputs(self.planned_hangs)
@@ -92,7 +92,7 @@ class Wiring(RunParts):
 
     def expected_topics(self, hung: Sequence[str] = ()) -> tuple[str, ...]:
         """Series topics this graph publishes at every sample (less those of ``hung`` nodes)."""
-        from acc_bringup.monitor import SERIES_SPEC
+        from acc_recordings.series import SERIES_SPEC
         published = self._outputs([s.name for s in self.graph if s.name not in hung])
         return tuple(t for t in SERIES_SPEC if t in published)
 

@@ -33,9 +33,9 @@ import yaml
 from acc_common.config import ConfigError
 from mcap.reader import make_reader
 
-from acc_bringup.bag import BagWriter, RecordingError, stamp_reader
+from acc_recordings.bag import BagWriter, RecordingError, stamp_reader
 from acc_bringup.graph import REGISTRY, WHATIF_NODES
-from acc_bringup.recording import (RecordingReadError, check_mcap, mcap_path,
+from acc_recordings.recording import (RecordingReadError, check_mcap, mcap_path,
                                    recorded_parameters)
 
 #: Parameters of the drive that are wiring, not tuning: not carried into the what-if.
@@ -75,7 +75,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from acc_bringup.graph_topics import GRAPH_TOPICS, message_class
+    from acc_common.graph_topics import GRAPH_TOPICS, message_class
     from acc_common import topics as T
     from acc_common.runtime import ensure_loopback, make_executor
 
@@ -135,7 +135,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
                 raise RuntimeError(f'{node_name} did not connect within {timeout_s} s')
             executor.spin_once(timeout_sec=0.02)
         start = time.perf_counter()
-        from acc_bringup.progress import seconds_bar
+        from acc_common.progress import seconds_bar
         shown = seconds_bar((stamps[-1] - stamps[0]) * 1e-9 if stamps else 0.0,
                             f'acc-whatif: {node_name} re-run', quiet)
         for i, stamp in enumerate(stamps):
@@ -185,7 +185,7 @@ def run_whatif(recording: str | Path, node_name: str, overrides: dict[str, Any],
 def run_closed_loop(recording: str | Path, node_name: str, overrides: dict[str, Any],
                     out_dir: Path, in_process: bool = True, quiet: bool = False) -> int:
     """Drive the recorded scenario again through the graph with ``overrides`` on one node."""
-    from acc_bringup.recording import recorded_scenario
+    from acc_recordings.recording import recorded_scenario
     from acc_bringup.run import Run, build_parser
     source = mcap_path(recording)
     scenario = recorded_scenario(source)
@@ -231,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from acc_bringup.graph import check_parameter_names
         check_parameter_names(args.node, overrides)
         check_mcap(args.recording)  # a bad file is one line, before anything starts
-        from acc_bringup.platoon_graph import is_platoon_recording
+        from acc_recordings.platoon_recording import is_platoon_recording
         if is_platoon_recording(args.recording):  # its nodes are /car<i>/...: another graph
             raise ConfigError(f'{args.recording} holds a platoon: acc-whatif re-runs one '
                               'vehicle\'s drive (drive the platoon again with acc-run '

@@ -1,7 +1,7 @@
 """The fields of every labelled array of the graph, by topic: the one declaration.
 
 The nodes publish these (``acc_common.conversions.fill`` by field name, checked), the monitor
-and the analyses read them (``acc_bringup.monitor.SERIES_SPEC`` is checked against this at
+and the analyses read them (``acc_recordings.series.SERIES_SPEC`` is checked against this at
 import), so a field renamed or dropped here fails loudly everywhere instead of shifting labels.
 No ROS import.
 """

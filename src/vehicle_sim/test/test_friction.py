@@ -90,7 +90,7 @@ def test_a_laden_truck_on_ice_cannot_climb_a_steep_grade_and_on_a_dry_road_it_ca
 
 
 def test_the_lessons_reference_drive_never_reaches_the_roads_limit():
-    from acc_bringup.closed_loop import simulate
+    from acc_studies.closed_loop import simulate
     series = simulate(load_scenario('reference'))
     assert np.all(series['friction_true'] == DRY_FRICTION)
     assert np.nanmax(series['friction_used']) < 0.5  # it binds nowhere: the listing holds

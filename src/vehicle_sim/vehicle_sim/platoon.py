@@ -4,7 +4,7 @@ Follower 1 is the scenario's ego; each further follower starts at the ego's spee
 bumper gap behind the one ahead as the ego has behind the lead.  The result is a batch scenario
 of ``n`` members that :class:`vehicle_sim.plant.WorldSim` runs with ``platoon=True`` (member
 ``i`` follows member ``i - 1``): the simulator node's ``platoon_vehicles`` and the offline
-platoon of ``acc_bringup.platoon`` both build it here.
+platoon of ``acc_studies.platoon`` both build it here.
 """
 
 from __future__ import annotations

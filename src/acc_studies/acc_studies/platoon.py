@@ -201,7 +201,7 @@ def platoon_scenario(n: int, speed_mps: float = 20.0, duration_s: float = 80.0,
 def full_stack_platoon(scenario: Any, configs: Any = None) -> tuple[StringDrive, dict]:
     """Drive the whole stack of every follower of a :func:`platoon_scenario` as one string;
     returns the string's series and the closed loop's own (arrays of (K, n))."""
-    from acc_bringup.closed_loop import LoopConfigs, simulate
+    from acc_studies.closed_loop import LoopConfigs, simulate
     configs = configs or LoopConfigs()
     series = simulate(scenario, configs, platoon=True)
     speeds = np.column_stack([series['v_lead'][:, 0], series['v_ego']])
@@ -302,8 +302,8 @@ def report(out: Path, n: int = 10) -> str:
                     f'{np.max(amp.speed_l2):.4f} |')
         space_time_figure(pulse, f'{name}: lead speed dip', out / f'string_{index}.png')
     lines = ['# String stability: predicted and measured', '',
-             f'Made by `python -m acc_bringup.platoon --out docs/platoon --vehicles {n}` '
-             '(`acc_bringup.platoon`; tests in `tests/test_platoon.py`). Section 3.2 of the '
+             f'Made by `python -m acc_studies.platoon --out docs/platoon --vehicles {n}` '
+             '(`acc_studies.platoon`; tests in `tests/test_platoon.py`). Section 3.2 of the '
              'lesson predicts how a disturbance travels down a string of followers; here it '
              'is measured.', '',
              f'**Kinematic strings of {n} followers**, the model of the prediction: each '
@@ -345,7 +345,7 @@ def report(out: Path, n: int = 10) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog='python -m acc_bringup.platoon', description=(
+    parser = argparse.ArgumentParser(prog='python -m acc_studies.platoon', description=(
         'String stability of a platoon: predicted (python-control) against measured '
         '(kinematic strings and the whole stack), with space-time plots.'))
     parser.add_argument('--out', type=Path, default=Path('runs/platoon'), help='output folder')

@@ -8,7 +8,7 @@ Spec (YAML)::
     base: truck_brake_laden_flat      # shipped scenario name or file
     duration_s: 30.0                  # default: the base's
     horizon_max_s: 60.0               # a drive mid-approach at duration_s goes on to this at most
-                                      # (default: twice duration_s; acc_bringup.batch)
+                                      # (default: twice duration_s; acc_studies.batch)
     stack: {params: [supervised], supervisor: true}
     parameters:                       # family parameters or dotted scenario paths
       speed_mps: {range: [10.0, 30.0]}
@@ -222,7 +222,7 @@ def load_spec(path: str) -> SweepSpec:
                           f'{METHODS}')
     where = f'sweep spec {path}: sampling'
     passing = data.get('pass', {}) or {}
-    from acc_bringup.batch import FIGURES
+    from acc_studies.batch import FIGURES
     plot = data.get('plot', [d.name for d in dims[:2]] + (['min_gap_m'] if len(dims) < 2
                                                            else []))
     if not isinstance(plot, list) or len(plot) != 2 or not set(plot) <= {
@@ -307,9 +307,9 @@ def row_values(spec: SweepSpec, columns: dict, i: int) -> dict[str, Any]:
 
 
 def stack_configs(spec: SweepSpec):
-    from acc_bringup.closed_loop import loop_configs
-    from acc_bringup.graph import merged_parameters
-    from acc_bringup.graph import shipped_params
+    from acc_studies.closed_loop import loop_configs
+    from acc_common.shipped import merged_parameters
+    from acc_common.shipped import shipped_params
     return loop_configs(merged_parameters([shipped_params(p) for p in spec.params]),
                         supervised=spec.supervisor)
 

@@ -3,7 +3,7 @@ falsification over a scenario family, at batch speed.
 
 A sweep spec names a family (:mod:`vehicle_sim.families`), a base scenario, the stack's
 parameters (as ``acc-run --params``), the parameters to vary and how to sample them.  Every
-drive is run through the whole stack with :func:`acc_bringup.batch.simulate_batch`, a chunk of
+drive is run through the whole stack with :func:`acc_studies.batch.simulate_batch`, a chunk of
 drives per batch; the figures of each drive are one row of ``DIR/results.parquet``.  A drive
 *fails* when the reference driver of :mod:`vehicle_sim.preventability` avoids a collision and
 the stack does not keep ``pass.min_gap_m`` (a collision there is the worst failure); a collision
@@ -25,7 +25,7 @@ worst case with the number of drives it took.
 which others in its batch (member i of a batch is its own drive bit for bit), so the table is
 the same whichever way.
 
-The spec and what is derived from it (sampling, seeds, the stack): :mod:`acc_bringup.sweep_spec`.
+The spec and what is derived from it (sampling, seeds, the stack): :mod:`acc_studies.sweep_spec`.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import numpy as np
 
 from acc_common.config import ConfigError
 
-from acc_bringup.sweep_spec import (SweepSpec, load_spec, replay_command,  # noqa: F401
+from acc_studies.sweep_spec import (SweepSpec, load_spec, replay_command,  # noqa: F401
                                     row_values, stack_configs, unit_samples, values_of)
 
 def verdicts(figures: dict, min_gap_m: float) -> np.ndarray:
@@ -69,7 +69,7 @@ def _end_of(columns: dict, i: int) -> float:
 
 def run_chunk(spec: SweepSpec, unit: np.ndarray, index: np.ndarray, progress=None) -> dict:
     """Drive the rows of ``unit`` (drives ``index``) as one batch; the table's columns."""
-    from acc_bringup.batch import FIGURES, simulate_batch
+    from acc_studies.batch import FIGURES, simulate_batch
     from vehicle_sim.families import batch_scenario
     values = values_of(spec, unit, index)
     # a batch of one is one world: arrays of one keep it a batch all the same
@@ -107,7 +107,7 @@ _TICKS: Any = None
 def _worker_start(parent_pid: int, ticks: Any) -> None:
     """A pool worker's start: it ends with the sweep, however the sweep ends (a SIGKILLed
     sweep once left its workers running), and reports progress on ``ticks``."""
-    from acc_bringup.run_common import die_with_parent
+    from acc_common.processes import die_with_parent
     global _TICKS
     _TICKS = ticks
     die_with_parent(parent_pid)
@@ -304,7 +304,7 @@ class Sweep:
 def _progress(total: int, initial: int, name: str, enabled: bool):
     from tqdm import tqdm
 
-    from acc_bringup.progress import shown
+    from acc_common.progress import shown
     return tqdm(total=total, initial=initial, desc=name, unit='drive',
                 disable=not (enabled and shown()),
                 dynamic_ncols=True, file=sys.stderr,
@@ -436,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         sweep = Sweep(args.spec, args.out)
         counts = sweep.run(args.workers, args.scheduler, not args.no_progress)
         results = sweep.merge()
-        from acc_bringup.sweep_report import write_report
+        from acc_studies.sweep_report import write_report
         table = sweep.table()
         failures = write_failures(sweep.spec, table, args.out)
         report = write_report(sweep.spec, table, args.out, counts, failures,

@@ -1,6 +1,6 @@
 """Many different drives at once: the closed loop over a batch scenario, reduced as it runs.
 
-:class:`~acc_bringup.closed_loop.Loop` advances every member of a batch scenario (its own lead
+:class:`~acc_studies.closed_loop.Loop` advances every member of a batch scenario (its own lead
 motion, road, load, faults, seeds) through the same core calls as one vehicle; this module
 keeps, per member, the figures a verification campaign asks for instead of the series (a
 series of every member would take 2 MB per 80 s drive):
@@ -8,7 +8,7 @@ series of every member would take 2 MB per 80 s drive):
 * ``min_gap_m`` (true bumper gap), ``min_ttc_s`` (true), ``collision``, ``collision_t_s``,
   ``collision_speed_mps`` (from the plant's contact detection);
 * ``peak_jerk_mps3`` of the true acceleration, outside emergency braking and stops (the
-  definition of :func:`acc_bringup.monitor.safety_metrics`);
+  definition of :func:`acc_studies.metrics.safety_metrics`);
 * ``max_tracking_error_mps`` of the inner loop, ``rls_settled_s`` (the time from which the
   gain estimate stays within ``RLS_SETTLED_REL`` of the true gain to the end; NaN when it is
   not there at the end), time in each supervisor mode, mode changes;
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acc_bringup.closed_loop import Loop, LoopConfigs
+from acc_studies.closed_loop import Loop, LoopConfigs
 from collections import deque
 
 from acc_common.kinematics import iso15622_decel, time_to_collision

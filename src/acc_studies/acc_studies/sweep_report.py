@@ -155,7 +155,7 @@ def write_report(spec, table, out: Path, counts: dict, failures: list, plots: bo
         lines += [f'![{path.stem}]({path.name})', '']
     if failures:
         lines += ['## Failures (worst first)', '']
-        from acc_bringup.sweep_spec import replay_command
+        from acc_studies.sweep_spec import replay_command
         lines += [f'- `{p}`: `{replay_command(spec, p)}`' for p in failures[:20]]
         if len(failures) > 20:
             lines.append(f'- ... {len(failures) - 20} more in `failures/`')
@@ -253,8 +253,8 @@ def _histograms(table, out: Path) -> Path:
 
 def _worst(spec, table, out: Path, count: int = 3) -> Path:
     """The worst preventable drives again, single, whole series (the same core loop)."""
-    from acc_bringup.closed_loop import simulate
-    from acc_bringup.sweep_spec import row_values, stack_configs
+    from acc_studies.closed_loop import simulate
+    from acc_studies.sweep_spec import row_values, stack_configs
     from safety_supervisor.supervisor import Mode
     from vehicle_sim.families import member_dict
     from vehicle_sim.scenario import scenario_from_dict

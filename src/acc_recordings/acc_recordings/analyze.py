@@ -27,8 +27,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from acc_bringup.monitor import series_from_recording, summary_metrics
-from acc_bringup.recording import RecordingReadError, read_recording
+from acc_recordings.series import series_from_recording
+from acc_studies.metrics import summary_metrics
+from acc_recordings.recording import RecordingReadError, read_recording
 from safety_supervisor.supervisor import time_to_collision
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_THRESHOLD = 0, 1, 2, 3
@@ -37,8 +38,8 @@ SETTLING_BAND = 0.02  #: b_hat settles when within 2 % of the new true gain (sec
 
 def load_series(path: str | Path, problems: list[str] | None = None) -> dict[str, np.ndarray]:
     """The drive's per-sample series from a recording (what could not be read is said in
-    ``problems``, see :func:`acc_bringup.recording.read_recording`)."""
-    from acc_bringup.monitor import LEGACY_STATE_SPEC, SERIES_SPEC
+    ``problems``, see :func:`acc_recordings.recording.read_recording`)."""
+    from acc_recordings.series import LEGACY_STATE_SPEC, SERIES_SPEC
     from acc_common.topics import VEHICLE_STATE
 
     def read(spec: dict[str, dict[str, str]]) -> dict:
@@ -121,7 +122,7 @@ def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         'b_true_after_step': float(s['gain_true'][-1]) if len(t) else math.nan,
     }
     if np.any(np.isfinite(series.get('sup_mode', np.array([np.nan])))):  # supervised drive
-        from acc_bringup.monitor import safety_metrics
+        from acc_studies.metrics import safety_metrics
         safety = safety_metrics(series)
         metrics.update({'peak_jerk_outside_emergency_mps3': safety['peak_jerk_mps3'],
                         'override_s': safety['override_s'], 'fallback_s': safety['fallback_s'],
@@ -368,16 +369,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not sources or (args.compare and args.recording):
         print('acc-analyze: give one RECORDING or --compare A B', file=sys.stderr)
         return EXIT_USAGE
-    from acc_bringup.platoon_graph import is_platoon_recording
+    from acc_recordings.platoon_recording import analyze, is_platoon_recording
     if not args.compare and is_platoon_recording(sources[0]):  # each car, and the string
-        from acc_bringup.platoon_graph import main as platoon_main
         folder = Path(sources[0]) if Path(sources[0]).is_dir() else Path(sources[0]).parent
-        return platoon_main(['--analyze', str(sources[0]),
-                             '--out', str(args.out or folder / 'analysis')])
+        return analyze(sources[0], args.out or folder / 'analysis')
     start = time.perf_counter()
     runs: dict[str, dict[str, np.ndarray]] = {}
     metrics: dict[str, dict[str, Any]] = {}
-    from acc_bringup.progress import bar
+    from acc_common.progress import bar
     steps = bar(2 * len(sources) + (0 if args.no_plots else 1), 'acc-analyze', 'step',
                 args.quiet)  # reading is most of it: a recording of a minute took 25 s
     try:
@@ -457,8 +456,8 @@ def drive_verdict(series: dict[str, np.ndarray], source: str | Path) -> dict[str
     """
     import yaml
 
-    from acc_bringup.closed_loop import collision_of
-    from acc_bringup.recording import recorded_scenario
+    from acc_studies.closed_loop import collision_of
+    from acc_recordings.recording import recorded_scenario
     from acc_common.config import ConfigError
     from vehicle_sim.preventability import collision_line, judge
     from vehicle_sim.scenario import scenario_from_dict

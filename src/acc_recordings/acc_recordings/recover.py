@@ -25,7 +25,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
-from acc_bringup.bag import BagWriter, RecordingError
+from acc_recordings.bag import BagWriter, RecordingError
 
 
 MAGIC = b'\x89MCAP0\r\n'

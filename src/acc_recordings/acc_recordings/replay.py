@@ -20,8 +20,8 @@ from typing import Sequence
 
 from mcap.reader import make_reader
 
-from acc_bringup.progress import seconds_bar
-from acc_bringup.recording import RecordingReadError, check_mcap
+from acc_common.progress import seconds_bar
+from acc_recordings.recording import RecordingReadError, check_mcap
 
 
 def parse_remaps(items: Sequence[str]) -> dict[str, str]:
@@ -43,7 +43,7 @@ def replay(path: str | Path, rate: float = 1.0, start_s: float = 0.0,
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from acc_bringup.graph_topics import message_class
+    from acc_common.graph_topics import message_class
     if not rate > 0 or not math.isfinite(rate):
         raise ValueError(f'--rate must be positive and finite, got {rate}')
     if not math.isfinite(start_s) or start_s < 0:

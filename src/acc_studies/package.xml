@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>acc_studies</name>
+  <version>0.1.0</version>
+  <description>Studies of the ACC stack without ROS: the offline closed loop, batches, scenario sweeps and their falsification, the platoon analysis.</description>
+  <maintainer email="acc-maintainers@example.com">ACC stack maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>acc_common</exec_depend>
+  <exec_depend>vehicle_sim</exec_depend>
+  <exec_depend>acc_outer</exec_depend>
+  <exec_depend>adaptive_inner</exec_depend>
+  <exec_depend>rls_monitor</exec_depend>
+  <exec_depend>safety_supervisor</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pyarrow</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-cma</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
