@@ -62,7 +62,8 @@ def test_every_option_of_acc_run_is_in_the_docs_table():
 @pytest.mark.parametrize('tool, module', [
     ('acc-run', 'acc_bringup.run'), ('acc-analyze', 'acc_recordings.analyze'),
     ('acc-replay', 'acc_recordings.replay'), ('acc-whatif', 'acc_bringup.whatif'),
-    ('acc-sweep', 'acc_studies.sweep'), ('acc-bag-recover', 'acc_recordings.recover')])
+    ('acc-sweep', 'acc_studies.sweep'), ('acc-bag-recover', 'acc_recordings.recover'),
+    ('acc-live', 'acc_bringup.live')])
 def test_every_option_of_every_tool_is_in_running_md(tool, module):
     """What ``--help`` offers, docs/running.md names (in a table row of the tool's own
     section, or for acc-run the option table): the docs once lacked options of acc-run and

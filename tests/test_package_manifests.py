@@ -19,6 +19,7 @@ ROSDEP_KEYS = {
     'pyarrow': 'python3-pyarrow', 'tqdm': 'python3-tqdm', 'cma': 'python3-cma',
     'distributed': 'python3-distributed', 'dask': 'python3-dask', 'zstandard': 'python3-zstandard',
     'lz4': 'python3-lz4', 'rosbags': 'python3-rosbags', 'control': 'python3-control',
+    'foxglove': 'python3-foxglove-sdk-pip',
 }
 ROS = {'rclpy', 'std_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
        'rcl_interfaces', 'builtin_interfaces', 'rosidl_runtime_py', 'rpyutils',

@@ -21,7 +21,8 @@ setup(
         'console_scripts': [
             'acc-run = acc_bringup.run:main',
             'recorder = acc_bringup.recorder:main',
-            'acc-whatif = acc_bringup.whatif:main'
+            'acc-whatif = acc_bringup.whatif:main',
+            'acc-live = acc_bringup.live:main'
         ],
     },
 )

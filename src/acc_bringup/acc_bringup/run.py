@@ -66,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--max-stall', type=seconds, default=1.0, metavar='S',
                         help='real time: fail the drive when the vehicle went longer than this '
                              '(wall time) without a fresh command (held commands in a row)')
+    parser.add_argument('--max-latency', type=seconds, default=0.1, metavar='S',
+                        help='real time: fail the drive when the 99th percentile of the '
+                             'latency from a state sample to the command that answers it '
+                             'exceeds this (default 0.1 s: ten samples)')
     parser.add_argument('--max-late-share', type=float, default=0.5, metavar='F',
                         help='real time: fail the drive when more than this share of samples '
                              'got no command of their own')
@@ -91,12 +95,27 @@ def build_parser() -> argparse.ArgumentParser:
                         help='the ROS domain of this drive: auto (default, unless ROS_DOMAIN_ID '
                              'is set) takes one no other graph on this machine uses; a number '
                              'is refused while another acc-run holds it')
+    parser.add_argument('--live', type=port, nargs='?', const=8765, default=None,
+                        metavar='PORT',
+                        help='serve the drive live to Foxglove: every topic on a WebSocket '
+                             'server on 127.0.0.1:PORT (default 8765; docs/running.md)')
     parser.add_argument('--unauthenticated', action='store_true',
                         help='no message key for this drive: nothing is signed or verified, '
                              'writers are judged by their node names alone (said in the '
                              'summary); by default every message carries a MAC under a fresh '
                              'key (docs/threat_model.md)')
     return parser
+
+
+def port(text: str) -> int:
+    """A TCP port, 1-65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a port number') from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f'{text!r}: give a port in 1..65535')
+    return value
 
 
 def seconds(text: str) -> float:
@@ -178,6 +197,8 @@ class Run(Wiring, Launching, Summary):
         self.parameter_changes: dict[str, dict[str, list]] = {}
         self.recorded: dict[str, int] | None = None
         self.recorder_error: str | None = None
+        self.live_served: dict[str, int] | None = None
+        self.node_latency: dict[str, dict] = {}
         self.errors: list[str] = []
         self.warnings: list[str] = []
         self.node_exit: dict[str, int | None] = {}

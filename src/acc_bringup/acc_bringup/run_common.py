@@ -63,6 +63,8 @@ class RunParts:
     recorded: dict[str, int] | None
     recorder_error: str | None
     sim_ended: str | None
+    live_served: dict[str, int] | None  # --live: what the live view served per topic
+    node_latency: dict[str, dict]      # each node's latency per output topic (its report)
 
     if TYPE_CHECKING:  # the methods one part takes from another (defined in that part)
         def _conclude(self) -> int: ...

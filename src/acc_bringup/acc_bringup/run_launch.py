@@ -165,6 +165,35 @@ class Launching(RunParts):
                   f'{fault.action}s', flush=True)
         return due
 
+    def _start_live(self, executor: Any) -> Any:
+        """The live view (``--live``) beside the monitor, on this process's executor: it
+        verifies what it serves with the drive's key and trusts the writers the recorder
+        does."""
+        if self.args.live is None:
+            return None
+        from acc_bringup.live import LiveNode
+        trusted = self.wiring.get('recorder', {}).get('trusted_writers', '')
+        try:
+            live = LiveNode(self.args.live, trusted=trusted, message_key=self.message_key)
+        except (OSError, RuntimeError) as err:  # the port is taken: the drive goes on
+            self.warnings.append(f'live view: not served ({err})')
+            return None
+        executor.add_node(live)
+        if not self.args.quiet:
+            print(f'acc-run: live view on ws://127.0.0.1:{live.port} (Foxglove: Open '
+                  'connection; layout docs/foxglove/acc_layout.json)', flush=True)
+        return live
+
+    def _stop_live(self, live: Any) -> None:
+        if live is None:
+            return
+        self.live_served = dict(live.served)
+        untrusted = sum(live.untrusted.values())
+        if untrusted:
+            self._note_faults('live_view', {'foreign_writer': untrusted})
+        live.close()
+        live.destroy_node()
+
     def _on_signal(self, signum: int, frame: Any) -> None:
         self.interrupted = True
         self.errors.append(f'interrupted by {signal.Signals(signum).name}')
@@ -196,6 +225,7 @@ class Launching(RunParts):
         executor = make_executor(self.args.executor)
         for node in (self.monitor, *nodes):
             executor.add_node(node)
+        live = self._start_live(executor)
         start = time.monotonic()
         by_name = {spec.name: node for spec, node in zip(self.specs, nodes)}
 
@@ -232,6 +262,7 @@ class Launching(RunParts):
                 self.node_exit[spec.name] = 0
             self.node_exit['vehicle_sim'] = sim.exit_code
             self.sim_stats = dict(sim.stats)
+            self._stop_live(live)
             executor.shutdown()
             for spec, node in zip(self.specs, nodes):
                 if spec.name == 'recorder':
@@ -240,6 +271,8 @@ class Launching(RunParts):
                 self._count_published(spec.name, node.published)
                 extra = node.report_extra()
                 self._note_faults(spec.name, extra.get('faults', {}))
+                if extra.get('latency'):
+                    self.node_latency[spec.name] = extra['latency']
                 if extra.get('parameters'):
                     self.parameter_changes[spec.name] = extra['parameters']
                 if spec.name == 'recorder':
@@ -263,6 +296,7 @@ class Launching(RunParts):
                                   message_key=self.message_key)
         executor = make_executor(self.args.executor)
         executor.add_node(self.monitor)
+        live = self._start_live(executor)
         recorder = None
         if self.record:
             recorder = self.specs[-1].cls()
@@ -336,6 +370,7 @@ class Launching(RunParts):
             if recorder is not None:
                 self._annotate(recorder)
                 recorder.destroy_node()  # finalizes the recording, writes its report
+            self._stop_live(live)
             executor.shutdown()
         for name, proc in procs.items():
             self.node_exit[name] = proc.returncode

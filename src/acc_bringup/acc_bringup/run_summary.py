@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 
+from acc_common.graph_topics import PER_SAMPLE
 from acc_common.runtime import TRANSPORTS
 from vehicle_sim import ending
 
@@ -61,7 +62,13 @@ class Summary(RunParts):
         late, stall = stats.get('late_commands', 0), stats.get('longest_stall_s', 0.0)
         wall = stats.get('longest_stall_wall_s', stall)
         metrics['real_time'] = {'late_commands': late, 'late_share': late / applied,
+                                'deadline_misses': late,
                                 'longest_stall_s': stall, 'longest_stall_wall_s': wall}
+        p99 = stats.get('latency_p99_ms')
+        if p99 is not None and p99 * 1e-3 > self.args.max_latency:
+            self.errors.append(f'real time: the latency from a state sample to its command '
+                               f'reached {p99:.1f} ms at the 99th percentile (--max-latency '
+                               f'{self.args.max_latency * 1e3:g} ms)')
         if wall > self.args.max_stall:
             self.errors.append(f'real time: the vehicle went {wall:.2f} s ({stall:.2f} s of sim '
                                f'time) without a fresh command (--max-stall {self.args.max_stall} '
@@ -120,6 +127,8 @@ class Summary(RunParts):
             self.sim_stats = dict(sim.get('stats', {}))
         for name, report in reports.items():
             self._note_faults(name, report.get('faults', {}))
+            if report.get('latency'):
+                self.node_latency[name] = report['latency']
             if report.get('parameters'):
                 self.parameter_changes[name] = report['parameters']
             self._count_published(name, report['published'])
@@ -192,9 +201,16 @@ class Summary(RunParts):
             'warnings': self.warnings,
             'ok': not self.errors,
         }
+        if self.live_served is not None:  # --live: what Foxglove was served
+            metrics['live'] = {'port': self.args.live, 'served': self.live_served}
         if len(series['t']) >= 2:
             metrics.update(summary_metrics(series))
             metrics['safety'] = safety_metrics(series)
+        latency = {k: v for k, v in (self.sim_stats or {}).items() if k.startswith('latency_')}
+        if latency:  # from a state's publication to the command that answers it (wall time)
+            metrics['latency'] = latency
+        if self.node_latency:  # each node: from an input's arrival to its output (wall time)
+            metrics['latency_per_node'] = self.node_latency
         if self.args.mode == 'realtime' and self.sim_stats:
             self._judge_real_time(self.sim_stats, metrics)
         monitor = getattr(self, 'monitor', None)
@@ -379,6 +395,22 @@ class Summary(RunParts):
             lines.append('  preventable             ' + (
                 f'yes: the reference (AEB model) stops with {margin:.2f} m to spare'
                 if m['preventable'] else 'no: the reference (AEB model) collides too'))
+        lat = m.get('latency') or {}
+        if lat.get('latency_samples'):
+            lines.append(f'  latency                 state to command p50 '
+                         f'{lat["latency_p50_ms"]:.2f} ms, p99 {lat["latency_p99_ms"]:.2f} ms, '
+                         f'max {lat["latency_max_ms"]:.2f} ms ({lat["latency_samples"]} samples, '
+                         'wall time)')
+        per_node = []
+        for node, by_topic in (m.get('latency_per_node') or {}).items():
+            outputs = {t: f for t, f in by_topic.items() if t in PER_SAMPLE}
+            if outputs:  # its busiest per-sample output
+                topic, f = max(outputs.items(), key=lambda item: item[1]['samples'])
+                per_node.append(f'{node} {f["p50_ms"]:.2f}/{f["p99_ms"]:.2f}/'
+                                f'{f["max_ms"]:.2f}')
+        if per_node:
+            lines.append('  latency per node        ' + ', '.join(per_node)
+                         + ' ms (input to output, p50/p99/max)')
         rt = m.get('real_time')
         if rt:
             lines.append(f'  real time               {rt["late_commands"]} samples held the last '
@@ -392,6 +424,10 @@ class Summary(RunParts):
         if rec:
             lines.append(f'  recorded                {rec["recorded"]} of {rec["published"]} '
                          f'messages published ({rec["lost"]} lost) in {rec["path"]}')
+        live = m.get('live')
+        if live:
+            lines.append(f'  live view               {sum(live["served"].values())} messages on '
+                         f'{len(live["served"])} channels served on ws://127.0.0.1:{live["port"]}')
         lines.append(f'  output                  {self.out}')
         for node, faults in m['input_faults'].items():
             lines.append(f'  WARNING: {node} counted input faults {faults} (safe outputs were '

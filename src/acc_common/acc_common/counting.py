@@ -15,9 +15,12 @@ from rclpy.serialization import serialize_message
 class CountingPublisher:
     """A publisher whose ``publish`` also counts, per topic, in a shared Counter, and signs
     what it publishes with the node's ``message_key`` (acc_common.trust), if it has one: a
-    message object is serialized first, bytes are taken as they are."""
+    message object is serialized first, bytes are taken as they are.  Published from within
+    an input's callback (acc_common.trust.trusted_subscription marks the node as serving the
+    input that arrived at ``node.serving_ns``), the wall time from that input's arrival to
+    this publication is the node's latency for the topic (:func:`latency_figures`)."""
 
-    __slots__ = ('_pub', '_counts', '_topic', '_key')
+    __slots__ = ('_pub', '_counts', '_topic', '_key', '_node', '_latency')
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: Any, counts: Counter):
         from acc_common.topics import local
@@ -27,6 +30,15 @@ class CountingPublisher:
         from acc_common.trust import UNSIGNED_TOPICS
         self._key = (None if self._topic in UNSIGNED_TOPICS
                      else getattr(node, 'message_key', None))
+        self._node = node
+        latency = getattr(node, 'output_latency_ns', None)
+        if latency is None:
+            latency = {}
+            try:
+                setattr(node, 'output_latency_ns', latency)
+            except AttributeError:  # a node class that takes no new attributes: not measured
+                pass
+        self._latency = latency.setdefault(self._topic, [])
 
     def publish(self, msg: Any) -> None:
         key = self._key
@@ -36,6 +48,9 @@ class CountingPublisher:
             msg = key.sign(self._topic, msg)
         self._pub.publish(msg)
         self._counts[self._topic] += 1
+        since = getattr(self._node, 'serving_ns', None)
+        if since is not None:
+            self._latency.append(time.perf_counter_ns() - since)
 
     @property
     def topic_name(self) -> str:
@@ -48,6 +63,21 @@ class CountingPublisher:
         """Block until every matched reliable reader acknowledged all that was published."""
         from rclpy.duration import Duration
         return self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+
+
+def latency_figures(node: Any) -> dict[str, dict[str, float]]:
+    """Per topic the node published from its inputs' callbacks: the number of such messages
+    and the median, 99th percentile and maximum of the wall time from the input's arrival to
+    the publication [ms] (the node's own latency: verification, its law, signing)."""
+    import numpy as np
+    out: dict[str, dict[str, float]] = {}
+    for topic, samples in (getattr(node, 'output_latency_ns', None) or {}).items():
+        if samples:
+            ms = np.asarray(samples, dtype=float) * 1e-6
+            p50, p99 = np.percentile(ms, [50.0, 99.0])
+            out[topic] = {'samples': int(ms.size), 'p50_ms': float(p50), 'p99_ms': float(p99),
+                          'max_ms': float(ms.max())}
+    return out
 
 
 def _plain(value: Any) -> Any:
@@ -359,6 +389,9 @@ class CountedNode(Node):
         """More fields for the JSON report: the input faults counted (override to add)."""
         inputs = getattr(self, 'inputs', None)
         extra: dict = {'faults': dict(inputs.faults)} if inputs is not None else {}
+        latency = latency_figures(self)
+        if latency:
+            extra['latency'] = latency
         if getattr(self, 'parameters_refused', None) or getattr(self, 'parameters_tuned', None):
             extra['parameters'] = {'refused': self.parameters_refused,
                                    'tuned': self.parameters_tuned}

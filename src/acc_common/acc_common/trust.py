@@ -407,19 +407,24 @@ def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callb
     with_writer = with_writer or with_gid
     take_unknown = key is not None and not with_writer
 
-    def dispatch(gid: bytes, msg: Any, since: float, now: float) -> bool:
+    def dispatch(gid: bytes, msg: Any, since: float, now: float, arrived_ns: int = 0) -> bool:
         verdict, who = check.verdict(topic, gid)
         if verdict == 'unknown' and not take_unknown and now - since < IDENTIFY_TIMEOUT_S:
             return False
         if verdict == 'trusted' or verdict == 'unknown' and take_unknown:
             if key is not None and verdict == 'trusted' and gid not in check.signed:
                 check.signed[gid] = who
-            if with_gid:
-                callback(msg, who, gid)
-            elif with_writer:
-                callback(msg, who)
-            else:
-                callback(msg)
+            # what the callback publishes answers this input (acc_common.counting: latency)
+            node.serving_ns = arrived_ns or None
+            try:
+                if with_gid:
+                    callback(msg, who, gid)
+                elif with_writer:
+                    callback(msg, who)
+                else:
+                    callback(msg)
+            finally:
+                node.serving_ns = None
         else:
             check.rejected[(topic, who)] += 1
             on_reject(topic, who, msg)
@@ -438,6 +443,7 @@ def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callb
     name = ['']  # the subscription's topic, fully qualified: what the writer signed
 
     def receive(*args: Any) -> None:
+        arrived_ns = time.perf_counter_ns()
         msg, info = args if len(args) == 2 else args[0]
         gid_info = info.get('publisher_gid') if info else None
         gid = bytes(gid_info['data']) if gid_info else b''
@@ -453,7 +459,7 @@ def trusted_subscription(node: Any, check: Any, msg_type: Any, topic: str, callb
         if held:
             held.append((gid, msg, now))
             release()
-        elif not dispatch(gid, msg, now, now):
+        elif not dispatch(gid, msg, now, now, arrived_ns):
             held.append((gid, msg, now))
             retry.wake()
     sub = node.create_subscription(msg_type, local(topic), receive, qos,

@@ -286,6 +286,12 @@ METRIC_ROWS = (
     ('fallback_s', 'supervisor: fallback (no command)', 's', '.2f'),
     ('fault_s', 'supervisor: fault (invalid input)', 's', '.2f'),
     ('supervisor_transitions', 'supervisor: mode transitions', '', 'd'),
+    ('latency_p50_ms', 'latency from a state sample to its command, median (wall)', 'ms', '.2f'),
+    ('latency_p99_ms', 'latency from a state sample to its command, 99th percentile', 'ms',
+     '.2f'),
+    ('latency_max_ms', 'latency from a state sample to its command, maximum', 'ms', '.2f'),
+    ('deadline_misses', 'deadline misses (real time: stepped without its own command)', '',
+     'd'),
 )
 
 
@@ -422,6 +428,7 @@ def _analyze(sources: list, runs: dict, metrics: dict, steps: Any) -> int | None
         metrics[name] = validation_metrics(runs[name])
         metrics[name]['recording_problems'] = problems
         metrics[name].update(drive_verdict(runs[name], source))
+        metrics[name].update(timing(source))
         steps.update()
     return None
 
@@ -446,6 +453,22 @@ def _conclude(args: argparse.Namespace, out: Path, plots: list[Path], sources: l
     if any(m['collision'] is not None for m in metrics.values()):
         return EXIT_FAILED
     return EXIT_THRESHOLD if failures else EXIT_OK
+
+
+def timing(source: str | Path) -> dict[str, Any]:
+    """The drive's timing as its simulator reported it at the end (recorded on /diagnostics):
+    latency p50/p99/max, and deadline misses where it ran in real time (a lockstep drive waits
+    for every command, so it misses none)."""
+    from acc_recordings.recording import simulator_timing
+    try:
+        found = simulator_timing(source)
+    except Exception:  # noqa: BLE001 - a recording without readable diagnostics: no figures
+        return {}
+    out: dict[str, Any] = {k: found[k] for k in ('latency_p50_ms', 'latency_p99_ms',
+                                                  'latency_max_ms') if k in found}
+    if 'late_commands' in found:
+        out['deadline_misses'] = int(found['late_commands'])
+    return out
 
 
 def drive_verdict(series: dict[str, np.ndarray], source: str | Path) -> dict[str, Any]:

@@ -301,6 +301,32 @@ def diagnostics_by_node(path: str | Path, topic: str = '/diagnostics') -> dict[s
     return dict(counts)
 
 
+def simulator_timing(path: str | Path, topic: str = '/diagnostics') -> dict[str, float]:
+    """The simulator's timing figures as its last status on /diagnostics in the recording
+    says them: the latency from a sample's publication to its command (``latency_*``, wall
+    time) and, in real time, the deadline misses (``late_commands``: samples stepped without
+    their own command) and the longest stall; empty for a recording without them."""
+    from mcap_ros2.decoder import DecoderFactory
+    keys = ('latency_samples', 'latency_p50_ms', 'latency_p99_ms', 'latency_max_ms',
+            'late_commands', 'longest_stall_s', 'commands_applied')
+    found: dict[str, float] = {}
+    with open(mcap_path(path), 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=[topic]):
+            for status in msg.status:
+                if status.name.rstrip('/').split('/')[-1] != 'vehicle_sim':
+                    continue
+                values = {kv.key: kv.value for kv in status.values}
+                if 'latency_samples' in values:  # the last status of the drive
+                    found = {}
+                    for key in keys:
+                        try:
+                            found[key] = float(values[key])
+                        except (KeyError, ValueError):
+                            pass
+    return found
+
+
 def check_mcap(path: str | Path) -> Path:
     """The .mcap file of ``path`` if it is a finalized MCAP recording; else
     :class:`RecordingReadError` saying why, in one line."""

@@ -4,6 +4,8 @@ every vehicle's command is in and the consumers outside the loop keep up, holds,
 
 import math
 
+import pytest
+
 from vehicle_sim.lockstep import TAKEN_KEPT, CommandGate, Offer, Start, StartGate, Step
 
 MS = 10_000_000  # one 10 ms sample [ns]
@@ -129,3 +131,22 @@ def test_in_real_time_each_fresh_command_is_taken_as_it_comes():
     assert gate.offer(0, 2 * MS, 4.0) is Offer.TAKEN and gate.torque == [4.0]  # late, taken
     assert gate.offer(0, 3 * MS, 6.0) is Offer.CONFLICT and gate.torque == [4.0]
     assert counts['conflicting_commands'] == 1 and counts['stale_commands'] == 0
+
+
+def test_the_latency_meter_measures_publication_to_answer_and_forgets_the_unanswered():
+    from vehicle_sim.lockstep import LatencyMeter
+    meter = LatencyMeter(kept=3)
+    assert meter.figures() == {'latency_samples': 0}
+    for k in range(5):  # sample k published at k ms, answered 0.5 + 0.1 k ms later
+        meter.published(k * 10_000_000, k * 1_000_000)
+        meter.answered(k * 10_000_000, k * 1_000_000 + 500_000 + k * 100_000)
+    meter.answered(4 * 10_000_000, 4 * 1_000_000 + 2_000_000)  # a second vehicle's answer
+    meter.answered(99, 1)  # a stamp never published is not counted
+    for k in range(5, 10):  # published, never answered: kept only 3 deep
+        meter.published(k * 10_000_000, k * 1_000_000)
+    meter.answered(5 * 10_000_000, 10**9)  # forgotten by now (older than the 3 kept)
+    figures = meter.figures()
+    assert figures['latency_samples'] == 6
+    assert figures['latency_max_ms'] == pytest.approx(2.0)
+    assert figures['latency_p50_ms'] == pytest.approx(0.75)
+    assert 0.9 < figures['latency_p99_ms'] < 2.0

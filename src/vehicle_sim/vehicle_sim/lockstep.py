@@ -18,6 +18,8 @@ on plain numbers (stamps in ns, wall times in s), and count what they refused in
   ``sync_window`` samples; at the end it waits for them to catch up entirely; at each hold
   time it holds once (acc-run lands an injected fault there).  In real time every fresh
   command is taken as it comes (zero-order hold).
+* :class:`LatencyMeter`: the wall time from a sample's publication to the command that
+  answers it (the graph's end-to-end latency), its median, 99th percentile and maximum.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from __future__ import annotations
 import math
 from enum import Enum
 from typing import Iterable
+
+import numpy as np
 
 from acc_common.joiner import same_copy
 
@@ -181,3 +185,36 @@ class CommandGate:
                 self.holds_ns.pop(0)
             return Step.HOLD
         return Step.STEP
+
+
+class LatencyMeter:
+    """The wall time from publishing a sample (its stamp, ``published``) to taking the command
+    stamped with it (``answered``): what the graph's nodes and the transport take between them,
+    end to end.  A stamp answered twice (a platoon: one command per vehicle) counts each
+    answer; a stamp never published is not counted.  Only the latest ``kept`` stamps wait for
+    an answer (an unanswered one is a deadline miss, counted elsewhere)."""
+
+    def __init__(self, kept: int = TAKEN_KEPT) -> None:
+        self._sent: dict[int, int] = {}
+        self._kept = kept
+        self._latencies: list[int] = []
+
+    def published(self, stamp_ns: int, wall_ns: int) -> None:
+        self._sent[stamp_ns] = wall_ns
+        if len(self._sent) > self._kept:
+            del self._sent[next(iter(self._sent))]  # the oldest (insertion order)
+
+    def answered(self, stamp_ns: int, wall_ns: int) -> None:
+        sent = self._sent.get(stamp_ns)
+        if sent is not None:
+            self._latencies.append(wall_ns - sent)
+
+    def figures(self) -> dict[str, float | int]:
+        """``latency_samples`` and, with any, ``latency_p50_ms``, ``latency_p99_ms`` and
+        ``latency_max_ms``."""
+        if not self._latencies:
+            return {'latency_samples': 0}
+        ms = np.asarray(self._latencies, dtype=float) * 1e-6
+        p50, p99 = np.percentile(ms, [50.0, 99.0])
+        return {'latency_samples': int(ms.size), 'latency_p50_ms': float(p50),
+                'latency_p99_ms': float(p99), 'latency_max_ms': float(ms.max())}

@@ -62,7 +62,7 @@ from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
 from vehicle_sim import ending
 from vehicle_sim.dynamics import pitch_from_grade
-from vehicle_sim.lockstep import CommandGate, Offer, Start, StartGate, Step
+from vehicle_sim.lockstep import CommandGate, LatencyMeter, Offer, Start, StartGate, Step
 from vehicle_sim.plant import WorldSim
 from vehicle_sim.platoon import MAX_VEHICLES, load_platoon, section_vehicles
 from vehicle_sim.scenario import load_scenario
@@ -206,6 +206,8 @@ class VehicleSimNode(CountedNode):
                       'malformed_commands': 0, 'malformed_sync': 0, **dict.fromkeys(FOREIGN, 0),
                       'longest_stall_s': 0.0, 'longest_stall_wall_s': 0.0}
         self._late_run = 0  # real time: samples in a row without their own command
+        #: from a sample's publication to the command that answers it (wall time)
+        self.latency = LatencyMeter()
         self._foreign_seen: set = set()
         self._wait_since = 0.0
         # every topic named in a parameter, resolved in this node's namespace (a vehicle topic
@@ -340,6 +342,7 @@ class VehicleSimNode(CountedNode):
             for topic, pub in derived:
                 if pub.get_subscription_count():
                     pub.publish(self._derived.of(topic, ns, values))
+        self.latency.published(ns, time.perf_counter_ns())
         self.stats['samples_published'] += 1
         if self.collision is None and collided:
             self._collided(obs)
@@ -453,6 +456,7 @@ class VehicleSimNode(CountedNode):
                                       f'for {(gate.awaiting_ns or 0) * 1e-9:.3f} s',
                                       throttle_duration_sec=1.0)
         elif verdict is Offer.TAKEN:
+            self.latency.answered(ns, time.perf_counter_ns())
             if not math.isfinite(torque):
                 self.get_logger().error(f'non-finite torque command at {ns * 1e-9:.3f} s: '
                                         'applying no propulsion', throttle_duration_sec=1.0)
@@ -649,6 +653,7 @@ class VehicleSimNode(CountedNode):
     def _end(self) -> None:
         if self._step_timer is not None:
             self._step_timer.cancel()
+        self.stats.update(self.latency.figures())  # in the last status and the report
         ns = self.world.observe().stamp_ns
         self.diagnostics.publish(ns)
         if not self.done.done():
