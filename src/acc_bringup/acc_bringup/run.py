@@ -15,6 +15,7 @@ nodes), ``logs/`` (one log per node process) and ``reports/`` (each node's publi
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import signal
 import subprocess
@@ -33,9 +34,8 @@ from vehicle_sim import ending
 from acc_common.shipped import shipped_params
 from acc_bringup.run_common import (CONTROLLERS, EXIT_COLLISION, EXIT_FAILED,  # noqa: F401
                                      EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, SILENCING)
-from acc_bringup.run_launch import Launching
-from acc_bringup.run_summary import Summary
-from acc_bringup.run_wiring import Wiring
+from acc_bringup import run_launch, run_wiring
+from acc_bringup.run_common import RunParts
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,13 +130,14 @@ def seconds(text: str) -> float:
     return value
 
 
-class Run(Wiring, Launching, Summary):
+class Run(RunParts):
     """One drive: the graph, the monitor, and the bookkeeping of how it ended.
 
-    Its parts by responsibility: :mod:`~acc_bringup.run_wiring` (what each node is given),
-    :mod:`~acc_bringup.run_launch` (starting, watching, stopping the graph) and
-    :mod:`~acc_bringup.run_summary` (reports, recording, verdict, summary); this class holds
-    the state of the drive and runs it (:meth:`execute`)."""
+    Its state is :class:`~acc_bringup.run_common.RunParts`, set up here; its parts are plain
+    functions over that state, by responsibility: :mod:`~acc_bringup.run_wiring` (what each
+    node is given), :mod:`~acc_bringup.run_launch` (starting, watching, stopping the graph)
+    and :mod:`~acc_bringup.run_summary` (reports, recording, verdict, summary); this class
+    runs them (:meth:`execute`)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         from vehicle_sim.scenario import load_scenario
@@ -265,19 +266,19 @@ class Run(Wiring, Launching, Summary):
         else:
             self.key_file, self.message_key = drive_key(workdir)
         wiring = workdir / 'params.yaml'
-        watched = () if self.record else self.expected_topics()
-        wiring.write_text(yaml.safe_dump(self.wiring_params(watched), sort_keys=False))
-        ros_args = self.ros_args(wiring)
+        watched = () if self.record else run_wiring.expected_topics(self)
+        wiring.write_text(yaml.safe_dump(run_wiring.wiring_params(self, watched), sort_keys=False))
+        ros_args = run_wiring.ros_args(self, wiring)
         rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
         if self.args.quiet:  # the summary only: this process's nodes say warnings and errors
             from rclpy.logging import LoggingSeverity, set_logger_level
             set_logger_level('', LoggingSeverity.WARN)
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT,
-                                                                   signal.SIGTERM)}
+        on_signal = functools.partial(run_launch.on_signal, self)
+        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             if self.args.in_process:
-                return self._in_process()
-            return self._multi_process(ros_args, workdir)
+                return run_launch.in_process(self)
+            return run_launch.multi_process(self, ros_args, workdir)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)

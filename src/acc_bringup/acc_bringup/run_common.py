@@ -6,9 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import argparse
-    from collections import Counter
     from pathlib import Path
-    from typing import Sequence
 
     from acc_bringup.graph import NodeSpec
     from vehicle_sim.scenario import Scenario
@@ -20,15 +18,20 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_COLLISION = ending.EXIT_COLLISION
 #: Fault actions after which a node publishes nothing more.
 SILENCING = ('hang', 'kill', 'died')
+#: With a process per node in lockstep the simulator holds for this wall time at each fault's
+#: time (vehicle_sim hold_at_s), once that sample is answered, and acc-run lands the fault in
+#: the hold (run_launch.FAULT_SIGNAL_AFTER_S) [s].
+FAULT_HOLD_S = 0.5
 #: The controllers on the supervised command path: the supervisor answers for them if they die.
 CONTROLLERS = ('acc_outer', 'adaptive_inner')
 
 
 class RunParts:
-    """The base of the parts of :class:`acc_bringup.run.Run`: the state of a drive they share
-    (set by ``Run.__init__`` and during the drive), and the methods each part takes from
-    another, declared here with their types so the type checker follows every use (it once
-    saw through a ``__getattr__`` to ``Any``)."""
+    """The state of one drive, explicit: what ``Run.__init__`` sets and what the drive and its
+    reports fill in.  acc-run's parts are plain functions over it (``run_wiring``: what each
+    node is given; ``run_launch``: starting, watching, stopping the graph; ``run_summary``:
+    reports, recording, verdict, summary), so the type checker follows every use of every
+    field (mixins sharing state through a ``__getattr__`` once hid them from it)."""
 
     # -- what the drive is (Run.__init__) -----------------------------------------------------
     args: argparse.Namespace
@@ -65,19 +68,7 @@ class RunParts:
     sim_ended: str | None
     live_served: dict[str, int] | None  # --live: what the live view served per topic
     node_latency: dict[str, dict]      # each node's latency per output topic (its report)
-
-    if TYPE_CHECKING:  # the methods one part takes from another (defined in that part)
-        def _conclude(self) -> int: ...
-        def _count_published(self, node: str, counts: dict[str, int]) -> None: ...
-        def _note_faults(self, node: str, faults: dict[str, int]) -> None: ...
-        def _note_sim_end(self, collision: dict | None, stats: dict) -> None: ...
-        def _published_counts(self, folder: Path, exclude: str) -> Counter: ...
-        def _read_reports(self, folder: Path) -> None: ...
-        def _outputs(self, names: Sequence[str]) -> set[str]: ...
-        def expected_topics(self, hung: Sequence[str] = ()) -> tuple[str, ...]: ...
-        @property
-        def planned_hangs(self) -> tuple[str, ...]: ...
-        @property
-        def hung(self) -> tuple[str, ...]: ...
-        @property
-        def silenced(self) -> list[str]: ...
+    metrics: dict[str, Any]            # the summary (metrics.json), once concluded
+    series_data: dict[str, Any]        # the drive's series, once concluded
+    _clock_sub: Any                    # in one process: the monitor's /clock subscription
+    _close_fault_follower: Any         # with a process per node: stops the fault thread
