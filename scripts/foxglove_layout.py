@@ -7,6 +7,8 @@ nodes' /diagnostics.  The plots' paths index the labelled arrays by the fields a
 declares (``data[0]`` is ``stamp_s``), so the layout follows a field that moves.
 
 Usage: scripts/foxglove_layout.py [--check]   (--check: exit 1 if the shipped file differs)
+       scripts/foxglove_layout.py --preview RECORDING PNG   (the layout's plots, drawn from a
+       recording with matplotlib: what the panels show, for the docs)
 """
 
 from __future__ import annotations
@@ -74,7 +76,41 @@ def layout() -> dict:
                        'direction': 'row', 'splitPercentage': 55}}
 
 
+def preview(recording: str, png: str) -> None:
+    """The layout's plot panels drawn from ``recording`` (its labelled arrays by the same
+    field indices), in the layout's order."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from acc_recordings.recording import read_recording
+    channels = read_recording(recording)
+    fig, axes = plt.subplots(4, 2, figsize=(13, 11), sharex=True)
+    for ax, (panel, (title, series)) in zip(axes.T.ravel(), PLOTS.items()):
+        for topic, field in series:
+            channel = channels.get(topic)
+            if channel is None or field not in channel.columns:
+                continue
+            ax.plot(channel.publish_ns * 1e-9, channel.columns[field], lw=1.0,
+                    label=path(topic, field).replace('.data', ' data') + f' ({field})')
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=6, loc='best')
+        ax.grid(True, alpha=0.3)
+    axes[-1, 1].axis('off')
+    axes[-1, 1].text(0.02, 0.5, 'DiagnosticSummary panel: every node\'s /diagnostics status\n'
+                     '(drawn by Foxglove; not reproduced here)', fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel('sim time [s]')
+    fig.suptitle(f'docs/foxglove/acc_layout.json, its plots drawn from {Path(recording).name}',
+                 fontsize=11)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+
+
 def main() -> int:
+    if sys.argv[1:2] == ['--preview'] and len(sys.argv) == 4:
+        preview(sys.argv[2], sys.argv[3])
+        return 0
     text = json.dumps(layout(), indent=2) + '\n'
     if '--check' in sys.argv[1:]:
         return 0 if OUT.read_text(encoding='utf-8') == text else 1
