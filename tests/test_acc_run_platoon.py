@@ -75,6 +75,7 @@ def test_a_platoon_that_collides_is_never_ok(tmp_path):
 @pytest.mark.parametrize('extra, message', [
     (['--params', 'no_such_params'], 'no_such_params'),
     (['--mode', 'realtime'], '--platoon runs in lockstep only'),
+    (['--live'], '--live serves one vehicle'),
     (['--scenario', 'cut_in'], 'lead change'),
     (['--scenario', 'controller_stops'], 'scenario faults'),
 ])

@@ -36,6 +36,8 @@ def refusal(args: Any) -> str | None:
         return '--platoon must be 1..100'
     if args.mode != 'lockstep':
         return '--platoon runs in lockstep only'
+    if getattr(args, 'live', None) is not None:
+        return '--live serves one vehicle\'s graph, not a platoon yet'
     return None
 
 
