@@ -45,6 +45,17 @@ def declared(package: str) -> set[str]:
 
 
 @pytest.mark.parametrize('package', PACKAGES)
+def test_every_package_xml_is_well_formed_and_an_ament_python_package(package):
+    """A comment holding a double hyphen made acc_bringup's package.xml malformed XML; colcon
+    then took it for a plain Python package, set up no ament prefix for it, and ``ros2 run
+    acc_bringup ...`` found no such package (the clean-clone CI's layout tests)."""
+    import xml.etree.ElementTree as ET
+    root = ET.parse(ROOT / 'src' / package / 'package.xml').getroot()
+    assert root.findtext('name') == package
+    assert root.findtext('export/build_type') == 'ament_python'
+
+
+@pytest.mark.parametrize('package', PACKAGES)
 def test_every_import_of_a_package_is_declared_in_its_package_xml(package):
     missing = []
     for name in sorted(imports_of(package)):

@@ -24,7 +24,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
-  <!-- the live view (acc-live, acc-run --live): the Foxglove SDK from PyPI -->
+  <!-- the live view (acc-live, and acc-run with its live option): the Foxglove SDK from PyPI -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
