@@ -7,6 +7,7 @@ binary ``message data`` frames: opcode 1, subscription id u32, log time u64, pay
 from __future__ import annotations
 
 import json
+import socket
 import struct
 import threading
 import time
@@ -15,6 +16,13 @@ from typing import Any
 
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
 MESSAGE_DATA = 0x01
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (for a live view to take)."""
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        return sock.getsockname()[1]
 
 
 class FoxgloveClient(threading.Thread):

@@ -5,26 +5,19 @@ advertised ros2msg schema names; serving changes nothing of the drive."""
 import json
 import re
 import runpy
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from foxglove_client import FoxgloveClient
+from foxglove_client import FoxgloveClient, free_port
 
 #: Per-sample topics the lesson's graph has (the supervised ones only with --supervisor).
 PER_SAMPLE = ('/vehicle_sim/state', '/vehicle_sim/truth', '/acc_outer/state',
               '/adaptive_inner/state', '/rls/estimate', '/powertrain/torque_cmd',
               '/ego/pose', '/ego/twist', '/lead/pose', '/lead/twist', '/ego/accel',
               '/acc/accel_ref', '/powertrain/status')
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(('127.0.0.1', 0))
-        return sock.getsockname()[1]
 
 
 def drive(tmp_path, name, *extra):

@@ -25,9 +25,10 @@ from typing import Any, Sequence
 from rclpy.node import Node
 
 from acc_common import topics
-from acc_common.derived import SerializedDerived, source_of
+from acc_common.conversions import MalformedMessage
+from acc_common.derived import SerializedDerived
 from acc_common.graph_topics import (GRAPH_TOPICS, PARAMETER_EVENTS, graph_topic,
-                                     message_class, subscribed)
+                                     message_class, rebuilt_from, subscribed)
 from acc_recordings.bag import message_definition, stamp_reader
 
 #: The port Foxglove opens by default.
@@ -73,11 +74,7 @@ class LiveNode(Node):
                                                     message_encoding='cdr',
                                                     context=self.foxglove_context)
         #: per source topic, the derived topics rebuilt from it: (name, graph topic)
-        self._rebuild: dict[str, list[tuple[str, str]]] = {}
-        for name in names:
-            graph = graph_topic(name)
-            if graph in topics.DERIVED_FROM:
-                self._rebuild.setdefault(source_of(name, graph), []).append((name, graph))
+        self._rebuild = rebuilt_from(names)
         self._derived = SerializedDerived()
         sources = subscribed(names)
         check = WriterCheck(trusted_writers(trusted, sources),
@@ -107,13 +104,12 @@ class LiveNode(Node):
                 self.served[topic] += 1
             if rebuild:
                 try:
-                    _, values = derived.inputs[source].decode(data)
-                except Exception:  # noqa: BLE001 - not its node's layout: nothing rebuilt
+                    rebuilt = derived.rebuild(source, data, stamp, rebuild)
+                except MalformedMessage:  # not its node's layout: nothing rebuilt
                     self.malformed[topic] += 1
                     return
-                for name, graph in rebuild:
-                    self._channels[name].log(derived.of(graph, stamp, values[1:]),
-                                             log_time=stamp)
+                for name, message in rebuilt:
+                    self._channels[name].log(message, log_time=stamp)
                     self.served[name] += 1
         return receive
 

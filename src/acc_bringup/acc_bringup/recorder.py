@@ -17,15 +17,15 @@ from typing import Any, Callable, Iterable, Mapping
 
 
 from acc_bringup.graph import NODES
-from acc_common.graph_topics import (APART_TYPES, DEFAULT_TOPICS, GRAPH_TOPICS,
-                                     PARAMETER_EVENTS, PER_SAMPLE, SUPERVISED_TOPICS, graph_topic,
-                                     message_class, subscribed)
+from acc_common.graph_topics import (APART_TYPES, DEFAULT_TOPICS, GRAPH_TOPICS, PARAMETER_EVENTS,
+                                     PER_SAMPLE, SUPERVISED_TOPICS, graph_topic, message_class,
+                                     rebuilt_from, subscribed)
 from acc_recordings.bag import (BagWriter, RecordingError, header_stamp_ns, qos_dict,
                              stamp_reader)
 from acc_common import topics
 from acc_common.conversions import MalformedMessage
 from acc_common.counting import CountedNode
-from acc_common.derived import SerializedDerived, source_of
+from acc_common.derived import SerializedDerived
 from acc_common.node_tools import ProgressReporter
 from acc_common.params import comma_list, declare_plain
 from acc_common.runtime import run_node
@@ -92,11 +92,7 @@ class RecorderNode(CountedNode):
                                  f'graph: {list(GRAPH_TOPICS)}')
         sources = subscribed(names)
         #: per source topic, the derived topics rebuilt from it: (name, graph topic)
-        self._rebuild: dict[str, list[tuple[str, str]]] = {}
-        for name in names:
-            graph = graph_topic(name)
-            if graph in topics.DERIVED_FROM:
-                self._rebuild.setdefault(source_of(name, graph), []).append((name, graph))
+        self._rebuild = rebuilt_from(names)
         names += [t for t in sources if t not in names]  # a source topic for derived ones
         self._derived = SerializedDerived()
         per_sample = [t for t in names if graph_topic(t) in PER_SAMPLE]
@@ -386,17 +382,14 @@ class RecorderNode(CountedNode):
         a key of acc_common.derived.SOURCE_FIELDS), as its node would publish them, written
         beside it; a message that is not its node's layout rebuilds nothing (counted
         malformed)."""
-        derived = self._derived
         try:  # the node's bytes, read as its consumers read them (acc_common.wire)
-            _, values = derived.inputs[source].decode(data)
+            rebuilt = self._derived.rebuild(source, data, stamp, rebuild)
         except MalformedMessage:
             self.malformed[topic] = self.malformed.get(topic, 0) + 1
             return
-        fields = values[1:]
         seen = self.progress.seen
-        for name, graph in rebuild:
-            self.writer.write(self._record_for(name), log_ns, stamp,
-                              derived.of(graph, stamp, fields))
+        for name, message in rebuilt:
+            self.writer.write(self._record_for(name), log_ns, stamp, message)
             seen(name, stamp)
 
     def has_all(self, published: Mapping[str, int]) -> bool:

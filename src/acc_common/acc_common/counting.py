@@ -11,6 +11,8 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
+from acc_common.latency import samples as latency_samples, spread_ms
+
 
 class CountingPublisher:
     """A publisher whose ``publish`` also counts, per topic, in a shared Counter, and signs
@@ -33,12 +35,12 @@ class CountingPublisher:
         self._node = node
         latency = getattr(node, 'output_latency_ns', None)
         if latency is None:
-            latency = {}
+            latency = {}  # topic -> acc_common.latency.samples()
             try:
                 setattr(node, 'output_latency_ns', latency)
             except AttributeError:  # a node class that takes no new attributes: not measured
                 pass
-        self._latency = latency.setdefault(self._topic, [])
+        self._latency = latency.setdefault(self._topic, latency_samples())
 
     def publish(self, msg: Any) -> None:
         key = self._key
@@ -65,19 +67,12 @@ class CountingPublisher:
         return self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
 
-def latency_figures(node: Any) -> dict[str, dict[str, float]]:
+def latency_figures(node: Any) -> dict[str, dict[str, float | int]]:
     """Per topic the node published from its inputs' callbacks: the number of such messages
     and the median, 99th percentile and maximum of the wall time from the input's arrival to
     the publication [ms] (the node's own latency: verification, its law, signing)."""
-    import numpy as np
-    out: dict[str, dict[str, float]] = {}
-    for topic, samples in (getattr(node, 'output_latency_ns', None) or {}).items():
-        if samples:
-            ms = np.asarray(samples, dtype=float) * 1e-6
-            p50, p99 = np.percentile(ms, [50.0, 99.0])
-            out[topic] = {'samples': int(ms.size), 'p50_ms': float(p50), 'p99_ms': float(p99),
-                          'max_ms': float(ms.max())}
-    return out
+    return {topic: spread_ms(samples) for topic, samples in
+            (getattr(node, 'output_latency_ns', None) or {}).items() if samples}
 
 
 def _plain(value: Any) -> Any:

@@ -158,6 +158,14 @@ class SerializedDerived:
         self.layouts: dict[str, StampedLayout | LabelledLayout] = {
             **stamped, topics.POWERTRAIN_STATUS: status.layout}
 
+    def rebuild(self, source: str, data: bytes, ns: int,
+                targets: Sequence[tuple[str, str]]) -> list[tuple[str, bytes]]:
+        """The derived topics ``targets`` (``(name, graph topic)``) of one message ``data`` of
+        graph topic ``source`` at ``ns``, as its node would publish them; MalformedMessage for
+        bytes that are not the source's layout (read as its consumers read them)."""
+        fields = self.inputs[source].decode(data)[1][1:]
+        return [(name, self.of(graph, ns, fields)) for name, graph in targets]
+
     def of(self, topic: str, ns: int, values: Sequence[float]) -> bytes:
         """The derived ``topic`` of the sample at ``ns`` whose source's fields are ``values``
         (in the order of its :data:`SOURCE_FIELDS`)."""

@@ -70,6 +70,17 @@ def derived_source(name: str) -> str | None:
     return source_of(name, graph) if graph in topics.DERIVED_FROM else None
 
 
+def rebuilt_from(names: Iterable[str]) -> dict[str, list[tuple[str, str]]]:
+    """Per source topic, the derived standard topics of ``names`` rebuilt from it, as
+    ``(name, graph topic)``: what a recorder or a live view makes of each source message."""
+    out: dict[str, list[tuple[str, str]]] = {}
+    for name in names:
+        graph = graph_topic(name)
+        if graph in topics.DERIVED_FROM:
+            out.setdefault(source_of(name, graph), []).append((name, graph))
+    return out
+
+
 def subscribed(names: Iterable[str]) -> list[str]:
     """What a recorder of ``names`` subscribes to: each of them but the derived standard topics,
     which it rebuilds from the topic they come from (subscribed in their place)."""

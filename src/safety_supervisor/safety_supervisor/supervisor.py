@@ -622,6 +622,7 @@ class Supervisor:
             warning = logical_and(target_on, a_req > cfg.warning_share * a_acc)
             takeover = logical_and(target_on, a_req > a_acc)
             previous = self._mode
+            bound = None  # the barrier filter's bound on the acceleration, where it is on
             if cfg.staged_response:
                 needed = logical_and(target_on, a_req > full)
                 # full braking once needed for full_onset_s (a noisy track's spike past the
@@ -678,8 +679,8 @@ class Supervisor:
             # partial braking: what is needed with a margin, at most the achievable deceleration
             # (the controller's own request when it brakes harder)
             most = maximum(road_decel_mps2, a_e)
-            if cfg.staged_response and cfg.cbf_rate_per_s > 0.0:  # the barrier's bound: the
-                limit = maximum(bound, -most)  # filter's QP in closed form (the clip below)
+            if bound is not None:  # the barrier's bound: the filter's QP in closed form (with
+                limit = maximum(bound, -most)  # the clip below)
             else:
                 limit = -minimum(cfg.partial_gain * a_req, most)
             target = where(mode == Mode.PARTIAL, minimum(target, limit), target)

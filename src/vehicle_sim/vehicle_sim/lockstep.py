@@ -28,9 +28,8 @@ import math
 from enum import Enum
 from typing import Iterable
 
-import numpy as np
-
 from acc_common.joiner import same_copy
+from acc_common.latency import samples, spread_ms
 
 #: Commands kept per vehicle to judge later copies of them (samples).
 TAKEN_KEPT = 64
@@ -197,7 +196,7 @@ class LatencyMeter:
     def __init__(self, kept: int = TAKEN_KEPT) -> None:
         self._sent: dict[int, int] = {}
         self._kept = kept
-        self._latencies: list[int] = []
+        self._latencies = samples()
 
     def published(self, stamp_ns: int, wall_ns: int) -> None:
         self._sent[stamp_ns] = wall_ns
@@ -212,9 +211,4 @@ class LatencyMeter:
     def figures(self) -> dict[str, float | int]:
         """``latency_samples`` and, with any, ``latency_p50_ms``, ``latency_p99_ms`` and
         ``latency_max_ms``."""
-        if not self._latencies:
-            return {'latency_samples': 0}
-        ms = np.asarray(self._latencies, dtype=float) * 1e-6
-        p50, p99 = np.percentile(ms, [50.0, 99.0])
-        return {'latency_samples': int(ms.size), 'latency_p50_ms': float(p50),
-                'latency_p99_ms': float(p99), 'latency_max_ms': float(ms.max())}
+        return {f'latency_{key}': value for key, value in spread_ms(self._latencies).items()}
