@@ -25,7 +25,8 @@ LABELLED_FIELDS: dict[str, tuple[str, ...]] = {
     topics.RLS_ESTIMATE: (
         'b_hat', 'a0_hat_mps2', 'a1_hat_per_s', 'a2_hat_per_m', 'mass_hat_kg', 'residual_mps2',
         'covariance_trace', 'covariance_condition', 'updated', 'excitation_rank',
-        'excitation_condition', 'frozen', 'gear', 'validating'),
+        'excitation_condition', 'frozen', 'gear', 'validating', 'change_statistic',
+        'changes'),
     topics.SUPERVISOR_STATE: (
         'mode', 'torque_request_nm', 'torque_nm', 'accel_cmd_mps2', 'gap_m', 'safe_gap_m',
         'ttc_s', 'command_age_s', 'gear', 'transition', 'brake_decel_mps2',

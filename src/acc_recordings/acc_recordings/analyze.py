@@ -83,6 +83,15 @@ def settling_time(t: np.ndarray, estimate: np.ndarray, truth: np.ndarray, after:
     return float(t[mask][first_good] - after)
 
 
+def _last_count(series: np.ndarray | None) -> int | None:
+    """The last finite value of a counter series (None when it was not recorded)."""
+    if series is None:
+        return None
+    finite = np.asarray(series, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return int(finite[-1]) if len(finite) else None
+
+
 def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     """Section 14's validation metrics of a drive (control samples, i.e. all but the final)."""
     s = {k: v[:-1] for k, v in series.items()}  # the final state has no applied command
@@ -119,6 +128,9 @@ def validation_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
         'rms_residual_after_step_mps2': _rms(after_),
         'b_settling_time_s': (settling_time(t, s['b_hat'], s['gain_true'], step)
                               if step is not None else math.nan),
+        'b_within_10pct_s': (settling_time(t, s['b_hat'], s['gain_true'], step, 0.10)
+                             if step is not None else math.nan),
+        'rls_changes': _last_count(s.get('rls_changes')),
         'b_true_after_step': float(s['gain_true'][-1]) if len(t) else math.nan,
     }
     if np.any(np.isfinite(series.get('sup_mode', np.array([np.nan])))):  # supervised drive
@@ -277,6 +289,9 @@ METRIC_ROWS = (
     ('rms_residual_before_step_mps2', 'RMS RLS residual before the gain step', 'm/s^2', '.3g'),
     ('rms_residual_after_step_mps2', 'RMS RLS residual after the gain step', 'm/s^2', '.3g'),
     ('b_settling_time_s', 'b_hat settling (2 % of new gain) after the step', 's', '.2f'),
+    ('b_within_10pct_s', 'b_hat within 10 % of the new gain for good, after the step', 's',
+     '.2f'),
+    ('rls_changes', 'changes the RLS monitor detected (change detection on)', '', 'd'),
     ('final_b_hat', 'final b_hat', '', '.6e'),
     ('peak_jerk_outside_emergency_mps3', 'peak jerk outside emergency braking', 'm/s^3', '.2f'),
     ('override_s', 'supervisor: full braking (override)', 's', '.2f'),

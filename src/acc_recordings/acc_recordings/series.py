@@ -37,7 +37,8 @@ SERIES_SPEC: dict[str, dict[str, str]] = {
         'b_hat': 'b_hat', 'a0_hat': 'a0_hat_mps2', 'a1_hat': 'a1_hat_per_s',
         'a2_hat': 'a2_hat_per_m', 'residual': 'residual_mps2',
         'covariance_condition': 'covariance_condition', 'rls_updated': 'updated',
-        'mass_hat': 'mass_hat_kg', 'rls_frozen': 'frozen', 'rls_gear': 'gear'},
+        'mass_hat': 'mass_hat_kg', 'rls_frozen': 'frozen', 'rls_gear': 'gear',
+        'rls_changes': 'changes'},
     topics.SUPERVISOR_STATE: {
         'sup_mode': 'mode', 'torque_cmd': 'torque_nm', 'safe_gap': 'safe_gap_m', 'ttc': 'ttc_s',
         'accel_cmd': 'accel_cmd_mps2', 'sup_brake_decel': 'brake_decel_mps2',

@@ -86,7 +86,7 @@ SERIES = ('t', 'x_lead', 'v_lead', 'x_ego', 'v_ego', 'accel_ego', 'grade', 'gain
           'torque_cmd', 'sup_mode', 'safe_gap', 'ttc', 'accel_cmd', 'gap_true',
           'collision_speed', 'sup_brake_decel', 'friction_meas', 'friction_true', 'friction_used',
           'sup_warning', 'sup_takeover', 'sup_required_decel', 'lead_accel_track',
-          'sup_releasing')
+          'sup_releasing', 'rls_changes')
 
 
 class Loop:
@@ -175,7 +175,8 @@ class Loop:
         values.update(b_hat=physical[..., 0], a0_hat=physical[..., 1],
                       a1_hat=physical[..., 2], a2_hat=physical[..., 3], residual=rls.residual,
                       gear=obs.gear, mass_true=obs.mass_kg, mass_hat=rls.mass_kg(),
-                      rls_frozen=rls.frozen, rls_gear=rls.gear, torque_cmd=command,
+                      rls_frozen=rls.frozen, rls_gear=rls.gear, rls_changes=rls.changes,
+                      torque_cmd=command,
                       gap_true=obs.gap_m, collision_speed=obs.collision_speed_mps,
                       friction_meas=m.friction, friction_true=obs.friction,
                       friction_used=obs.friction_used)

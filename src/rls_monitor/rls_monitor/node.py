@@ -86,10 +86,13 @@ class RlsMonitorNode(CountedNode):
         mass = (f'eta_g={cfg.driveline_efficiency}, i_g={list(cfg.gear_ratios)}, '
                 f'R_w={cfg.wheel_radius_m} m' if cfg.mass_known else 'no mass (eta_g, i_g, R_w '
                 'not given)')
+        change = (f'; change detection: CUSUM h={cfg.change_threshold}, sigma ratio '
+                  f'{cfg.change_sigma_ratio}' if cfg.change_detection else '')
         self.get_logger().info(
             f'normalized RLS ready: lambda={cfg.forgetting_factor}, scaling T/'
             f'{cfg.torque_scale_nm}, v/{cfg.speed_scale_mps}, P0={cfg.covariance_init} I, {mass}; '
-            f'gears: {cfg.gear_mode}')
+            f'gears: {cfg.gear_mode}{change}')
+        self._changes_logged = 0
 
     def _on_config(self, cfg) -> None:
         self.estimator.set_config(cfg)
@@ -122,6 +125,13 @@ class RlsMonitorNode(CountedNode):
             updated = self.estimator.update(torque_prev, v, accel, grade_prev,
                                             int(gear_prev), friction) is not None
             if updated:
+                if self.estimator.changes != self._changes_logged:
+                    self._changes_logged = self.estimator.changes
+                    self.get_logger().info(
+                        f'change detected at {ns * 1e-9:.2f} s (CUSUM over the threshold for '
+                        f'{self.params.config.change_persistence_samples} updates with torque '
+                        f'applied): re-estimated from its onset with the covariance raised; '
+                        f'b_hat now {float(self.estimator.physical[0]):.4g}')
                 if self._updates % HEALTH_EVERY_UPDATES == 0:
                     self._trace, self._cond = covariance_health(self.estimator.covariance)
                 else:
@@ -136,6 +146,7 @@ class RlsMonitorNode(CountedNode):
         self.estimator = GearRls(self.params.config)
         self._previous = None
         self._trace, self._cond = covariance_health(self.estimator.covariance)
+        self._changes_logged = 0
 
     def _on_missing(self, ns: int, parts: dict) -> None:
         self._previous = None  # the interval that follows has no known torque: skip it
@@ -155,7 +166,9 @@ class RlsMonitorNode(CountedNode):
             'mass_hat_kg': mass, 'residual_mps2': residual, 'covariance_trace': self._trace,
             'covariance_condition': self._cond, 'updated': updated and not frozen,
             'excitation_rank': rank, 'excitation_condition': econd, 'frozen': frozen,
-            'gear': self.estimator.gear, 'validating': self.estimator.validating}))
+            'gear': self.estimator.gear, 'validating': self.estimator.validating,
+            'change_statistic': self.estimator.change_statistic,
+            'changes': self.estimator.changes}))
         self.diagnostics.tick(ns)
 
     def _report(self):
@@ -186,6 +199,7 @@ class RlsMonitorNode(CountedNode):
                                 'covariance_trace': float(self._trace),
                                 'covariance_condition': cond, 'updates': self._updates,
                                 'rejected_updates': rejected,
+                                'changes_detected': self.estimator.changes,
                                 **self.inputs.faults}
 
 

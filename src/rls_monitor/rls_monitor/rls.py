@@ -85,6 +85,45 @@ class RlsConfig:
                                   'the tyres were at the limit and b T did not reach the road; '
                                   '0 = off [-]', 0.0, 1.0)
 
+    # Change detection (section 6.1's third strategy, section 14's residual before and after):
+    # off by default, so the lesson's drive is unchanged.  A CUSUM on the normalized one-step
+    # residual (:class:`ChangeDetector`), validated before it acts.
+    change_detection: bool = param(False, 'Detect a change of the powertrain or road load by a '
+                                   'CUSUM test on the normalized one-step residual and answer a '
+                                   'validated one with a covariance reset')
+    change_sigma_ratio: float = param(3.0, 'Residual standard deviation after a change over '
+                                      'the in-control one that the CUSUM is tuned to (its '
+                                      'log-likelihood ratio) [-]', 1.01, 1000.0)
+    change_threshold: float = param(25.0, 'CUSUM threshold h on the summed log-likelihood '
+                                    'ratio: higher means fewer false alarms and later '
+                                    'detection [-]', 0.1, 1e6)
+    change_persistence_samples: int = param(3, 'A change counts once the statistic has stayed '
+                                            'above the threshold, with torque applied, this '
+                                            'many updates in a row', 1, 100000)
+    change_min_torque_nm: float = param(100.0, 'Excitation a change needs before it counts: '
+                                        '|torque| at least this over the persistence samples '
+                                        '(a gain change cannot show without torque) [N m]',
+                                        0.0, 1e6)
+    change_noise_floor_mps2: float = param(0.01, 'Least in-control residual standard deviation '
+                                           'the test assumes (noise-free drives still have '
+                                           'model and discretisation error) [m/s^2]',
+                                           1e-9, 10.0)
+    change_noise_window_samples: int = param(500, 'Samples over which the in-control residual '
+                                             'variance is averaged (exponentially)', 2, 10**7)
+    change_holdoff_samples: int = param(300, 'Updates after the start and after a detection in '
+                                        'which no change is declared (the estimate converges; '
+                                        'the residual variance is learnt meanwhile)',
+                                        0, 10**7)
+    change_replay_samples: int = param(200, 'Samples kept to re-estimate from the change\'s '
+                                       'onset (the last time the statistic was zero) with the '
+                                       'reset covariance; 0 = reset in place, no replay',
+                                       0, 100000)
+    change_reset_covariance: tuple = param((100.0, 10.0, 10.0, 10.0), 'Added to the scaled '
+                                           'covariance diagonal at a validated change '
+                                           '[T_s b, a0, v_s a1, v_s^2 a2]: the directions '
+                                           'the change is believed to move', 0.0, 1e9,
+                                           size=N_BETA)
+
     def __post_init__(self) -> None:
         check_ranges(self)
         require(len(self.gear_ratios) >= 1, 'gear_ratios needs at least one value')
@@ -307,6 +346,125 @@ class ExcitationWindow:
         return rank, cond
 
 
+class ChangeDetector:
+    """A CUSUM test for an increase of the RLS residual's variance, one per estimator of a batch.
+
+    The a-priori residual ``e_k = y_k - phi_k^T beta_k-1`` of an estimator whose model holds
+    has the variance ``sigma0^2 (1 + phi_k^T P_k-1 phi_k)`` (the prediction's own uncertainty
+    in the second term); a change of b or of the road load makes it larger.  With the
+    normalized residual ``z_k^2 = e_k^2 / (sigma0^2 (1 + phi^T P phi))`` and ``r`` the ratio of
+    standard deviations the test is tuned to, the log-likelihood ratio of a sample is
+    ``s_k = z_k^2 (1 - 1/r^2) / 2 - ln r`` and Page's statistic ``g_k = max(0, g_k-1 + s_k)``
+    (Page 1954; Basseville & Nikiforov 1993, *Detection of Abrupt Changes*, sections 2.2 and
+    2.6 for the change in variance).  It is sign-free: a gain change shows as +db T with the
+    sign of the torque, a road-load change with the opposite sign.
+
+    ``sigma0^2`` is learnt from the residuals (an exponential average over
+    ``change_noise_window_samples``, only while the statistic is below half the threshold, and
+    never below ``change_noise_floor_mps2``).  A change is *validated* when ``g`` has stayed
+    above ``change_threshold`` for ``change_persistence_samples`` updates with torque applied
+    (``change_min_torque_nm``: without it a gain change cannot show, and a reset would only
+    wind the covariance up) and not in the hold-off after the start or the last detection.
+
+    The last time ``g`` was zero is the test's estimate of the change's onset (Page's
+    stopping-time estimate); the estimator's state there is kept, with the samples since, so
+    the response can re-estimate from the onset (:meth:`RlsEstimator._respond`).
+    """
+
+    def __init__(self, cfg: RlsConfig, batch_shape: tuple, beta: np.ndarray,
+                 covariance: np.ndarray) -> None:
+        self.cfg = cfg
+        shape = batch_shape
+        self.statistic = np.zeros(shape)
+        self.noise_var = np.full(shape, cfg.change_noise_floor_mps2 ** 2)
+        self.persist = np.zeros(shape, dtype=int)
+        self.since = np.zeros(shape, dtype=int)        # updates since the start or a detection
+        self.detections = np.zeros(shape, dtype=int)
+        self.onset_beta = beta.copy()                  # the state at the onset estimate
+        self.onset_covariance = covariance.copy()
+        self.onset_age = np.zeros(shape, dtype=int)    # updates since that state
+        window = cfg.change_replay_samples
+        # slot-major, as the excitation window: the rows of a batch fill a slot side by side
+        self.phi = np.zeros((window,) + shape + (N_BETA,))
+        self.y = np.zeros((window,) + shape)
+        self.count = np.zeros(shape, dtype=int)
+
+    STATE = ('statistic', 'noise_var', 'persist', 'since', 'detections', 'onset_beta',
+             'onset_covariance', 'onset_age', 'count')
+
+    def observe(self, rows: np.ndarray, phi: np.ndarray, y: np.ndarray, torque: np.ndarray,
+                beta: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+        """Fold in the updates of flat ``rows`` (``beta`` and ``covariance`` after the
+        update); returns which of them validated a change."""
+        cfg = self.cfg
+        flat = {name: getattr(self, name).reshape((-1,) + getattr(self, name).shape[
+            len(self.statistic.shape):]) for name in self.STATE}
+        # the residual of the model at the onset estimate, not of the estimate that is
+        # already absorbing the change: a change then shows in full for as long as it lasts
+        onset_beta, onset_cov = flat['onset_beta'][rows], flat['onset_covariance'][rows]
+        residual = y - dot(phi, onset_beta)
+        # P is positive definite: a rounding that says otherwise is taken as no spread
+        spread = np.maximum(dot(vecmat(phi, onset_cov), phi), 0.0)
+        ratio = cfg.change_sigma_ratio
+        sigma2 = np.maximum(flat['noise_var'][rows], cfg.change_noise_floor_mps2 ** 2)
+        squared = residual * residual
+        z2 = squared / (sigma2 * (1.0 + spread))
+        llr = 0.5 * z2 * (1.0 - 1.0 / (ratio * ratio)) - math.log(ratio)
+        holding = flat['since'][rows] < cfg.change_holdoff_samples
+        g = np.where(holding, 0.0, np.maximum(0.0, flat['statistic'][rows] + llr))
+        learn = holding | (g < 0.5 * cfg.change_threshold)
+        noise = flat['noise_var'][rows]
+        flat['noise_var'][rows] = np.where(
+            learn, noise + (squared / (1.0 + spread) - noise) / cfg.change_noise_window_samples,
+            noise)
+        excited = np.abs(torque) >= cfg.change_min_torque_nm
+        persist = np.where((g > cfg.change_threshold) & excited & ~holding,
+                           flat['persist'][rows] + 1, 0)
+        flat['statistic'][rows] = g
+        flat['persist'][rows] = persist
+        flat['since'][rows] += 1
+        window = cfg.change_replay_samples
+        if window:
+            seen = flat['count'][rows]
+            slot = (seen % window) * flat['count'].size + rows
+            self.phi.reshape(-1, N_BETA)[slot] = phi
+            self.y.reshape(-1)[slot] = y
+            flat['count'][rows] = seen + 1
+        zero = g == 0.0  # no evidence of a change up to here: the onset is later
+        flat['onset_beta'][rows] = np.where(zero[:, None], beta, onset_beta)
+        flat['onset_covariance'][rows] = np.where(zero[:, None, None], covariance, onset_cov)
+        flat['onset_age'][rows] = np.where(zero, 0, flat['onset_age'][rows] + 1)
+        return persist >= cfg.change_persistence_samples
+
+    def since_onset(self, row: int) -> list[tuple[np.ndarray, float]]:
+        """The samples of flat ``row`` after its onset state, oldest first; empty when they
+        are no longer all kept."""
+        window = self.cfg.change_replay_samples
+        age = int(self.onset_age.reshape(-1)[row])
+        count = int(self.count.reshape(-1)[row])
+        if window == 0 or age > window or age > count:
+            return []
+        size = self.count.size
+        phi, y = self.phi.reshape(-1, N_BETA), self.y.reshape(-1)
+        return [(phi[(k % window) * size + row], float(y[(k % window) * size + row]))
+                for k in range(count - age, count)]
+
+    def restart(self, row: int, beta: np.ndarray, covariance: np.ndarray) -> None:
+        """After the response in flat ``row``: a new hold-off from the new state."""
+        for name in ('statistic', 'persist', 'since', 'onset_age'):
+            getattr(self, name).reshape(-1)[row] = 0
+        self.detections.reshape(-1)[row] += 1
+        self.onset_beta.reshape(-1, N_BETA)[row] = beta
+        self.onset_covariance.reshape(-1, N_BETA, N_BETA)[row] = covariance
+
+    def keep(self, old: 'ChangeDetector', kept: tuple) -> None:
+        """Take ``old``'s state into the elements ``kept`` of this (larger) batch."""
+        for name in self.STATE:
+            getattr(self, name)[kept] = getattr(old, name)
+        self.phi[(slice(None),) + kept] = old.phi
+        self.y[(slice(None),) + kept] = old.y
+
+
 class RlsEstimator:
     """State (scaled estimate and covariance) of normalized RLS estimators, one per element of
     ``batch_shape`` (``()``: one)."""
@@ -330,6 +488,8 @@ class RlsEstimator:
         self.excitation = (ExcitationWindow(self.cfg.excitation_window_samples,
                                             batch_shape=shape)
                            if shape == () or self.cfg.excitation_gating else None)
+        self.change = (ChangeDetector(self.cfg, shape, self.beta, self.covariance)
+                       if self.cfg.change_detection else None)
 
     @property
     def frozen(self):
@@ -383,14 +543,7 @@ class RlsEstimator:
         if lam.ndim:  # one per vehicle of a batch (the leading axes of the batch shape)
             lam = np.broadcast_to(lam.reshape(lam.shape + (1,) * (len(shape) - lam.ndim)),
                                   shape).reshape(-1)[picked]
-        step = rls_update(beta_now, cov_now, phi, y, lam)
-        if cfg.covariance_trace_max > 0 and (lam < 1.0).any():
-            trace = np.trace(step.covariance, axis1=-2, axis2=-1)
-            over = trace > cfg.covariance_trace_max
-            if over.any():  # this step without forgetting: P * lambda undoes the 1/lambda
-                bounded = step.covariance * np.asarray(lam)[..., None, None]
-                step = step._replace(covariance=np.where(over[..., None, None], bounded,
-                                                         step.covariance))
+        step = self._step(beta_now, cov_now, phi, y, lam)
         finite = np.isfinite(step.beta).all(axis=-1) & np.isfinite(step.covariance).all(
             axis=(-2, -1))
         take_step = finite & np.logical_not(frozen)
@@ -399,6 +552,8 @@ class RlsEstimator:
         residual[picked] = np.where(frozen, y - dot(phi, beta_now),
                                   np.where(finite, step.residual, np.nan))
         self.rejected.reshape(-1)[picked] += np.logical_not(finite) & np.logical_not(frozen)
+        if self.change is not None:
+            step = self._detect(picked, take_step, phi, y, step, take(torque), lam)
         if frozen.any():
             step = RlsStep(np.where(frozen[:, None], beta_now, step.beta),
                            np.where(frozen[:, None, None], cov_now, step.covariance),
@@ -407,14 +562,75 @@ class RlsEstimator:
             step = RlsStep(*(x.reshape(shape + x.shape[1:]) for x in step))
         return step
 
+    def _step(self, beta: np.ndarray, covariance: np.ndarray, phi: np.ndarray, y: Real,
+              lam: Real) -> RlsStep:
+        """:func:`rls_update`, and with ``covariance_trace_max`` the step that would exceed
+        it taken without forgetting (no wind-up in unexcited directions)."""
+        step = rls_update(beta, covariance, phi, y, lam)
+        lam = np.asarray(lam, dtype=float)
+        if self.cfg.covariance_trace_max > 0 and (lam < 1.0).any():
+            trace = np.trace(step.covariance, axis1=-2, axis2=-1)
+            over = trace > self.cfg.covariance_trace_max
+            if np.any(over):  # this step without forgetting: P * lambda undoes the 1/lambda
+                bounded = step.covariance * lam[..., None, None]
+                step = step._replace(covariance=np.where(np.asarray(over)[..., None, None],
+                                                         bounded, step.covariance))
+        return step
+
+    def _detect(self, picked: np.ndarray, took: np.ndarray, phi: np.ndarray, y: np.ndarray,
+                step: RlsStep, torque: np.ndarray, lam: np.ndarray) -> RlsStep:
+        """The change test on the updates just taken (``took`` of ``picked``), and the
+        response to each validated change; returns ``step`` with the responded rows' state."""
+        assert self.change is not None
+        taken = np.flatnonzero(took)
+        if taken.size == 0:
+            return step
+        rows = picked[taken]
+        beta = self.beta.reshape(-1, N_BETA)
+        covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
+        detected = self.change.observe(rows, phi[taken], y[taken], torque[taken], beta[rows],
+                                       covariance[rows])
+        if not detected.any():
+            return step
+        lam = np.broadcast_to(np.asarray(lam, dtype=float), picked.shape)
+        new_beta, new_cov = step.beta.copy(), step.covariance.copy()
+        for i in taken[detected]:
+            self._respond(int(picked[i]), float(lam[i]))
+            new_beta[i], new_cov[i] = beta[picked[i]], covariance[picked[i]]
+        return step._replace(beta=new_beta, covariance=new_cov)
+
+    def _respond(self, row: int, lam: float) -> None:
+        """A validated change in flat ``row``: back to the state at the change's onset, the
+        covariance raised by ``change_reset_covariance`` there, and the samples since folded
+        in again (so the old mode's estimate has not already absorbed the change into the
+        wrong parameters); in place when the samples since the onset are no longer kept."""
+        cfg = self.cfg
+        assert self.change is not None
+        beta = self.beta.reshape(-1, N_BETA)
+        covariance = self.covariance.reshape(-1, N_BETA, N_BETA)
+        raise_by = np.diag(np.asarray(cfg.change_reset_covariance, dtype=float))
+        samples = self.change.since_onset(row)
+        if samples:
+            b = self.change.onset_beta.reshape(-1, N_BETA)[row].copy()
+            p = self.change.onset_covariance.reshape(-1, N_BETA, N_BETA)[row] + raise_by
+            for phi, y in samples:
+                step = self._step(b, p, phi, y, lam)
+                if np.isfinite(step.beta).all() and np.isfinite(step.covariance).all():
+                    b, p = step.beta, step.covariance
+            beta[row], covariance[row] = b, p
+        else:
+            covariance[row] = covariance[row] + raise_by
+        self.change.restart(row, beta[row], covariance[row])
+
     def update_one(self, row: int, torque: float, v: float, accel: float,
                    grade_rad: float) -> RlsStep:
         """:meth:`update` of the one estimator in flat row ``row``, with numbers: the same law
         (:func:`rls_update`) and the same refusals, without the batch's gathering and
-        scattering (one vehicle's path: a node's, ~4x faster).  Without excitation gating and
-        with one forgetting factor; otherwise it is :meth:`update` itself."""
+        scattering (one vehicle's path: a node's, ~4x faster).  Without excitation gating or
+        change detection and with one forgetting factor; otherwise it is :meth:`update`
+        itself."""
         cfg = self.cfg
-        if cfg.excitation_gating or np.ndim(cfg.forgetting_factor):
+        if cfg.excitation_gating or cfg.change_detection or np.ndim(cfg.forgetting_factor):
             step = self.update(np.array([torque]), np.array([v]), np.array([accel]),
                                np.array([grade_rad]), rows=np.array([row]))
             assert step is not None
@@ -425,11 +641,7 @@ class RlsEstimator:
         y = measured_output(accel, grade_rad, cfg.gravity_mps2)
         if self.excitation is not None:  # kept for the health figures (no gating here)
             self.excitation.add_one(phi, row)
-        lam = float(cfg.forgetting_factor)
-        step = rls_update(beta[row], covariance[row], phi, y, lam)
-        if (cfg.covariance_trace_max > 0 and lam < 1.0
-                and np.trace(step.covariance) > cfg.covariance_trace_max):
-            step = step._replace(covariance=step.covariance * lam)  # this step unforgotten
+        step = self._step(beta[row], covariance[row], phi, y, float(cfg.forgetting_factor))
         self._frozen.reshape(-1)[row] = False
         if np.isfinite(step.beta).all() and np.isfinite(step.covariance).all():
             beta[row] = step.beta
@@ -545,6 +757,9 @@ class GearRls:
                 getattr(self.bank.excitation, name)[kept] = getattr(old.excitation, name)
             assert self.bank.excitation is not None  # the same config as the old bank
             self.bank.excitation._buffer[(slice(None),) + kept] = old.excitation._buffer
+        if old.change is not None:
+            assert self.bank.change is not None
+            self.bank.change.keep(old.change, kept)
         self._has = np.concatenate([have, np.zeros(have.shape[:-1] + (extra,), bool)], -1)
 
     def _index(self, gear: Real) -> Real:
@@ -687,6 +902,20 @@ class GearRls:
     @property
     def rejected(self):
         return self._scalar(self.bank.rejected.sum(axis=-1), int)
+
+    @property
+    def change_statistic(self):
+        """The active bank's CUSUM statistic (NaN without change detection)."""
+        if self.bank.change is None:
+            return self._scalar(np.full(self.batch_shape, np.nan), float)
+        return self._scalar(self._active(self.bank.change.statistic, 0), float)
+
+    @property
+    def changes(self):
+        """Validated changes answered so far, over every bank."""
+        if self.bank.change is None:
+            return self._scalar(np.zeros(self.batch_shape, dtype=int), int)
+        return self._scalar(self.bank.change.detections.sum(axis=-1), int)
 
     def mass_kg(self):
         cfg = self.cfg
