@@ -12,8 +12,9 @@ gap and largest tracking error (the controllers do not use the estimate, so thes
 move).  :func:`false_alarms` drives long noisy stop-and-go and steady drives and counts every
 declared change (there is none to find).
 
-``python -m acc_studies.change_study --out DIR`` writes the tables (markdown) and the plot
-that docs/change_detection.md shows.
+``python -m acc_studies.change_study --out docs/change_detection`` writes the tables
+(``study.md``) and the plot (``settling.png``) that docs/change_detection.md shows (about 8
+minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import argparse
 import copy
 import math
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,7 +67,8 @@ class Case:
             data['road']['grade_rad'] = copy.deepcopy(self.grade)
         gain = data['powertrain'].get('gain')
         if unchanging and isinstance(gain, dict):
-            data['powertrain']['gain'] = float(gain.get('initial', gain.get('value')))
+            data['powertrain']['gain'] = float(gain['initial'] if 'initial' in gain
+                                               else gain['value'])
         return data
 
     def configs(self, detection: bool) -> LoopConfigs:
@@ -110,13 +113,13 @@ def _drive(case: Case, values: dict, detection: bool, duration_s: float,
     scenario = batch_scenario(family or case.family, case.base_dict(family is not None),
                               values, duration_s)
     loop = Loop(scenario, case.configs(detection))
-    names = ('t', 'b_hat', 'gain_true', 'residual', 'gap_true', 'e', 'rls_frozen')
-    log: dict[str, list] = {k: [] for k in names + ('changes',)}
+    names = ('t', 'b_hat', 'gain_true', 'residual', 'gap_true', 'e', 'rls_frozen',
+             'rls_changes')
+    log: dict[str, list] = {k: [] for k in names}
     while not loop.finished:
         v = loop.step()
         for k in names:
             log[k].append(np.broadcast_to(np.asarray(v[k], dtype=float), loop.batch_shape))
-        log['changes'].append(np.asarray(loop.rls.changes, dtype=float))
     return {k: np.array(x) for k, x in log.items()}
 
 
@@ -135,7 +138,7 @@ def step_figures(series: dict[str, np.ndarray], step_s: float) -> dict[str, np.n
     settle = np.where(inside[-1], t[after][np.minimum(last_out + 1, inside.shape[0] - 1)]
                       - step_s, np.nan)
     settle = np.where(inside.all(axis=0), 0.0, settle)
-    changes = series['changes']
+    changes = series['rls_changes']
     before_step = changes[~after][-1] if (~after).any() else np.zeros(changes.shape[1])
     later = changes[after] - before_step
     first = np.argmax(later > 0, axis=0)
@@ -144,8 +147,8 @@ def step_figures(series: dict[str, np.ndarray], step_s: float) -> dict[str, np.n
     early = t >= 5.0
 
     def rms(mask):
-        with np.errstate(invalid='ignore'), np.testing.suppress_warnings() as sup:
-            sup.filter(RuntimeWarning)
+        with warnings.catch_warnings():  # a member without an update there: NaN, said so
+            warnings.simplefilter('ignore', RuntimeWarning)
             return np.sqrt(np.nanmean(residual[mask] ** 2, axis=0))
     return {'settle_s': settle, 'false_changes': before_step, 'changes_after': later[-1],
             'delay_s': delay, 'rms_residual_before': rms(early & ~after),
@@ -181,7 +184,7 @@ def false_alarms(case: Case, drives: int, duration_s: float,
                   'sensors.seed': seed0 + np.arange(n) + (n if family != 'stop_and_go' else 0),
                   **extra}
         series = _drive(case, values, True, duration_s, family)
-        total += float(series['changes'][-1].sum())
+        total += float(series['rls_changes'][-1].sum())
     hours = 2 * n * duration_s / 3600.0
     return {'drives': 2 * n, 'hours': hours, 'changes': total, 'per_hour': total / hours}
 
@@ -232,6 +235,7 @@ def plot(results: dict, ratios: np.ndarray, path: Path) -> None:
                           f'{"noisy" if noisy else "no noise"}')
         ax.axhline(5.0, color='grey', lw=0.8, ls=':')
         ax.set_xscale('log')
+        ax.minorticks_off()
         ax.set_xticks([0.5, 0.7, 1.0, 1.4, 2.0], ['0.5', '0.7', '1', '1.4', '2'])
         ax.set_title(family)
         ax.set_xlabel('new gain / old gain')
@@ -279,8 +283,10 @@ def main(argv: list[str] | None = None) -> int:
             text.append(f'false alarms, {family} stack: {int(fa["changes"])} changes declared '
                         f'in {fa["drives"]} drives ({fa["hours"]:.2f} h) of noisy stop-and-go '
                         f'and steady following: {fa["per_hour"]:.2f} per hour\n')
-        plot(results, ratios, args.out / 'change_detection.png')
-        (args.out / 'change_detection.md').write_text('\n'.join(text))
+        plot(results, ratios, args.out / 'settling.png')
+        (args.out / 'study.md').write_text(
+            '<!-- written by python -m acc_studies.change_study --out docs/change_detection -->'
+            '\n\n' + '\n'.join(text))
         print('\n'.join(text))
     except ConfigError as exc:
         print(f'change_study: {exc}', file=sys.stderr)

@@ -359,7 +359,7 @@ class ChangeDetector:
     2.6 for the change in variance).  It is sign-free: a gain change shows as +db T with the
     sign of the torque, a road-load change with the opposite sign.
 
-    ``sigma0^2`` is learnt from the residuals (an exponential average over
+    ``sigma0^2`` is learnt from the residuals (their mean, then an exponential average over
     ``change_noise_window_samples``, only while the statistic is below half the threshold, and
     never below ``change_noise_floor_mps2``).  A change is *validated* when ``g`` has stayed
     above ``change_threshold`` for ``change_persistence_samples`` updates with torque applied
@@ -379,6 +379,7 @@ class ChangeDetector:
         self.noise_var = np.full(shape, cfg.change_noise_floor_mps2 ** 2)
         self.persist = np.zeros(shape, dtype=int)
         self.since = np.zeros(shape, dtype=int)        # updates since the start or a detection
+        self.learnt = np.zeros(shape, dtype=int)       # residuals the variance has learnt
         self.detections = np.zeros(shape, dtype=int)
         self.onset_beta = beta.copy()                  # the state at the onset estimate
         self.onset_covariance = covariance.copy()
@@ -389,8 +390,8 @@ class ChangeDetector:
         self.y = np.zeros((window,) + shape)
         self.count = np.zeros(shape, dtype=int)
 
-    STATE = ('statistic', 'noise_var', 'persist', 'since', 'detections', 'onset_beta',
-             'onset_covariance', 'onset_age', 'count')
+    STATE = ('statistic', 'noise_var', 'persist', 'since', 'learnt', 'detections',
+             'onset_beta', 'onset_covariance', 'onset_age', 'count')
 
     def observe(self, rows: np.ndarray, phi: np.ndarray, y: np.ndarray, torque: np.ndarray,
                 beta: np.ndarray, covariance: np.ndarray) -> np.ndarray:
@@ -414,9 +415,13 @@ class ChangeDetector:
         g = np.where(holding, 0.0, np.maximum(0.0, flat['statistic'][rows] + llr))
         learn = holding | (g < 0.5 * cfg.change_threshold)
         noise = flat['noise_var'][rows]
-        flat['noise_var'][rows] = np.where(
-            learn, noise + (squared / (1.0 + spread) - noise) / cfg.change_noise_window_samples,
-            noise)
+        # a growing window up to its length, then exponential: the first samples count in full
+        # (from the floor, the first hold-off would learn too small a variance)
+        learnt = flat['learnt'][rows]
+        weight = 1.0 / np.minimum(learnt + 1, cfg.change_noise_window_samples)
+        flat['noise_var'][rows] = np.where(learn, noise + (squared / (1.0 + spread) - noise)
+                                           * weight, noise)
+        flat['learnt'][rows] = learnt + learn
         excited = np.abs(torque) >= cfg.change_min_torque_nm
         persist = np.where((g > cfg.change_threshold) & excited & ~holding,
                            flat['persist'][rows] + 1, 0)
