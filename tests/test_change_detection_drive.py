@@ -52,6 +52,9 @@ def test_acc_run_with_change_detection_equals_the_offline_drive(tmp_path, detect
                            '--params', 'change_detection', '--in-process', '--quiet',
                            '--out', str(out)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / 'metrics.json').read_text())
+    assert summary['rls_changes_at_s'] == [pytest.approx(45.03)]
+    assert 'estimator               1 change(s) detected, at 45.03 s' in proc.stdout
     analysed = subprocess.run([sys.executable, '-m', 'acc_recordings.analyze', str(out),
                                '--no-plots', '--quiet'], capture_output=True, text=True,
                               timeout=300)

@@ -178,7 +178,8 @@ def _series(run: RunParts) -> tuple[dict, dict[str, int]]:
 
 def conclude(run: RunParts) -> int:
     from acc_studies.closed_loop import collision_of
-    from acc_studies.metrics import safety_metrics, summary_metrics, write_trajectory
+    from acc_studies.metrics import (rls_change_times, safety_metrics, summary_metrics,
+                                     write_trajectory)
     from vehicle_sim.preventability import collision_line, judge
     series, counts = _series(run)
     expected = run_wiring.expected_topics(run, run_wiring.hung_nodes(run))
@@ -214,6 +215,7 @@ def conclude(run: RunParts) -> int:
     if len(series['t']) >= 2:
         metrics.update(summary_metrics(series))
         metrics['safety'] = safety_metrics(series)
+        metrics['rls_changes_at_s'] = rls_change_times(series)
     latency = {k: v for k, v in (run.sim_stats or {}).items() if k.startswith('latency_')}
     if latency:  # from a state's publication to the command that answers it (wall time)
         metrics['latency'] = latency
@@ -382,6 +384,11 @@ def _print_summary(run: RunParts, m: dict[str, Any]) -> None:
                   + (f' measured, {true:.3f} m true' if true is not None else ''),
                   f'  max tracking error      {m["max_tracking_error_mps"]:.3f} m/s',
                   f'  final b_hat             {m["final_b_hat"]:.6e}']
+    if m.get('rls_changes_at_s'):
+        at = m['rls_changes_at_s']
+        lines.append(f'  estimator               {len(at)} change(s) detected, at '
+                     + ', '.join(f'{t:.2f}' for t in at[:5]) + (' ...' if len(at) > 5 else '')
+                     + ' s: re-estimated from the onset')
     if m['wall_time_s']:
         lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
                      f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')

@@ -23,6 +23,16 @@ def summary_metrics(series: dict[str, np.ndarray]) -> dict[str, float]:
     }
 
 
+def rls_change_times(series: dict[str, np.ndarray]) -> list[float]:
+    """When the RLS monitor's change detection validated a change [s]: the samples at which
+    its ``rls_changes`` count went up (none while it is off, or in a recording without it)."""
+    count = np.asarray(series.get('rls_changes', np.array([])), dtype=float)
+    if not np.isfinite(count).any():
+        return []
+    held = np.fmax.accumulate(np.nan_to_num(count, nan=0.0))  # a lost sample is no change
+    return [float(t) for t in np.asarray(series['t'])[1:][np.diff(held) > 0]]
+
+
 def safety_metrics(series: dict[str, np.ndarray]) -> dict[str, Any]:
     """What the scenarios must show (section 6.2): gap, TTC, jerk, supervisor modes.
 
