@@ -46,6 +46,7 @@ def main() -> int:
     parser.add_argument('--no-processes', action='store_true')
     opts = parser.parse_args()
     duration = opts.duration if opts.duration > 0 else load_scenario('reference').duration_s
+    node_cpu: dict[str, dict[str, list[float]]] = {'signed': {}, 'unsigned': {}}
     cases: list[tuple[str, Callable[[], tuple[float, float]]]] = [
         ('one process', lambda: graph_in_process(duration, [])),
         ('one process, unauthenticated',
@@ -53,9 +54,11 @@ def main() -> int:
     ]
     if not opts.no_processes:
         cases += [
-            ('a process per node', lambda: graph_processes(duration, [])),
+            ('a process per node',
+             lambda: graph_processes(duration, [], node_cpu=node_cpu['signed'])),
             ('a process per node, unauthenticated',
-             lambda: graph_processes(duration, ['--unauthenticated'])),
+             lambda: graph_processes(duration, ['--unauthenticated'],
+                                     node_cpu=node_cpu['unsigned'])),
         ]
     drive: dict[str, list[float]] = {name: [] for name, _ in cases}
     cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
@@ -82,6 +85,16 @@ def main() -> int:
         rc = ratio_interval(cpu[signed], cpu[unsigned])
         print(f'| {signed} | {rd[0]:.3f} ({rd[1]:.3f}-{rd[2]:.3f}) | '
               f'{rc[0]:.3f} ({rc[1]:.3f}-{rc[2]:.3f}) |')
+    if node_cpu['signed']:  # where a process per node spends it (acc-run's own: 'recorder')
+        print('| a process per node: process | CPU authenticated, median | not | ratio '
+              '(90 % interval) |')
+        print('|---|---|---|---|')
+        for node in sorted(node_cpu['signed']):
+            a, b = node_cpu['signed'][node], node_cpu['unsigned'].get(node)
+            if b:
+                r = ratio_interval(a, b)
+                print(f'| {node} | {statistics.median(a):.2f} s | {statistics.median(b):.2f} s '
+                      f'| {r[0]:.3f} ({r[1]:.3f}-{r[2]:.3f}) |')
     return 0
 
 

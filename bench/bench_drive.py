@@ -95,8 +95,11 @@ def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
     return run.wall_time_s, total
 
 
-def graph_processes(duration: float, extra: list[str],
-                    env: dict[str, str] | None = None) -> tuple[float, float]:
+def graph_processes(duration: float, extra: list[str], env: dict[str, str] | None = None,
+                    node_cpu: dict[str, list[float]] | None = None) -> tuple[float, float]:
+    """A process-per-node drive: (its drive time, the wall time of the whole run); with
+    ``node_cpu``, each process's CPU seconds (its node's report) appended under its name
+    (the recorder's is acc-run's own process: the recorder, the run monitor, the start)."""
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--duration',
@@ -105,6 +108,10 @@ def graph_processes(duration: float, extra: list[str],
         total = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stdout + proc.stderr)
+        for report in Path(out, 'reports').glob('*.json') if node_cpu is not None else ():
+            cpu = json.loads(report.read_text()).get('process_cpu_s')
+            if cpu is not None:
+                node_cpu.setdefault(report.stem, []).append(cpu)
         return json.loads(Path(out, 'metrics.json').read_text())['wall_time_s'], total
 
 

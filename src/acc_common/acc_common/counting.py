@@ -417,7 +417,9 @@ class CountedNode(Node):
             if late:
                 self.get_logger().warning(f'destroyed with messages not acknowledged by all '
                                           f'readers on {late}')
+            # the CPU of the node's process so far (every thread; in one process, all nodes')
             write_report(self._report_path, self.get_name(), self.published,
-                         {**self.report_extra(), **({'unacknowledged': late} if late else {})})
+                         {**self.report_extra(), **({'unacknowledged': late} if late else {}),
+                          'process_cpu_s': round(time.process_time(), 3)})
         finally:
             super().destroy_node()
