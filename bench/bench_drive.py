@@ -57,6 +57,10 @@ UNAUTH_PROCESSES = 'process per node, recorded, unauthenticated (no MAC)'
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
+#: each graph drive's machine figures (metrics.json 'machine', acc_common.machine), in order
+MACHINE_LOG: list[dict] = []
+
+
 def cpu_s() -> float:
     """CPU seconds (user + system) of this process and of its children waited for so far
     (acc-run waits for its nodes, so a drive's children count whole)."""
@@ -92,6 +96,8 @@ def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
     total = time.perf_counter() - start
     if code != 0:
         raise RuntimeError(f'in-process drive failed: {run.errors}')
+    if run.machine:
+        MACHINE_LOG.append(run.machine)
     return run.wall_time_s, total
 
 
@@ -112,7 +118,10 @@ def graph_processes(duration: float, extra: list[str], env: dict[str, str] | Non
             cpu = json.loads(report.read_text()).get('process_cpu_s')
             if cpu is not None:
                 node_cpu.setdefault(report.stem, []).append(cpu)
-        return json.loads(Path(out, 'metrics.json').read_text())['wall_time_s'], total
+        metrics = json.loads(Path(out, 'metrics.json').read_text())
+        if metrics.get('machine'):
+            MACHINE_LOG.append(metrics['machine'])
+        return metrics['wall_time_s'], total
 
 
 def main() -> int:
@@ -163,11 +172,14 @@ def main() -> int:
         ]
     timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
     cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
+    others: dict[str, list[tuple[float, dict]]] = {name: [] for name, _ in cases}
     for k in range(opts.repeat):  # interleaved: every case once per round
         for name, fn in cases:
-            before = cpu_s()
+            before, logged = cpu_s(), len(MACHINE_LOG)
             timings[name].append(fn())
             cpu[name].append(cpu_s() - before)
+            if len(MACHINE_LOG) > logged:
+                others[name].append((timings[name][-1][0], MACHINE_LOG[-1]))
         print(f'  round {k + 1}/{opts.repeat} done', file=sys.stderr, flush=True)
     base_name = 'offline closed loop, no ROS (baseline)'
     base = statistics.median(t for t, _ in timings[base_name])
@@ -192,6 +204,16 @@ def main() -> int:
         print(f'| {name} | {med:.2f} s, {p90:.2f}, {top:.2f} | {p90 / med:.2f}, {top / med:.2f} '
               f'| {sim_s / med:.1f} | {per_text} | {to_listing} | {med / base:.2f} | '
               f'{med / ring_s:.2f} | {total:.1f} s | {statistics.median(cpu[name]):.1f} s |')
+    print('| graph case | the machine during its drives: others + stolen, median (max) | '
+          'during its slowest drive |')
+    print('|---|---|---|')
+    for name, seen in others.items():  # a slow drive on a busy machine says so here
+        if seen:
+            share = [m['other_share'] + m['steal_share'] for _, m in seen]
+            slowest = max(seen, key=lambda item: item[0])
+            print(f'| {name} | {statistics.median(share):.0%} ({max(share):.0%}) | '
+                  f'{slowest[0]:.2f} s: {slowest[1]["other_share"]:.0%} others, '
+                  f'{slowest[1]["steal_share"]:.0%} stolen |')
     if RING_PROCESSES in timings:
         ring_pp = statistics.median(t for t, _ in timings[RING_PROCESSES])
         graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])

@@ -53,6 +53,11 @@ def test_reference_drive_matches_the_lesson(reference_drive):
             tol = 1e-3 if column == 'estimated_propulsion_gain' else 1e-9
             assert abs(got - expected) <= tol * max(abs(expected), 1.0), (column, index)
     assert 'minimum gap             33.191 m' in stdout
+    # what the cores did during the drive: the drive's own processes counted, others apart
+    cores = metrics['machine']
+    assert cores['wall_s'] > 0 and cores['cores'] >= 1 and cores['drive_cpu_s'] > 0
+    assert 0 < cores['drive_share'] <= 1.1 and cores['other_share'] >= 0, cores
+    assert '  machine                 ' in stdout
 
 
 def test_a_node_that_refuses_its_parameters_fails_the_run(tmp_path):

@@ -208,6 +208,7 @@ class Run(RunParts):
         self.dead: dict[str, dict[str, Any]] = {}
         self.interrupted = False
         self.wall_time_s: float | None = None
+        self.machine: dict[str, Any] | None = None
         #: How the simulator says the drive ended (vehicle_sim.ending), once it has.
         self.sim_ended: str | None = None
         self.sim_collision: dict | None = None  # the simulator's report of a contact

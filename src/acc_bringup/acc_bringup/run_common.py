@@ -61,6 +61,7 @@ class RunParts:
     errors: list[str]
     warnings: list[str]
     wall_time_s: float | None
+    machine: dict[str, Any] | None     # the cores during the drive: its own, others', stolen
     sim_collision: dict | None
     sim_stats: dict[str, Any]
     recorded: dict[str, int] | None

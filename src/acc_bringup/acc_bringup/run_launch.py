@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 
-from acc_common import topics
+from acc_common import machine, topics
 from acc_common.config import ConfigError
 from acc_common.runtime import TEARDOWN_LIMIT_S, TEARDOWN_MARK
 
@@ -236,6 +236,9 @@ def in_process(run: RunParts) -> int:
         executor.remove_node(by_name[fault.node])
     _follow_clock(run, hang)
     bar = drive_progress(run.args, run.scenario.duration_s)
+    # the machine from here (the graph built, its start handshake in-process is short) to
+    # the drive's end (acc_common.machine); the executor may not return before the end
+    before = machine.snapshot()
     try:
         while not sim.done.done() and not run.interrupted:
             bar.update_to(float(sim.world.t))
@@ -245,6 +248,7 @@ def in_process(run: RunParts) -> int:
                 run.errors.append(f'a node raised {type(err).__name__}: {err}')
                 break
         bar.close()
+        run.machine = machine.during(before, machine.snapshot())
         run_summary.note_sim_end(run, sim.collision, sim.stats)
         deadline = time.monotonic() + 10.0
         expected = run_wiring.expected_topics(run, run_wiring.hung_nodes(run))
@@ -339,10 +343,14 @@ def multi_process(run: RunParts, ros_args: list[str], workdir: Path) -> int:
         _follow_clock(run, inject, own_thread=True)
         bar = drive_progress(run.args, run.scenario.duration_s)
         dt = run.scenario.dt_s
+        before = None  # the machine at the drive's first sample (acc_common.machine)
         while not run.interrupted:
             spin(0.05)
-            bar.update_to(recorder._sim_now * 1e-9 if recorder is not None
-                       else run.monitor.counts.get(topics.VEHICLE_STATE, 0) * dt)
+            sim_s = (recorder._sim_now * 1e-9 if recorder is not None
+                     else run.monitor.counts.get(topics.VEHICLE_STATE, 0) * dt)
+            bar.update_to(sim_s)
+            if before is None and sim_s > 0:
+                before = machine.snapshot(p.pid for p in procs.values())
             if sim.poll() is not None:
                 break
             dead = [n for n, p in procs.items() if p.poll() is not None]
@@ -354,6 +362,7 @@ def multi_process(run: RunParts, ros_args: list[str], workdir: Path) -> int:
             if recorder is not None and recorder.error:
                 break
         bar.close()
+        run.machine = machine.during(before, machine.snapshot(p.pid for p in procs.values()))
         deadline = time.monotonic() + 10.0
         expected = run_wiring.expected_topics(run, run_wiring.hung_nodes(run))
         while (sim.returncode == 0 and not run.interrupted

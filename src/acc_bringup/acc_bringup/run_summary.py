@@ -15,6 +15,7 @@ from typing import Any, Sequence
 
 
 from acc_common.graph_topics import PER_SAMPLE
+from acc_common.machine import summary_line as machine_summary_line
 from acc_common.runtime import TRANSPORTS
 from vehicle_sim import ending
 
@@ -200,6 +201,8 @@ def conclude(run: RunParts) -> int:
         'sim_time_s': sim_time,
         'wall_time_s': run.wall_time_s,
         'real_time_factor': sim_time / run.wall_time_s if run.wall_time_s else None,
+        # the machine's cores during the drive: the drive's processes, others, the host's steal
+        'machine': getattr(run, 'machine', None),
         'messages_per_topic': counts,
         'recording': recording,
         'node_exit_codes': run.node_exit,
@@ -392,6 +395,8 @@ def _print_summary(run: RunParts, m: dict[str, Any]) -> None:
     if m['wall_time_s']:
         lines.append(f'  wall time               {m["wall_time_s"]:.3f} s for '
                      f'{m["sim_time_s"]:.2f} s sim ({m["real_time_factor"]:.1f}x real time)')
+    if m.get('machine'):
+        lines.append(f'  machine                 {machine_summary_line(m["machine"])}')
     lines.append(f'  samples                 {m["samples"]} (expected {run.n_messages})')
     if safety and 'friction_min' in safety:
         lo, hi = safety['friction_min'], safety['friction_max']
