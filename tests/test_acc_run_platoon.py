@@ -40,6 +40,9 @@ def test_a_recorded_platoon_of_two_is_the_offline_platoon(tmp_path, offline, whe
     assert [car['car'] for car in metrics['cars']] == ['car1', 'car2']
     assert metrics['recorded']['/car2/ego/pose'] == int(round(DURATION_S / 0.01)) + 2
     assert 'result                  ok' in proc.stdout
+    cores = metrics['machine']  # what the machine's cores did: the platoon's own, others'
+    assert cores['drive_cpu_s'] > 0 and 0 < cores['drive_share'] <= 1.1, cores
+    assert '  machine                 ' in proc.stdout
     series = series_of_recording(out)
     for i, car in enumerate(series):
         for name in ('gap', 'v_ego', 'torque', 'theta', 'b_hat'):

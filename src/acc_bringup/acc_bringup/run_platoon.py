@@ -28,6 +28,7 @@ import numpy as np
 import yaml
 
 from acc_bringup.run_common import EXIT_COLLISION, EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from acc_common import machine
 
 
 def refusal(args: Any) -> str | None:
@@ -100,9 +101,11 @@ def run_platoon(args: Any) -> int:
 
 def _in_process(args: Any, bag: Path | None) -> dict[str, Any]:
     from acc_bringup.platoon_graph import drive_platoon
+    before = machine.snapshot()
     result = drive_platoon(args.platoon, args.scenario, float(args.duration), record=bag,
                            executor_kind=args.executor, supervised=args.supervisor,
                            params=args.base_params)
+    result['machine'] = machine.during(before, machine.snapshot())
     result['errors'] = [f'vehicle_sim: {result["error"]}'] if result['error'] else []
     if result.get('recorder_error'):
         result['errors'].append(f'recorder: {result["recorder_error"]}')
@@ -155,6 +158,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     params_file.write_text(yaml.dump(params, Dumper=_PlainDumper, sort_keys=False))
     logs = out / 'logs'
     logs.mkdir(exist_ok=True)
+    cores = None  # what the machine did (acc_common.machine), once the drive is over
     for stale in (out / 'reports').glob('*.json'):
         stale.unlink()
     rclpy.init(args=[])
@@ -185,12 +189,15 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
                  *extra], stdout=handle, stderr=subprocess.STDOUT,
                 env={**os.environ, 'PYTHONFAULTHANDLER': '1'}, start_new_session=True)
         sim = procs['vehicle_sim']
+        # the cores from the start of every process to the drive's end (acc_common.machine)
+        before = machine.snapshot(p.pid for p in procs.values())
         while sim.poll() is None:
             executor.spin_until_future_complete(never, timeout_sec=0.05)
             dead = [k for k, p in procs.items() if p.poll() is not None and k != 'vehicle_sim']
             if dead:
                 errors += [f'{k} died (exit code {procs[k].returncode})' for k in dead]
                 break
+        cores = machine.during(before, machine.snapshot(p.pid for p in procs.values()))
         _stop(procs)
         published = _published(out / 'reports')
         if recorder is not None:  # everything published is in before the file is closed
@@ -249,7 +256,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
             'recording': str(recorder.writer.path) if recorder is not None else None,
             'errors': errors, 'warnings': warnings, 'published_by_node': published,
-            'faults': faults, 'parameter_changes': changes}
+            'faults': faults, 'parameter_changes': changes, 'machine': cores}
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -358,7 +365,7 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
                'wall_time_s': wall, 'stats': result.get('stats', {}),
                'recording': result.get('recording'), 'recorded': recorded, 'lost': lost,
                'ros_domain_id': result.get('ros_domain_id'), 'input_faults': faults,
-               'parameter_changes': changes}
+               'parameter_changes': changes, 'machine': result.get('machine')}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=1))
     print(f'acc-run: platoon of {args.platoon} on {args.scenario!r}, '
           f'{"in one process" if args.in_process else "a process per node"}, lockstep')
@@ -366,6 +373,8 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
         sim_s = result.get('sim_time_s') or 0.0
         print(f'  wall time               {wall:.3f} s for {sim_s:.2f} s sim '
               f'({sim_s / wall:.2f}x real time)')
+    if result.get('machine'):
+        print(f'  machine                 {machine.summary_line(result["machine"])}')
     for car in cars:
         print(f'  {car["car"]:<6} min gap {car["min_gap_m"]:8.2f} m, speed-error L2 ratio to '
               f'the car ahead {_ratio(car["speed_error_l2_ratio"])} (predicted '
