@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 from typing import Iterable
 
-#: a drive whose machine gave this share of its cores to others is called busy
+#: a drive whose machine gave others this share of the cores it could use is called busy
 BUSY_SHARE = 0.25
 
 
@@ -31,6 +31,7 @@ class Snapshot:
     steal_s: float     # time the hypervisor ran something else on this guest's CPUs
     own_cpu_s: float   # the drive's processes' user and system time
     cores: int
+    processes: int = 1  # the drive's processes running (a process is one core at most)
 
 
 def machine_ticks(proc_stat: str) -> tuple[int, int]:
@@ -62,20 +63,26 @@ def snapshot(children: Iterable[int] = ()) -> Snapshot | None:
         return None
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     own_s = time.process_time() + usage.ru_utime + usage.ru_stime
-    own = 0
+    own, running = 0, 1
     for pid in set(children) - {os.getpid()}:
         try:
             with open(f'/proc/{pid}/stat', encoding='utf-8', errors='replace') as handle:
                 own += process_ticks(handle.read())
+            running += 1
         except (OSError, ValueError, IndexError):
             continue
     return Snapshot(time.monotonic(), busy / tick, steal / tick, own_s + own / tick,
-                    os.cpu_count() or 1)
+                    os.cpu_count() or 1, running)
 
 
 def during(before: Snapshot | None, after: Snapshot | None) -> dict[str, float] | None:
     """What the machine's cores did between two snapshots, in core-seconds and shares of
-    their capacity (``cores`` x the wall time): the drive's, other processes', stolen."""
+    their capacity (``cores`` x the wall time): the drive's, other processes', stolen.
+
+    ``busy``: other work crowded the drive, taking more than ``BUSY_SHARE`` of the cores the
+    drive could use.  A drive of N processes can use N cores at most (its Python holds one
+    core per process): what others ran on the cores beyond those did not slow it (one process
+    on two cores beside one busy loop: 9.4-9.8 s against 9.0-10.3 s alone)."""
     if before is None or after is None or after.at_s <= before.at_s:
         return None
     wall = after.at_s - before.at_s
@@ -83,12 +90,14 @@ def during(before: Snapshot | None, after: Snapshot | None) -> dict[str, float] 
     own = max(0.0, after.own_cpu_s - before.own_cpu_s)
     others = max(0.0, (after.busy_s - before.busy_s) - own)
     steal = max(0.0, after.steal_s - before.steal_s)
+    usable = min(after.cores, max(1, before.processes))
+    crowding = max(0.0, others + steal - (after.cores - usable) * wall)
     return {'wall_s': round(wall, 3), 'cores': after.cores,
             'drive_cpu_s': round(own, 2), 'other_cpu_s': round(others, 2),
             'steal_s': round(steal, 2),
             'drive_share': round(own / capacity, 3), 'other_share': round(others / capacity, 3),
             'steal_share': round(steal / capacity, 3),
-            'busy': (others + steal) / capacity > BUSY_SHARE}
+            'busy': crowding > BUSY_SHARE * usable * wall}
 
 
 def summary_line(m: dict[str, float]) -> str:
@@ -98,5 +107,6 @@ def summary_line(m: dict[str, float]) -> str:
             f'({m["other_share"]:.0%}), stolen by the host {m["steal_s"]:.1f} '
             f'({m["steal_share"]:.0%})')
     if m['busy']:
-        text += '; a busy machine: the wall time says little of the stack\'s speed'
+        text += ('; a busy machine: other work crowded the drive, its wall time says little '
+                 'of the stack\'s speed')
     return text

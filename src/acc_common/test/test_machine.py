@@ -27,8 +27,8 @@ def test_a_process_name_with_spaces_and_brackets_is_skipped():
     assert machine.process_ticks('42 (a (b) c) ' + ' '.join(fields)) == 168
 
 
-def snap(at, busy, steal, own, cores=2):
-    return machine.Snapshot(at, busy, steal, own, cores)
+def snap(at, busy, steal, own, cores=2, processes=5):
+    return machine.Snapshot(at, busy, steal, own, cores, processes)
 
 
 def test_shares_of_the_cores_between_two_snapshots():
@@ -39,6 +39,14 @@ def test_shares_of_the_cores_between_two_snapshots():
     assert 'a busy machine' in machine.summary_line(m)
     quiet = machine.during(snap(0.0, 0.0, 0.0, 0.0), snap(10.0, 19.0, 0.0, 18.5))
     assert quiet['busy'] is False and 'busy' not in machine.summary_line(quiet)
+    # one process can use one core: a busy loop on the other one does not crowd it ...
+    alone = machine.during(snap(0.0, 0.0, 0.0, 0.0, processes=1),
+                           snap(10.0, 19.5, 0.0, 9.6, processes=1))
+    assert alone['other_share'] == 0.495 and alone['busy'] is False
+    # ... two of them do (one takes a share of the drive's core)
+    crowded = machine.during(snap(0.0, 0.0, 0.0, 0.0, processes=1),
+                             snap(10.0, 19.9, 0.0, 6.6, processes=1))
+    assert crowded['busy'] is True
     assert machine.during(None, snap(1.0, 0, 0, 0)) is None
     assert machine.during(snap(1.0, 0, 0, 0), snap(1.0, 0, 0, 0)) is None
 
