@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_drive import cpu_s, graph_in_process, graph_processes  # noqa: E402
+from bench_drive import Drive, cpu_s, graph_in_process, graph_processes  # noqa: E402
 
 from vehicle_sim.scenario import load_scenario  # noqa: E402
 
@@ -46,28 +46,29 @@ def main() -> int:
     parser.add_argument('--no-processes', action='store_true')
     opts = parser.parse_args()
     duration = opts.duration if opts.duration > 0 else load_scenario('reference').duration_s
-    node_cpu: dict[str, dict[str, list[float]]] = {'signed': {}, 'unsigned': {}}
-    cases: list[tuple[str, Callable[[], tuple[float, float]]]] = [
+    cases: list[tuple[str, Callable[[], Drive]]] = [
         ('one process', lambda: graph_in_process(duration, [])),
         ('one process, unauthenticated',
          lambda: graph_in_process(duration, ['--unauthenticated'])),
     ]
     if not opts.no_processes:
         cases += [
-            ('a process per node',
-             lambda: graph_processes(duration, [], node_cpu=node_cpu['signed'])),
+            ('a process per node', lambda: graph_processes(duration, [])),
             ('a process per node, unauthenticated',
-             lambda: graph_processes(duration, ['--unauthenticated'],
-                                     node_cpu=node_cpu['unsigned'])),
+             lambda: graph_processes(duration, ['--unauthenticated'])),
         ]
     drive: dict[str, list[float]] = {name: [] for name, _ in cases}
     cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
+    node_cpu: dict[str, dict[str, list[float]]] = {name: {} for name, _ in cases}
     for k in range(opts.repeat):
         order = cases if k % 2 == 0 else cases[::-1]  # neither case always runs first
         for name, fn in order:
             before = cpu_s()
-            drive[name].append(fn()[0])
+            run = fn()
             cpu[name].append(cpu_s() - before)
+            drive[name].append(run.drive_s)
+            for node, seconds in (run.node_cpu or {}).items():
+                node_cpu[name].setdefault(node, []).append(seconds)
         print(f'  round {k + 1}/{opts.repeat} done', file=sys.stderr, flush=True)
     print(f'reference drive, {duration:.0f} s sim, recorded; {opts.repeat} interleaved rounds')
     print('| case | drive time, median (min-max) | CPU, median (min-max) |')
@@ -85,12 +86,14 @@ def main() -> int:
         rc = ratio_interval(cpu[signed], cpu[unsigned])
         print(f'| {signed} | {rd[0]:.3f} ({rd[1]:.3f}-{rd[2]:.3f}) | '
               f'{rc[0]:.3f} ({rc[1]:.3f}-{rc[2]:.3f}) |')
-    if node_cpu['signed']:  # where a process per node spends it (acc-run's own: 'recorder')
+    auth_cpu, plain_cpu = (node_cpu.get('a process per node', {}),
+                           node_cpu.get('a process per node, unauthenticated', {}))
+    if auth_cpu:  # where a process per node spends it (acc-run's own: 'recorder')
         print('| a process per node: process | CPU authenticated, median | not | ratio '
               '(90 % interval) |')
         print('|---|---|---|---|')
-        for node in sorted(node_cpu['signed']):
-            a, b = node_cpu['signed'][node], node_cpu['unsigned'].get(node)
+        for node in sorted(auth_cpu):
+            a, b = auth_cpu[node], plain_cpu.get(node)
             if b:
                 r = ratio_interval(a, b)
                 print(f'| {node} | {statistics.median(a):.2f} s | {statistics.median(b):.2f} s '

@@ -38,7 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
@@ -57,8 +57,15 @@ UNAUTH_PROCESSES = 'process per node, recorded, unauthenticated (no MAC)'
 CLOCK_EVERY_SAMPLE = 'vehicle_sim:\n  ros__parameters:\n    clock_period_samples: 1\n'
 
 
-#: each graph drive's machine figures (metrics.json 'machine', acc_common.machine), in order
-MACHINE_LOG: list[dict] = []
+class Drive(NamedTuple):
+    """One case's run: its drive time, the wall time of the whole, and for a graph drive what
+    the machine's cores did (metrics.json's ``machine``) and each process's CPU seconds (its
+    node's report, with a process per node; the recorder's is acc-run's own process)."""
+
+    drive_s: float
+    total_s: float
+    machine: dict | None = None
+    node_cpu: dict[str, float] | None = None
 
 
 def cpu_s() -> float:
@@ -78,14 +85,13 @@ def spread(values: list[float]) -> tuple[float, float, float]:
     return med, p90, max(values)
 
 
-def ring_case(steps: int, pattern: str = 'graph',
-              processes: bool = False) -> tuple[float, float]:
+def ring_case(steps: int, pattern: str = 'graph', processes: bool = False) -> Drive:
     start = time.perf_counter()
     drive = (ring.drive_processes if processes else ring.drive)(steps, pattern=pattern)
-    return drive, time.perf_counter() - start
+    return Drive(drive, time.perf_counter() - start)
 
 
-def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
+def graph_in_process(duration: float, extra: list[str]) -> Drive:
     out = tempfile.mkdtemp(prefix='acc-bench-')
     args = build_parser().parse_args(['--in-process', '--quiet', '--duration', str(duration),
                                       '--out', out, *extra])
@@ -96,16 +102,12 @@ def graph_in_process(duration: float, extra: list[str]) -> tuple[float, float]:
     total = time.perf_counter() - start
     if code != 0:
         raise RuntimeError(f'in-process drive failed: {run.errors}')
-    if run.machine:
-        MACHINE_LOG.append(run.machine)
-    return run.wall_time_s, total
+    return Drive(run.wall_time_s or float('nan'), total, run.machine)
 
 
-def graph_processes(duration: float, extra: list[str], env: dict[str, str] | None = None,
-                    node_cpu: dict[str, list[float]] | None = None) -> tuple[float, float]:
-    """A process-per-node drive: (its drive time, the wall time of the whole run); with
-    ``node_cpu``, each process's CPU seconds (its node's report) appended under its name
-    (the recorder's is acc-run's own process: the recorder, the run monitor, the start)."""
+def graph_processes(duration: float, extra: list[str],
+                    env: dict[str, str] | None = None) -> Drive:
+    """A process-per-node drive, as acc-run runs it."""
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, '-m', 'acc_bringup.run', '--duration',
@@ -114,14 +116,11 @@ def graph_processes(duration: float, extra: list[str], env: dict[str, str] | Non
         total = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stdout + proc.stderr)
-        for report in Path(out, 'reports').glob('*.json') if node_cpu is not None else ():
-            cpu = json.loads(report.read_text()).get('process_cpu_s')
-            if cpu is not None:
-                node_cpu.setdefault(report.stem, []).append(cpu)
+        node_cpu = {report.stem: json.loads(report.read_text()).get('process_cpu_s')
+                    for report in Path(out, 'reports').glob('*.json')}
         metrics = json.loads(Path(out, 'metrics.json').read_text())
-        if metrics.get('machine'):
-            MACHINE_LOG.append(metrics['machine'])
-        return metrics['wall_time_s'], total
+        return Drive(metrics['wall_time_s'], total, metrics.get('machine'),
+                     {k: v for k, v in node_cpu.items() if v is not None})
 
 
 def main() -> int:
@@ -139,14 +138,14 @@ def main() -> int:
     clock_params = Path(tempfile.mkdtemp(prefix='acc-bench-')) / 'clock_every_sample.yaml'
     clock_params.write_text(CLOCK_EVERY_SAMPLE, encoding='utf-8')
 
-    def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    def timed(fn: Callable[[], object]) -> Drive:
         start = time.perf_counter()
         fn()
         took = time.perf_counter() - start
-        return took, took
+        return Drive(took, took)
 
     listing = lesson_listing()
-    cases: list[tuple[str, Callable[[], tuple[float, float]]]] = []
+    cases: list[tuple[str, Callable[[], Drive]]] = []
     if listing is not None and opts.duration <= 0:
         cases.append(('lesson listing (baseline)', lambda: timed(
             lambda: listing.run_simulation(listing.SimulationConfig()))))
@@ -170,34 +169,31 @@ def main() -> int:
              lambda: graph_processes(duration, [], {'ACC_DDS_TRANSPORT': 'shm'})),
             (UNAUTH_PROCESSES, lambda: graph_processes(duration, ['--unauthenticated'])),
         ]
-    timings: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in cases}
+    timings: dict[str, list[Drive]] = {name: [] for name, _ in cases}
     cpu: dict[str, list[float]] = {name: [] for name, _ in cases}
-    others: dict[str, list[tuple[float, dict]]] = {name: [] for name, _ in cases}
     for k in range(opts.repeat):  # interleaved: every case once per round
         for name, fn in cases:
-            before, logged = cpu_s(), len(MACHINE_LOG)
+            before = cpu_s()
             timings[name].append(fn())
             cpu[name].append(cpu_s() - before)
-            if len(MACHINE_LOG) > logged:
-                others[name].append((timings[name][-1][0], MACHINE_LOG[-1]))
         print(f'  round {k + 1}/{opts.repeat} done', file=sys.stderr, flush=True)
     base_name = 'offline closed loop, no ROS (baseline)'
-    base = statistics.median(t for t, _ in timings[base_name])
+    base = statistics.median(r.drive_s for r in timings[base_name])
     res = time.get_clock_info('perf_counter').resolution
     print(f'reference drive: {steps} samples, {sim_s:.2f} s sim; {opts.repeat} interleaved '
           f'rounds, medians; timer resolution {res:.0e} s; python {sys.version.split()[0]}')
     ring_s = statistics.median(
-        t for t, _ in timings['bare rclpy ring, the same messages, one process (baseline)'])
+        r.drive_s for r in timings['bare rclpy ring, the same messages, one process (baseline)'])
     listing_name = 'lesson listing (baseline)'
-    listing_s = (statistics.median(t for t, _ in timings[listing_name])
+    listing_s = (statistics.median(r.drive_s for r in timings[listing_name])
                  if listing_name in timings else None)
     print('| case | drive time: median, p90, max | p90 / median, max / median | x real time '
           '| per sample | / listing | / offline | / ring | process | CPU |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     for name, _ in cases:
-        drives = [t for t, _ in timings[name]]
+        drives = [r.drive_s for r in timings[name]]
         med, p90, top = spread(drives)
-        total = statistics.median(t for _, t in timings[name])
+        total = statistics.median(r.total_s for r in timings[name])
         per = med / steps * 1e6
         per_text = f'{per / 1000:.2f} ms' if per >= 1000 else f'{per:.0f} us'
         to_listing = f'{med / listing_s:.1f}' if listing_s else '-'
@@ -207,23 +203,24 @@ def main() -> int:
     print('| graph case | the machine during its drives: others + stolen, median (max) | '
           'during its slowest drive |')
     print('|---|---|---|')
-    for name, seen in others.items():  # a slow drive on a busy machine says so here
+    for name, runs in timings.items():  # a slow drive on a busy machine says so here
+        seen = [(r.drive_s, r.machine) for r in runs if r.machine]
         if seen:
             share = [m['other_share'] + m['steal_share'] for _, m in seen]
-            slowest = max(seen, key=lambda item: item[0])
+            slowest_s, cores = max(seen, key=lambda item: item[0])
             print(f'| {name} | {statistics.median(share):.0%} ({max(share):.0%}) | '
-                  f'{slowest[0]:.2f} s: {slowest[1]["other_share"]:.0%} others, '
-                  f'{slowest[1]["steal_share"]:.0%} stolen |')
+                  f'{slowest_s:.2f} s: {cores["other_share"]:.0%} others, '
+                  f'{cores["steal_share"]:.0%} stolen |')
     if RING_PROCESSES in timings:
-        ring_pp = statistics.median(t for t, _ in timings[RING_PROCESSES])
-        graph_pp = statistics.median(t for t, _ in timings['process per node, recorded'])
+        ring_pp = statistics.median(r.drive_s for r in timings[RING_PROCESSES])
+        graph_pp = statistics.median(r.drive_s for r in timings['process per node, recorded'])
         print(f'process per node, recorded / the ring with a process per node: '
               f'{graph_pp / ring_pp:.2f}')
     for signed, unsigned in (('one process, recorded', UNAUTH_ONE),
                              ('process per node, recorded', UNAUTH_PROCESSES)):
         if unsigned in timings:
-            ratio = (statistics.median(t for t, _ in timings[signed])
-                     / statistics.median(t for t, _ in timings[unsigned]))
+            ratio = (statistics.median(r.drive_s for r in timings[signed])
+                     / statistics.median(r.drive_s for r in timings[unsigned]))
             print(f'{signed}, authenticated / unauthenticated: {ratio:.3f}')
     return 0
 

@@ -202,7 +202,7 @@ def conclude(run: RunParts) -> int:
         'wall_time_s': run.wall_time_s,
         'real_time_factor': sim_time / run.wall_time_s if run.wall_time_s else None,
         # the machine's cores during the drive: the drive's processes, others, the host's steal
-        'machine': getattr(run, 'machine', None),
+        'machine': run.machine,
         'messages_per_topic': counts,
         'recording': recording,
         'node_exit_codes': run.node_exit,
