@@ -227,7 +227,10 @@ class ProgressReporter:
     Publishes a labelled array on ``topic``: its stamp is the oldest latest stamp over the
     ``per_sample`` topics the consumer takes in (so the simulator can bound the lag and wait at
     the end, see vehicle_sim's ``sync_topics``); its fields are the messages received per topic.
-    Published every ``every_samples`` samples of the slowest topic and on a 20 Hz wall timer.
+    Published once each time the slowest topic passes a multiple of ``every_samples_ns`` of
+    sample time, and on a 20 Hz wall timer.  (It was published whenever any topic's message
+    stamped at such a multiple came, with new counts each time: a recorder of 16 topics sent 15
+    progress messages a boundary where one says it all.)
     """
 
     def __init__(self, node: Node, topic: str, counted: Sequence[str],
@@ -242,6 +245,7 @@ class ProgressReporter:
         self._pub = make(type(self._msg), topic, topics.SAMPLE_QOS)
         self._last: tuple = (-1, -1)
         self._every_ns = every_samples_ns
+        self._next_ns = 0  # the next multiple of every_samples_ns the slowest topic passes
         self._node = node
         self._created = time.monotonic()
         self.subscriptions: list = []
@@ -270,8 +274,11 @@ class ProgressReporter:
         self.received[topic] += 1
         if stamp_ns is not None and topic in self._latest:
             self._latest[topic] = stamp_ns
-            if stamp_ns % self._every_ns == 0:
-                self.publish()
+            if stamp_ns >= self._next_ns:  # this topic passed the boundary; the slowest too?
+                slowest = min(self._latest.values())
+                if slowest >= self._next_ns:
+                    self._next_ns = (slowest // self._every_ns + 1) * self._every_ns
+                    self.publish()
 
     @property
     def stamp_ns(self) -> int:
