@@ -92,14 +92,14 @@ def ring_case(steps: int, pattern: str = 'graph', processes: bool = False) -> Dr
 
 
 def graph_in_process(duration: float, extra: list[str]) -> Drive:
-    out = tempfile.mkdtemp(prefix='acc-bench-')
-    args = build_parser().parse_args(['--in-process', '--quiet', '--duration', str(duration),
-                                      '--out', out, *extra])
-    run = Run(args)
-    start = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()):
-        code = run.execute()
-    total = time.perf_counter() - start
+    with tempfile.TemporaryDirectory(prefix='acc-bench-') as out:  # a recording each: ~15 MB
+        args = build_parser().parse_args(['--in-process', '--quiet', '--duration',
+                                          str(duration), '--out', out, *extra])
+        run = Run(args)
+        start = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = run.execute()
+        total = time.perf_counter() - start
     if code != 0:
         raise RuntimeError(f'in-process drive failed: {run.errors}')
     return Drive(run.wall_time_s or float('nan'), total, run.machine)
@@ -135,7 +135,8 @@ def main() -> int:
     duration = scenario.duration_s
     steps = scenario.sample_count + 1
     sim_s = scenario.sample_count * scenario.dt_s
-    clock_params = Path(tempfile.mkdtemp(prefix='acc-bench-')) / 'clock_every_sample.yaml'
+    params_dir = tempfile.TemporaryDirectory(prefix='acc-bench-')
+    clock_params = Path(params_dir.name) / 'clock_every_sample.yaml'
     clock_params.write_text(CLOCK_EVERY_SAMPLE, encoding='utf-8')
 
     def timed(fn: Callable[[], object]) -> Drive:

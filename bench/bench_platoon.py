@@ -34,21 +34,22 @@ SCENARIO = 'platoon_dip'
 
 
 def single(duration: float, record: bool) -> float:
-    out = tempfile.mkdtemp(prefix='acc-bench-')
-    args = build_parser().parse_args(['--in-process', '--scenario', SCENARIO, '--quiet',
-                                      '--duration', str(duration), '--out', out]
-                                     + ([] if record else ['--no-record']))
-    run = Run(args)
-    with contextlib.redirect_stdout(io.StringIO()):
-        code = run.execute()
+    with tempfile.TemporaryDirectory(prefix='acc-bench-') as out:
+        args = build_parser().parse_args(['--in-process', '--scenario', SCENARIO, '--quiet',
+                                          '--duration', str(duration), '--out', out]
+                                         + ([] if record else ['--no-record']))
+        run = Run(args)
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = run.execute()
     if code != 0:
         raise RuntimeError(f'single drive failed: {run.errors}')
     return float(run.wall_time_s)
 
 
 def platoon(vehicles: int, duration: float, record: bool) -> float:
-    bag = Path(tempfile.mkdtemp(prefix='acc-bench-')) / 'bag' if record else None
-    result = drive_platoon(vehicles, SCENARIO, duration, record=bag)
+    with tempfile.TemporaryDirectory(prefix='acc-bench-') as out:
+        bag = Path(out) / 'bag' if record else None
+        result = drive_platoon(vehicles, SCENARIO, duration, record=bag)
     if result['error'] or result['code'] != 0 or result.get('recorder_error'):
         raise RuntimeError(f'platoon failed: {result["error"]}')
     return float(result['wall_time_s'])

@@ -120,7 +120,11 @@ def main() -> int:
     parser.add_argument('--stream', type=int, default=0, metavar='N',
                         help='also stream a sweep of N drives of 0.5 s (memory bound check)')
     opts = parser.parse_args()
-    folder = Path(tempfile.mkdtemp(prefix='acc-bench-sweep-'))
+    with tempfile.TemporaryDirectory(prefix='acc-bench-sweep-') as folder:  # tables of each run
+        return _bench(opts, Path(folder))
+
+
+def _bench(opts: argparse.Namespace, folder: Path) -> int:
     chunk = -(-opts.drives // opts.workers)  # a chunk per worker
     spec_path = spec_for(opts.duration, opts.drives, chunk, folder)
     listing = lesson_listing()
