@@ -43,7 +43,6 @@ jerks less than the limits.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, NamedTuple
@@ -56,6 +55,7 @@ from acc_common.config import check_ranges, param, require
 from acc_common.elementwise import (clip, isfinite, logical_and, logical_not, logical_or,
                                     maximum, minimum, select, sin, where)
 from acc_common.kinematics import barrier_accel_bound, iso15622_decel, required_decel
+from acc_common.recent import RecentSamples
 from acc_common.road import accel_range, plausible_friction, tyre_limits
 from acc_common.tracker import LeadTracker, TrackNoise
 from acc_common.kinematics import time_to_collision  # noqa: F401  (part of this API)
@@ -485,7 +485,8 @@ class Supervisor:
         self._needed_for = self._full(0.0)       # full braking has been needed this long
         self._at_rest_for = self._full(0.0)      # at rest for this long [s]
         self._releasing = self._full(False)      # ramping out of full braking
-        self._ramp: deque = deque()              # (command, measured, gear, moving) a sample
+        # (command, measured, gear, moving) a sample, the last ramp_response spans' worth
+        self._ramp = RecentSamples((float, float, float, bool))
         cfg = self.cfg
         self.tracker = LeadTracker(TrackNoise(cfg.range_noise_m, cfg.lead_speed_noise_mps,
                                               cfg.lead_jerk_psd, cfg.lead_accel_time_constant_s,
@@ -515,26 +516,29 @@ class Supervisor:
         # the command of the sample before this one (what accel_meas answers, late)
         ramp.append((self._propulsive, accel_meas, gear,
                      logical_and(v > STANDSTILL_SPEED_MPS, -accel_meas < TYRE_BOUND_SHARE
-                                 * road_decel)))
-        while len(ramp) > span + 1:
-            ramp.popleft()
+                                 * road_decel)), keep=span + 1)
         if len(ramp) <= span:
             return self.response
-        cmd = np.array([r[0] for r in ramp])
-        acc = np.array([r[1] for r in ramp])
-        gears = np.array([r[2] for r in ramp])
-        ok = np.array([r[3] for r in ramp])
+        cmd, acc, gears, ok = ramp.windows()
         steps = np.diff(cmd, axis=0)
         # a steady braking ramp: every step down by at least a quarter of the model's jerk
         # limit and by no more than the heaviest vehicle's (no full-braking step, no release),
         # all within 5 % of each other (a ramp that slows as it ends read as a lighter vehicle)
         low = -cfg.mass_ratio_max * cfg.jerk_max_mps3 * dt * (1.0 + 1e-6)
-        pace = np.median(steps, axis=0)
-        steady = np.all((steps <= -0.25 * cfg.jerk_max_mps3 * dt) & (steps >= low)
-                        & (np.abs(steps - pace) <= 0.05 * np.abs(pace)), axis=0)
         with np.errstate(invalid='ignore', divide='ignore'):
-            fine = (steady & np.all(ok, axis=0)
-                    & np.all(np.isfinite(acc), axis=0) & np.all(gears == gears[-1], axis=0))
+            fine = (np.all((steps <= -0.25 * cfg.jerk_max_mps3 * dt) & (steps >= low), axis=0)
+                    & np.all(ok, axis=0) & np.all(np.isfinite(acc), axis=0)
+                    & np.all(gears == gears[-1], axis=0))
+            # the pace (the steps' median) only where all else holds: the median is most of
+            # this function's cost, and few of a batch are mid-ramp at any sample
+            if np.ndim(fine) == 0:  # one vehicle
+                if fine:
+                    pace = np.median(steps)
+                    fine = bool(np.all(np.abs(steps - pace) <= 0.05 * np.abs(pace)))
+            elif np.any(fine):
+                candidates = steps[:, fine]
+                pace = np.median(candidates, axis=0)
+                fine[fine] = np.all(np.abs(candidates - pace) <= 0.05 * np.abs(pace), axis=0)
             d_cmd = cmd[-1 - delay] - cmd[-1 - delay - window]
             d_acc = acc[-1] - acc[-1 - window]
             measured = clip(d_acc / np.where(fine, d_cmd, -1.0), 1.0 / cfg.mass_ratio_max, 1.0)
