@@ -21,6 +21,7 @@ In one process (:func:`drive`) or with a process per node (:func:`drive_processe
 
 from __future__ import annotations
 
+import math
 import struct
 import sys
 import time
@@ -238,6 +239,7 @@ def _expected(pattern: str, record: bool) -> dict[str, tuple[int, int]]:
 
 def serve(name: str, pattern: str) -> None:
     """One node of the ring alone in this process, until SIGINT (``drive_processes``)."""
+    import signal
     from acc_common.runtime import ensure_loopback
     ensure_loopback()
     context = rclpy.Context()
@@ -246,10 +248,15 @@ def serve(name: str, pattern: str) -> None:
     node = (Recorder(context, pattern) if name == 'recorder'
             else Consumer(name, context, PATTERNS[pattern][1]))
     executor.add_node(node)
-    never: Future = Future()
+    stop: Future = Future()
+    # SIGINT ends the loop between two turns (not as an exception inside a callback). Set
+    # here, not inherited: a bench started in the background (`cmd &` from a script, nohup)
+    # hands its children SIGINT ignored, as POSIX shells do for asynchronous commands, and
+    # every node then sat out the 10 s grace and was killed (40 s a ring drive of 4.5 s)
+    signal.signal(signal.SIGINT, lambda *_: stop.set_result(True))
     try:
-        while context.ok():
-            executor.spin_until_future_complete(never, timeout_sec=0.2)
+        while context.ok() and not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.2)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
 
@@ -263,8 +270,10 @@ def drive_processes(samples: int, record: bool = True, pattern: str = 'graph') -
     from acc_common.runtime import ensure_loopback
     ensure_loopback()
     names = [*PATTERNS[pattern][1], *(['recorder'] if record else [])]
+    began = time.monotonic()
     procs = [subprocess.Popen([sys.executable, __file__, '--node', name, '--pattern', pattern])
              for name in names]
+    phases: dict[str, float] = {}
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -280,6 +289,7 @@ def drive_processes(samples: int, record: bool = True, pattern: str = 'graph') -
                 break
         else:
             raise RuntimeError('the ring did not connect within 30 s')
+        phases['discovery'] = time.monotonic() - began
         settle = time.monotonic() + 1.0  # the readers matched to the writers on both sides
         while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)
@@ -290,18 +300,28 @@ def drive_processes(samples: int, record: bool = True, pattern: str = 'graph') -
             if any(p.poll() is not None for p in procs):
                 raise RuntimeError('a ring process ended during the drive')
         sim.destroy_node()
+        phases['drive'] = sim.end - sim.start
         return sim.end - sim.start
     finally:
+        ended = time.monotonic()
         rclpy.shutdown(context=context)
         for proc in procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-        for proc in procs:
+        killed = []
+        for name, proc in zip(names, procs):
             try:
                 proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 proc.kill()
+                killed.append(name)
                 proc.wait()  # reaped: its CPU time counts in the caller's RUSAGE_CHILDREN
+        # where a slow whole went (the drive bench once saw 49 s for a 4.5 s drive)
+        print(f'ring, a process per node: discovery {phases.get("discovery", math.nan):.1f} s, '
+              f'drive {phases.get("drive", math.nan):.1f} s, the processes\' exit '
+              f'{time.monotonic() - ended:.1f} s'
+              + (f' ({", ".join(killed)} killed after 10 s)' if killed else ''),
+              file=sys.stderr, flush=True)
 
 
 if __name__ == '__main__':
