@@ -216,3 +216,36 @@ def test_a_platoon_recording_knows_how_it_was_made(tmp_path):
                              str(tmp_path / 'w')], capture_output=True, text=True, timeout=120)
     assert whatif.returncode == 2 and 'holds a platoon' in whatif.stderr
     assert len(whatif.stderr.strip().splitlines()) == 1
+
+
+def test_sigint_ends_a_platoon_drive_with_its_summary(tmp_path):
+    """Ctrl-C (or SIGINT from a script) ends a platoon's drive with a process per node where
+    it is, as it ends one vehicle's: the nodes stopped, the summary and metrics.json written,
+    the verdict FAILED with the interruption named, exit 130.  It used to end in rclpy's
+    ExternalShutdownException and a traceback."""
+    import signal
+    import time
+    out = tmp_path / 'platoon'
+    proc = subprocess.Popen([sys.executable, '-m', 'acc_bringup.run', '--platoon', '2',
+                             '--duration', '60', '--out', str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while not (out / 'platoon_0.mcap').exists():  # the recorder is up: the drive begins
+            assert time.monotonic() < deadline and proc.poll() is None, 'the drive did not start'
+            time.sleep(0.1)
+        time.sleep(2.0)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        text, _ = proc.communicate(timeout=60)
+        took = time.monotonic() - sent
+    finally:  # whatever failed above, no drive outlives the test
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+    assert proc.returncode == 130, text
+    assert 'Traceback' not in text and 'ERROR: interrupted by SIGINT' in text, text
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['result'] == 'FAILED' and metrics['errors'][0] == 'interrupted by SIGINT'
+    assert metrics['stats']['samples_published'] < 6001  # stopped where it was
+    assert took < 30.0

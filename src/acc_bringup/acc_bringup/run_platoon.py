@@ -15,6 +15,7 @@ faults.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -27,7 +28,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from acc_bringup.run_common import EXIT_COLLISION, EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from acc_bringup.run_common import (EXIT_COLLISION, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK,
+                                     EXIT_USAGE)
 from acc_common import machine
 
 
@@ -113,6 +115,27 @@ def _in_process(args: Any, bag: Path | None) -> dict[str, Any]:
     return result
 
 
+@contextlib.contextmanager
+def _interruptible():
+    """SIGINT and SIGTERM end a platoon's drive as they end acc-run's of one vehicle: the
+    signal's name is appended to the list this yields, the drive stops where it is, the nodes
+    are stopped and the summary says so (exit 130).  Before, a process per node ended in
+    rclpy's ExternalShutdownException and a traceback.  (A platoon in one process is not
+    covered: its EventsExecutor does not return to Python while the drive keeps it busy, so
+    a Python handler would run only at the drive's end.)"""
+    import signal
+    interrupted: list[str] = []
+
+    def note(signum: int, frame: Any) -> None:
+        interrupted.append(signal.Signals(signum).name)
+    previous = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield interrupted
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def _node_params(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     """One parameters file for every process: the simulator by its name, each car's nodes by
     their fully qualified names (``/car1/acc_outer``)."""
@@ -161,7 +184,10 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
     cores = None  # what the machine did (acc_common.machine), once the drive is over
     for stale in (out / 'reports').glob('*.json'):
         stale.unlink()
-    rclpy.init(args=[])
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)  # _interruptible's
+    stack = contextlib.ExitStack()
+    interrupted = stack.enter_context(_interruptible())
     executor = make_executor(args.executor)
     recorder = None
     if bag is not None:
@@ -191,13 +217,15 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
         sim = procs['vehicle_sim']
         # the cores from the start of every process to the drive's end (acc_common.machine)
         before = machine.snapshot(p.pid for p in procs.values())
-        while sim.poll() is None:
+        while sim.poll() is None and not interrupted:
             executor.spin_until_future_complete(never, timeout_sec=0.05)
             dead = [k for k, p in procs.items() if p.poll() is not None and k != 'vehicle_sim']
             if dead:
                 errors += [f'{k} died (exit code {procs[k].returncode})' for k in dead]
                 break
         cores = machine.during(before, machine.snapshot(p.pid for p in procs.values()))
+        if interrupted:
+            errors.append(f'interrupted by {interrupted[0]}')
         _stop(procs)
         published = _published(out / 'reports')
         if recorder is not None:  # everything published is in before the file is closed
@@ -219,6 +247,7 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             recorder.destroy_node()
         executor.shutdown()
         rclpy.shutdown()
+        stack.close()
     from acc_bringup.run_launch import teardown_hung, teardown_warning
     report = _read(out / 'reports' / 'vehicle_sim.json')
     warnings: list[str] = []
@@ -256,7 +285,8 @@ def _processes(args: Any, out: Path, bag: Path | None) -> dict[str, Any]:
             'wall_time_s': report.get('wall_time_s'), 'recorded': recorded,
             'recording': str(recorder.writer.path) if recorder is not None else None,
             'errors': errors, 'warnings': warnings, 'published_by_node': published,
-            'faults': faults, 'parameter_changes': changes, 'machine': cores}
+            'faults': faults, 'parameter_changes': changes, 'machine': cores,
+            'interrupted': bool(interrupted)}
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -391,4 +421,6 @@ def _conclude(args: Any, out: Path, result: dict[str, Any]) -> int:
     print(f'  result                  {verdict}')
     if collision:
         return EXIT_COLLISION
+    if result.get('interrupted'):
+        return EXIT_INTERRUPTED
     return EXIT_FAILED if errors else EXIT_OK
