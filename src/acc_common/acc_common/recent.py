@@ -18,7 +18,7 @@ class RecentSamples:
     """The newest samples of ``len(dtypes)`` series, each sample of the batch's shape.
 
     It holds what a deque of the samples would hold after ``append`` and dropping the oldest
-    while there are more than ``keep``: the same values in the same order (``window(k)``,
+    while there are more than ``keep``: the same values in the same order (:meth:`windows`,
     axis 0 is time, the oldest first).
     """
 
@@ -54,7 +54,9 @@ class RecentSamples:
         """Add one sample (one value per series, a number or an array of the batch's shape) and
         keep the newest ``keep`` (>= 1) samples."""
         shape = np.shape(values[0])
-        if keep > self._capacity or not self._buffers or self._buffers[0].shape[1:] != shape:
+        if not self._buffers or self._buffers[0].shape[1:] != shape:  # the first, or a new batch
+            self._grow(keep, shape)
+        elif keep > self._capacity:
             self._grow(max(keep, 2 * self._capacity), shape)
         slot = (self._newest + 1) % self._capacity
         for buffer, value in zip(self._buffers, values):

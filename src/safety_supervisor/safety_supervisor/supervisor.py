@@ -531,14 +531,13 @@ class Supervisor:
                     & np.all(gears == gears[-1], axis=0))
             # the pace (the steps' median) only where all else holds: the median is most of
             # this function's cost, and few of a batch are mid-ramp at any sample
-            if np.ndim(fine) == 0:  # one vehicle
-                if fine:
-                    pace = np.median(steps)
-                    fine = bool(np.all(np.abs(steps - pace) <= 0.05 * np.abs(pace)))
-            elif np.any(fine):
-                candidates = steps[:, fine]
+            # (one vehicle and a batch alike, as columns: one vehicle is one column)
+            shape, fine = np.shape(fine), np.array(fine).reshape(-1)
+            if np.any(fine):
+                candidates = steps.reshape(len(steps), -1)[:, fine]
                 pace = np.median(candidates, axis=0)
                 fine[fine] = np.all(np.abs(candidates - pace) <= 0.05 * np.abs(pace), axis=0)
+            fine = fine.reshape(shape)
             d_cmd = cmd[-1 - delay] - cmd[-1 - delay - window]
             d_acc = acc[-1] - acc[-1 - window]
             measured = clip(d_acc / np.where(fine, d_cmd, -1.0), 1.0 / cfg.mass_ratio_max, 1.0)
